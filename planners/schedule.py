@@ -1,0 +1,163 @@
+"""WheelSchedule, all the simulator sees of a controller, and the metrics every controller shares.
+
+Metrics come from integrating the schedule through the forward kinematics, so one piece of code
+measures the decomposition, direct and MPC alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planners import kinematics
+from planners.kinematics import WHEEL_ORDER, Robot
+from planners.polyline import Polyline
+
+DIRECTION_CHANGE_DEG = 5.0  # a turn of the travel direction larger than this counts as a change
+SAMPLE_SPACING_M = 0.005  # spacing of the points at which deviation from the polyline is measured
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True)
+class WheelSchedule:
+    """Piecewise-constant wheel speeds: interval i runs from times[i] to times[i+1] at speeds[i].
+
+    `start` and `heading` are the pose the schedule was made for, so it can be integrated.
+    """
+
+    times: np.ndarray  # (M + 1,) seconds, strictly increasing, times[0] == 0
+    speeds: np.ndarray  # (M, 4) rad/s in WHEEL_ORDER
+    start: np.ndarray  # (2,) metres, world frame
+    heading: float = 0.0
+    wheel_order: tuple[str, ...] = WHEEL_ORDER
+
+    def __post_init__(self) -> None:
+        times, speeds = _frozen(self.times), _frozen(self.speeds)
+        if speeds.ndim != 2 or speeds.shape[1] != 4 or times.shape != (len(speeds) + 1,):
+            raise ValueError("a schedule needs M+1 times and M x 4 wheel speeds")
+        if len(speeds) and np.any(np.diff(times) <= 0.0):
+            raise ValueError("schedule intervals must have positive length")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "speeds", speeds)
+        object.__setattr__(self, "start", _frozen(self.start))
+
+    @property
+    def durations(self) -> np.ndarray:
+        return np.diff(self.times)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    @staticmethod
+    def concatenate(parts: list[WheelSchedule]) -> WheelSchedule:
+        """Join schedules leg after leg into one continuous schedule."""
+        durations = np.concatenate([p.durations for p in parts])
+        return WheelSchedule(
+            times=np.concatenate([[0.0], np.cumsum(durations)]),
+            speeds=np.concatenate([p.speeds for p in parts]).reshape(-1, 4),
+            start=parts[0].start,
+            heading=parts[0].heading,
+        )
+
+    def intervals(self) -> list[dict]:
+        """The payload form: one dict per interval."""
+        return [
+            {"t_start": float(a), "t_end": float(b), "wheel_speeds": [float(w) for w in s]}
+            for a, b, s in zip(self.times[:-1], self.times[1:], self.speeds, strict=True)
+        ]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """The pose at every interval boundary, from integrating the schedule."""
+
+    positions: np.ndarray  # (M + 1, 2)
+    headings: np.ndarray  # (M + 1,)
+    world_velocities: np.ndarray  # (M, 2) at each interval's start
+
+
+def rollout(schedule: WheelSchedule, robot: Robot) -> Rollout:
+    """Integrate exactly: within an interval the body twist is constant."""
+    body = kinematics.forward(robot, schedule.speeds)
+    dt = schedule.durations
+    positions = [np.array(schedule.start, dtype=float)]
+    headings = [float(schedule.heading)]
+    velocities = []
+    for (vx, vy, wz), step in zip(body, dt, strict=True):
+        theta = headings[-1]
+        turn = wz * step
+        if abs(turn) < 1e-12:
+            local = np.array([vx, vy]) * step
+        else:
+            sin_w, cos_w = np.sin(turn) / wz, (1.0 - np.cos(turn)) / wz
+            local = np.array([sin_w * vx - cos_w * vy, cos_w * vx + sin_w * vy])
+        rot = kinematics.rotation(theta)
+        velocities.append(rot @ np.array([vx, vy]))
+        positions.append(positions[-1] + rot @ local)
+        headings.append(theta + turn)
+    return Rollout(
+        positions=np.array(positions),
+        headings=np.array(headings),
+        world_velocities=np.array(velocities).reshape(-1, 2),
+    )
+
+
+@dataclass(frozen=True)
+class ScheduleMetrics:
+    duration_s: float
+    distance_m: float
+    end_point: tuple[float, float]
+    max_deviation_m: float
+    wheel_rotation_rad: float
+    direction_changes: int
+
+    def payload(self) -> dict:
+        return {
+            "duration_s": self.duration_s,
+            "distance_m": self.distance_m,
+            "end_point": list(self.end_point),
+            "max_deviation_m": self.max_deviation_m,
+            "wheel_rotation_rad": self.wheel_rotation_rad,
+            "direction_changes": self.direction_changes,
+        }
+
+
+def densify(positions: np.ndarray, spacing: float = SAMPLE_SPACING_M) -> np.ndarray:
+    """Points along a piecewise-straight trajectory no further apart than spacing."""
+    out = [positions[:1]]
+    for a, b in zip(positions[:-1], positions[1:], strict=True):
+        count = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out.append(a + np.linspace(0.0, 1.0, count + 1)[1:, None] * (b - a))
+    return np.concatenate(out)
+
+
+def count_direction_changes(velocities: np.ndarray) -> int:
+    """How often the travel direction turns by more than DIRECTION_CHANGE_DEG between moves."""
+    speed = np.linalg.norm(velocities, axis=1)
+    moving = velocities[speed > 1e-9]
+    if len(moving) < 2:
+        return 0
+    angles = np.arctan2(moving[:, 1], moving[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(angles))))
+    return int(np.sum(turn > np.radians(DIRECTION_CHANGE_DEG)))
+
+
+def measure(schedule: WheelSchedule, robot: Robot, path: Polyline) -> ScheduleMetrics:
+    """The metrics every controller is compared on, from the schedule alone."""
+    roll = rollout(schedule, robot)
+    steps = np.linalg.norm(np.diff(roll.positions, axis=0), axis=1)
+    return ScheduleMetrics(
+        duration_s=schedule.duration,
+        distance_m=float(np.sum(steps)),
+        end_point=(float(roll.positions[-1, 0]), float(roll.positions[-1, 1])),
+        max_deviation_m=float(np.max(path.distance(densify(roll.positions)))),
+        wheel_rotation_rad=float(np.sum(np.abs(schedule.speeds) * schedule.durations[:, None])),
+        direction_changes=count_direction_changes(roll.world_velocities),
+    )
