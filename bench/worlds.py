@@ -16,6 +16,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from planners.kinematics import rotation
 from planners.world import Circle, PolygonObstacle, Rectangle, World
 
 FOOTPRINT, CLEARANCE = 0.2, 0.1
@@ -50,8 +51,7 @@ def random_world(rng: np.random.Generator) -> World:
             t = 0.3
             ell = [(0, 0), (a, 0), (a, t), (t, t), (t, b), (0, b)]
             angle = rng.uniform(0, 2 * math.pi)
-            rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
-            pts = np.array(ell) @ rot.T + (cx, cy)
+            pts = np.array(ell) @ rotation(angle).T + (cx, cy)
             obstacles.append(PolygonObstacle(tuple(map(tuple, pts))))
     return World((0.0, 0.0), (10.0, 10.0), tuple(obstacles), FOOTPRINT, CLEARANCE)
 
@@ -76,7 +76,8 @@ def _convex_corners(region) -> np.ndarray:
         for ring in [poly.exterior, *poly.interiors]:
             pts = np.array(ring.coords[:-1])
             prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
-            cross = ((pts - prev)[:, 0] * (nxt - pts)[:, 1] - (pts - prev)[:, 1] * (nxt - pts)[:, 0])
+            into, out = pts - prev, nxt - pts
+            cross = into[:, 0] * out[:, 1] - into[:, 1] * out[:, 0]
             reflex = cross < 0  # the boundary turns away from the free side: a path bends here
             corners.append(np.column_stack([pts[reflex], prev[reflex], nxt[reflex]]))
     return np.concatenate(corners) if corners else np.zeros((0, 6))

@@ -14,7 +14,7 @@ def world(*obstacles, footprint=0.0, clearance=0.25):
 @pytest.mark.parametrize("obstacle,fragment", [
     (Circle((0, 0), -0.1), "radius"),
     (Circle((math.nan, 0), 0.1), "finite"),
-    (PolygonObstacle(((0, 0), (1, 1), (1, 0), (0, 1))), "not simple"),
+    (PolygonObstacle(((0, 0), (2, 2), (2, 0), (0, 1))), "not simple"),
     (PolygonObstacle(((0, 0), (1, 1), (2, 2))), "degenerate"),
     (PolygonObstacle(((0, 0), (1, 1))), ">= 3"),
     (Rectangle((1, 1), (0, 2)), "min must be < max"),
