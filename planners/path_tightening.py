@@ -5,9 +5,9 @@ the leg lengths of the previous iterate: a quadratic majoriser of the length, so
 falls at every step and points need not be spread evenly. Each QP keeps every leg on the far
 side of a half-plane that separates it from each nearby convex obstacle piece by the inflation
 distance; a half-plane holds for a whole segment once it holds for its two ends, so every
-iterate is exactly clear, not only at sampled points. A box trust region bounds each
-step so that pieces further away than the step cannot be crossed. The result is checked exactly once more and the
-input is returned unchanged if anything went wrong.
+iterate is exactly clear, not only at sampled points. A box trust region bounds each step so
+that pieces further away than the step cannot be crossed. The result is checked exactly once
+more and the input is returned unchanged if anything went wrong.
 """
 
 from __future__ import annotations
