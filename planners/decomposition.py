@@ -6,6 +6,11 @@ both at the one constant wheel speed s. b and c are signed, so every quadrant wo
 The paper's eq. (9) divides where it should multiply; we use Algorithm 1's (correct) form,
 see docs/paper-errata.md. The moves are along the robot's own axes (that is what a wheel PID
 at constant speed can do), so with a heading other than 0 the staircase is turned with it.
+
+The paper switches wheel speeds instantly. A real robot cannot: with `ramped` (the default for
+the service) each move starts and ends at rest within the robot's wheel acceleration limit
+and cruises at s, the stops between steps that the staircase costs on real wheels.
+`ramped=False` gives the paper's ideal schedule.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 from planners import kinematics
 from planners.errors import InvalidParameter, require_finite_positive
 from planners.kinematics import Robot
+from planners.motion_profile import rest_to_rest
 from planners.polyline import Polyline
 from planners.schedule import WheelSchedule
 
@@ -112,23 +118,33 @@ class Staircase:
         corners[-1] = np.array(end, dtype=float)
         return cls(start, np.asarray(end, dtype=float), params, step, np.array(corners), heading)
 
-    def schedule(self, robot: Robot) -> WheelSchedule:
-        """Per step an x interval of |c|/(r s) s, then a y interval of |b|/(r s) s."""
+    def schedule(self, robot: Robot, ramped: bool = False) -> WheelSchedule:
+        """Per step an x move of |c| then a y move of |b| at wheel speed s.
+
+        Ideal: one interval of |c|/(r s) and one of |b|/(r s) seconds. Ramped: each move is a
+        rest-to-rest profile within max_wheel_accel, cruising at s.
+        """
         s = self.parameters.s
         if s > robot.max_wheel_speed:
             raise InvalidParameter(
                 f"s = {s} rad/s exceeds the robot's max_wheel_speed {robot.max_wheel_speed}", "s"
             )
         r = robot.wheel_radius
-        pattern = []
+        durations, speeds = [], []
         for length, axis in ((self.step.c, PURE_X), (self.step.b, PURE_Y)):
-            if length != 0.0:
-                wheels = kinematics.inverse(robot, math.copysign(r * s, length) * axis)
-                pattern.append((abs(length) / (r * s), wheels))
-        durations = np.array([d for d, _ in pattern] * self.parameters.n)
+            if length == 0.0:
+                continue
+            wheels = kinematics.inverse(robot, math.copysign(1.0, length) * axis)  # per m/s
+            if ramped:
+                times, body = rest_to_rest(abs(length), r * s, r * robot.max_wheel_accel)
+            else:
+                times, body = np.array([abs(length) / (r * s)]), np.array([r * s])
+            durations.append(times)
+            speeds.append(np.outer(body, wheels))
+        durations = np.tile(np.concatenate(durations), self.parameters.n)
         return WheelSchedule(
             times=np.concatenate([[0.0], np.cumsum(durations)]),
-            speeds=np.array([w for _, w in pattern] * self.parameters.n),
+            speeds=np.tile(np.concatenate(speeds), (self.parameters.n, 1)),
             start=self.start,
             heading=self.heading,
         )
@@ -140,6 +156,7 @@ class DecompositionController:
 
     segments: int = 5
     wheel_speed: float = 10.0
+    ramped: bool = True
     name = "decomposition"
 
     def staircases(self, path: Polyline, heading: float = 0.0) -> list[Staircase]:
@@ -150,7 +167,7 @@ class DecompositionController:
 
     def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0) -> WheelSchedule:
         return WheelSchedule.concatenate(
-            [stair.schedule(robot) for stair in self.staircases(path, heading)]
+            [stair.schedule(robot, self.ramped) for stair in self.staircases(path, heading)]
         )
 
     def waypoints(self, path: Polyline, heading: float = 0.0) -> np.ndarray:

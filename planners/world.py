@@ -83,10 +83,11 @@ class World:
     obstacles: tuple[Obstacle, ...] = ()
     footprint_radius: float = 0.0
     clearance: float = 0.0
-    circles: np.ndarray = field(init=False, repr=False)  # (K, 3): cx, cy, radius
-    circle_list: tuple = field(init=False, repr=False)  # the same as plain floats, for loops
-    polygons: tuple[Polygon, ...] = field(init=False, repr=False)
-    solid: MultiPolygon = field(init=False, repr=False)
+    # Derived from the fields above (left out of equality and hashing):
+    circles: np.ndarray = field(init=False, repr=False, compare=False)  # (K, 3): cx, cy, radius
+    circle_list: tuple = field(init=False, repr=False, compare=False)  # plain floats, for loops
+    polygons: tuple[Polygon, ...] = field(init=False, repr=False, compare=False)
+    solid: MultiPolygon = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lo = np.asarray(self.bounds_min, dtype=float)

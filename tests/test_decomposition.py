@@ -86,7 +86,7 @@ def test_wheel_speed_above_the_robot_cap_is_rejected():
 
 def test_polyline_becomes_one_continuous_schedule():
     path = Polyline(np.array([[0, 0], [1.0, 0.5], [1.5, -0.5], [0.2, -0.1]]))
-    controller = DecompositionController(segments=3, wheel_speed=12.0)
+    controller = DecompositionController(segments=3, wheel_speed=12.0, ramped=False)
     sched = controller.schedule(path, ROBOT)
     roll = schedule.rollout(sched, ROBOT)
     assert np.allclose(roll.positions[-1], path.points[-1], atol=1e-9)

@@ -1,0 +1,28 @@
+"""Rest-to-rest speed profiles under a speed and an acceleration cap, as constant-speed pieces."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+RAMP_STEP_S = 0.02  # ramps are cut into constant-speed pieces of about this length
+
+
+def rest_to_rest(length: float, v_max: float, a_max: float, ramp_step: float = RAMP_STEP_S):
+    """(durations, speeds) of a trapezoidal (or triangular) profile covering `length` exactly.
+
+    The ramp pieces run at their midpoint speed, so their area is that of the true ramp.
+    """
+    v_peak = min(v_max, math.sqrt(length * a_max))
+    t_ramp = v_peak / a_max
+    count = max(1, math.ceil(t_ramp / ramp_step))
+    dt = t_ramp / count
+    ramp = (np.arange(count) + 0.5) * dt * a_max
+    cruise = length - v_peak * t_ramp
+    durations = [dt] * count
+    speeds = list(ramp)
+    if cruise > 1e-12 * max(length, 1.0):
+        durations.append(cruise / v_peak)
+        speeds.append(v_peak)
+    return np.array(durations + [dt] * count), np.array(speeds + list(ramp[::-1]))

@@ -1,0 +1,137 @@
+"""MJCF for a mecanum robot with passive rollers, generated from Robot, plus World obstacles.
+
+Each wheel is a hub on a sprung vertical slide (so all four keep ground contact over the roller
+bumps) carrying a wheel on a velocity-actuated hinge, with ROLLERS overlapping sphere rollers on
+hinges at 45 degrees to the axle. The roller directions are chosen per wheel so that the wheels
+obey planners/kinematics: a roller's free axis at the contact is perpendicular to the direction
+that wheel drives, e.g. FL drives (1, -1)/sqrt 2, so its bottom roller's axis is (1, 1)/sqrt 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import mujoco
+import numpy as np
+
+from planners.kinematics import Robot
+from planners.world import World
+
+ROLLERS = 12
+ROLLER_FRACTION = 0.5  # roller sphere radius / wheel radius; centres at the same distance
+TIMESTEP = 0.002
+CHASSIS_MASS = 20.0
+HUB_STIFFNESS = 2000.0  # N/m, per hub
+HUB_DAMPING = 60.0
+ACTUATOR_GAIN = 10.0  # N m per rad/s of wheel speed error
+ACTUATOR_TORQUE = 6.0  # N m, the motor's limit
+# Reflected inertia of a geared wheel motor, kg m^2. Chosen by measurement: at 1e-3 (a bare
+# hub) the stiff velocity servo under implicitfast drove the chassis up to 50 % ahead of the
+# wheels while accelerating; at 0.05 travel matches the wheels within 1-2 %.
+WHEEL_ARMATURE = 0.05
+OBSTACLE_HEIGHT = 0.3
+POINT_OBSTACLE_RADIUS = 0.005  # a radius-0 obstacle still needs a body to be touched
+WHEELS = {  # name: (x sign, y sign, roller axis at the contact in the body frame)
+    "front_left": (1, 1, (1.0, -1.0)),
+    "front_right": (1, -1, (1.0, 1.0)),
+    "rear_left": (-1, 1, (1.0, 1.0)),
+    "rear_right": (-1, -1, (1.0, -1.0)),
+}
+# Collision bits: the floor touches only rollers, obstacles touch rollers and the chassis.
+FLOOR_BITS = 'contype="1" conaffinity="2"'
+ROLLER_BITS = 'contype="2" conaffinity="0"'
+CHASSIS_BITS = 'contype="4" conaffinity="0"'
+OBSTACLE_BITS = 'contype="1" conaffinity="6"'
+
+
+def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
+    r = robot.wheel_radius
+    rr = ROLLER_FRACTION * r
+    # A roller touches the floor while its angle phi from the bottom is within half a pitch;
+    # the hub then rides at ring cos(phi) + rr. Averaged over that window it is r:
+    half_pitch = math.pi / ROLLERS
+    ring = (r - rr) / (math.sin(half_pitch) / half_pitch)
+    ax, ay = np.asarray(axis_xy) / math.sqrt(2.0)
+    rollers = []
+    for j in range(ROLLERS):
+        phi = 2 * math.pi * j / ROLLERS
+        pos = ring * np.array([math.sin(phi), 0.0, -math.cos(phi)])
+        # 45 degrees to the axle in the rim's tangent plane. Off the bottom (|phi| up to half a
+        # pitch) its floor projection turns, which costs about 1 % of lateral drive.
+        axis = ax * np.array([math.cos(phi), 0.0, math.sin(phi)]) + ay * np.array([0, 1.0, 0])
+        rollers.append(
+            f'<body name="{name}_roller{j}" pos="{pos[0]:.6f} 0 {pos[2]:.6f}">'
+            f'<joint name="{name}_roller{j}" type="hinge" axis="{axis[0]:.6f} {axis[1]:.6f} '
+            f'{axis[2]:.6f}" damping="1e-5" armature="1e-6"/>'
+            f'<geom type="sphere" size="{rr:.6f}" mass="0.02" {ROLLER_BITS} '
+            f'friction="1 0.005 0.0001" condim="3"/></body>'
+        )
+    y = sy * (robot.half_width + 0.0)
+    return (
+        f'<body name="{name}_hub" pos="{sx * robot.half_length:.6f} {y:.6f} 0">'
+        f'<joint name="{name}_suspension" type="slide" axis="0 0 1" stiffness="{HUB_STIFFNESS}" '
+        f'damping="{HUB_DAMPING}" range="-0.04 0.04" limited="true"/>'
+        f'<geom type="cylinder" size="0.01 0.01" mass="0.3" contype="0" conaffinity="0"/>'
+        f'<body name="{name}" pos="0 0 0">'
+        f'<joint name="{name}" type="hinge" axis="0 1 0" damping="0.01" '
+        f'armature="{WHEEL_ARMATURE}"/>'
+        f'<geom type="cylinder" size="{0.3 * r:.6f} 0.01" euler="90 0 0" mass="0.4" '
+        f'contype="0" conaffinity="0"/>{"".join(rollers)}</body></body>'
+    )
+
+
+def _obstacle_xml(world: World) -> str:
+    half = OBSTACLE_HEIGHT / 2
+    geoms, meshes = [], []
+    for i, (cx, cy, radius) in enumerate(world.circles):
+        geoms.append(f'<geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
+                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>')
+    pieces = [p for p in world.convex_pieces() if p.polygon is not None]
+    for j, piece in enumerate(pieces):
+        xy = np.array(piece.polygon.exterior.coords[:-1])
+        verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))
+        meshes.append(f'<mesh name="piece{j}" vertex="{verts}"/>')
+        geoms.append(f'<geom name="obstacle{len(world.circles) + j}" type="mesh" mesh="piece{j}" '
+                     f'{OBSTACLE_BITS}/>')
+    return "".join(meshes), "".join(geoms)
+
+
+def chassis_height(robot: Robot) -> float:
+    """Height of the chassis frame at rest: the wheel axles, lowered by the loaded springs."""
+    load = (CHASSIS_MASS + 4 * (0.7 + ROLLERS * 0.02)) * 9.81 / 4
+    return robot.wheel_radius - load / HUB_STIFFNESS
+
+
+def mjcf(robot: Robot, world: World | None = None) -> str:
+    """The whole scene as an MJCF string."""
+    meshes, obstacles = _obstacle_xml(world) if world is not None else ("", "")
+    wheels = "".join(_wheel_xml(robot, n, sx, sy, a) for n, (sx, sy, a) in WHEELS.items())
+    actuators = "".join(
+        f'<velocity name="{n}" joint="{n}" kv="{ACTUATOR_GAIN}" forcelimited="true" '
+        f'forcerange="-{ACTUATOR_TORQUE} {ACTUATOR_TORQUE}"/>' for n in WHEELS
+    )
+    lx, ly = robot.half_length, robot.half_width
+    height = 0.5 * robot.wheel_radius
+    return f"""<mujoco model="mecanum">
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
+  <asset>{meshes}</asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.1" {FLOOR_BITS} friction="1 0.005 0.0001"/>
+    {obstacles}
+    <body name="chassis" pos="0 0 {chassis_height(robot):.6f}">
+      <freejoint name="chassis"/>
+      <geom name="chassis" type="box" pos="0 0 {height:.6f}"
+            size="{lx:.6f} {max(ly - 0.02, 0.01):.6f} {0.4 * robot.wheel_radius:.6f}"
+            mass="{CHASSIS_MASS}" {CHASSIS_BITS}/>
+      {wheels}
+    </body>
+  </worldbody>
+  <actuator>{actuators}</actuator>
+</mujoco>"""
+
+
+@functools.lru_cache(maxsize=8)
+def compiled(robot: Robot, world: World | None = None) -> mujoco.MjModel:
+    """One compiled model per robot and obstacle set, reused (and reset) between runs."""
+    return mujoco.MjModel.from_xml_string(mjcf(robot, world))

@@ -1,0 +1,184 @@
+"""Run a WheelSchedule open loop on the roller model and measure what the robot actually did.
+
+The wheels get the schedule through velocity actuators (the paper's simple wheel PID at constant
+speed); nothing closes the loop on position. Unstable physics is a failed validation with a
+reason, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from planners.kinematics import WHEEL_ORDER, Robot
+from planners.polyline import Polyline
+from planners.schedule import WheelSchedule
+from planners.world import World
+from sim.model import TIMESTEP, chassis_height, compiled
+
+CHUNK = 5  # physics steps between reads of contacts, stability and energy (10 ms)
+SETTLE_S = 0.3  # wheels at rest before the schedule, so the springs take the load
+STOP_S = 0.5  # wheels at rest after it, so the robot comes to a stop
+MAX_TRAJECTORY_ROWS = 300
+FINAL_ERROR_SHARE, FINAL_ERROR_CAP = 0.02, 0.05  # pass: final error <= 2 % of length and 5 cm
+TIP_COS = math.cos(math.radians(20))  # chassis tilted more than this: tipped over
+LIFT_M = 0.05  # chassis more than this above its rest height: left the floor
+
+
+@dataclass(frozen=True)
+class SimResult:
+    passed: bool
+    reason: str | None
+    final_position_error_m: float
+    max_deviation_m: float
+    yaw_drift_rad: float
+    min_clearance_m: float
+    collisions: int
+    achieved_beta_deg: tuple[float, ...]
+    energy_j: float
+    trajectory: np.ndarray  # (rows, 4): t, x, y, theta
+    sim_time_s: float
+    wall_time_s: float
+
+    def payload(self) -> dict:
+        return {
+            "simulator": "mujoco",
+            "passed": self.passed,
+            "reason": self.reason,
+            "final_position_error_m": self.final_position_error_m,
+            "max_deviation_m": self.max_deviation_m,
+            "yaw_drift_rad": self.yaw_drift_rad,
+            "min_clearance_m": self.min_clearance_m,
+            "collisions": self.collisions,
+            "achieved_beta_deg": list(self.achieved_beta_deg),
+            "energy_j": self.energy_j,
+            "trajectory": self.trajectory.round(5).tolist(),
+            "sim_time_s": self.sim_time_s,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _yaw(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _instability(data: mujoco.MjData, chassis: int, rest_z: float) -> str | None:
+    if not np.all(np.isfinite(data.qpos)):
+        return "physics diverged (NaN state)"
+    if data.xmat[chassis][8] < TIP_COS:
+        return "robot tipped over"
+    if data.xpos[chassis][2] > rest_z + LIFT_M:
+        return "robot left the floor"
+    return None
+
+
+def _obstacles_touched(data: mujoco.MjData, robot_geom, obstacle_geom) -> set[int]:
+    """Obstacle geoms in contact with any robot geom right now."""
+    if data.ncon == 0:
+        return set()
+    pairs = data.contact.geom[: data.ncon]
+    hit = (robot_geom[pairs[:, 0]] & obstacle_geom[pairs[:, 1]]) | (
+        robot_geom[pairs[:, 1]] & obstacle_geom[pairs[:, 0]])
+    return {int(g) for g in pairs[hit].ravel() if obstacle_geom[g]}
+
+
+def achieved_directions(path: Polyline, xy: np.ndarray) -> tuple[float, ...]:
+    """Per leg, the direction travelled between the trajectory points nearest its two ends."""
+    at, betas = 0, []
+    indices = [0]
+    for vertex in path.points[1:]:
+        rest = xy[at:]
+        at += int(np.argmin(np.linalg.norm(rest - vertex, axis=1)))
+        indices.append(at)
+    for i, j in zip(indices[:-1], indices[1:], strict=True):
+        d = xy[j] - xy[i]
+        betas.append(math.degrees(math.atan2(d[1], d[0])))
+    return tuple(betas)
+
+
+def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline) -> SimResult:
+    began = time.perf_counter()
+    model = compiled(robot, world)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetData(model, data)
+    data.qpos[:3] = [schedule.start[0], schedule.start[1], chassis_height(robot)]
+    half = schedule.heading / 2
+    data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+    mujoco.mj_forward(model, data)
+    actuators = [model.actuator(name).id for name in WHEEL_ORDER]
+    wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
+    chassis = model.body("chassis").id
+    robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
+    obstacle_geom = np.array([model.geom(g).name.startswith("obstacle")
+                              for g in range(model.ngeom)])
+    rest_z = chassis_height(robot)
+
+    # Step in chunks of constant command (at most CHUNK steps, ending on interval boundaries);
+    # contacts, stability and energy are read once per chunk.
+    boundaries = np.round(schedule.times / TIMESTEP).astype(int)
+    plan = [(SETTLE_S, np.zeros(4))]
+    plan += [(int(b - a) * TIMESTEP, w) for a, b, w in
+             zip(boundaries[:-1], boundaries[1:], schedule.speeds, strict=True) if b > a]
+    plan.append((STOP_S, np.zeros(4)))
+    total = int(round(sum(p[0] for p in plan) / TIMESTEP))
+    every = max(1, total // MAX_TRAJECTORY_ROWS // CHUNK) * CHUNK
+    rows, xy_all = [], []
+    energy, collisions, touching = 0.0, 0, set()
+    reason, step = None, 0
+    settle_steps = int(round(SETTLE_S / TIMESTEP))
+    for duration, command in plan:
+        data.ctrl[actuators] = command
+        remaining = int(round(duration / TIMESTEP))
+        while remaining > 0 and reason is None:
+            chunk = min(CHUNK, remaining)
+            mujoco.mj_step(model, data, nstep=chunk)
+            remaining -= chunk
+            step += chunk
+            reason = _instability(data, chassis, rest_z)
+            energy += float(np.sum(np.abs(data.actuator_force[actuators]
+                                          * data.qvel[wheel_dofs]))) * chunk * TIMESTEP
+            now = _obstacles_touched(data, robot_geom, obstacle_geom)
+            collisions += len(now - touching)
+            touching = now
+            if step >= settle_steps:
+                xy_all.append(data.xpos[chassis][:2].copy())
+                if (step - settle_steps) % every < chunk:
+                    pos = data.xpos[chassis]
+                    rows.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1],
+                                 _yaw(data.xquat[chassis])))
+        if reason is not None:
+            break
+    pos, yaw = data.xpos[chassis][:2].copy(), _yaw(data.xquat[chassis])
+    if reason is None:
+        rows.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1], yaw))
+    xy = np.array(xy_all).reshape(-1, 2)
+    if len(xy) == 0:
+        xy = np.array([schedule.start])
+    final_error = float(np.linalg.norm(xy[-1] - path.points[-1]))
+    headings = np.array([r[3] for r in rows]) if rows else np.array([schedule.heading])
+    drift = float(np.max(np.abs(np.angle(np.exp(1j * (headings - schedule.heading))))))
+    clearance = float(np.min(world.segments_clearance(xy, xy))) - robot.footprint_radius
+    threshold = min(FINAL_ERROR_SHARE * path.length, FINAL_ERROR_CAP)
+    if reason is None and collisions:
+        reason = f"{collisions} collision(s) with obstacles"
+    if reason is None and final_error > threshold:
+        reason = f"final error {final_error:.3f} m > {threshold:.3f} m"
+    return SimResult(
+        passed=reason is None,
+        reason=reason,
+        final_position_error_m=final_error,
+        max_deviation_m=float(np.max(path.distance(xy))),
+        yaw_drift_rad=drift,
+        min_clearance_m=clearance,
+        collisions=collisions,
+        achieved_beta_deg=achieved_directions(path, xy),
+        energy_j=energy,
+        trajectory=np.array(rows).reshape(-1, 4),
+        sim_time_s=step * TIMESTEP,
+        wall_time_s=time.perf_counter() - began,
+    )
