@@ -18,7 +18,7 @@ import numpy as np
 from planners.kinematics import Robot
 from planners.world import World
 
-ROLLERS = 12
+ROLLERS = 16  # 12 reached 48x real time but up to 0.66 degrees off at 45; 16: 38x, 0.37
 ROLLER_FRACTION = 0.5  # roller sphere radius / wheel radius; centres at the same distance
 TIMESTEP = 0.002
 CHASSIS_MASS = 20.0
@@ -52,13 +52,16 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
     # the hub then rides at ring cos(phi) + rr. Averaged over that window it is r:
     half_pitch = math.pi / ROLLERS
     ring = (r - rr) / (math.sin(half_pitch) / half_pitch)
-    ax, ay = np.asarray(axis_xy) / math.sqrt(2.0)
+    # Off the bottom the drive direction turns with phi: lateral drive scales as 1 / sec(phi).
+    # Rollers at atan(1 / mean sec(phi)), just under 45 degrees, make it right on average.
+    mean_sec = math.log(1 / math.cos(half_pitch) + math.tan(half_pitch)) / half_pitch
+    axis_xy = np.array([axis_xy[0], axis_xy[1] / mean_sec])
+    ax, ay = axis_xy / np.linalg.norm(axis_xy)
     rollers = []
     for j in range(ROLLERS):
         phi = 2 * math.pi * j / ROLLERS
         pos = ring * np.array([math.sin(phi), 0.0, -math.cos(phi)])
-        # 45 degrees to the axle in the rim's tangent plane. Off the bottom (|phi| up to half a
-        # pitch) its floor projection turns, which costs about 1 % of lateral drive.
+        # In the rim's tangent plane, at (ax, ay) to the axle when at the bottom.
         axis = ax * np.array([math.cos(phi), 0.0, math.sin(phi)]) + ay * np.array([0, 1.0, 0])
         rollers.append(
             f'<body name="{name}_roller{j}" pos="{pos[0]:.6f} 0 {pos[2]:.6f}">'

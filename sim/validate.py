@@ -101,7 +101,10 @@ def achieved_directions(path: Polyline, xy: np.ndarray) -> tuple[float, ...]:
     return tuple(betas)
 
 
-def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline) -> SimResult:
+def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline,
+             wheel_phase_rad: float = 0.0) -> SimResult:
+    """Drive `schedule` from its start pose; `wheel_phase_rad` turns every wheel (and so which
+    roller touches the floor) before the start."""
     began = time.perf_counter()
     model = compiled(robot, world)
     data = mujoco.MjData(model)
@@ -109,6 +112,8 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
     data.qpos[:3] = [schedule.start[0], schedule.start[1], chassis_height(robot)]
     half = schedule.heading / 2
     data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+    for name in WHEEL_ORDER:
+        data.qpos[model.jnt_qposadr[model.joint(name).id]] = wheel_phase_rad
     mujoco.mj_forward(model, data)
     actuators = [model.actuator(name).id for name in WHEEL_ORDER]
     wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
@@ -154,8 +159,9 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
         if reason is not None:
             break
     pos, yaw = data.xpos[chassis][:2].copy(), _yaw(data.xquat[chassis])
-    if reason is None:
-        rows.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1], yaw))
+    end_time = (step - settle_steps) * TIMESTEP
+    if reason is None and (not rows or rows[-1][0] < end_time):
+        rows.append((end_time, pos[0], pos[1], yaw))
     xy = np.array(xy_all).reshape(-1, 2)
     if len(xy) == 0:
         xy = np.array([schedule.start])
