@@ -1,0 +1,170 @@
+"""The MPC tracker against the same QP through Opti + IPOPT and against do-mpc's defaults, and
+the three controllers side by side, all in one run on the same problems.
+
+    .venv/bin/python bench/mpc.py
+
+Problems: an L of 2 m + 2 m at 0, 30 and 45 degrees, and the paper's Table 3 legs.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from planners import paper, schedule  # noqa: E402
+from planners.decomposition import DecompositionController  # noqa: E402
+from planners.direct import DirectController  # noqa: E402
+from planners.kinematics import Robot  # noqa: E402
+from planners.mpc import MpcController, MpcSettings, reference, wheel_map  # noqa: E402
+from planners.polyline import Polyline  # noqa: E402
+
+
+def ell(degrees: float) -> Polyline:
+    u = np.array([math.cos(math.radians(degrees)), math.sin(math.radians(degrees))])
+    return Polyline(np.array([(0.0, 0.0), 2 * u, 2 * u + 2 * np.array([-u[1], u[0]])]))
+
+
+PROBLEMS = {f"L {d}°": ell(d) for d in (0, 30, 45)} | {
+    name: Polyline(np.array([(0.0, 0.0), goal])) for name, goal in paper.TABLE3_DESTINATIONS.items()
+}
+
+
+class OptiStep:
+    """The same condensed QP, written with Opti and solved by IPOPT, warm-started."""
+
+    def __init__(self, qp):
+        size, rows = qp.H_dm.size1(), qp.A_dm.size1()
+        self.opti = ca.Opti()
+        self.a = self.opti.variable(size)
+        self.g, self.lba, self.uba = (self.opti.parameter(size), self.opti.parameter(rows),
+                                      self.opti.parameter(rows))
+        self.opti.minimize(0.5 * ca.mtimes([self.a.T, qp.H_dm, self.a]) + ca.dot(self.g, self.a))
+        self.opti.subject_to(self.opti.bounded(self.lba, ca.mtimes(qp.A_dm, self.a), self.uba))
+        self.opti.solver("ipopt", {"print_time": False},
+                         {"print_level": 0, "sb": "yes", "warm_start_init_point": "yes"})
+
+    def __call__(self, g, lba, uba, guess):
+        for param, value in ((self.g, g), (self.lba, lba), (self.uba, uba)):
+            self.opti.set_value(param, value)
+        self.opti.set_initial(self.a, guess)
+        try:
+            sol = self.opti.solve()
+        except RuntimeError:
+            return None, None
+        return np.array(sol.value(self.a)).ravel(), sol.stats()["iter_count"]
+
+
+def do_mpc_run(path: Polyline, robot: Robot, settings: MpcSettings):
+    """The same tracking problem posed the do-mpc way, with its default settings."""
+    import do_mpc
+
+    n, dt = settings.horizon, settings.dt
+    m = wheel_map(robot)
+    ref = reference(path.points - path.points[0], robot, settings)
+    model = do_mpc.model.Model("discrete")
+    p, v = model.set_variable("_x", "p", (2, 1)), model.set_variable("_x", "v", (2, 1))
+    a = model.set_variable("_u", "a", (2, 1))
+    r, rv = model.set_variable("_tvp", "r", (2, 1)), model.set_variable("_tvp", "rv", (2, 1))
+    model.set_rhs("p", p + dt * (v + 0.5 * dt * a))
+    model.set_rhs("v", v + dt * a)
+    model.setup()
+    mpc = do_mpc.controller.MPC(model)
+    mpc.settings.n_horizon, mpc.settings.t_step = n, dt
+    mpc.settings.supress_ipopt_output()
+    stage = (settings.position_weight * ca.sumsqr(p - r)
+             + settings.velocity_weight * ca.sumsqr(v - rv))
+    mpc.set_objective(lterm=stage, mterm=settings.position_weight * ca.sumsqr(p - r))
+    mpc.set_rterm(a=settings.accel_weight)
+    for i in range(4):  # |M v| and |M a| wheelwise, as two smooth one-sided constraints each
+        for sign in (1, -1):
+            mpc.set_nl_cons(f"w{i}{sign}", sign * ca.mtimes(m[i:i + 1], v), robot.max_wheel_speed)
+            mpc.set_nl_cons(f"dw{i}{sign}", sign * ca.mtimes(m[i:i + 1], a),
+                            robot.max_wheel_accel)
+    template = mpc.get_tvp_template()
+    clock = {"t": 0.0}
+
+    def tvp(_):
+        pos, vel = ref.at(clock["t"] + dt * np.arange(n + 1))
+        for k in range(n + 1):
+            template["_tvp", k, "r"], template["_tvp", k, "rv"] = pos[k], vel[k]
+        return template
+
+    mpc.set_tvp_fun(tvp)
+    mpc.setup()
+    state = np.zeros((4, 1))
+    mpc.x0 = state
+    mpc.set_initial_guess()
+    times, positions = [], [state[:2, 0].copy()]
+    steps = int(math.ceil(ref.duration / dt)) + 40
+    for step in range(steps):
+        clock["t"] = step * dt
+        began = time.perf_counter()
+        u = mpc.make_step(state)
+        times.append(1000.0 * (time.perf_counter() - began))
+        accel = np.asarray(u).ravel()
+        state[:2, 0] += dt * (state[2:, 0] + 0.5 * dt * accel)
+        state[2:, 0] += dt * accel
+        positions.append(state[:2, 0].copy())
+    xy = np.array(positions) + path.points[0]
+    return (np.array(times), float(np.max(path.distance(xy))),
+            float(np.linalg.norm(xy[-1] - path.points[-1])), steps * dt)
+
+
+def main() -> None:
+    warnings.filterwarnings("ignore")
+    robot, settings = Robot(), MpcSettings()
+    print(f"horizon N = {settings.horizon}, dt = {settings.dt} s; "
+          f"wheel limits {robot.max_wheel_speed} rad/s, {robot.max_wheel_accel} rad/s^2")
+    print("\nPer-step solve time (ms), cross-track (max deviation) and final error (mm):")
+    print(f"{'problem':<9}{'solver':<12}{'median':>8}{'p95':>8}{'ratio':>8}{'dev':>8}"
+          f"{'final':>8}{'duration':>10}")
+    ratios = {"qrqp": [], "osqp": [], "opti+ipopt": [], "do-mpc": []}
+    for name, path in PROBLEMS.items():
+        rows = {}
+        for solver in ("daqp", "qrqp", "osqp"):
+            controller = MpcController(MpcSettings(solver=solver))
+            sched, stats = controller.run(path, robot)
+            rows[solver] = (np.array(stats.solve_times_ms), sched)
+        sched, stats = MpcController(settings).run(path, robot, step_solver=OptiStep)
+        rows["opti+ipopt"] = (np.array(stats.solve_times_ms), sched)
+        ours = np.median(rows["daqp"][0])
+        for solver, (times, sched) in rows.items():
+            metrics = schedule.measure(sched, robot, path)
+            final = np.linalg.norm(np.subtract(metrics.end_point, path.points[-1]))
+            ratio = np.median(times) / ours
+            if solver in ratios:
+                ratios[solver].append(ratio)
+            print(f"{name:<9}{solver:<12}{np.median(times):>8.3f}{np.percentile(times, 95):>8.3f}"
+                  f"{ratio:>7.1f}x{1000 * metrics.max_deviation_m:>8.2f}{1000 * final:>8.2f}"
+                  f"{metrics.duration_s:>9.2f}s")
+        times, deviation, final, duration = do_mpc_run(path, robot, settings)
+        ratio = np.median(times) / ours
+        ratios["do-mpc"].append(ratio)
+        print(f"{name:<9}{'do-mpc':<12}{np.median(times):>8.3f}{np.percentile(times, 95):>8.3f}"
+              f"{ratio:>7.1f}x{1000 * deviation:>8.2f}{1000 * final:>8.2f}{duration:>9.2f}s")
+    print("\nmedian over problems of (their median step time / ours): "
+          + ", ".join(f"{k} {np.median(v):.1f}x" for k, v in ratios.items()))
+
+    print("\nThe three controllers on the same paths:")
+    print(f"{'problem':<9}{'controller':<15}{'duration':>9}{'distance':>10}{'max dev':>9}"
+          f"{'wheel rot':>11}{'dir chg':>8}")
+    controllers = {"decomposition": DecompositionController(5, robot.max_wheel_speed),
+                   "direct": DirectController(), "mpc": MpcController(settings)}
+    for name, path in PROBLEMS.items():
+        for label, controller in controllers.items():
+            metrics = schedule.measure(controller.schedule(path, robot), robot, path)
+            print(f"{name:<9}{label:<15}{metrics.duration_s:>8.2f}s{metrics.distance_m:>9.3f}m"
+                  f"{1000 * metrics.max_deviation_m:>7.1f}mm{metrics.wheel_rotation_rad:>10.0f}r"
+                  f"{metrics.direction_changes:>8}")
+
+
+if __name__ == "__main__":
+    main()
