@@ -79,11 +79,12 @@ def check_endpoints(world: World, start, goal) -> None:
     """The errors that are known before planning, in Nav2's vocabulary."""
     for name, point in (("start", start), ("goal", goal)):
         if not world.in_bounds(point):
-            raise PlanningError(f"{name} {tuple(point)} is outside the bounds", name,
+            raise PlanningError(f"{name} ({point[0]:g}, {point[1]:g}) is outside the bounds "
+                                f"{world.bounds_min} - {world.bounds_max}", name,
                                 f"{name.upper()}_OUTSIDE_BOUNDS")
         if not world.segment_clear(point, point):
             raise PlanningError(
-                f"{name} {tuple(point)} is closer than footprint + clearance "
+                f"{name} ({point[0]:g}, {point[1]:g}) is closer than footprint + clearance "
                 f"({world.inflation:g} m) to an obstacle", name, f"{name.upper()}_OCCUPIED")
 
 

@@ -26,6 +26,27 @@ TABLE3_DESTINATIONS = {"B1": (0.20, 0.40), "B2": (0.50, 0.20), "B3": (0.20, 0.30
 TABLE3_SEGMENTS = 5
 
 
+def case_study_optimum() -> float:
+    """The true shortest path A-B that keeps C from O: tangent, arc of radius C, tangent (m)."""
+
+    def tangent(p: np.ndarray) -> tuple[float, float]:
+        offset = p - CASE_OBSTACLE
+        dist = float(np.linalg.norm(offset))
+        return math.sqrt(dist**2 - CLEARANCE**2), math.acos(CLEARANCE / dist)
+
+    (la, ha), (lb, hb) = tangent(CASE_START), tangent(CASE_GOAL)
+    angle_a = math.atan2(*(CASE_START - CASE_OBSTACLE)[::-1])
+    angle_b = math.atan2(*(CASE_GOAL - CASE_OBSTACLE)[::-1])
+    # Both tangent points lie below O (the path passes under it); the arc joins them.
+    arc = abs(math.remainder((angle_a + ha) - (angle_b - hb), 2 * math.pi)) * CLEARANCE
+    return la + lb + arc
+
+
+def straight_line_clearance() -> float:
+    """How close the paper's straight path A-B comes to the obstacle O (m)."""
+    return float(Polyline(np.array([CASE_START, CASE_GOAL])).distance(CASE_OBSTACLE)[0])
+
+
 def case_study_paths() -> dict[str, Polyline]:
     """The four candidate paths of section 2.1, built from the figure's construction."""
     a1 = np.array([AO - CLEARANCE, 0.0])  # the horizontal move stops C before the obstacle

@@ -17,6 +17,9 @@ def print_paper() -> None:
     print(f"{'case':<18}{'angle (deg)':>12}{'length (cm)':>14}")
     for row in paper.table2():
         print(f"{row.case:<18}{row.angle_deg:>12.2f}{row.length_cm:>14.2f}")
+    print(f"The straight line (path 2) passes {100 * paper.straight_line_clearance():.2f} cm from "
+          f"O; the shortest path keeping C = {100 * paper.CLEARANCE:.0f} cm is "
+          f"{100 * paper.case_study_optimum():.2f} cm.")
     print()
     print(f"Table 3: destinations, n = {paper.TABLE3_SEGMENTS} (metres; angle in degrees)")
     print(f"{'':<4}{'x':>6}{'y':>6}{'beta':>8}{'a':>9}{'b':>9}{'c':>9}"

@@ -52,7 +52,8 @@ class SimResult:
             "final_position_error_m": self.final_position_error_m,
             "max_deviation_m": self.max_deviation_m,
             "yaw_drift_rad": self.yaw_drift_rad,
-            "min_clearance_m": self.min_clearance_m,
+            "min_clearance_m": self.min_clearance_m if math.isfinite(self.min_clearance_m)
+            else None,  # no obstacles
             "collisions": self.collisions,
             "achieved_beta_deg": list(self.achieved_beta_deg),
             "energy_j": self.energy_j,
@@ -65,6 +66,13 @@ class SimResult:
 def _yaw(quat: np.ndarray) -> float:
     w, x, y, z = quat
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def downsample(rows: np.ndarray, count: int = MAX_TRAJECTORY_ROWS) -> np.ndarray:
+    """At most `count` rows spread evenly, the first and last always kept."""
+    if len(rows) <= count:
+        return rows
+    return rows[np.unique(np.linspace(0, len(rows) - 1, count).round().astype(int))]
 
 
 def _instability(data: mujoco.MjData, chassis: int, rest_z: float) -> str | None:
@@ -130,9 +138,7 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
     plan += [(int(b - a) * TIMESTEP, w) for a, b, w in
              zip(boundaries[:-1], boundaries[1:], schedule.speeds, strict=True) if b > a]
     plan.append((STOP_S, np.zeros(4)))
-    total = int(round(sum(p[0] for p in plan) / TIMESTEP))
-    every = max(1, total // MAX_TRAJECTORY_ROWS // CHUNK) * CHUNK
-    rows, xy_all = [], []
+    samples = []  # (t, x, y, yaw) after every chunk once the schedule has started
     energy, collisions, touching = 0.0, 0, set()
     reason, step = None, 0
     settle_steps = int(round(SETTLE_S / TIMESTEP))
@@ -150,24 +156,18 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
             now = _obstacles_touched(data, robot_geom, obstacle_geom)
             collisions += len(now - touching)
             touching = now
-            if step >= settle_steps:
-                xy_all.append(data.xpos[chassis][:2].copy())
-                if (step - settle_steps) % every < chunk:
-                    pos = data.xpos[chassis]
-                    rows.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1],
-                                 _yaw(data.xquat[chassis])))
+            if step >= settle_steps and reason is None:
+                pos = data.xpos[chassis]
+                samples.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1],
+                                _yaw(data.xquat[chassis])))
         if reason is not None:
             break
-    pos, yaw = data.xpos[chassis][:2].copy(), _yaw(data.xquat[chassis])
-    end_time = (step - settle_steps) * TIMESTEP
-    if reason is None and (not rows or rows[-1][0] < end_time):
-        rows.append((end_time, pos[0], pos[1], yaw))
-    xy = np.array(xy_all).reshape(-1, 2)
-    if len(xy) == 0:
-        xy = np.array([schedule.start])
+    trajectory = np.array(samples).reshape(-1, 4)
+    if len(trajectory) == 0:
+        trajectory = np.array([[0.0, *schedule.start, schedule.heading]])
+    xy = trajectory[:, 1:3]
     final_error = float(np.linalg.norm(xy[-1] - path.points[-1]))
-    headings = np.array([r[3] for r in rows]) if rows else np.array([schedule.heading])
-    drift = float(np.max(np.abs(np.angle(np.exp(1j * (headings - schedule.heading))))))
+    drift = float(np.max(np.abs(np.angle(np.exp(1j * (trajectory[:, 3] - schedule.heading))))))
     clearance = float(np.min(world.segments_clearance(xy, xy))) - robot.footprint_radius
     threshold = min(FINAL_ERROR_SHARE * path.length, FINAL_ERROR_CAP)
     if reason is None and collisions:
@@ -184,7 +184,7 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
         collisions=collisions,
         achieved_beta_deg=achieved_directions(path, xy),
         energy_j=energy,
-        trajectory=np.array(rows).reshape(-1, 4),
+        trajectory=downsample(trajectory),
         sim_time_s=step * TIMESTEP,
         wall_time_s=time.perf_counter() - began,
     )

@@ -1,5 +1,4 @@
 import gc
-import math
 
 import numpy as np
 import psutil
@@ -14,24 +13,9 @@ CASE = World((-1.0, -2.0), (4.0, 2.0), (Circle(tuple(paper.CASE_OBSTACLE), 0.0),
              paper.CLEARANCE)
 
 
-def exact_case_study_optimum() -> float:
-    """Tangent from A to the clearance circle, arc, tangent to B (independent geometry)."""
-    o, r = paper.CASE_OBSTACLE, paper.CLEARANCE
-
-    def tangent(p):
-        dist = np.linalg.norm(p - o)
-        return math.sqrt(dist**2 - r**2), math.atan2(*(p - o)[::-1]), math.acos(r / dist)
-
-    (la, aa, ha), (lb, ab, hb) = tangent(paper.CASE_START), tangent(paper.CASE_GOAL)
-    # both tangent points lie below the obstacle; the arc between them is what is left
-    ta, tb = aa + ha, ab - hb
-    arc = abs(math.remainder(ta - tb, 2 * math.pi)) * r
-    return la + lb + arc
-
-
 def test_case_study_keeps_the_clearance_and_is_near_the_true_optimum():
     path = plan(CASE, paper.CASE_START, paper.CASE_GOAL)
-    optimum = exact_case_study_optimum()
+    optimum = paper.case_study_optimum()
     assert optimum == pytest.approx(1.5814, abs=5e-4)
     assert path.min_clearance >= paper.CLEARANCE - 1e-6
     assert path.length <= optimum * 1.002

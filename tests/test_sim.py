@@ -35,7 +35,7 @@ def test_lateral_motion_goes_left_and_the_trajectory_is_downsampled():
     result = validate(DirectController().schedule(path, ROBOT), OPEN, ROBOT, path)
     assert result.passed
     assert result.trajectory[-1, 2] == pytest.approx(0.6, abs=0.02)
-    assert len(result.trajectory) <= 301
+    assert len(result.trajectory) <= 300
     assert np.all(np.diff(result.trajectory[:, 0]) > 0)
 
 

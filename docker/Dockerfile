@@ -1,0 +1,28 @@
+# mecaplan service image. Build from the repository root:
+#   docker build -f docker/Dockerfile -t mecaplan .
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
+
+# MuJoCo and OMPL wheels need the GL and C++ runtime libraries.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libgl1 libegl1 libgomp1 \
+    && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /app
+# The same pinned file as `make install`.
+COPY requirements.lock pyproject.toml ./
+RUN pip install -r requirements.lock
+COPY planners ./planners
+COPY sim ./sim
+COPY service ./service
+RUN pip install --no-deps --no-build-isolation .
+
+RUN useradd --create-home --uid 10001 mecaplan
+USER mecaplan
+
+EXPOSE 8000
+HEALTHCHECK --interval=30s --timeout=3s --start-period=60s --retries=3 \
+    CMD python -c "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2).status != 200)"
+CMD ["mecaplan", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]

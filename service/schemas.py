@@ -1,0 +1,134 @@
+"""Request and response bodies of POST /v1/plans (the contract is ../shared/API.md).
+
+Every limit that protects the service lives here, so a request the service cannot serve is
+refused before any work starts, naming the offending field.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from planners.global_path import ALGORITHMS
+
+COORDINATE_LIMIT_M = 1e4
+MAX_OBSTACLES = 1000
+MAX_POLYGON_POINTS = 1000
+CONTROLLERS = ("decomposition", "direct", "mpc")
+
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-COORDINATE_LIMIT_M,
+                                    le=COORDINATE_LIMIT_M)]
+Length = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=COORDINATE_LIMIT_M)]
+Point = tuple[Coordinate, Coordinate]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Pose(Strict):
+    x: Coordinate
+    y: Coordinate
+    theta: Annotated[float, Field(allow_inf_nan=False, ge=-10.0, le=10.0)] = 0.0
+
+
+class Position(Strict):
+    x: Coordinate
+    y: Coordinate
+
+
+class CircleIn(Strict):
+    type: Literal["circle"]
+    center: Point
+    radius: Length = 0.0
+
+
+class PolygonIn(Strict):
+    type: Literal["polygon"]
+    points: Annotated[list[Point], Field(min_length=3, max_length=MAX_POLYGON_POINTS)]
+
+
+class RectangleIn(Strict):
+    type: Literal["rectangle"]
+    min: Point
+    max: Point
+
+
+Obstacle = Annotated[CircleIn | PolygonIn | RectangleIn, Field(discriminator="type")]
+
+
+class Bounds(Strict):
+    min: Point
+    max: Point
+
+
+class RobotIn(Strict):
+    wheel_radius: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] = 0.05
+    half_length: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)] = 0.235
+    half_width: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)] = 0.15
+    footprint_radius: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)] = 0.0
+    max_wheel_speed: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e4)] = 16.0
+    max_wheel_accel: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e5)] = 30.0
+
+
+class PlannerIn(Strict):
+    algorithm: Literal["auto", *ALGORITHMS] = "auto"
+    time_limit: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] = 0.5
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 1
+
+
+class DecompositionIn(Strict):
+    segments: Annotated[int, Field(ge=1, le=1000)] = 5
+    wheel_speed: Annotated[float, Field(allow_inf_nan=False, gt=0.0)] = 10.0
+    ramped: bool = Field(True, description="rest-to-rest moves within max_wheel_accel; false: "
+                                           "the paper's instant speed switches")
+
+
+class PlanRequest(Strict):
+    start: Pose
+    goal: Position
+    obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
+    bounds: Bounds | None = None
+    clearance: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)] = 0.25
+    robot: RobotIn = RobotIn()
+    planner: PlannerIn = PlannerIn()
+    decomposition: DecompositionIn = DecompositionIn()
+    controllers: Annotated[list[Literal[CONTROLLERS]], Field(min_length=1, max_length=3)] = list(
+        CONTROLLERS)
+    validate_: bool = Field(True, alias="validate")
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
+def cross_field_errors(request: PlanRequest) -> list[dict]:
+    """Limits that tie two fields together, in the shape of the per-field errors."""
+    errors = []
+    if request.decomposition.wheel_speed > request.robot.max_wheel_speed:
+        errors.append({"field": "decomposition.wheel_speed",
+                       "message": f"{request.decomposition.wheel_speed} exceeds "
+                                  f"robot.max_wheel_speed {request.robot.max_wheel_speed}"})
+    if request.bounds is not None and not all(
+            lo < hi for lo, hi in zip(request.bounds.min, request.bounds.max, strict=True)):
+        errors.append({"field": "bounds", "message": "min must be below max on both axes"})
+    return errors
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details, with the stable code and the offending fields."""
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    code: str
+    errors: list[dict] = []
+
+
+PLAN_EXAMPLE = {
+    "start": {"x": 0.0, "y": 0.0, "theta": 0.0},
+    "goal": {"x": 1.5, "y": -0.5},
+    "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
+    "clearance": 0.25,
+    "decomposition": {"segments": 5, "wheel_speed": 10.0},
+}
