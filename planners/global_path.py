@@ -40,7 +40,8 @@ ITERATIONS_PER_SECOND = {"rrtstar": 5000, "informedrrtstar": 4000, "bitstar": 30
 # PRM* checks motions in a second thread that needs the GIL solve() holds: a Python termination
 # callback would deadlock it, so it gets OMPL's own timer (and is not reproducible by seed).
 TIMED_IN_CPP = {"prmstar"}
-AUTO_SEARCH_ITERATIONS = 800  # informed RRT* iterations auto spends choosing the homotopy
+# Informed RRT* iterations auto spends choosing the homotopy: more obstacles, more ways around.
+AUTO_BASE_ITERATIONS, AUTO_ITERATIONS_PER_PIECE, AUTO_MAX_ITERATIONS = 200, 40, 800
 
 
 @dataclass(frozen=True)
@@ -173,8 +174,9 @@ def _auto(world: World, start, goal, time_limit: float, seed: int, began: float)
     taut. Measured on bench/planning.py: see docs/benchmarks.md."""
     if world.segment_clear(start, goal):
         return np.array([start, goal]), "straight"
-    search = ompl_path(world, start, goal, "informedrrtstar", time_limit / 2, seed,
-                       AUTO_SEARCH_ITERATIONS)
+    iterations = min(AUTO_MAX_ITERATIONS,
+                     AUTO_BASE_ITERATIONS + AUTO_ITERATIONS_PER_PIECE * len(world.convex_pieces()))
+    search = ompl_path(world, start, goal, "informedrrtstar", time_limit / 2, seed, iterations)
     if search is None:  # a narrow passage: spend what is left finding any path at all
         remaining = time_limit - (time.perf_counter() - began)
         search = ompl_path(world, start, goal, "rrtconnect", max(remaining, 1e-3), seed)
