@@ -100,3 +100,21 @@ def test_polyline_becomes_one_continuous_schedule():
     )
     assert metrics.max_deviation_m == pytest.approx(worst, rel=1e-6)
     assert metrics.direction_changes == 3 * 2 * 3 - 1
+
+
+def test_ramped_staircase_keeps_the_corners_and_the_acceleration_limit():
+    path = Polyline(np.array([[0, 0], [0.6, 0.2], [0.1, 0.7]]))
+    ideal = DecompositionController(5, 12.0, ramped=False)
+    ramped = DecompositionController(5, 12.0, ramped=True)
+    sched = ramped.schedule(path, ROBOT)
+    roll = schedule.rollout(sched, ROBOT)
+    assert np.allclose(roll.positions[-1], path.points[-1], atol=1e-9)
+    # every corner of the ideal staircase is passed through, and it takes longer
+    corners = ideal.waypoints(path)
+    assert np.all(np.min(np.linalg.norm(roll.positions[None] - corners[:, None], axis=2),
+                         axis=1) < 1e-9)
+    assert sched.duration > ideal.schedule(path, ROBOT).duration
+    assert np.max(np.abs(sched.speeds)) <= 12.0 + 1e-9
+    steps = np.abs(np.diff(sched.speeds, axis=0, prepend=0, append=0))
+    halves = 0.5 * (np.concatenate([[0], sched.durations]) + np.concatenate([sched.durations, [0]]))
+    assert np.max(steps / halves[:, None]) <= ROBOT.max_wheel_accel * (1 + 1e-6)
