@@ -9,7 +9,8 @@ import numpy as np
 from planners.errors import InvalidParameter
 
 
-def _frozen(array: np.ndarray) -> np.ndarray:
+def frozen_array(array) -> np.ndarray:
+    """A float copy that cannot be written to, for the arrays inside frozen values."""
     array = np.array(array, dtype=float)
     array.setflags(write=False)
     return array
@@ -22,7 +23,7 @@ class Polyline:
     points: np.ndarray
 
     def __post_init__(self) -> None:
-        points = _frozen(self.points)
+        points = frozen_array(self.points)
         if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
             raise InvalidParameter("a polyline needs at least two 2-D points", "waypoints")
         if not np.all(np.isfinite(points)):

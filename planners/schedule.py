@@ -12,16 +12,10 @@ import numpy as np
 
 from planners import kinematics
 from planners.kinematics import WHEEL_ORDER, Robot
-from planners.polyline import Polyline
+from planners.polyline import Polyline, frozen_array
 
 DIRECTION_CHANGE_DEG = 5.0  # a turn of the travel direction larger than this counts as a change
 SAMPLE_SPACING_M = 0.005  # spacing of the points at which deviation from the polyline is measured
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 @dataclass(frozen=True)
@@ -38,14 +32,14 @@ class WheelSchedule:
     wheel_order: tuple[str, ...] = WHEEL_ORDER
 
     def __post_init__(self) -> None:
-        times, speeds = _frozen(self.times), _frozen(self.speeds)
+        times, speeds = frozen_array(self.times), frozen_array(self.speeds)
         if speeds.ndim != 2 or speeds.shape[1] != 4 or times.shape != (len(speeds) + 1,):
             raise ValueError("a schedule needs M+1 times and M x 4 wheel speeds")
         if len(speeds) and np.any(np.diff(times) <= 0.0):
             raise ValueError("schedule intervals must have positive length")
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "speeds", speeds)
-        object.__setattr__(self, "start", _frozen(self.start))
+        object.__setattr__(self, "start", frozen_array(self.start))
 
     @property
     def durations(self) -> np.ndarray:
