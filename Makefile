@@ -17,7 +17,7 @@ lint: install
 	.venv/bin/ruff check planners sim service tests bench
 
 test: install lint
-	MUJOCO_GL=egl .venv/bin/pytest
+	.venv/bin/pytest
 
 run: install
 	.venv/bin/mecaplan serve --host 127.0.0.1 --port 8000

@@ -1,6 +1,6 @@
 """The paper's Figure 11 in our simulator: theoretical against achieved direction, Table 3.
 
-    MUJOCO_GL=egl .venv/bin/python bench/paper_fig11.py
+    .venv/bin/python bench/paper_fig11.py
 
 Runs the four Table 3 destinations with the decomposition (n = 5) and with direct inverse
 kinematics, prints the angles and writes docs/paper_fig11.png (a polar plot).

@@ -2,10 +2,10 @@
 #   docker build -f docker/Dockerfile -t mecaplan .
 FROM python:3.11-slim
 
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 MUJOCO_GL=egl \
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
 
-# MuJoCo and OMPL wheels need the GL and C++ runtime libraries.
+# Runtime libraries the OMPL and MuJoCo wheels link against (no rendering is done).
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libgl1 libegl1 libgomp1 \
     && rm -rf /var/lib/apt/lists/*

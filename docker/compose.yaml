@@ -6,5 +6,3 @@ services:
     ports:
       - "127.0.0.1:8000:8000"
     restart: unless-stopped
-    environment:
-      MUJOCO_GL: egl
