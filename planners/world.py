@@ -42,12 +42,12 @@ Obstacle = Circle | PolygonObstacle | Rectangle
 def _finite(values, index: int, what: str) -> np.ndarray:
     array = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(array)):
-        raise InvalidParameter(f"obstacle {index}: {what} must be finite", f"obstacles[{index}]")
+        raise InvalidParameter(f"obstacle {index}: {what} must be finite", f"obstacles.{index}")
     return array
 
 
 def _polygon_of(obstacle: Obstacle, index: int) -> Polygon:
-    where = f"obstacles[{index}]"
+    where = f"obstacles.{index}"
     if isinstance(obstacle, Rectangle):
         lo, hi = _finite(obstacle.min, index, "min"), _finite(obstacle.max, index, "max")
         if lo.shape != (2,) or hi.shape != (2,) or np.any(lo >= hi):
@@ -106,7 +106,7 @@ class World:
                 if center.shape != (2,) or not math.isfinite(radius) or radius < 0:
                     raise InvalidParameter(
                         f"obstacle {index}: circle needs a 2-D centre and radius >= 0",
-                        f"obstacles[{index}]",
+                        f"obstacles.{index}",
                     )
                 circles.append((center[0], center[1], radius))
             else:

@@ -3,6 +3,7 @@ import gc
 import numpy as np
 import psutil
 import pytest
+import shapely
 
 from planners import paper
 from planners.errors import PlanningError
@@ -84,3 +85,31 @@ def test_resident_memory_does_not_grow_across_plans():
         plan(MAZE, (0.3, 0.3), (5.6, 3.6), "rrtconnect", seed=seed)
     gc.collect()
     assert process.memory_info().rss - before < 20 * 2**20
+
+
+def random_world(seed: int) -> World:
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(8):
+        x, y = rng.uniform(1.0, 5.0), rng.uniform(0.5, 3.5)
+        if rng.random() < 0.5:
+            obstacles.append(Circle((x, y), float(rng.uniform(0.0, 0.4))))
+        else:
+            w, h = rng.uniform(0.1, 0.8, size=2)
+            obstacles.append(Rectangle((x, y), (x + w, y + h)))
+    return World((0, 0), (6, 4), tuple(obstacles), 0.1, 0.1)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_auto_paths_keep_the_clearance_by_an_independent_measure(seed):
+    world = random_world(seed)
+    if not (world.is_free((0.2, 0.2)) and world.is_free((5.8, 3.8))):
+        pytest.skip("start or goal blocked in this world")
+    path = plan(world, (0.2, 0.2), (5.8, 3.8), "auto", seed=seed)
+    line = shapely.LineString(path.polyline.points)
+    for obstacle in world.obstacles:
+        if isinstance(obstacle, Circle):
+            gap = line.distance(shapely.Point(obstacle.center)) - obstacle.radius
+        else:
+            gap = line.distance(shapely.box(*obstacle.min, *obstacle.max))
+        assert gap >= world.inflation - 1e-6

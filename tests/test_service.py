@@ -98,7 +98,7 @@ BASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5}} | PLAN_ONL
     ({"obstacles": [{"type": "polygon", "points": [[i, i % 2] for i in range(1001)]}]},
      "INVALID_REQUEST", "obstacles.0.polygon.points"),
     ({"obstacles": [{"type": "polygon", "points": [[0, 0], [2, 2], [2, 0], [0, 1]]}]},
-     "INVALID_REQUEST", "obstacles[0]"),
+     "INVALID_REQUEST", "obstacles.0"),
     ({"goal": {"x": 2e4, "y": 0}}, "INVALID_REQUEST", "goal.x"),
     ({"planner": {"time_limit": 0}}, "INVALID_REQUEST", "planner.time_limit"),
     ({"planner": {"time_limit": 11}}, "INVALID_REQUEST", "planner.time_limit"),

@@ -23,7 +23,7 @@ def world(*obstacles, footprint=0.0, clearance=0.25):
 def test_bad_geometry_names_the_obstacle(obstacle, fragment):
     with pytest.raises(InvalidParameter) as info:
         world(Circle((3, 1), 0.1), obstacle)
-    assert info.value.field == "obstacles[1]" and fragment in str(info.value)
+    assert info.value.field == "obstacles.1" and fragment in str(info.value)
 
 
 def test_polygon_of_either_winding_is_accepted():
