@@ -40,7 +40,7 @@ STATUS = {"PAYLOAD_TOO_LARGE": 413, "OVERLOADED": 503, "TIMEOUT": 504, "WORKER_C
 
 def problem(code: str, detail: str, errors: list[dict] | None = None) -> JSONResponse:
     status = STATUS.get(code, 422)
-    body = Problem(type=f"https://mecaplan.dev/problems/{code.lower().replace('_', '-')}",
+    body = Problem(type=f"urn:mecaplan:problem:{code}",
                    title=TITLES[code], status=status, detail=detail, code=code,
                    errors=errors or [])
     return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM_JSON)
