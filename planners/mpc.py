@@ -84,9 +84,8 @@ class Condensed:
     Vv: np.ndarray
     Sp: np.ndarray
     Tp: np.ndarray
-    A: np.ndarray  # constraint rows: wheel speeds at interval ends, then wheel accelerations
     H_dm: ca.DM
-    A_dm: ca.DM
+    A_dm: ca.DM  # constraint rows: wheel speeds at interval ends, then wheel accelerations
     solver: ca.Function
 
 
@@ -118,7 +117,7 @@ def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
     h_dm, a_dm = ca.DM(h), ca.DM(a)  # converted once, passed as they are at every step
     solver = ca.conic("mpc", settings.solver, {"h": h_dm.sparsity(), "a": a_dm.sparsity()},
                       options)
-    return Condensed(sv, vv, sp, tp, a, h_dm, a_dm, solver)
+    return Condensed(sv, vv, sp, tp, h_dm, a_dm, solver)
 
 
 @dataclass(frozen=True)
