@@ -134,17 +134,16 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
     # Step in chunks of constant command (at most CHUNK steps, ending on interval boundaries);
     # contacts, stability and energy are read once per chunk.
     boundaries = np.round(schedule.times / TIMESTEP).astype(int)
-    plan = [(SETTLE_S, np.zeros(4))]
-    plan += [(int(b - a) * TIMESTEP, w) for a, b, w in
+    settle_steps = int(round(SETTLE_S / TIMESTEP))
+    plan = [(settle_steps, np.zeros(4))]  # (physics steps, wheel command)
+    plan += [(int(b - a), w) for a, b, w in
              zip(boundaries[:-1], boundaries[1:], schedule.speeds, strict=True) if b > a]
-    plan.append((STOP_S, np.zeros(4)))
+    plan.append((int(round(STOP_S / TIMESTEP)), np.zeros(4)))
     samples = []  # (t, x, y, yaw) after every chunk once the schedule has started
     energy, collisions, touching = 0.0, 0, set()
     reason, step = None, 0
-    settle_steps = int(round(SETTLE_S / TIMESTEP))
-    for duration, command in plan:
+    for remaining, command in plan:
         data.ctrl[actuators] = command
-        remaining = int(round(duration / TIMESTEP))
         while remaining > 0 and reason is None:
             chunk = min(CHUNK, remaining)
             mujoco.mj_step(model, data, nstep=chunk)
