@@ -175,7 +175,7 @@ def _auto(world: World, start, goal, time_limit: float, seed: int, began: float)
     if world.segment_clear(start, goal):
         return np.array([start, goal]), "straight"
     iterations = min(AUTO_MAX_ITERATIONS,
-                     AUTO_BASE_ITERATIONS + AUTO_ITERATIONS_PER_PIECE * len(world.convex_pieces()))
+                     AUTO_BASE_ITERATIONS + AUTO_ITERATIONS_PER_PIECE * len(world.pieces))
     search = ompl_path(world, start, goal, "informedrrtstar", time_limit / 2, seed, iterations)
     if search is None:  # a narrow passage: spend what is left finding any path at all
         remaining = time_limit - (time.perf_counter() - began)

@@ -132,7 +132,7 @@ def tighten(world: World, points: np.ndarray, deadline: float | None = None) -> 
     if len(points) < 3 or world.inflation <= 0:
         return points
     current = subdivide(shortcut(world, points), SPACING_M, MAX_POINTS)
-    pieces = world.convex_pieces()
+    pieces = world.pieces
     for _ in range(MAX_ITERATIONS):
         if deadline is not None and time.perf_counter() > deadline:
             break

@@ -88,6 +88,7 @@ class World:
     circle_list: tuple = field(init=False, repr=False, compare=False)  # plain floats, for loops
     polygons: tuple[Polygon, ...] = field(init=False, repr=False, compare=False)
     solid: MultiPolygon = field(init=False, repr=False, compare=False)
+    pieces: tuple[ConvexPiece, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lo = np.asarray(self.bounds_min, dtype=float)
@@ -117,6 +118,7 @@ class World:
         solid = MultiPolygon(polygons)
         shapely.prepare(solid)
         object.__setattr__(self, "solid", solid)
+        object.__setattr__(self, "pieces", self._convex_pieces())
 
     @property
     def inflation(self) -> float:
@@ -181,7 +183,7 @@ class World:
         points = np.asarray(points, dtype=float)
         return float(np.min(self.segments_clearance(points[:-1], points[1:])))
 
-    def convex_pieces(self) -> list[ConvexPiece]:
+    def _convex_pieces(self) -> tuple[ConvexPiece, ...]:
         """The obstacles as convex parts (a polygon by constrained Delaunay triangles)."""
         pieces = [ConvexPiece(center=c[:2].copy(), radius=float(c[2])) for c in self.circles]
         for polygon in self.polygons:
@@ -190,7 +192,7 @@ class World:
             else:
                 triangles = shapely.constrained_delaunay_triangles(polygon).geoms
                 pieces.extend(ConvexPiece(polygon=t) for t in triangles)
-        return pieces
+        return tuple(pieces)
 
 
 def bounding_box(points: list, obstacles: tuple[Obstacle, ...], margin: float):

@@ -90,7 +90,7 @@ def _obstacle_xml(world: World) -> str:
     for i, (cx, cy, radius) in enumerate(world.circles):
         geoms.append(f'<geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
                      f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>')
-    pieces = [p for p in world.convex_pieces() if p.polygon is not None]
+    pieces = [p for p in world.pieces if p.polygon is not None]
     for j, piece in enumerate(pieces):
         xy = np.array(piece.polygon.exterior.coords[:-1])
         verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))

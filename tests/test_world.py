@@ -61,7 +61,7 @@ def test_point_queries_and_bounds():
 
 def test_non_convex_polygon_pieces_cover_it():
     ell = PolygonObstacle(((0, 0), (2, 0), (2, 0.5), (0.5, 0.5), (0.5, 2), (0, 2)))
-    pieces = world(ell).convex_pieces()
+    pieces = world(ell).pieces
     assert len(pieces) >= 2
     assert sum(p.polygon.area for p in pieces) == pytest.approx(world(ell).polygons[0].area)
 
