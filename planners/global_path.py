@@ -185,10 +185,6 @@ def _auto(world: World, start, goal, time_limit: float, seed: int, began: float)
     return tighten(world, search, began + time_limit), "auto:informedrrtstar+tighten"
 
 
-def _length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-
-
 def _drop_repeats(points: np.ndarray) -> np.ndarray:
     keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-12])
     return points[keep]

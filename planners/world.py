@@ -129,10 +129,6 @@ class World:
         p = np.asarray(point, dtype=float)
         return bool(np.all(p >= self.bounds_min) and np.all(p <= self.bounds_max))
 
-    def point_clearance(self, point) -> float:
-        """Distance from a point to the nearest obstacle (inf with none)."""
-        return float(self.segments_clearance(np.asarray([point]), np.asarray([point]))[0])
-
     def segments_clearance(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         """Exact least distance from each segment (M starts, M ends) to any obstacle."""
         starts = np.asarray(starts, dtype=float).reshape(-1, 2)

@@ -117,7 +117,8 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
     model = compiled(robot, world)
     data = mujoco.MjData(model)
     mujoco.mj_resetData(model, data)
-    data.qpos[:3] = [schedule.start[0], schedule.start[1], chassis_height(robot)]
+    rest_z = chassis_height(robot)
+    data.qpos[:3] = [schedule.start[0], schedule.start[1], rest_z]
     half = schedule.heading / 2
     data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
     for name in WHEEL_ORDER:
@@ -129,7 +130,6 @@ def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline
     robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
     obstacle_geom = np.array([model.geom(g).name.startswith("obstacle")
                               for g in range(model.ngeom)])
-    rest_z = chassis_height(robot)
 
     # Step in chunks of constant command (at most CHUNK steps, ending on interval boundaries);
     # contacts, stability and energy are read once per chunk.

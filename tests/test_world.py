@@ -29,8 +29,8 @@ def test_bad_geometry_names_the_obstacle(obstacle, fragment):
 def test_polygon_of_either_winding_is_accepted():
     cw = world(PolygonObstacle(((0, 0), (0, 1), (1, 1), (1, 0))))
     ccw = world(PolygonObstacle(((0, 0), (1, 0), (1, 1), (0, 1))))
-    assert cw.point_clearance((2, 0.5)) == pytest.approx(1.0)
-    assert ccw.point_clearance((2, 0.5)) == pytest.approx(1.0)
+    assert cw.segments_clearance([(2, 0.5)], [(2, 0.5)])[0] == pytest.approx(1.0)
+    assert ccw.segments_clearance([(2, 0.5)], [(2, 0.5)])[0] == pytest.approx(1.0)
 
 
 def test_segment_clearance_is_exact_not_sampled():
