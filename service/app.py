@@ -7,11 +7,15 @@ of every layer, from the protocol (service/guard.py) to the domain, is built by 
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, FastAPI, Request
+from fastapi import APIRouter, Body, Depends, FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
@@ -20,15 +24,18 @@ from starlette.responses import Response
 from starlette.routing import Match
 
 from service import strictjson
+from service.compact import INCLUDES, compact
 from service.fleet_cli import FleetSettings
 from service.guard import MAX_BODY_BYTES, BodyLimit
 from service.observability import Metrics, Observe
-from service.schemas import PLAN_EXAMPLE, PlanRequest, Problem, cross_field_errors
+from service.responses import CompactPlan, Health, Plan, Problem, Ready
+from service.schemas import PLAN_EXAMPLE, PlanRequest, cross_field_errors
 from service.viewer import mount_viewer
 from service.workers import DomainFailure, Overloaded, Timeout, WorkerCrashed, WorkerPool
 
 PROBLEM_JSON = "application/problem+json"
 RETRY_AFTER_S = 2
+GZIP_MIN_BYTES, GZIP_LEVEL = 1000, 6  # level 9 took 2.5x as long for 3 % less (benchmarks.md)
 log = logging.getLogger("mecaplan")
 
 TITLES = {
@@ -118,6 +125,41 @@ class StrictJsonRoute(APIRoute):
         return checked
 
 
+@dataclass(frozen=True)
+class AnswerForm:
+    """How a plan is answered (?format, ?include): v1, or compact (service/compact.py)."""
+
+    compact: bool = False
+    include: tuple[str, ...] = ()
+
+    async def answer(self, plan: dict) -> JSONResponse:
+        """The plan as JSON, shaped and encoded off the event loop (a 3 MB plan takes about
+        70 ms to encode). Not validated against the model on the way out: tests do that."""
+        shaped = (lambda: compact(plan, self.include)) if self.compact else (lambda: plan)
+        return await asyncio.to_thread(lambda: JSONResponse(shaped()))
+
+
+def answer_form(
+        include: Annotated[list[Literal[tuple(INCLUDES)]], Query(
+            default_factory=list, description="with format=compact: arrays to include "
+                                              "(repeat the parameter for several)")],
+        form: Annotated[Literal["v1", "compact"], Query(alias="format", description=(
+            "v1 (the default): the answer as API.md states it. compact: each wheel schedule "
+            "as parallel arrays (times, and per wheel its speeds, rounded to 1e-6), and the "
+            "MuJoCo trajectories only when `include` names them"))] = "v1") -> AnswerForm:
+    if include and form != "compact":
+        raise RequestValidationError([{
+            "type": "value_error", "loc": ("query", "include"), "input": include,
+            "msg": "include needs format=compact: the v1 form has every array"}])
+    return AnswerForm(form == "compact", tuple(include))
+
+
+Answer = Annotated[AnswerForm, Depends(answer_form)]
+PLAN_200 = {200: {"model": Plan | CompactPlan, "description": (
+    "The plan: Plan, or CompactPlan with format=compact; gzip-encoded when the request "
+    "accepts it (Accept-Encoding: gzip)")}}
+
+
 def declared(*pairs: tuple[int, str]) -> dict:
     """OpenAPI responses: each status with its codes' description and the Problem body."""
     return {status: {"model": Problem, "description": description,
@@ -137,7 +179,7 @@ ANY_ROUTE = declared(
     (500, "INTERNAL_ERROR: a bug; it is logged with the request id"),
     (503, "OVERLOADED: too many open connections"),
 )
-PLAN_RESPONSES = ANY_ROUTE | declared(
+PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(
     (422, "INVALID_REQUEST (with the offending fields; also malformed JSON, invalid UTF-8, "
           "nesting deeper than 32, a repeated key), or a request the domain refuses: "
           + ", ".join(DOMAIN_CODES)),
@@ -183,6 +225,9 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     app.add_middleware(Observe, metrics=metrics, refuse=problem)
     mount_viewer(app)
     fleet.install(app, fleet_settings or FleetSettings())  # routes, API keys
+    # Outermost, so every layer's answer may be compressed and Observe reads problem bodies
+    # (their codes) uncompressed.
+    app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=GZIP_LEVEL)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:
@@ -198,24 +243,24 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
             headers = {"Allow": ", ".join(_methods(app, request.url.path))}
         return problem(code, str(error.detail), headers=headers)
 
-    @app.get("/healthz", responses=HEALTH_RESPONSES)
+    @app.get("/healthz", response_model=Health, responses=HEALTH_RESPONSES)
     async def healthz():
         """Liveness: 200 once started; `degraded` while a dead worker is being replaced."""
         if not pool.ready:
             return problem("NOT_READY", "the workers are starting")
         health = pool.health()
-        return {"status": "ok" if health.alive == health.size else "degraded",
-                "workers": health.size, "alive": health.alive, "busy": health.busy,
-                "queued": health.queued, "restarts": health.restarts}
+        return Health(status="ok" if health.alive == health.size else "degraded",
+                      workers=health.size, alive=health.alive, busy=health.busy,
+                      queued=health.queued, restarts=health.restarts)
 
-    @app.get("/readyz", responses=READY_RESPONSES)
+    @app.get("/readyz", response_model=Ready, responses=READY_RESPONSES)
     async def readyz():
         """Readiness: 200 when a request sent now would be taken (a worker or queue room)."""
         if not pool.ready:
             return problem("NOT_READY", "the workers are starting")
         if not pool.accepting:
             return problem("OVERLOADED", "every worker is busy and the queue is full")
-        return {"status": "ready"}
+        return Ready(status="ready")
 
     @app.get("/metrics", response_class=Response, responses=ANY_ROUTE | {
         200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}},
@@ -226,11 +271,11 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     plans = APIRouter(route_class=StrictJsonRoute)
 
     @plans.post("/v1/plans", responses=PLAN_RESPONSES)
-    async def create_plan(http: Request, request: PlanRequest = Body(  # noqa: B008
+    async def create_plan(http: Request, form: Answer, request: PlanRequest = Body(  # noqa: B008
             openapi_examples={"case study": {"summary": "The paper's case study",
                                              "value": PLAN_EXAMPLE}})):
         """Plan, store the answer, replay it for a repeated Idempotency-Key (service/fleet.py)."""
-        return await fleet.create_plan(http, request, compute_plan)
+        return await fleet.create_plan(http, request, compute_plan, form)
 
     async def compute_plan(request: PlanRequest):
         errors = cross_field_errors(request)

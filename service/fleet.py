@@ -22,13 +22,23 @@ from typing import Annotated
 from fastapi import APIRouter, Body, FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 
-from service.app import ANY_ROUTE, TITLES, StrictJsonRoute, declared, problem
+from service.app import (
+    ANY_ROUTE,
+    PLAN_200,
+    TITLES,
+    Answer,
+    AnswerForm,
+    StrictJsonRoute,
+    declared,
+    problem,
+)
 from service.auth import ApiKeyGuard, load_keys
 from service.callbacks import Allowlist, NotAllowed, Webhooks, secret_bytes
 from service.fleet_cli import FleetSettings
 from service.fleet_schemas import BatchRequest, JobItem, JobRequest, JobResource, Progress
 from service.jobs import JobRunner, RunnerSettings
-from service.schemas import PLAN_EXAMPLE, PlanRequest, Problem, cross_field_errors
+from service.responses import Problem
+from service.schemas import PLAN_EXAMPLE, PlanRequest, cross_field_errors
 from service.store import Job, Store, database_url
 
 log = logging.getLogger("mecaplan.fleet")
@@ -146,9 +156,11 @@ async def _once(http: Request, run: Callable[[], Awaitable[Response | tuple[str,
 
 
 async def create_plan(http: Request, request: PlanRequest,
-                      compute: Callable[[PlanRequest], Awaitable[dict | Response]]) -> Response:
+                      compute: Callable[[PlanRequest], Awaitable[dict | Response]],
+                      form: AnswerForm) -> Response:
     """POST /v1/plans around the app's own `compute`: the plan is stored (owned by the API
-    key, kept for the retention) before it is answered."""
+    key, kept for the retention) before it is answered, in the `form` asked for (a replay
+    too)."""
     fleet: Fleet = http.app.state.fleet
     owner = _owner(http)
 
@@ -158,26 +170,27 @@ async def create_plan(http: Request, request: PlanRequest,
             return result
         plan_id = await asyncio.to_thread(fleet.store.put_plan, owner,
                                           request.model_dump_json(by_alias=True), result)
-        return plan_id, JSONResponse(result)
+        return plan_id, await form.answer(result)
 
     async def replay(plan_id: str) -> Response:
-        return await _stored_plan(fleet, plan_id, owner)
+        return await _stored_plan(fleet, plan_id, owner, form)
 
     return await _once(http, run, replay)
 
 
-async def _stored_plan(fleet: Fleet, plan_id: str, owner: str) -> Response:
+async def _stored_plan(fleet: Fleet, plan_id: str, owner: str, form: AnswerForm) -> Response:
     plan = await asyncio.to_thread(fleet.store.get_plan, plan_id, owner)
     if plan is None:
         return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
                                     f"the retention)")
-    return JSONResponse(plan)
+    return await form.answer(plan)
 
 
-@router.get("/v1/plans/{plan_id}", responses=_documented(*NOT_FOUND, *AUTH_ERRORS))
-async def get_plan(plan_id: str, http: Request):
-    """A stored plan, as POST /v1/plans answered it."""
-    return await _stored_plan(http.app.state.fleet, plan_id, _owner(http))
+@router.get("/v1/plans/{plan_id}",
+            responses=PLAN_200 | _documented(*NOT_FOUND, *AUTH_ERRORS))
+async def get_plan(plan_id: str, http: Request, form: Answer):
+    """A stored plan, as POST /v1/plans answered it (in the form asked for now)."""
+    return await _stored_plan(http.app.state.fleet, plan_id, _owner(http), form)
 
 
 def _item_problem(facts: dict) -> Problem:

@@ -7,7 +7,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
-from service.schemas import PlanRequest, Problem
+from service.responses import Problem
+from service.schemas import PlanRequest
 
 MAX_BATCH_ITEMS = 100
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]

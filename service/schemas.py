@@ -1,4 +1,4 @@
-"""Request and response bodies of POST /v1/plans (the contract is ../shared/API.md).
+"""Request bodies of POST /v1/plans (contract: ../shared/API.md; answers: service/responses.py).
 
 Every limit that protects the service lives here, so a request the service cannot serve is
 refused before any work starts, naming the offending field.
@@ -206,17 +206,6 @@ def cross_field_errors(request: PlanRequest) -> list[dict]:
             lo < hi for lo, hi in zip(request.bounds.min, request.bounds.max, strict=True)):
         errors.append({"field": "bounds", "message": "min must be below max on both axes"})
     return errors
-
-
-class Problem(BaseModel):
-    """RFC 9457 problem details, with the stable code and the offending fields."""
-
-    type: str = "about:blank"
-    title: str
-    status: int
-    detail: str
-    code: str
-    errors: list[dict] = []
 
 
 PLAN_EXAMPLE = {
