@@ -132,11 +132,14 @@ class AnswerForm:
     compact: bool = False
     include: tuple[str, ...] = ()
 
+    def body(self, plan: dict) -> dict:
+        return compact(plan, self.include) if self.compact else plan
+
     async def answer(self, plan: dict) -> JSONResponse:
         """The plan as JSON, shaped and encoded off the event loop (a 3 MB plan takes about
-        70 ms to encode). Not validated against the model on the way out: tests do that."""
-        shaped = (lambda: compact(plan, self.include)) if self.compact else (lambda: plan)
-        return await asyncio.to_thread(lambda: JSONResponse(shaped()))
+        80 ms to encode). Not validated against the model on the way out (it would add 40 %,
+        docs/benchmarks.md): tests/test_responses.py validates real answers."""
+        return await asyncio.to_thread(lambda: JSONResponse(self.body(plan)))
 
 
 def answer_form(
