@@ -46,11 +46,12 @@ class Probe:
 
 def probe(model: mujoco.MjModel, robot: Robot, obstacle_geoms: np.ndarray,
           point_obstacles: np.ndarray) -> Probe:
-    """Bounds for the robot's colliding geoms and the given obstacle geoms (children of the
-    world body, so their model pose is their place); `point_obstacles` marks the posts that
+    """Bounds for the robot's colliding geoms and the given obstacle geoms (static, in bodies at
+    the origin, so their model pose is their place); `point_obstacles` marks the posts that
     stand for radius-0 obstacles."""
     chassis = model.body("chassis").id
-    geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] != 0
+    geoms = np.array([g for g in range(model.ngeom)
+                      if model.body_rootid[model.geom_bodyid[g]] == chassis
                       and model.geom_contype[g]], dtype=int)
     bounds = []
     for g in obstacle_geoms:

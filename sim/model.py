@@ -82,19 +82,25 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
     )
 
 
-def _obstacle_xml(world: World) -> str:
+def _obstacle_xml(world: World) -> tuple[str, str]:
+    """Meshes and geoms for the obstacles, each geom alone in a static body at the origin (so
+    its model pose is still its place). Measured: obstacle geoms in the world body, which also
+    holds the infinite floor, made every roller body a broad-phase candidate against every
+    obstacle, and mj_collision cost 26 us a step on a 20-obstacle world against 12 us in the
+    open; one body each lets the broad phase drop the far ones (13 us, about the open's)."""
     half = OBSTACLE_HEIGHT / 2
     geoms, meshes = [], []
     for i, (cx, cy, radius) in enumerate(world.circles):
-        geoms.append(f'<geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
-                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>')
+        geoms.append(f'<body><geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
+                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>'
+                     f'</body>')
     pieces = [p for p in world.pieces if p.polygon is not None]
     for j, piece in enumerate(pieces):
         xy = np.array(piece.polygon.exterior.coords[:-1])
         verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))
         meshes.append(f'<mesh name="piece{j}" vertex="{verts}"/>')
-        geoms.append(f'<geom name="obstacle{len(world.circles) + j}" type="mesh" mesh="piece{j}" '
-                     f'{OBSTACLE_BITS}/>')
+        geoms.append(f'<body><geom name="obstacle{len(world.circles) + j}" type="mesh" '
+                     f'mesh="piece{j}" {OBSTACLE_BITS}/></body>')
     return "".join(meshes), "".join(geoms)
 
 
