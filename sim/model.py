@@ -19,10 +19,24 @@ from planners.footprint import ROLLERS, chassis_half_width, roller_radius, rolle
 from planners.kinematics import Robot
 from planners.world import World
 
-TIMESTEP = 0.002
+# Contact and solver settings, each measured with bench/sim.py's 10.5 s schedule (CPU time,
+# old and new alternated in one process) and its direction, Figure 11 and 10 m checks:
+# 4 ms steps halve the cost of 2 ms ones (37x -> 60x real time in the open) and change nothing
+# measurable: calibration gain 0.99523 against 0.99531, worst direction error at 45 degrees
+# 0.370 against 0.370, Figure 11 within 0.03 degrees of the 2 ms figures. 5 ms (73x) is where
+# the wheel servo's time constant (armature / kv = 5 ms) is one step: the calibration's loss
+# fell from 0.76 to 0.02 mm/s, the 90-degree error rose from 0.003 to 0.15 degrees and the yaw
+# drift on a 10 m diagonal from 0.01 to 0.2 degrees, so not that.
+TIMESTEP = 0.004
+# PGS rather than Newton: with 4-8 roller contacts it converges in a few sweeps, while Newton
+# builds and factors the 78-dof Hessian; 1.15-1.2x faster overall, every figure above the same
+# to 0.002 degrees and 0.1 mm. CG was 2x slower than Newton, a dense Jacobian 2.2x slower,
+# the pyramidal cone (with PGS) 1.9x slower and 0.3 degrees of yaw drift on 10 m runs.
+SOLVER = "PGS"
 CHASSIS_MASS = 20.0
 HUB_STIFFNESS = 2000.0  # N/m, per hub
 HUB_DAMPING = 60.0
+HUB_TRAVEL = 0.04  # m, the suspension's range either way
 ACTUATOR_GAIN = 10.0  # N m per rad/s of wheel speed error
 ACTUATOR_TORQUE = 6.0  # N m, the motor's limit
 # Reflected inertia of a geared wheel motor, kg m^2. Chosen by measurement: at 1e-3 (a bare
@@ -72,7 +86,7 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
     return (
         f'<body name="{name}_hub" pos="{sx * robot.half_length:.6f} {y:.6f} 0">'
         f'<joint name="{name}_suspension" type="slide" axis="0 0 1" stiffness="{HUB_STIFFNESS}" '
-        f'damping="{HUB_DAMPING}" range="-0.04 0.04" limited="true"/>'
+        f'damping="{HUB_DAMPING}" range="-{HUB_TRAVEL} {HUB_TRAVEL}" limited="true"/>'
         f'<geom type="cylinder" size="0.01 0.01" mass="0.3" contype="0" conaffinity="0"/>'
         f'<body name="{name}" pos="0 0 0">'
         f'<joint name="{name}" type="hinge" axis="0 1 0" damping="0.01" '
@@ -131,7 +145,7 @@ def mjcf(robot: Robot, world: World | None = None) -> str:
     lx = robot.half_length
     height = 0.5 * robot.wheel_radius
     return f"""<mujoco model="mecanum">
-  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" solver="{SOLVER}"/>
   <asset>{meshes}</asset>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 0.1" {FLOOR_BITS} friction="1 0.005 0.0001"/>

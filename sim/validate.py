@@ -24,7 +24,9 @@ from sim import clearance as body_clearance
 from sim.calibration import Calibration, calibration
 from sim.model import TIMESTEP, chassis_height, compiled, obstacle_geoms
 
-CHUNK = 5  # physics steps between reads of contacts, clearance, stability and energy (10 ms)
+# Physics steps between reads of contacts, clearance, stability and energy: at most 10 ms
+# (Tolerances.clearance_m rests on it), 8 ms at sim/model.py's 4 ms step.
+CHUNK = int(0.010 / TIMESTEP)
 SETTLE_S = 0.3  # wheels at rest before the schedule, so the springs take the load
 STOP_S = 0.5  # wheels at rest after it, so the robot comes to a stop
 TIP_COS = math.cos(math.radians(20))  # chassis tilted more than this: tipped over

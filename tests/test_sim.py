@@ -8,10 +8,10 @@ from planners import paper
 from planners.decomposition import DecompositionController
 from planners.direct import DirectController
 from planners.footprint import ROLLERS
-from planners.kinematics import Robot
+from planners.kinematics import WHEEL_ORDER, Robot, inverse
 from planners.polyline import Polyline
 from planners.schedule import WheelSchedule
-from planners.world import Circle, Rectangle, World
+from planners.world import Circle, PolygonObstacle, Rectangle, World
 from sim import clearance
 from sim.calibration import Calibration
 from sim.model import chassis_height, compiled, obstacle_geoms
@@ -191,3 +191,32 @@ def test_the_clearance_broadphase_never_skips_the_nearest_pair():
                  for g in tracker.p.robot_geoms]
         brute = min(brute, *pairs)
         assert tracker.least == pytest.approx(brute, abs=1e-12)
+
+
+def test_the_clearance_tracker_skipping_checks_while_driving_and_turning_misses_nothing():
+    # Driven and turning past a box, a circle, a point and a triangle piece, the tracker
+    # (which skips checks while its bounds allow) keeps the least of every pair at every read.
+    obstacles = tuple(OBSTACLES.values()) + (PolygonObstacle(((-0.9, -0.9), (-0.3, -1.0),
+                                                              (-0.5, -0.6), (-0.62, -0.8))),)
+    world = World((-2.0, -2.0), (2.0, 2.0), obstacles, ROBOT.outline, 0.0)
+    model = compiled(ROBOT, world)
+    data = mujoco.MjData(model)
+    data.qpos[:3] = [-0.1, -0.2, chassis_height(ROBOT)]
+    mujoco.mj_forward(model, data)
+    ids, points = obstacle_geoms(model, world)
+    tracker = clearance.Tracker(model, clearance.probe(model, ROBOT, ids, points))
+    offsets = np.where(points, clearance.POINT_OBSTACLE_RADIUS, 0.0)
+    brute, skipped = math.inf, 0
+    for twist in ([0.3, 0.0, 1.5], [-0.2, 0.25, -2.0], [0.0, -0.3, 0.8]):
+        data.ctrl[[model.actuator(n).id for n in WHEEL_ORDER]] = inverse(ROBOT, np.array(twist))
+        for _ in range(150):
+            mujoco.mj_step(model, data, nstep=2)
+            anchor = tracker._anchor
+            tracker.update(data)
+            skipped += tracker._anchor == anchor
+            brute = min(brute, *(mujoco.mj_geomDistance(model, data, int(g), int(o), math.inf,
+                                                        None) + offset
+                                 for o, offset in zip(ids, offsets, strict=True)
+                                 for g in tracker.p.robot_geoms))
+            assert tracker.least == pytest.approx(brute, abs=1e-12)
+    assert skipped > 0  # the skipping was exercised
