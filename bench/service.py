@@ -1,20 +1,26 @@
 """Latency and throughput of the running service, with a real HTTP client over loopback.
 
-    .venv/bin/python bench/service.py
+    .venv/bin/python bench/service.py [--against REV]
 
 Starts `mecaplan serve` on a free loopback port, once with 1 worker and once with 2, and
 measures: plan-only requests (the paper's case study, validate false, decomposition only), full
 requests (a 3 m path around an obstacle, three controllers, validated in MuJoCo), and the
 throughput of full requests sent 4 at a time. The 1- and 2-worker runs are side by side in one
-run, so their ratio is meaningful on a noisy machine.
+run, so their ratio is meaningful on a noisy machine. With --against, the service of git
+revision REV (unpacked, run with this tree's environment) runs beside this tree's, requests
+alternating between the two, so their ratio holds too.
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
+import os
 import socket
 import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,13 +36,16 @@ FULL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.9, "y": 0.6},
         "robot": {"footprint_radius": 0.34}, "clearance": 0.05}
 
 
-def start(workers: int):
+def start(workers: int, tree: Path = ROOT):
+    """`mecaplan serve` of `tree` (its packages first on the path) on a free loopback port."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     process = subprocess.Popen(
-        [str(ROOT / ".venv/bin/mecaplan"), "serve", "--port", str(port), "--workers",
-         str(workers)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [sys.executable, "-c", "from service.cli import main; main()", "serve", "--port",
+         str(port), "--workers", str(workers)], cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)}, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     for _ in range(600):
         try:
@@ -76,22 +85,56 @@ def throughput(url: str, body: dict, total: int, concurrency: int) -> float:
 
 
 def main() -> None:
-    rates = {}
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--against", help="a git revision to measure side by side")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as scratch:
+        trees = {"this tree": ROOT}
+        if args.against:
+            archive = Path(scratch) / "tree.tar"
+            subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(archive),
+                            args.against], check=True)
+            with tarfile.open(archive) as tar:
+                tar.extractall(Path(scratch) / "tree", filter="data")
+            trees = {args.against: Path(scratch) / "tree", **trees}
+        measure(trees)
+
+
+def measure(trees: dict[str, Path]) -> None:
+    rates, p50 = {}, {}
     for workers in (1, 2):
-        process, url = start(workers)
+        servers = {name: start(workers, tree) for name, tree in trees.items()}
         try:
-            latencies(url, FULL, 2)  # warm-up
-            plan_only = latencies(url, CASE, 40)
-            full = latencies(url, FULL, 8)
-            rates[workers] = throughput(url, FULL, 12, 4)
+            plan_only = {name: [] for name in trees}
+            full = {name: [] for name in trees}
+            for _, url in servers.values():
+                latencies(url, FULL, 2)  # warm-up
+            for rounds, body, out in ((40, CASE, plan_only), (8, FULL, full)):
+                for _ in range(rounds):  # taking turns, so both see the same load
+                    for name, (_, url) in servers.items():
+                        out[name].extend(latencies(url, body, 1))
+            for name, (_, url) in servers.items():
+                rates[name, workers] = throughput(url, FULL, 12, 4)
         finally:
-            process.terminate()
-            process.wait(timeout=30)
-        print(f"{workers} worker(s): plan-only p50 {1000 * np.median(plan_only):.1f} ms, "
-              f"p95 {1000 * np.percentile(plan_only, 95):.1f} ms; full (3 m, 3 controllers, "
-              f"validated) p50 {np.median(full):.3f} s, p95 {np.percentile(full, 95):.3f} s; "
-              f"throughput {rates[workers]:.2f} full requests/s", flush=True)
-    print(f"2 workers / 1 worker throughput: {rates[2] / rates[1]:.2f}x")
+            for process, _ in servers.values():
+                process.terminate()
+                process.wait(timeout=30)
+        for name in trees:
+            p50[name, workers] = np.median(full[name])
+            print(f"{name}, {workers} worker(s): plan-only p50 "
+                  f"{1000 * np.median(plan_only[name]):.1f} ms, p95 "
+                  f"{1000 * np.percentile(plan_only[name], 95):.1f} ms; full (3 m, 3 "
+                  f"controllers, validated) p50 {p50[name, workers]:.3f} s, p95 "
+                  f"{np.percentile(full[name], 95):.3f} s; throughput "
+                  f"{rates[name, workers]:.2f} full requests/s", flush=True)
+    for name in trees:
+        print(f"{name}: 2 workers / 1 worker throughput: "
+              f"{rates[name, 2] / rates[name, 1]:.2f}x")
+    if len(trees) == 2:
+        old, new = trees
+        for workers in (1, 2):
+            print(f"{workers} worker(s): full p50 {new} / {old}: "
+                  f"{p50[new, workers] / p50[old, workers]:.2f}")
 
 
 if __name__ == "__main__":

@@ -1,25 +1,37 @@
 """Speed, direction accuracy and drive calibration of the MuJoCo roller model.
 
-    .venv/bin/python bench/sim.py
+    .venv/bin/python bench/sim.py [--against REV] [--speed-only]
 
 Prints simulated seconds per wall second for a 10 s schedule, in the open and past obstacles
-(where the body clearance is measured with MuJoCo's distance query); for commanded directions
-0, 30, 45 and 90 degrees the mean and max error of the achieved direction over several roller
-phases (the wheel angle at the start decides which roller touches the floor); and the drive
-calibration with 8 and 10 m straight and diagonal runs of the direct controller, uncalibrated
-and calibrated; and on generated worlds (bench/worlds.py, paths hugging obstacles at exactly
-the clearance) how much clearance the open-loop runs of direct and MPC keep.
+(where the body clearance is measured with MuJoCo's distance query); with --against, the same
+for the simulator at git revision REV side by side: both run in worker processes taking turns
+run by run (the least CPU and wall time of each), so their ratio holds on a loaded machine.
+Then, for commanded directions 0, 30, 45 and 90 degrees the mean and max error of the achieved
+direction over several roller phases (the wheel angle at the start decides which roller touches
+the floor); and the drive calibration with 8 and 10 m straight and diagonal runs of the direct
+controller, uncalibrated and calibrated; and on generated worlds (bench/worlds.py, paths
+hugging obstacles at exactly the clearance) how much clearance the open-loop runs of direct and
+MPC keep.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import subprocess
 import sys
+import tarfile
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+# A speed worker imports the simulator of the tree it is given (another revision's, unpacked).
+TREE = Path(sys.argv[sys.argv.index("--tree") + 1]) if "--tree" in sys.argv else ROOT
+sys.path.insert(0, str(TREE))
 
 from bench.worlds import random_world  # noqa: E402
 from planners.direct import DirectController  # noqa: E402
@@ -36,25 +48,82 @@ PHASES = 4
 WORLDS = 12  # seeds 0.. of bench/worlds.py, start (0.5, 0.5), goal (9.5, 9.5)
 HUG_CLEARANCE_M = 0.1
 DISTANCE_M = 1.0
-REPEATS = 5  # speed: the least wall time of this many runs (the machine is shared)
+REPEATS = 7  # speed: the least CPU and wall time of this many runs (the machine is shared)
 # Obstacles beside the 10 s leg, the nearest 0.16 m from the body (0.1 m requested).
 BESIDE = (Rectangle((1.0, 1.1), (2.0, 1.5)), Rectangle((3.0, -0.6), (3.6, 0.4)),
           Circle((4.5, 2.4), 0.3), Circle((2.0, 0.0), 0.0), Rectangle((5.0, 0.6), (5.5, 1.0)),
           Circle((0.5, -0.5), 0.15))
 
 
-def speed(robot: Robot) -> None:
-    path = Polyline(np.array([(0.0, 0.0), (6.0, 2.0)]))
+SPEED_PATH = ((0.0, 0.0), (6.0, 2.0))
+SPEED_WORLDS = (("open", ()), ("past 6 obstacles", BESIDE))
+
+
+def _speed_cases(robot: Robot):
+    path = Polyline(np.array(SPEED_PATH))
     schedule = DirectController().schedule(path, robot)
-    for label, obstacles in (("open", ()), ("past 6 obstacles", BESIDE)):
-        world = World((-3.0, -3.0), (8.0, 8.0), obstacles, robot.outline, 0.1)
+    for label, obstacles in SPEED_WORLDS:
+        yield label, schedule, World((-3.0, -3.0), (8.0, 8.0), obstacles, robot.outline, 0.1), path
+
+
+def _timed(schedule, world, robot, path) -> dict:
+    began = time.process_time()
+    result = validate(schedule, world, robot, path)
+    return {"cpu": time.process_time() - began, "wall": result.wall_time_s,
+            "sim": result.sim_time_s, "clearance": result.payload()["min_clearance_m"]}
+
+
+def speed_worker() -> None:
+    """One run of each speed case per line read, answered as a JSON line."""
+    robot = Robot()
+    cases = list(_speed_cases(robot))
+    for _, schedule, world, path in cases:
         validate(schedule, world, robot, path)  # compile, calibrate and warm up
-        runs = [validate(schedule, world, robot, path) for _ in range(REPEATS)]
-        wall = min(r.wall_time_s for r in runs)
-        clearance = runs[0].payload()["min_clearance_m"]
-        print(f"{label:<17}{schedule.duration:.1f} s schedule ({runs[0].sim_time_s:.1f} s "
-              f"simulated with settle and stop): wall {wall:.3f} s, "
-              f"{runs[0].sim_time_s / wall:.1f}x real time, body clearance {clearance}")
+    print("ready", flush=True)
+    for _ in sys.stdin:
+        print(json.dumps({label: _timed(schedule, world, robot, path)
+                          for label, schedule, world, path in cases}), flush=True)
+
+
+def speed(robot: Robot, against: str | None) -> None:
+    trees = {"this tree": ROOT}
+    with tempfile.TemporaryDirectory() as scratch:
+        if against:
+            archive = Path(scratch) / "tree.tar"
+            subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(archive), against],
+                           check=True)
+            with tarfile.open(archive) as tar:
+                tar.extractall(Path(scratch) / "tree", filter="data")
+            trees = {against: Path(scratch) / "tree", **trees}
+        workers = {name: subprocess.Popen(
+            [sys.executable, __file__, "--speed-worker", "--tree", str(tree)], text=True,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE) for name, tree in trees.items()}
+        try:
+            for worker in workers.values():
+                assert worker.stdout.readline().strip() == "ready"
+            runs = {name: [] for name in workers}
+            for _ in range(REPEATS):  # taking turns, so both see the same load
+                for name, worker in workers.items():
+                    worker.stdin.write("run\n")
+                    worker.stdin.flush()
+                    runs[name].append(json.loads(worker.stdout.readline()))
+        finally:
+            for worker in workers.values():
+                worker.stdin.close()
+                worker.wait(timeout=60)
+    least = {}
+    for label, _ in SPEED_WORLDS:
+        for name, rows in runs.items():
+            cpu, wall = (min(r[label][key] for r in rows) for key in ("cpu", "wall"))
+            simulated, clearance = rows[0][label]["sim"], rows[0][label]["clearance"]
+            least[name, label] = cpu, wall
+            print(f"{label:<17}{name:<11}{simulated:.1f} s simulated (schedule, settle and stop): "
+                  f"CPU {cpu:.3f} s, {simulated / cpu:.1f}x; wall {wall:.3f} s, "
+                  f"{simulated / wall:.1f}x real time; body clearance {clearance}")
+        if against:
+            (old_cpu, old_wall), (cpu, wall) = least[against, label], least["this tree", label]
+            print(f"{label:<17}this tree / {against}: {old_cpu / cpu:.2f}x CPU, "
+                  f"{old_wall / wall:.2f}x wall")
 
 
 def directions(robot: Robot, world: World) -> None:
@@ -102,7 +171,8 @@ def hugging(robot: Robot) -> None:
                       HUG_CLEARANCE_M)
         if not (world.is_free((0.5, 0.5)) and world.is_free((9.5, 9.5))):
             continue
-        path = plan(world, (0.5, 0.5), (9.5, 9.5), "auto", 1.0, 1).polyline
+        # 10 s, not 1: on a loaded machine the roadmap missed 1 s (the path is the same).
+        path = plan(world, (0.5, 0.5), (9.5, 9.5), "auto", 10.0, 1).polyline
         schedules = {"direct": DirectController().schedule(path, robot),
                      "mpc": MpcController().run(path, robot, 0.0)[0]}
         for name, schedule in schedules.items():
@@ -120,9 +190,17 @@ def hugging(robot: Robot) -> None:
 
 
 def main() -> None:
+    if "--speed-worker" in sys.argv:
+        return speed_worker()
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--against", help="a git revision to measure the speed against")
+    parser.add_argument("--speed-only", action="store_true")
+    args = parser.parse_args()
     robot = Robot()
     world = World((-3.0, -3.0), (12.0, 12.0))
-    speed(robot)
+    speed(robot, args.against)
+    if args.speed_only:
+        return
     directions(robot, world)
     calibrated(robot, world)
     hugging(robot)

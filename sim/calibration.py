@@ -11,7 +11,9 @@ of and at the robot's top wheel speed (at most TOP_WHEEL_SPEED), fit gain and lo
 interval's wheel speeds are then sent scaled by (|v| + loss) / (gain |v|). Scaling all four
 wheels alike keeps every direction (a per-wheel offset would turn a wheel meant to stand
 still). The planners keep the nominal wheel radius; the calibration is the simulated robot's,
-as a real one's lives in its drive.
+as a real one's lives in its drive. The fit is of whatever model sim/model.py builds: at its
+4 ms PGS step it gives gain 0.99523 and loss 0.746 mm/s against 0.99531 and 0.760 at 2 ms
+with Newton, and calibrated 8-10 m runs end as close (bench/sim.py).
 """
 
 from __future__ import annotations

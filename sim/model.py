@@ -29,10 +29,14 @@ from planners.world import World
 # drift on a 10 m diagonal from 0.01 to 0.2 degrees, so not that.
 TIMESTEP = 0.004
 # PGS rather than Newton: with 4-8 roller contacts it converges in a few sweeps, while Newton
-# builds and factors the 78-dof Hessian; 1.15-1.2x faster overall, every figure above the same
+# builds and factors the 78-dof Hessian; 1.14-1.19x faster overall, every figure above the same
 # to 0.002 degrees and 0.1 mm. CG was 2x slower than Newton, a dense Jacobian 2.2x slower,
 # the pyramidal cone (with PGS) 1.9x slower and 0.3 degrees of yaw drift on 10 m runs.
 SOLVER = "PGS"
+# Left as they are, measured: the solver's tolerance (1e-6 instead of 1e-8) and an iteration
+# cap of 4-10 saved nothing measurable (within 2 %: the solve stops after a few iterations
+# anyway); noslip (2 iterations) cost 0.6 % for nothing the validation needs; MuJoCo's
+# mid-phase is moot once each obstacle has its own body.
 CHASSIS_MASS = 20.0
 HUB_STIFFNESS = 2000.0  # N/m, per hub
 HUB_DAMPING = 60.0
@@ -53,7 +57,10 @@ WHEELS = {  # name: (x sign, y sign, roller axis at the contact in the body fram
     "rear_left": (-1, 1, (1.0, 1.0)),
     "rear_right": (-1, -1, (1.0, -1.0)),
 }
-# Collision bits: the floor touches only rollers, obstacles touch rollers and the chassis.
+# Collision bits: the floor touches only rollers, obstacles touch rollers and the chassis
+# (rollers touch nothing else: not each other, not the chassis). Rollers kept off obstacles
+# too, so only the chassis box could touch them, saved 1 % past bench/sim.py's 6 obstacles (the
+# broad phase already drops the far pairs) and would let a wheel run through a wall unseen.
 FLOOR_BITS = 'contype="1" conaffinity="2"'
 ROLLER_BITS = 'contype="2" conaffinity="0"'
 CHASSIS_BITS = 'contype="4" conaffinity="0"'
