@@ -4,19 +4,21 @@ The body is what sim/model.py builds: the chassis box and the 64 sphere rollers 
 the wheel as it is at that instant, inside the stadium planning uses by at most 0.5 mm: the
 scallops between spheres and the end roller off 90 degrees by up to half a pitch). Obstacles
 are 0.3 m tall prisms and cylinders standing on the floor, taller than the body, so the 3-D
-distance MuJoCo returns is the distance in the plan. `mj_geomDistance` costs about 2 us a pair
-with the Python call; a pair is asked only when a lower bound in the plane says it could beat
-the least distance found so far, and then with that as `distmax`.
+distance MuJoCo returns is the distance in the plan. `mj_geomDistance` costs about 0.5 us a
+pair; a pair is asked only when a lower bound in the plane says it could beat the least
+distance found so far, and then with that as `distmax`.
 
 The bounds are half-planes: every point x of the plane is at least max_n (n . x - h(n)) from an
 obstacle whose points all have n . o <= h(n), over the obstacle's edge normals (exact beside
 an edge) and DIRECTIONS fixed ones (off a corner or a circle, within 2 % of the distance). For
 a robot geom that is its centre's bound less its bounding radius; for the whole body, a box
 about the chassis frame that holds every robot geom at any wheel angle, grown by what a tilt
-can add. Measured on generated worlds whose paths hug obstacles at the clearance (CPU time of
-validate with and without the distance): bounds from bounding circles and a body disc with a
-fixed 4 cm tilt allowance asked 15-27 pairs per check and took 27 % of a run; these take a few
-numpy operations and about one pair per check.
+can add (its height times sin tilt, plus a second-order term, checked numerically to 25
+degrees). Measured on generated worlds whose paths hug obstacles at the clearance (CPU time of
+validate with and without the distance, alternated): bounds from bounding circles and a body
+disc with a fixed 4 cm tilt allowance asked 44-52 thousand pairs a run and added 29-42 % to
+it; these ask 1.3-4.5 thousand and add 18 % (past bench/sim.py's 6 obstacles 13-16 % -> 4-5 %),
+most of it numpy's per-call cost, which is why the arrays are laid out for few calls.
 
 A point obstacle (radius 0) is a POINT_OBSTACLE_RADIUS post in the model, so it can be touched;
 the distance to the point is the distance to the post plus that radius (exact for convex geoms
