@@ -61,6 +61,8 @@ WHEELS = {  # name: (x sign, y sign, roller axis at the contact in the body fram
 # (rollers touch nothing else: not each other, not the chassis). Rollers kept off obstacles
 # too, so only the chassis box could touch them, saved 1 % past bench/sim.py's 6 obstacles (the
 # broad phase already drops the far pairs) and would let a wheel run through a wall unseen.
+# Explicit floor-roller <pair>s instead of the floor's bits: 0.94x the time in the open, 1.02x
+# past the 6 obstacles, the same physics; not worth the 64 pairs.
 FLOOR_BITS = 'contype="1" conaffinity="2"'
 ROLLER_BITS = 'contype="2" conaffinity="0"'
 CHASSIS_BITS = 'contype="4" conaffinity="0"'
