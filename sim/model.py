@@ -19,10 +19,28 @@ from planners.footprint import ROLLERS, chassis_half_width, roller_radius, rolle
 from planners.kinematics import Robot
 from planners.world import World
 
-TIMESTEP = 0.002
+# Contact and solver settings, each measured with bench/sim.py's 10.5 s schedule (CPU time,
+# old and new alternated in one process) and its direction, Figure 11 and 10 m checks:
+# 4 ms steps halve the cost of 2 ms ones (37x -> 60x real time in the open) and change nothing
+# measurable: calibration gain 0.99523 against 0.99531, worst direction error at 45 degrees
+# 0.370 against 0.370, Figure 11 within 0.03 degrees of the 2 ms figures. 5 ms (73x) is where
+# the wheel servo's time constant (armature / kv = 5 ms) is one step: the calibration's loss
+# fell from 0.76 to 0.02 mm/s, the 90-degree error rose from 0.003 to 0.15 degrees and the yaw
+# drift on a 10 m diagonal from 0.01 to 0.2 degrees, so not that.
+TIMESTEP = 0.004
+# PGS rather than Newton: with 4-8 roller contacts it converges in a few sweeps, while Newton
+# builds and factors the 78-dof Hessian; 1.14-1.19x faster overall, every figure above the same
+# to 0.002 degrees and 0.1 mm. CG was 2x slower than Newton, a dense Jacobian 2.2x slower,
+# the pyramidal cone (with PGS) 1.9x slower and 0.3 degrees of yaw drift on 10 m runs.
+SOLVER = "PGS"
+# Left as they are, measured: the solver's tolerance (1e-6 instead of 1e-8) and an iteration
+# cap of 4-10 saved nothing measurable (within 2 %: the solve stops after a few iterations
+# anyway); noslip (2 iterations) cost 0.6 % for nothing the validation needs; MuJoCo's
+# mid-phase is moot once each obstacle has its own body.
 CHASSIS_MASS = 20.0
 HUB_STIFFNESS = 2000.0  # N/m, per hub
 HUB_DAMPING = 60.0
+HUB_TRAVEL = 0.04  # m, the suspension's range either way
 ACTUATOR_GAIN = 10.0  # N m per rad/s of wheel speed error
 ACTUATOR_TORQUE = 6.0  # N m, the motor's limit
 # Reflected inertia of a geared wheel motor, kg m^2. Chosen by measurement: at 1e-3 (a bare
@@ -39,7 +57,12 @@ WHEELS = {  # name: (x sign, y sign, roller axis at the contact in the body fram
     "rear_left": (-1, 1, (1.0, 1.0)),
     "rear_right": (-1, -1, (1.0, -1.0)),
 }
-# Collision bits: the floor touches only rollers, obstacles touch rollers and the chassis.
+# Collision bits: the floor touches only rollers, obstacles touch rollers and the chassis
+# (rollers touch nothing else: not each other, not the chassis). Rollers kept off obstacles
+# too, so only the chassis box could touch them, saved 1 % past bench/sim.py's 6 obstacles (the
+# broad phase already drops the far pairs) and would let a wheel run through a wall unseen.
+# Explicit floor-roller <pair>s instead of the floor's bits: 0.94x the time in the open, 1.02x
+# past the 6 obstacles, the same physics; not worth the 64 pairs.
 FLOOR_BITS = 'contype="1" conaffinity="2"'
 ROLLER_BITS = 'contype="2" conaffinity="0"'
 CHASSIS_BITS = 'contype="4" conaffinity="0"'
@@ -72,7 +95,7 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
     return (
         f'<body name="{name}_hub" pos="{sx * robot.half_length:.6f} {y:.6f} 0">'
         f'<joint name="{name}_suspension" type="slide" axis="0 0 1" stiffness="{HUB_STIFFNESS}" '
-        f'damping="{HUB_DAMPING}" range="-0.04 0.04" limited="true"/>'
+        f'damping="{HUB_DAMPING}" range="-{HUB_TRAVEL} {HUB_TRAVEL}" limited="true"/>'
         f'<geom type="cylinder" size="0.01 0.01" mass="0.3" contype="0" conaffinity="0"/>'
         f'<body name="{name}" pos="0 0 0">'
         f'<joint name="{name}" type="hinge" axis="0 1 0" damping="0.01" '
@@ -82,19 +105,25 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
     )
 
 
-def _obstacle_xml(world: World) -> str:
+def _obstacle_xml(world: World) -> tuple[str, str]:
+    """Meshes and geoms for the obstacles, each geom alone in a static body at the origin (so
+    its model pose is still its place). Measured: obstacle geoms in the world body, which also
+    holds the infinite floor, made every roller body a broad-phase candidate against every
+    obstacle, and mj_collision cost 26 us a step on a 20-obstacle world against 12 us in the
+    open; one body each lets the broad phase drop the far ones (13 us, about the open's)."""
     half = OBSTACLE_HEIGHT / 2
     geoms, meshes = [], []
     for i, (cx, cy, radius) in enumerate(world.circles):
-        geoms.append(f'<geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
-                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>')
+        geoms.append(f'<body><geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
+                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>'
+                     f'</body>')
     pieces = [p for p in world.pieces if p.polygon is not None]
     for j, piece in enumerate(pieces):
         xy = np.array(piece.polygon.exterior.coords[:-1])
         verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))
         meshes.append(f'<mesh name="piece{j}" vertex="{verts}"/>')
-        geoms.append(f'<geom name="obstacle{len(world.circles) + j}" type="mesh" mesh="piece{j}" '
-                     f'{OBSTACLE_BITS}/>')
+        geoms.append(f'<body><geom name="obstacle{len(world.circles) + j}" type="mesh" '
+                     f'mesh="piece{j}" {OBSTACLE_BITS}/></body>')
     return "".join(meshes), "".join(geoms)
 
 
@@ -125,7 +154,7 @@ def mjcf(robot: Robot, world: World | None = None) -> str:
     lx = robot.half_length
     height = 0.5 * robot.wheel_radius
     return f"""<mujoco model="mecanum">
-  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" solver="{SOLVER}"/>
   <asset>{meshes}</asset>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 0.1" {FLOOR_BITS} friction="1 0.005 0.0001"/>
