@@ -57,10 +57,19 @@ TITLES = {
     "IDEMPOTENCY_KEY_IN_USE": "A request with this Idempotency-Key is still being served",
     "CALLBACK_NOT_ALLOWED": "The callback URL is not on the allowlist",
     "JOB_NOT_CANCELLABLE": "The job has finished",
+    # fleet formats (service/exports.py, service/formats/): factsheets, orders, paths
+    "INVALID_FACTSHEET": "The VDA 5050 factsheet cannot give the robot",
+    "UNSUPPORTED_KINEMATICS": "The vehicle is not an OMNI base on four mecanum wheels",
+    "UNKNOWN_CONTROLLER": "The plan has no such controller",
+    "HEADING_NOT_HELD": "The motion turns the robot; only a held heading is exported",
+    "NO_SCHEDULE": "The planned path has no timing",
+    "ORDER_TOO_LARGE": "The order would have too many nodes",
+    "TRAJECTORY_TOO_LONG": "The trajectory would have too many samples",
 }
 STATUS = {"BAD_REQUEST": 400, "UNAUTHORIZED": 401, "NOT_FOUND": 404, "METHOD_NOT_ALLOWED": 405,
           "REQUEST_TIMEOUT": 408, "IDEMPOTENCY_KEY_REUSED": 409, "IDEMPOTENCY_KEY_IN_USE": 409,
           "JOB_NOT_CANCELLABLE": 409, "PAYLOAD_TOO_LARGE": 413, "TOO_MANY_REQUESTS": 429,
+          "UNKNOWN_CONTROLLER": 404,
           "OVERLOADED": 503, "NOT_READY": 503, "TIMEOUT": 504, "WORKER_CRASHED": 500,
           "INTERNAL_ERROR": 500}
 DOMAIN_CODES = ("START_OCCUPIED", "GOAL_OCCUPIED", "START_OUTSIDE_BOUNDS", "GOAL_OUTSIDE_BOUNDS",
@@ -187,7 +196,10 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:
         errors = [{"field": _field(e), "message": e["msg"]} for e in error.errors()]
-        return problem("INVALID_REQUEST", "; ".join(f"{e['field']}: {e['message']}"
+        # a schema validator may name its own problem code as the error type (a factsheet's)
+        code = next((e["type"] for e in error.errors() if e["type"] in TITLES),
+                    "INVALID_REQUEST")
+        return problem(code, "; ".join(f"{e['field']}: {e['message']}"
                                                     for e in errors), errors)
 
     @app.exception_handler(HTTPException)

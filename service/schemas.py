@@ -6,12 +6,15 @@ refused before any work starts, naming the offending field.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from planners import global_path
+from planners.errors import MecaplanError
 from planners.global_path import ALGORITHMS, DEFAULT_ITERATIONS, TIMED_IN_CPP
+from service.formats.factsheet import robot_from_factsheet, source_field
 
 COORDINATE_LIMIT_M = 1e4
 MAX_OBSTACLES = 1000
@@ -119,6 +122,45 @@ class RobotIn(Strict):
                                             description="rad/s, 0.5-200")] = 16.0
     max_wheel_accel: Annotated[float, Field(allow_inf_nan=False, ge=0.1, le=1000.0,
                                             description="rad/s^2, 0.1-1000")] = 30.0
+    factsheet: dict[str, Any] | None = Field(None, exclude=True, description=(
+        "a VDA 5050 2.1 factsheet (factsheet.schema) instead of the fields above, alone: "
+        "OMNI with four MECANUM wheels at the corners of a rectangle; the wheels give "
+        "wheel_radius, half_length and half_width, physicalParameters speedMax / r "
+        "max_wheel_speed, min(accelerationMax, decelerationMax) / r max_wheel_accel, and "
+        "length x width the outline when larger than the body. 422 INVALID_FACTSHEET or "
+        "UNSUPPORTED_KINEMATICS naming the factsheet field otherwise"))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_factsheet(cls, data: Any) -> Any:
+        """A factsheet becomes the explicit fields here, so that everything after validation
+        (limits, the work budget, the stored request) sees one kind of robot."""
+        if not isinstance(data, dict) or data.get("factsheet") is None:
+            return data
+        others = sorted(set(data) - {"factsheet"})
+        if others:
+            raise _robot_error("INVALID_FACTSHEET", f"a factsheet stands alone; also given: "
+                               f"{', '.join(others)}", others[0], data)
+        factsheet = data["factsheet"]
+        try:
+            robot = robot_from_factsheet(factsheet)
+            cls.model_validate(robot)  # the robot's own ranges, named by their source
+        except MecaplanError as error:
+            raise _robot_error(error.code, error.detail, error.field, data) from None
+        except ValidationError as error:
+            first = error.errors()[0]
+            raise _robot_error("INVALID_FACTSHEET", f"gives {first['loc'][0]} "
+                               f"{first['input']!r}: {first['msg']}",
+                               source_field(factsheet, str(first["loc"][0])), data) from None
+        return robot
+
+
+def _robot_error(code: str, message: str, field: str, data: Any) -> ValidationError:
+    """A validation error at `field` (dotted, within the robot) whose type is the problem
+    code, which the app's handler answers with (service/app.py)."""
+    return ValidationError.from_exception_data("RobotIn", [InitErrorDetails(
+        type=PydanticCustomError(code, "{message}", {"message": message}),
+        loc=tuple(field.split(".")), input=data)])
 
 
 class PlannerIn(Strict):

@@ -16,6 +16,7 @@ import jsonschema
 import numpy as np
 import pytest
 import shapely
+from scipy.interpolate import BSpline
 
 from planners import kinematics
 from planners.errors import MecaplanError
@@ -28,11 +29,12 @@ from service.formats import ros_map
 from service.formats.factsheet import factsheet_from_robot, robot_from_factsheet
 from service.formats.motion import schedule_of
 from service.formats.nav_path import nav_msgs_path, trajectory
-from service.formats.vda5050 import order_from_plan
+from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
 from service.schemas import PlanRequest
 
-CONTROLLERS = ("decomposition", "direct", "mpc")
+CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
+ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners
 ORDER_SCHEMA = json.loads((SCHEMA_DIR / "order.schema").read_text())
 WHEN = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
 WORLDS = {
@@ -54,7 +56,8 @@ WORLDS = {
 
 def request_of(body: dict) -> PlanRequest:
     return PlanRequest.model_validate(
-        {"planner": {"algorithm": "rrtconnect", "seed": 3}, "validate": False} | body)
+        {"planner": {"algorithm": "rrtconnect", "seed": 3}, "validate": False,
+         "controllers": list(CONTROLLERS)} | body)
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +96,20 @@ def expected_nodes(plan: dict, controller: str) -> np.ndarray:
 
 # --- VDA 5050 orders ---------------------------------------------------------------------
 
+def rolled(plan: dict, controller: str, robot: Robot, heading: float) -> np.ndarray:
+    """The controller's motion at its schedule's boundaries, integrated here."""
+    return rollout(schedule_of(plan, controller, heading), robot).positions
+
+
+def curve_points(curve: dict, count: int = 2001) -> np.ndarray:
+    """A VDA 5050 NURBS (weights 1, clamped) evaluated by scipy's B-spline."""
+    assert all(p["weight"] == 1.0 for p in curve["controlPoints"])
+    control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
+    knots = np.array(curve["knotVector"])
+    assert len(knots) == len(control) + curve["degree"] + 1
+    return BSpline(knots, control, curve["degree"])(np.linspace(0.0, 1.0, count))
+
+
 @pytest.mark.parametrize("world_name", WORLDS)
 @pytest.mark.parametrize("controller", [*CONTROLLERS, "path"])
 def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, controller):
@@ -103,8 +120,18 @@ def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, co
     nodes, edges = order["nodes"], order["edges"]
     theta = wrapped(world.heading)
     assert -math.pi <= theta <= math.pi
-    np.testing.assert_allclose([[n["nodePosition"]["x"], n["nodePosition"]["y"]] for n in nodes],
-                               expected_nodes(plan, controller), atol=1e-12)
+    xy = np.array([[n["nodePosition"]["x"], n["nodePosition"]["y"]] for n in nodes])
+    vertices = expected_nodes(plan, controller)
+    if controller in ROUNDING:  # on its own motion, where it comes nearest each vertex
+        motion = rolled(plan, controller, robot, world.heading)
+        assert len(xy) == len(vertices)
+        at = [int(np.argmin(np.linalg.norm(motion - p, axis=1))) for p in xy]
+        assert np.all(np.diff(at) > 0) and at[-1] == len(motion) - 1
+        np.testing.assert_allclose(xy, motion[at], atol=1e-5)
+        for p, v in zip(xy[:-1], vertices[:-1], strict=True):  # the last: where it stops
+            assert np.linalg.norm(p - v) <= np.min(np.linalg.norm(motion - v, axis=1)) + 1e-5
+    else:
+        np.testing.assert_allclose(xy, vertices, atol=1e-12)
     assert [n["sequenceId"] for n in nodes] == list(range(0, 2 * len(nodes), 2))
     assert [e["sequenceId"] for e in edges] == list(range(1, 2 * len(edges), 2))
     for n in nodes:
@@ -117,11 +144,30 @@ def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, co
         assert e["orientationType"] == "GLOBAL" and e["orientation"] == pytest.approx(theta)
         assert e["rotationAllowed"] is False and e["released"] is True
         curve = e["trajectory"]
-        assert curve["degree"] == 1 and curve["knotVector"] == [0.0, 0.0, 1.0, 1.0]
         ends = [nodes[i]["nodePosition"], nodes[i + 1]["nodePosition"]]
-        assert [(p["x"], p["y"], p["weight"]) for p in curve["controlPoints"]] == [
-            (p["x"], p["y"], 1.0) for p in ends]
+        assert [(p["x"], p["y"]) for p in (curve["controlPoints"][0],
+                                           curve["controlPoints"][-1])] == [
+            (p["x"], p["y"]) for p in ends]
+        if controller not in ROUNDING:  # straight: the exact degree-1 curve
+            assert curve["degree"] == 1 and curve["knotVector"] == [0.0, 0.0, 1.0, 1.0]
     assert ("maxSpeed" in edges[0]) == (controller != "path")
+
+
+@pytest.mark.parametrize("world_name", WORLDS)
+@pytest.mark.parametrize("controller", ROUNDING)
+def test_curved_trajectory_is_within_its_tolerance_of_the_motion(planned, world_name,
+                                                                 controller):
+    plan, robot, world = planned[world_name]
+    order = order_from_plan(plan, controller, robot=robot, world=world, order_id="o")
+    motion = rolled(plan, controller, robot, world.heading)
+    curve = np.vstack([curve_points(e["trajectory"]) for e in order["edges"]])
+    track = shapely.LineString(motion)
+    assert shapely.hausdorff_distance(shapely.LineString(curve), track, densify=0.1) <= (
+        TRAJECTORY_TOLERANCE_M + 1e-5)
+    sizes = [len(e["trajectory"]["controlPoints"]) for e in order["edges"]]
+    assert sum(sizes) < len(motion)  # fitted, not the motion's every corner
+    lengths = [e["length"] for e in order["edges"]]
+    assert sum(lengths) == pytest.approx(track.length, abs=1e-5)  # nodes snapped to 10 um
 
 
 @pytest.mark.parametrize("world_name", WORLDS)
@@ -205,8 +251,10 @@ def test_order_without_a_world_needs_the_heading_and_has_no_corridor(planned):
     order = order_from_plan(plan, "direct", robot=robot, heading=world.heading, order_id="o")
     jsonschema.validate(order, ORDER_SCHEMA)
     assert all("corridor" not in e for e in order["edges"])
+    without = plan | {"controllers": {k: v for k, v in plan["controllers"].items()
+                                      if k != "optimal"}}
     with pytest.raises(MecaplanError) as error:
-        order_from_plan(plan, "optimal", robot=robot, world=world, order_id="o")
+        order_from_plan(without, "optimal", robot=robot, world=world, order_id="o")
     assert error.value.code == "UNKNOWN_CONTROLLER"
 
 
@@ -241,22 +289,22 @@ def test_factsheet_box_larger_than_the_body_becomes_the_outline():
 
 @pytest.mark.parametrize(("change", "code", "field"), [
     (lambda f: f["typeSpecification"].update(agvKinematic="DIFF"), "UNSUPPORTED_KINEMATICS",
-     "robot.typeSpecification.agvKinematic"),
+     "factsheet.typeSpecification.agvKinematic"),
     (lambda f: f["agvGeometry"]["wheelDefinitions"][0].update(type="DRIVE"),
-     "UNSUPPORTED_KINEMATICS", "robot.agvGeometry.wheelDefinitions"),
+     "UNSUPPORTED_KINEMATICS", "factsheet.agvGeometry.wheelDefinitions"),
     (lambda f: f["physicalParameters"].pop("speedMax"), "INVALID_FACTSHEET",
-     "robot.physicalParameters.speedMax"),
+     "factsheet.physicalParameters.speedMax"),
     (lambda f: f["physicalParameters"].update(speedMax=0.0), "INVALID_FACTSHEET",
-     "robot.physicalParameters.speedMax"),
+     "factsheet.physicalParameters.speedMax"),
     (lambda f: f["physicalParameters"].update(accelerationMax="fast"), "INVALID_FACTSHEET",
-     "robot.physicalParameters.accelerationMax"),
-    (lambda f: f.pop("agvGeometry"), "INVALID_FACTSHEET", "robot.agvGeometry"),
+     "factsheet.physicalParameters.accelerationMax"),
+    (lambda f: f.pop("agvGeometry"), "INVALID_FACTSHEET", "factsheet.agvGeometry"),
     (lambda f: f["agvGeometry"].pop("wheelDefinitions"), "INVALID_FACTSHEET",
-     "robot.agvGeometry.wheelDefinitions"),
+     "factsheet.agvGeometry.wheelDefinitions"),
     (lambda f: f["agvGeometry"]["wheelDefinitions"][3]["position"].update(x=0.5),
-     "INVALID_FACTSHEET", "robot.agvGeometry.wheelDefinitions.position"),
+     "INVALID_FACTSHEET", "factsheet.agvGeometry.wheelDefinitions.position"),
     (lambda f: f["physicalParameters"].update(length=0.2), "INVALID_FACTSHEET",
-     "robot.physicalParameters.length"),
+     "factsheet.physicalParameters.length"),
 ])
 def test_factsheet_that_cannot_give_the_robot_is_refused_naming_the_field(change, code, field):
     factsheet = factsheet_from_robot(Robot())
@@ -439,8 +487,11 @@ def test_nav_msgs_path_follows_the_controllers_motion(planned, world_name, contr
     assert path["header"]["frame_id"] == "map"
     xy = np.array([[p["pose"]["position"]["x"], p["pose"]["position"]["y"]]
                    for p in path["poses"]])
-    if controller == "mpc":  # its own track: the schedule's end and the path's vertices near
-        assert np.linalg.norm(xy[-1] - plan["controllers"]["mpc"]["metrics"]["end_point"]) < 1e-9
+    if controller in ROUNDING:  # its own track: points of its motion, to the schedule's end
+        motion = rolled(plan, controller, robot, world.heading)
+        assert np.max(np.min(np.linalg.norm(xy[:, None] - motion[None], axis=2), axis=1)) < 1e-9
+        end = plan["controllers"][controller]["metrics"]["end_point"]
+        assert np.linalg.norm(xy[-1] - end) < 1e-9
     else:
         np.testing.assert_allclose(xy, without_straight_runs(expected_nodes(plan, controller)),
                                    atol=2e-6)

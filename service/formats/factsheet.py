@@ -26,8 +26,8 @@ from planners.footprint import Footprint
 from planners.kinematics import Robot
 from service.formats.vda5050_schema import VERSION, check
 
-WHEELS = "robot.agvGeometry.wheelDefinitions"
-PHYSICAL = "robot.physicalParameters"
+WHEELS = "factsheet.agvGeometry.wheelDefinitions"
+PHYSICAL = "factsheet.physicalParameters"
 SAME_EXTENT_M = 1e-3  # a declared length or width this close to the body's is the body
 SYMMETRY_M = 1e-6  # how far the four wheels may sit from a rectangle about the centre
 DIGITS = 12  # derived wheel limits are rounded to this many significant digits, so that
@@ -64,13 +64,13 @@ def body_extent(footprint: Footprint) -> tuple[float, float]:
 
 def robot_from_factsheet(factsheet: dict) -> dict:
     """A RobotIn-shaped dict; MecaplanError INVALID_FACTSHEET / UNSUPPORTED_KINEMATICS naming
-    the field (prefixed "robot.") otherwise."""
-    check(factsheet, "factsheet", "INVALID_FACTSHEET", "robot")
+    the field (as "factsheet.physicalParameters.speedMax") otherwise."""
+    check(factsheet, "factsheet", "INVALID_FACTSHEET", "factsheet")
     kinematic = factsheet["typeSpecification"]["agvKinematic"]
     if kinematic != "OMNI":
         raise MecaplanError(f"a {kinematic} vehicle cannot drive the mecanum schedules; "
                             "mecaplan plans for OMNI mecanum bases",
-                            "robot.typeSpecification.agvKinematic",
+                            "factsheet.typeSpecification.agvKinematic",
                             code="UNSUPPORTED_KINEMATICS")
     wheels = factsheet.get("agvGeometry", {}).get("wheelDefinitions")
     if not wheels:
@@ -110,6 +110,17 @@ def robot_from_factsheet(factsheet: dict) -> dict:
         robot["footprint"] = {"type": "polygon",
                               "points": [[-lx, -ly], [lx, -ly], [lx, ly], [-lx, ly]]}
     return robot
+
+
+def source_field(factsheet: dict, robot_field: str) -> str:
+    """The factsheet field a RobotIn field was derived from, to name it when the derived
+    value is out of the robot's range."""
+    physical = factsheet.get("physicalParameters", {})
+    slower = ("decelerationMax" if physical.get("decelerationMax", math.inf)
+              < physical.get("accelerationMax", math.inf) else "accelerationMax")
+    return {"wheel_radius": f"{WHEELS}.diameter", "half_length": f"{WHEELS}.position",
+            "half_width": f"{WHEELS}.position", "max_wheel_speed": f"{PHYSICAL}.speedMax",
+            "max_wheel_accel": f"{PHYSICAL}.{slower}"}.get(robot_field, f"{PHYSICAL}.length")
 
 
 def factsheet_from_robot(robot: Robot, *, manufacturer: str = "mecaplan",

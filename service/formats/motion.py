@@ -4,6 +4,12 @@ The payload carries the points a robot should pass (the path's vertices, or the 
 corners of the decomposition) and the wheel schedule, but not the robot or the held heading:
 the caller passes those from the plan's request, and the schedule is integrated here once
 (planners.schedule.rollout, i.e. kinematics.forward) so every format sees the same motion.
+
+With the heading held and the wheel speeds piecewise constant, the motion is exactly the
+polyline through the schedule's interval boundaries. Each point to pass is matched to one
+boundary (in order, least total distance): direct and the staircase pass their points exactly
+(the point is kept), MPC and optimal round the corners, so their node is the boundary where
+the motion comes closest to the vertex. Between two nodes the motion is that boundary range.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from planners import kinematics
 from planners.errors import MecaplanError
@@ -22,6 +29,8 @@ from planners.schedule import Rollout, WheelSchedule, rollout
 PATH = "path"  # the planned polyline itself, no schedule
 SAME_POINT_M = 1e-9  # consecutive points closer than this are one node
 HELD_HEADING_RAD = 1e-9  # the schedules the formats export keep the heading to this
+PASSED_M = 1e-5  # a point the motion passes this close is passed (payload points: 1 um)
+MAX_MATCH_CELLS = 20_000_000  # points x moves the matching of a rounded motion may take
 
 
 def wrap_angle(angle: float) -> float:
@@ -39,6 +48,14 @@ class Motion:
     schedule: WheelSchedule | None
     roll: Rollout | None
     body_velocities: np.ndarray | None  # (M, 3) vx, vy, wz per schedule interval
+    node_at: np.ndarray | None = None  # (N,) the boundary (index into roll.positions) of
+    # each point, strictly increasing, first 0 and last M
+
+    def piece(self, edge: int) -> np.ndarray:
+        """The exact motion from point `edge` to the next: (K, 2), starting and ending there."""
+        a, b = self.node_at[edge], self.node_at[edge + 1]
+        return np.vstack([self.points[edge], self.roll.positions[a + 1:b],
+                          self.points[edge + 1]])
 
     @property
     def speeds(self) -> np.ndarray:
@@ -80,5 +97,49 @@ def motion_of(plan: dict, controller: str, robot: Robot, heading: float) -> Moti
     if np.max(np.abs(roll.headings - heading)) > HELD_HEADING_RAD:
         raise MecaplanError(f"controller {controller!r} turns the robot; only motion at a held "
                             "heading is exported", "controller", code="HEADING_NOT_HELD")
+    moving = np.flatnonzero(np.r_[True, np.linalg.norm(np.diff(roll.positions, axis=0),
+                                                       axis=1) > 0.0])  # boundaries, no stops
+    at = moving[_matched(points, roll.positions[moving])]
+    at[-1] = len(roll.positions) - 1  # the stop at the end belongs to the last edge
+    passed = np.linalg.norm(roll.positions[at] - points, axis=1) <= PASSED_M
+    points = frozen_array(np.where(passed[:, None], points, roll.positions[at]))
+    at.setflags(write=False)
     return Motion(controller, points, wrap_angle(heading), schedule, roll,
-                  kinematics.forward(robot, schedule.speeds))
+                  kinematics.forward(robot, schedule.speeds), at)
+
+
+def _matched(targets: np.ndarray, boundaries: np.ndarray) -> np.ndarray:
+    """Strictly increasing indices into `boundaries`, first 0 and last the end, one per
+    target: the first boundary passing each target in turn when every one is passed, else
+    the assignment of least total distance (dynamic programming, so a later pass near a
+    vertex cannot take it out of order)."""
+    n, m = len(targets), len(boundaries)
+    if m < n:
+        raise MecaplanError(f"the schedule has {m} moves for {n} points to pass", "controller")
+    near = cKDTree(boundaries).query_ball_point(targets, PASSED_M)
+    at, last = [], -1
+    for candidates in near:
+        later = [k for k in candidates if k > last]
+        if not later:
+            break
+        last = min(later)
+        at.append(last)
+    if len(at) == n:
+        return np.array(at)
+    if n * m > MAX_MATCH_CELLS:
+        raise MecaplanError(f"matching {n} points to {m} moves is too large", "controller",
+                            code="ORDER_TOO_LARGE")
+    total = np.linalg.norm(boundaries - targets[0], axis=1)
+    total[1:] = np.inf  # the first point is the start
+    best_before = np.zeros((n, m), dtype=int)
+    index = np.arange(m)
+    for i in range(1, n):
+        running = np.minimum.accumulate(total)
+        where = np.maximum.accumulate(np.where(total <= running, index, 0))
+        total = np.r_[np.inf, running[:-1]] + np.linalg.norm(boundaries - targets[i], axis=1)
+        best_before[i, 1:] = where[:-1]
+    at = np.empty(n, dtype=int)
+    at[-1] = m - 1
+    for i in range(n - 1, 0, -1):
+        at[i - 1] = best_before[i, at[i]]
+    return at

@@ -1,10 +1,17 @@
 """A VDA 5050 2.1 order from one controller's motion in a plan.
 
 Nodes are the points the controller passes (the path's vertices, or the staircase corners of
-the decomposition, so a vehicle driving node to node executes the paper's method); every edge
-is straight, so its trajectory is the exact degree-1 NURBS between its nodes. The heading is
-held: each edge says so with orientationType GLOBAL (the spec's default, TANGENTIAL, would turn
-the vehicle to face each edge) and rotationAllowed false.
+the decomposition, so a vehicle driving node to node executes the paper's method; for MPC and
+optimal, which round the corners, the point of their motion nearest each vertex: see
+service/formats/motion.py). Each edge's trajectory is the motion between its nodes as a NURBS:
+the exact degree-1 curve between the nodes when that motion is straight (direct, the
+staircase), else a clamped cubic B-spline (all weights 1) fitted to it by least squares with as
+few control points as keep it within TRAJECTORY_TOLERANCE_M of the motion (Hausdorff distance
+between the exact motion and the curve sampled at SAMPLES_PER_SPAN points per knot span), or,
+when no fit with fewer control points than the motion has corners does, the motion's own
+polyline as a degree-1 NURBS (exact). The heading is held: each edge says so with
+orientationType GLOBAL (the spec's default, TANGENTIAL, would turn the vehicle to face each
+edge) and rotationAllowed false.
 
 Choices the spec leaves open:
 - allowedDeviationXY is the node's free margin: how far the reference point may be off the node
@@ -12,10 +19,12 @@ Choices the spec leaves open:
   offset), clipped to [DEVIATION_XY_MIN_M, DEVIATION_XY_MAX_M]. Never 0, which the spec reads
   as "the vehicle's own default", an unknown tolerance; the cap keeps staircase corners sharp.
 - corridor (KINEMATICCENTER) is, per side of the travel direction, the widest band beside the
-  edge in which the reference point may be anywhere and the body still keeps the clearance from
-  every obstacle and stays in bounds: the band region is tested exactly (GEOS distance to the
+  edge's trajectory in which the reference point may be anywhere and the body still keeps the
+  clearance from every obstacle and stays in bounds: the band (a one-sided mitred buffer of the
+  trajectory, a rectangle for a straight edge) is tested exactly (GEOS distance to the
   configuration-space obstacles), bisected down to CORRIDOR_RESOLUTION_M, rounded down. 0 on a
-  taut side. Left out without a World.
+  taut side, and on both sides when the trajectory itself does not keep the clearance. Left
+  out without a World.
 - maxSpeed is the fastest body speed the schedule reaches on the edge (wheel speeds through
   kinematics.forward); left out for the bare path, which has no schedule.
 """
@@ -27,6 +36,7 @@ import math
 
 import numpy as np
 import shapely
+from scipy.interpolate import BSpline, make_lsq_spline
 
 from planners.errors import MecaplanError
 from planners.kinematics import Robot
@@ -39,6 +49,10 @@ DEVIATION_XY_MAX_M = 0.05  # larger would blur the staircase's 1-5 cm steps
 DEVIATION_THETA_RAD = math.radians(1.0)  # the heading is held; clearance was checked at it
 CORRIDOR_RESOLUTION_M = 1e-3
 MAX_NODES = 10_000  # a 1000-leg staircase is still an order; beyond this something is wrong
+STRAIGHT_M = 2e-6  # a motion this close to its chord is the straight edge (payload: 1 um)
+TRAJECTORY_TOLERANCE_M = 1e-3  # a fitted curve keeps this close to the motion it stands for
+SAMPLES_PER_SPAN = 32
+DEGREE = 3
 
 
 def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float | None = None,
@@ -46,7 +60,7 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
                     serial_number: str = "0", order_id: str, order_update_id: int = 0,
                     map_id: str = "map", header_id: int = 0,
                     timestamp: dt.datetime | None = None) -> dict:
-    """The order for `controller` ("decomposition", "direct", "mpc" or "path").
+    """The order for `controller` ("decomposition", "direct", "mpc", "optimal" or "path").
 
     `robot` and the held `heading` are the plan request's (the payload carries neither);
     `heading` defaults to world.heading. With `world`, corridors and node margins are
@@ -69,21 +83,21 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
                          "allowedDeviationXY": float(margins[i]),
                          "allowedDeviationTheta": DEVIATION_THETA_RAD},
     } for i, (x, y) in enumerate(points)]
-    starts, ends = points[:-1], points[1:]
+    pieces = [points[i:i + 2] if motion.roll is None else motion.piece(i)
+              for i in range(len(points) - 1)]
+    curves = [trajectory_of(piece) for piece in pieces]
     speeds = None if controller == PATH else edge_speeds(motion)
-    corridors = None if world is None else (corridor_widths(world, starts, ends, +1.0),
-                                            corridor_widths(world, starts, ends, -1.0))
+    tracks = [sampled(curve) for curve in curves]
+    corridors = None if world is None else (corridor_widths(world, tracks, +1.0),
+                                            corridor_widths(world, tracks, -1.0))
     edges = []
-    for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+    for i, piece in enumerate(pieces):
         edge = {
             "edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": True,
             "startNodeId": node_ids[i], "endNodeId": node_ids[i + 1], "actions": [],
-            "length": float(np.linalg.norm(b - a)),
+            "length": float(np.sum(np.linalg.norm(np.diff(piece, axis=0), axis=1))),
             "orientation": motion.heading, "orientationType": "GLOBAL",
-            "rotationAllowed": False,
-            "trajectory": {"degree": 1, "knotVector": [0.0, 0.0, 1.0, 1.0], "controlPoints": [
-                {"x": float(a[0]), "y": float(a[1]), "weight": 1.0},
-                {"x": float(b[0]), "y": float(b[1]), "weight": 1.0}]},
+            "rotationAllowed": False, "trajectory": curves[i],
         }
         if speeds is not None:
             edge["maxSpeed"] = float(speeds[i])
@@ -113,90 +127,104 @@ def node_margins(world: World | None, points: np.ndarray) -> np.ndarray:
 
 
 def edge_speeds(motion: Motion) -> np.ndarray:
-    """The fastest body speed of the schedule on each edge.
-
-    Each moving interval belongs to the edge nearest its midpoint, searched from the previous
-    interval's edge on (the motion passes the edges in order, so a later edge that comes close
-    does not steal it). An edge no interval lands on (a corner the MPC cuts) gets the faster of
-    the two intervals the motion passed it between.
-    """
-    points, roll, speeds = motion.points, motion.roll, motion.speeds
-    distances = _point_segment_distances((roll.positions[:-1] + roll.positions[1:]) / 2,
-                                         points[:-1], points[1:])
-    edge_of = np.zeros(len(speeds), dtype=int)
-    current = 0
-    for i in range(len(speeds)):
-        if speeds[i] > 0.0:
-            current += int(np.argmin(distances[i, current:]))
-        edge_of[i] = current
-    best = np.full(len(points) - 1, np.nan)
-    moving = speeds > 0.0
-    np.fmax.at(best, edge_of[moving], speeds[moving])
-    for edge in np.flatnonzero(np.isnan(best)):
-        after = int(np.searchsorted(edge_of, edge))  # first interval past the skipped edge
-        around = speeds[max(after - 1, 0):after + 1]
-        best[edge] = float(np.max(around)) if len(around) else 0.0
-    return best
+    """The fastest body speed of the schedule on each edge: over the intervals between the
+    edge's two node boundaries."""
+    speeds, at = motion.speeds, motion.node_at
+    return np.array([float(np.max(speeds[a:b])) for a, b in zip(at[:-1], at[1:], strict=True)])
 
 
-def _point_segment_distances(points, starts, ends) -> np.ndarray:
-    """(len(points), len(starts)) distances from each point to each segment."""
-    span = ends - starts
-    rel = points[:, None, :] - starts[None, :, :]
-    along = np.clip(np.sum(rel * span, axis=2) / np.sum(span * span, axis=1), 0.0, 1.0)
-    return np.linalg.norm(rel - along[..., None] * span, axis=2)
+def _nurbs(degree: int, knots, points) -> dict:
+    return {"degree": degree, "knotVector": [float(k) for k in knots],
+            "controlPoints": [{"x": float(x), "y": float(y), "weight": 1.0} for x, y in points]}
 
 
-def corridor_widths(world: World, starts: np.ndarray, ends: np.ndarray,
-                    side: float) -> np.ndarray:
-    """Per edge, the widest band on `side` (+1 left of the travel direction, -1 right) that
-    keeps the clearance and the bounds, by bisection on exact band tests (all edges at once)."""
-    direction = ends - starts
-    normal = side * np.stack([-direction[:, 1], direction[:, 0]], axis=1)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    lo = np.zeros(len(starts))
-    hi = _bounds_reach(world, starts, ends, normal)
-    clear_at_zero = _bands_clear(world, starts, ends, normal, lo)
-    wide_open = _bands_clear(world, starts, ends, normal, hi)
-    lo[wide_open] = hi[wide_open]
-    todo = clear_at_zero & ~wide_open
+def _polyline(points: np.ndarray) -> dict:
+    """The exact degree-1 NURBS through `points`, knots at their arc length share."""
+    run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    share = run / run[-1]
+    return _nurbs(1, np.r_[0.0, share, 1.0], points)
+
+
+def trajectory_of(piece: np.ndarray) -> dict:
+    """The NURBS of one edge's motion (see the module docstring)."""
+    chord = piece[-1] - piece[0]
+    length = np.linalg.norm(chord)
+    rel = piece - piece[0]
+    along = rel @ chord / length
+    off = np.abs(rel[:, 0] * chord[1] - rel[:, 1] * chord[0]) / length
+    if len(piece) == 2 or (np.all(off <= STRAIGHT_M) and np.all(np.diff(along) >= -STRAIGHT_M)):
+        return _nurbs(1, [0.0, 0.0, 1.0, 1.0], piece[[0, -1]])
+    motion = shapely.LineString(piece)
+    dense = shapely.line_interpolate_point(  # the motion at a spacing the fit can follow
+        motion, np.linspace(0.0, 1.0, max(8 * len(piece), 64)), normalized=True)
+    xy = shapely.get_coordinates(dense)
+    u = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    u /= u[-1]
+    spans = 1
+    while spans + DEGREE < len(piece):
+        knots = np.r_[[0.0] * (DEGREE + 1), np.linspace(0, 1, spans + 1)[1:-1],
+                      [1.0] * (DEGREE + 1)]
+        try:
+            fit = make_lsq_spline(u, xy, knots, k=DEGREE)
+        except (ValueError, np.linalg.LinAlgError):
+            break  # too few samples in a span: more spans will not do
+        control = np.array(fit.c)
+        control[0], control[-1] = piece[0], piece[-1]  # clamped: the curve ends at the nodes
+        curve = BSpline(knots, control, DEGREE)
+        along_curve = curve(np.linspace(0.0, 1.0, SAMPLES_PER_SPAN * spans + 1))
+        if shapely.hausdorff_distance(shapely.LineString(along_curve), motion,
+                                      densify=0.25) <= TRAJECTORY_TOLERANCE_M:
+            return _nurbs(DEGREE, knots, control)
+        spans *= 2
+    return _polyline(piece)
+
+
+def sampled(curve: dict) -> np.ndarray:
+    """(K, 2) points along a trajectory: its control polygon when degree 1, else the curve at
+    SAMPLES_PER_SPAN points per knot span."""
+    control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
+    if curve["degree"] == 1:
+        return control
+    knots = np.asarray(curve["knotVector"])
+    spans = len(np.unique(knots)) - 1
+    return BSpline(knots, control, curve["degree"])(
+        np.linspace(0.0, 1.0, SAMPLES_PER_SPAN * spans + 1))
+
+
+def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.ndarray:
+    """Per edge, the widest band on `side` (+1 left of the travel direction, -1 right) of its
+    track that keeps the clearance and the bounds, by bisection on exact band tests (all
+    edges at once)."""
+    lines = np.array([shapely.LineString(t) for t in tracks] + [None], dtype=object)[:-1]
+    lo = np.zeros(len(tracks))
+    hi = np.full(len(tracks), math.dist(world.bounds_min, world.bounds_max))
+    todo = _bands_clear(world, lines, lo, side)
     while np.any(todo):
         mid = (lo + hi) / 2
-        ok = np.zeros(len(starts), dtype=bool)
-        ok[todo] = _bands_clear(world, starts[todo], ends[todo], normal[todo], mid[todo])
+        ok = np.zeros(len(tracks), dtype=bool)
+        ok[todo] = _bands_clear(world, lines[todo], mid[todo], side)
         lo = np.where(todo & ok, mid, lo)
         hi = np.where(todo & ~ok, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
     return np.round(np.floor(lo / CORRIDOR_RESOLUTION_M + 1e-9) * CORRIDOR_RESOLUTION_M, 9)
 
 
-def _bounds_reach(world: World, starts, ends, normal) -> np.ndarray:
-    """How far both ends of each edge may go along its normal before leaving the bounds."""
-    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-    reach = np.full(len(starts), np.inf)
-    for points in (starts, ends):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(normal > 0, (hi - points) / normal,
-                            np.where(normal < 0, (lo - points) / normal, np.inf))
-        reach = np.minimum(reach, np.min(room, axis=1))
-    return np.maximum(reach, 0.0)
-
-
-def _bands_clear(world: World, starts, ends, normal, width) -> np.ndarray:
-    """Whether the reference point may be anywhere in each band (edge, edge + width * normal)
-    with the body keeping the clearance: the band's exact distance to the C-space pieces."""
-    if not len(world.radii) or not len(starts):
-        return np.ones(len(starts), dtype=bool)
-    offset = normal * width[:, None]
-    rings = np.stack([starts, ends, ends + offset, starts + offset], axis=1)
-    bands = shapely.polygons(rings)
-    flat = width <= 0.0
-    if np.any(flat):  # a band of no width is the edge itself
-        bands[flat] = shapely.linestrings(np.stack([starts[flat], ends[flat]], axis=1))
+def _bands_clear(world: World, lines: np.ndarray, width: np.ndarray,
+                 side: float) -> np.ndarray:
+    """Whether the reference point may be anywhere in each band (the track and `width` to
+    its `side`) with the body keeping the clearance and the reference point in bounds: the
+    band's exact distance to the C-space pieces."""
+    if not len(lines):
+        return np.ones(0, dtype=bool)
+    bands = np.where(width > 0.0, shapely.buffer(lines, side * np.maximum(width, 1e-12),
+                                                 single_sided=True, join_style="mitre"), lines)
+    room = shapely.box(*world.bounds_min, *world.bounds_max)
+    clear = shapely.covered_by(bands, room)
+    if not len(world.radii):
+        return clear
     limit = world.clearance - CLEAR_TOLERANCE
     which, piece = world.tree.query(bands, predicate="dwithin",
                                     distance=limit + world.max_radius)
     gaps = shapely.distance(bands[which], world.cores[piece]) - world.radii[piece]
-    clear = np.ones(len(starts), dtype=bool)
     np.logical_and.at(clear, which, gaps >= limit)
     return clear
