@@ -166,7 +166,7 @@ for responses in (ANY_ROUTE, PLAN_RESPONSES, READY_RESPONSES, HEALTH_RESPONSES):
 def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
                work_budget_s: float = 15.0, fleet_settings: FleetSettings | None = None
                ) -> FastAPI:
-    from service import fleet  # it imports this module (problem), so not at the top
+    from service import exports, fleet  # they import this module (problem), so not at the top
 
     pool = WorkerPool(workers, queue_size, deadline_s, work_budget_s)
     metrics = Metrics(busy=lambda: pool.busy, queued=lambda: pool.queued)
@@ -192,6 +192,7 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     app.add_middleware(Observe, metrics=metrics, refuse=problem)
     mount_viewer(app)
     fleet.install(app, fleet_settings or FleetSettings())  # routes, API keys
+    app.include_router(exports.router)  # stored plans as VDA 5050 orders and ROS paths
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:

@@ -24,7 +24,7 @@ from service.formats.motion import PATH, SAME_POINT_M, Motion, motion_of, wrap_a
 
 MIN_RATE_HZ = 0.1
 MAX_RATE_HZ = 1000.0
-MAX_SAMPLES = 100_000
+MAX_SAMPLES = 20_000  # about 8 MB of JSON
 
 
 def _time(seconds: float) -> dict:

@@ -20,9 +20,10 @@ Choices the spec leaves open:
   as "the vehicle's own default", an unknown tolerance; the cap keeps staircase corners sharp.
 - corridor (KINEMATICCENTER) is, per side of the travel direction, the widest band beside the
   edge's trajectory in which the reference point may be anywhere and the body still keeps the
-  clearance from every obstacle and stays in bounds: the band (a one-sided mitred buffer of the
-  trajectory, a rectangle for a straight edge) is tested exactly (GEOS distance to the
-  configuration-space obstacles), bisected down to CORRIDOR_RESOLUTION_M, rounded down. 0 on a
+  clearance from every obstacle and stays in bounds: the band (beside each piece of the
+  trajectory the rectangle its normal sweeps, mitred wedges at its bends; one rectangle for a
+  straight edge) is tested exactly (GEOS distance to the configuration-space obstacles),
+  bisected down to CORRIDOR_RESOLUTION_M, rounded down. 0 on a
   taut side, and on both sides when the trajectory itself does not keep the clearance. Left
   out without a World.
 - maxSpeed is the fastest body speed the schedule reaches on the edge (wheel speeds through
@@ -52,6 +53,7 @@ MAX_NODES = 10_000  # a 1000-leg staircase is still an order; beyond this someth
 STRAIGHT_M = 2e-6  # a motion this close to its chord is the straight edge (payload: 1 um)
 TRAJECTORY_TOLERANCE_M = 1e-3  # a fitted curve keeps this close to the motion it stands for
 SAMPLES_PER_SPAN = 32
+END_STEP_M = 1e-7
 DEGREE = 3
 
 
@@ -181,50 +183,97 @@ def trajectory_of(piece: np.ndarray) -> dict:
 
 def sampled(curve: dict) -> np.ndarray:
     """(K, 2) points along a trajectory: its control polygon when degree 1, else the curve at
-    SAMPLES_PER_SPAN points per knot span."""
+    SAMPLES_PER_SPAN points per knot span, with a step of END_STEP_M along its exact tangent
+    at each end (a clamped curve leaves along its first control leg), so that the bands'
+    wedges hold the normals at the ends too."""
     control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
     if curve["degree"] == 1:
         return control
     knots = np.asarray(curve["knotVector"])
     spans = len(np.unique(knots)) - 1
-    return BSpline(knots, control, curve["degree"])(
+    points = BSpline(knots, control, curve["degree"])(
         np.linspace(0.0, 1.0, SAMPLES_PER_SPAN * spans + 1))
+    first, last = control[1] - control[0], control[-1] - control[-2]
+    return np.vstack([points[0], points[0] + END_STEP_M * first / np.linalg.norm(first),
+                      points[1:-1], points[-1] - END_STEP_M * last / np.linalg.norm(last),
+                      points[-1]])
 
 
 def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.ndarray:
     """Per edge, the widest band on `side` (+1 left of the travel direction, -1 right) of its
     track that keeps the clearance and the bounds, by bisection on exact band tests (all
     edges at once)."""
-    lines = np.array([shapely.LineString(t) for t in tracks] + [None], dtype=object)[:-1]
+    tracks = [_distinct(t) for t in tracks]
     lo = np.zeros(len(tracks))
     hi = np.full(len(tracks), math.dist(world.bounds_min, world.bounds_max))
-    todo = _bands_clear(world, lines, lo, side)
+    todo = _bands_clear(world, tracks, lo, side)
     while np.any(todo):
         mid = (lo + hi) / 2
         ok = np.zeros(len(tracks), dtype=bool)
-        ok[todo] = _bands_clear(world, lines[todo], mid[todo], side)
+        chosen = np.flatnonzero(todo)
+        ok[chosen] = _bands_clear(world, [tracks[k] for k in chosen], mid[chosen], side)
         lo = np.where(todo & ok, mid, lo)
         hi = np.where(todo & ~ok, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
     return np.round(np.floor(lo / CORRIDOR_RESOLUTION_M + 1e-9) * CORRIDOR_RESOLUTION_M, 9)
 
 
-def _bands_clear(world: World, lines: np.ndarray, width: np.ndarray,
+def _distinct(track: np.ndarray) -> np.ndarray:
+    keep = np.r_[True, np.linalg.norm(np.diff(track, axis=0), axis=1) > 1e-12]
+    return track[keep]
+
+
+def _band_pieces(track: np.ndarray, width: float, side: float) -> np.ndarray:
+    """(P, 4, 2) convex quadrilaterals whose union is the band: beside each segment the
+    rectangle swept by its normal out to `width`, and at each bend the mitred wedge between
+    the two normals, split so that no piece turns by more than 45 degrees."""
+    step = np.diff(track, axis=0)
+    normal = side * np.stack([-step[:, 1], step[:, 0]], axis=1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    a, b = track[:-1], track[1:]
+    pieces = [np.stack([a, b, b + width * normal, a + width * normal], axis=1)]
+    before, after = normal[:-1], normal[1:]
+    turn = np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
+                      np.sum(before * after, axis=1))
+    parts = np.maximum(np.ceil(np.abs(turn) / (math.pi / 4)), 1).astype(int)
+    for count in np.unique(parts):
+        pick = parts == count
+        corner, start, angle = track[1:-1][pick], np.arctan2(before[pick, 1],
+                                                             before[pick, 0]), turn[pick]
+        for k in range(count):
+            lo, hi = start + angle * k / count, start + angle * (k + 1) / count
+            mid, half = (lo + hi) / 2, np.abs(angle) / count / 2
+            unit = [np.stack([np.cos(t), np.sin(t)], axis=1) for t in (lo, mid, hi)]
+            pieces.append(np.stack([corner, corner + width * unit[0],
+                                    corner + (width / np.cos(half))[:, None] * unit[1],
+                                    corner + width * unit[2]], axis=1))
+    return np.concatenate(pieces)
+
+
+def _bands_clear(world: World, tracks: list[np.ndarray], width: np.ndarray,
                  side: float) -> np.ndarray:
     """Whether the reference point may be anywhere in each band (the track and `width` to
-    its `side`) with the body keeping the clearance and the reference point in bounds: the
-    band's exact distance to the C-space pieces."""
-    if not len(lines):
-        return np.ones(0, dtype=bool)
-    bands = np.where(width > 0.0, shapely.buffer(lines, side * np.maximum(width, 1e-12),
-                                                 single_sided=True, join_style="mitre"), lines)
+    its `side`) with the body keeping the clearance and the reference point in bounds: each
+    band piece's exact distance to the C-space pieces."""
+    clear = np.ones(len(tracks), dtype=bool)
+    if not tracks:
+        return clear
+    shapes, owner = [], []
+    for k, (track, w) in enumerate(zip(tracks, width, strict=True)):
+        if w > 0.0:
+            piece = shapely.polygons(_band_pieces(track, w, side))
+        else:  # a band of no width is the track itself
+            piece = shapely.linestrings(np.stack([track[:-1], track[1:]], axis=1))
+        shapes.append(piece)
+        owner.append(np.full(len(piece), k))
+    shapes, owner = np.concatenate(shapes), np.concatenate(owner)
     room = shapely.box(*world.bounds_min, *world.bounds_max)
-    clear = shapely.covered_by(bands, room)
+    np.logical_and.at(clear, owner, shapely.covered_by(shapes, room))
     if not len(world.radii):
         return clear
     limit = world.clearance - CLEAR_TOLERANCE
-    which, piece = world.tree.query(bands, predicate="dwithin",
+    which, piece = world.tree.query(shapes, predicate="dwithin",
                                     distance=limit + world.max_radius)
-    gaps = shapely.distance(bands[which], world.cores[piece]) - world.radii[piece]
-    np.logical_and.at(clear, which, gaps >= limit)
+    gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
+    np.logical_and.at(clear, owner[which], gaps >= limit)
     return clear

@@ -33,3 +33,24 @@ def check(document: object, name: str, code: str, prefix: str) -> None:
         where = ".".join(str(p) for p in path)
         raise MecaplanError(f"not a VDA 5050 {VERSION} {name}: {error.message}", where,
                             code=code)
+
+
+@cache
+def openapi_schema(name: str) -> dict:
+    """The official schema as an OpenAPI 3.1 response schema: its definitions inlined where
+    they are referenced (the document has no "#/definitions"), the JSON Schema dialect and
+    VDA's own keywords left out."""
+    schema = json.loads((SCHEMA_DIR / f"{name}.schema").read_text())
+    definitions = schema.pop("definitions", {})
+
+    def inlined(node):
+        if isinstance(node, dict):
+            ref = node.get("$ref", "")
+            if ref.startswith("#/definitions/"):
+                return inlined(definitions[ref.removeprefix("#/definitions/")])
+            return {k: inlined(v) for k, v in node.items() if k not in ("$schema", "subtopic")}
+        if isinstance(node, list):
+            return [inlined(v) for v in node]
+        return node
+
+    return inlined(schema)
