@@ -157,11 +157,9 @@ def trajectory_of(piece: np.ndarray) -> dict:
     if len(piece) == 2 or (np.all(off <= STRAIGHT_M) and np.all(np.diff(along) >= -STRAIGHT_M)):
         return _nurbs(1, [0.0, 0.0, 1.0, 1.0], piece[[0, -1]])
     motion = shapely.LineString(piece)
-    dense = shapely.line_interpolate_point(  # the motion at a spacing the fit can follow
-        motion, np.linspace(0.0, 1.0, max(8 * len(piece), 64)), normalized=True)
-    xy = shapely.get_coordinates(dense)
-    u = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
-    u /= u[-1]
+    run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
+    u = np.linspace(0.0, 1.0, max(8 * len(piece), 64))  # evenly along it, as the fit needs
+    xy = np.stack([np.interp(u * run[-1], run, piece[:, k]) for k in (0, 1)], axis=1)
     spans = 1
     while spans + DEGREE < len(piece):
         knots = np.r_[[0.0] * (DEGREE + 1), np.linspace(0, 1, spans + 1)[1:-1],
@@ -259,16 +257,18 @@ def _bands_clear(world: World, tracks: list[np.ndarray], width: np.ndarray,
     if not tracks:
         return clear
     shapes, owner = [], []
+    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     for k, (track, w) in enumerate(zip(tracks, width, strict=True)):
         if w > 0.0:
-            piece = shapely.polygons(_band_pieces(track, w, side))
+            corners = _band_pieces(track, w, side)
+            piece = shapely.polygons(corners)
         else:  # a band of no width is the track itself
-            piece = shapely.linestrings(np.stack([track[:-1], track[1:]], axis=1))
+            corners = np.stack([track[:-1], track[1:]], axis=1)
+            piece = shapely.linestrings(corners)
+        clear[k] = np.all((corners >= lo) & (corners <= hi))  # convex pieces: their corners
         shapes.append(piece)
         owner.append(np.full(len(piece), k))
     shapes, owner = np.concatenate(shapes), np.concatenate(owner)
-    room = shapely.box(*world.bounds_min, *world.bounds_max)
-    np.logical_and.at(clear, owner, shapely.covered_by(shapes, room))
     if not len(world.radii):
         return clear
     limit = world.clearance - CLEAR_TOLERANCE
