@@ -143,10 +143,14 @@ class RobotIn(Strict):
                                f"{', '.join(others)}", others[0], data)
         factsheet = data["factsheet"]
         try:
-            robot = robot_from_factsheet(factsheet)
-            cls.model_validate(robot)  # the robot's own ranges, named by their source
-        except MecaplanError as error:
-            raise _robot_error(error.code, error.detail, error.field, data) from None
+            # the robot's own ranges, named by their source: the wheels, then the outline
+            robot = robot_from_factsheet(factsheet, cls.model_validate)
+            cls.model_validate(robot)
+        except MecaplanError as error:  # the Robot's own checks name its fields: map them
+            field = error.field or "factsheet"
+            if not field.startswith("factsheet"):
+                field = source_field(factsheet, field)
+            raise _robot_error(error.code, error.detail, field, data) from None
         except ValidationError as error:
             first = error.errors()[0]
             raise _robot_error("INVALID_FACTSHEET", f"gives {first['loc'][0]} "

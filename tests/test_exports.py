@@ -424,3 +424,13 @@ def test_a_factsheet_stands_alone(client):
     body = problem_of(client.post("/v1/plans", json=BASE | WORLDS["case study"] | {
         "robot": {"factsheet": [1, 2]}}), 422, "INVALID_FACTSHEET")
     assert body["errors"][0]["field"] == "robot.factsheet"
+
+
+def test_wheels_out_of_the_robots_range_are_named_as_wheels(client):
+    sheet = factsheet()
+    for wheel in sheet["agvGeometry"]["wheelDefinitions"]:  # a 12 m wheelbase: over 5 m half
+        wheel["position"]["x"] *= 20.0
+    body = problem_of(client.post("/v1/plans", json=BASE | WORLDS["case study"] | {
+        "robot": {"factsheet": sheet}}), 422, "INVALID_FACTSHEET")
+    assert body["errors"][0]["field"] == "robot.factsheet.agvGeometry.wheelDefinitions.position"
+    assert "half_length" in body["errors"][0]["message"]

@@ -62,9 +62,11 @@ def body_extent(footprint: Footprint) -> tuple[float, float]:
     return 2.0 * max(xs), 2.0 * max(ys)
 
 
-def robot_from_factsheet(factsheet: dict) -> dict:
+def robot_from_factsheet(factsheet: dict, check_limits=None) -> dict:
     """A RobotIn-shaped dict; MecaplanError INVALID_FACTSHEET / UNSUPPORTED_KINEMATICS naming
-    the field (as "factsheet.physicalParameters.speedMax") otherwise."""
+    the field (as "factsheet.physicalParameters.speedMax") otherwise. `check_limits(robot)`,
+    if given, sees the wheels and limits before the outline is derived from them (so a wheel
+    out of the robot's range is named as such, not as the outline it would imply)."""
     check(factsheet, "factsheet", "INVALID_FACTSHEET", "factsheet")
     kinematic = factsheet["typeSpecification"]["agvKinematic"]
     if kinematic != "OMNI":
@@ -98,6 +100,8 @@ def robot_from_factsheet(factsheet: dict) -> dict:
     robot = {"wheel_radius": radius, "half_length": float(half_length),
              "half_width": float(half_width), "max_wheel_speed": _significant(speed / radius),
              "max_wheel_accel": _significant(accel / radius)}
+    if check_limits is not None:
+        check_limits(robot)
     length = _positive(physical, "length", PHYSICAL)
     width = _positive(physical, "width", PHYSICAL)
     body_length, body_width = body_extent(Footprint.body(Robot(**robot)))
