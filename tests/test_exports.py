@@ -21,7 +21,7 @@ from scipy.interpolate import BSpline
 
 from planners.schedule import rollout
 from planners.world import CLEAR_TOLERANCE
-from service import pipeline
+from service import auth, pipeline
 from service.app import create_app
 from service.fleet_cli import FleetSettings
 from service.formats.motion import schedule_of
@@ -239,6 +239,26 @@ def test_unknown_plans_and_controllers_are_problems(client, planned):
                                      params={"controller": "pid"}), 422, "INVALID_REQUEST")
         assert body["errors"][0]["field"].endswith("controller")
         problem_of(client.get(f"/v1/plans/no-such-plan/{route}"), 404, "NOT_FOUND")
+
+
+def test_exports_are_read_with_the_key_that_made_the_plan(tmp_path):
+    keys = tmp_path / "keys.txt"
+    mine, theirs = (auth.add_key(keys, name, 4, 600) for name in ("mine", "theirs"))
+    app = create_app(workers=1, queue_size=4, fleet_settings=FleetSettings(
+        data_dir=str(tmp_path / "data"), api_keys_file=str(keys)))
+    with TestClient(app) as http:
+        def as_key(key):
+            return {"Authorization": f"Bearer {key}"}
+
+        answer = http.post("/v1/plans", json=BASE | WORLDS["case study"] | {
+            "controllers": ["direct"]}, headers=as_key(mine))
+        assert answer.status_code == 200, answer.text
+        plan_id = answer.json()["id"]
+        for route in ("vda5050/order", "path"):
+            url, query = f"/v1/plans/{plan_id}/{route}", {"controller": "direct"}
+            assert http.get(url, params=query, headers=as_key(mine)).status_code == 200
+            problem_of(http.get(url, params=query, headers=as_key(theirs)), 404, "NOT_FOUND")
+            problem_of(http.get(url, params=query), 401, "UNAUTHORIZED")
 
 
 # --- nav_msgs paths and trajectories ------------------------------------------------------
