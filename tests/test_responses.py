@@ -88,7 +88,10 @@ def test_every_json_answer_of_every_route_has_a_typed_schema():
                 for media, content in response.get("content", {}).items():
                     assert content.get("schema"), (method, path, status, media)
                     if "json" in media:
-                        assert set(content["schema"]) & {"$ref", "anyOf"}, (method, path, status)
+                        # a named model, a union of them, or an inline object schema field by
+                        # field (the vendored VDA 5050 order.schema)
+                        assert set(content["schema"]) & {"$ref", "anyOf", "properties"}, (
+                            method, path, status)
     for name in ("Plan", "CompactPlan", "Health", "Ready", "Problem", "JobResource"):
         assert name in OPENAPI["components"]["schemas"]
     metrics = OPENAPI["components"]["schemas"]["Metrics"]["properties"]
