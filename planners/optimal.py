@@ -4,10 +4,11 @@ free space, under the speed and acceleration limits of all four wheels.
 Each leg of the planned path gets a convex region: the half-planes that separate it from every
 nearby configuration-space piece, pushed out by the piece's radius and the clearance (as
 planners/path_tightening.py builds them), cut to a box around the leg small enough that no
-piece left out can be reached. A fixed number of shooting intervals is assigned to each region;
-the node shared by two consecutive regions must lie in both, so corners are blended through
-their intersection instead of being stopped at. Every interval has its own free duration h_k
-(the time scaling) and a constant acceleration, so with the heading held
+piece left out can be reached. A leg whose region has no width (it crosses from one piece to
+another, touching both) is cut in thirds first. A fixed number of shooting intervals is assigned
+to each region; the node shared by two consecutive regions must lie in both, so corners are
+blended through their intersection instead of being stopped at. Every interval has its own free
+duration h_k (the time scaling) and a constant acceleration, so with the heading held
 
     p+ = p + h v + h^2 a / 2,   v+ = v + h a,   |W v_k| <= w_max,   |W a_k| <= alpha
 
@@ -56,6 +57,8 @@ from planners.schedule import Motion, WheelSchedule, downsample, rollout, twist_
 from planners.world import CLEAR_TOLERANCE, World
 
 BOX_M = 0.5  # half-size of the box around a leg that bounds its region
+MIN_WIDTH_M = 0.02  # a region thinner than this has its leg split
+SPLITS = 1
 INTERVALS_PER_LEG = 8
 FREE_INTERVAL_S = 0.15  # free heading: about this long per interval (the yaw turns within one)
 H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 0.25
@@ -63,8 +66,8 @@ ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share 
 CACHE_SIZE = 16
 TURN_SAMPLE_M = 0.002
 GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
-REGION_MARGIN_M = 1e-6  # regions shrunk by this, so solver tolerance cannot cost clearance
-LIMIT_MARGIN = 1e-7  # wheel limits likewise
+REGION_MARGIN_M = 1e-5  # regions shrunk by this, so solver tolerance cannot cost clearance
+LIMIT_MARGIN = 1e-5  # wheel limits likewise (1e-7 let IPOPT overshoot the speed cap once)
 SAME_TIME = 1e-6  # relative: an optimum this close to direct's time is direct's (solver tol)
 SOLVER_CHAINS = {"ipopt": ("ipopt",), "fatrop": ("fatrop",), "auto": ("fatrop", "ipopt")}
 FATROP_MAX_ITER = 150  # fatrop converged within ~60 iterations whenever it converged
@@ -103,10 +106,12 @@ class OptimalStats:
 
 @dataclass(frozen=True)
 class Corridor:
-    """One convex region per leg: n . p >= offset for each of its (padded) rows."""
+    """One convex region per leg of `points` (the path, thin legs split): n . p >= offset for
+    each of its (padded) rows."""
 
     normals: np.ndarray  # (J, R, 2)
     offsets: np.ndarray  # (J, R)
+    points: np.ndarray  # (J + 1, 2)
 
 
 def corridor(world: World | None, path: Polyline) -> Corridor:
@@ -115,32 +120,46 @@ def corridor(world: World | None, path: Polyline) -> Corridor:
     A point of the box is within sqrt(2) BOX_M of the leg, so pieces further than the clearance
     plus that from the leg cannot come closer than the clearance and need no row. Rows that do
     not touch the region they cut out are dropped: they change nothing but the NLP's size.
+    A leg whose region is thinner than MIN_WIDTH_M is cut in thirds, up to SPLITS times: a leg
+    that crosses between two pieces (touching one at each end, an S-bend of a taut path) lies on
+    two opposite rows, a region of zero width. Each end third lies on one of the rows, on its
+    own side, and the middle third is clear of both, so its region spans the line and overlaps
+    both neighbours (halves would meet only on the line).
     """
-    rows = []
-    for a, b in path.legs:
-        unit = (b - a) / np.linalg.norm(b - a)
-        side = np.array([-unit[1], unit[0]])
-        leg = [(unit, unit @ a - BOX_M), (-unit, -unit @ b - BOX_M),
-               (side, side @ a - BOX_M), (-side, -side @ a - BOX_M)]
-        if world is not None and len(world.radii):
-            reach = world.clearance + math.sqrt(2.0) * BOX_M
-            planes = separating_halfplanes(world, np.array([a, b]), reach)
-            leg = _touching(leg, [(n, off) for _, n, off in planes])
+    rows, points = [], [path.points[0]]
+    pending = [(a, b, 0) for a, b in path.legs][::-1]
+    while pending:
+        a, b, depth = pending.pop()
+        leg, region = _leg_rows(world, a, b)
+        if depth < SPLITS and (region is None or region.buffer(-0.5 * MIN_WIDTH_M).is_empty):
+            cuts = a + np.linspace(0.0, 1.0, 4)[:, None] * (b - a)
+            pending += [(cuts[i], cuts[i + 1], depth + 1) for i in (2, 1, 0)]
+            continue
         rows.append(leg)
+        points.append(b)
     width = ROW_QUANTUM * math.ceil(max(len(r) for r in rows) / ROW_QUANTUM)
     normals = np.zeros((len(rows), width, 2))
     offsets = np.full((len(rows), width), -1.0)  # padding: 0 >= -1
     for j, leg in enumerate(rows):
         for i, (n, off) in enumerate(leg):
             normals[j, i], offsets[j, i] = n, off
-    return Corridor(normals, offsets)
+    return Corridor(normals, offsets, np.array(points))
 
 
-def _touching(box: list, planes: list) -> list:
-    """The box's rows and those half-planes that touch the region all of them cut out."""
+def _leg_rows(world: World | None, a: np.ndarray, b: np.ndarray):
+    """(rows, region) of one leg: the box and the touching separating half-planes; region is
+    the polygon they cut out (the box without a world), None when that is empty."""
+    unit = (b - a) / np.linalg.norm(b - a)
+    side = np.array([-unit[1], unit[0]])
+    box = [(unit, unit @ a - BOX_M), (-unit, -unit @ b - BOX_M),
+           (side, side @ a - BOX_M), (-side, -side @ a - BOX_M)]
     corners = [np.linalg.solve(np.array([box[i][0], box[j][0]]), [box[i][1], box[j][1]])
                for i, j in ((0, 2), (2, 1), (1, 3), (3, 0))]
     region = shapely.Polygon(corners)
+    if world is None or not len(world.radii):
+        return box, region
+    reach = world.clearance + math.sqrt(2.0) * BOX_M
+    planes = [(n, off) for _, n, off in separating_halfplanes(world, np.array([a, b]), reach)]
     span = 4.0 * BOX_M + float(np.max(np.abs(corners)))
     for n, off in planes:
         foot, along = n * off, np.array([-n[1], n[0]]) * span
@@ -148,14 +167,14 @@ def _touching(box: list, planes: list) -> list:
                                 foot - along + n * 2 * span])
         region = region.intersection(half)
     if region.is_empty:  # the leg is not clear: keep every row, the solve will fail
-        return box + planes
+        return box + planes, None
     vertices = shapely.get_coordinates(region)
     kept = box
     for n, off in planes:
         touches = np.min(vertices @ n - off) < 1e-9
         if touches and not any(np.allclose([*n, off], [*m, o], atol=1e-9) for m, o in kept):
             kept = kept + [(n, off)]
-    return kept
+    return kept, region
 
 
 def _shrunk(lanes: Corridor, path: Polyline) -> np.ndarray:
@@ -226,7 +245,11 @@ def build(shape: Shape) -> Nlp:
     start, goal = ca.SX.sym("start", nx), ca.SX.sym("goal", nx)
     normals = ca.SX.sym("normals", regions * shape.rows, 2)
     offsets = ca.SX.sym("offsets", regions * shape.rows)
-    speed_map, accel_map = ca.SX.sym("speed_map", 4, nv), ca.SX.sym("accel_map", 4, nv)
+    # Held, the rear wheels repeat the front ones (RL = FR, RR = FL): duplicate active rows
+    # break IPOPT's constraint qualification, so only the two distinct rows are kept.
+    wheels = 4 if shape.free else 2
+    speed_map = ca.SX.sym("speed_map", wheels, nv)
+    accel_map = ca.SX.sym("accel_map", wheels, nv)
 
     def inside(j, point):
         rows = slice(int(j) * shape.rows, (int(j) + 1) * shape.rows)
@@ -252,12 +275,14 @@ def build(shape: Shape) -> Nlp:
             add(ca.mtimes(speed_map, x[nx - nv:]), -1.0, 1.0)
             if phase[k] != phase[k - 1]:
                 add(inside(phase[k], x[0:2]), 0.0, ca.inf)
-        if not shape.free:  # the arc's middle control point
+        # The arc's middle control point; not for k = 0, where it is the fixed start (as the
+        # last node is the fixed goal, with no row either): a row on a fixed point repeats the
+        # equality's gradient, and a taut path's start and goal lie on rows.
+        if not shape.free and k > 0:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
         add(ca.mtimes(accel_map, u[:nv]), -1.0, 1.0)
         cost += u[nu - 1]
     add(xs[n] - goal, 0.0, 0.0)
-    add(inside(phase[-1], xs[n][0:2]), 0.0, ca.inf)
     variables = [v for k in range(n) for v in (xs[k], us[k])] + [xs[n]]
     nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*g),
            "p": ca.vertcat(start, goal, ca.vec(normals), offsets, ca.vec(speed_map),
@@ -494,9 +519,10 @@ class OptimalController:
                goal_heading: float) -> tuple[WheelSchedule, OptimalStats]:
         free = self.heading_mode == "free"
         direct = DirectController().schedule(path, robot, heading)
-        leg_times = _leg_times(path, robot, heading)
         region_world = turning_world(world) if free and world is not None else world
         lanes = corridor(region_world, path)
+        path = Polyline(lanes.points)  # the legs the regions belong to
+        leg_times = _leg_times(path, robot, heading)
         counts = _counts(leg_times, free)
         ik = kinematics.inverse(robot, np.eye(3)).T  # (4, 3): wheels per unit body twist
         if free:
@@ -504,7 +530,7 @@ class OptimalController:
             start = np.concatenate([path.points[0], [heading], np.zeros(3)])
             goal = np.concatenate([path.points[-1], [goal_heading], np.zeros(3)])
         else:
-            wheel = ik[:, :2] @ kinematics.rotation(-heading)
+            wheel = (ik[:, :2] @ kinematics.rotation(-heading))[:2]
             start = np.concatenate([path.points[0], np.zeros(2)])
             goal = np.concatenate([path.points[-1], np.zeros(2)])
         params = np.concatenate([
