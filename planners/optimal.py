@@ -178,12 +178,13 @@ def _leg_rows(world: World | None, a: np.ndarray, b: np.ndarray):
 
 
 def _shrunk(lanes: Corridor, path: Polyline) -> np.ndarray:
-    """The offsets raised by REGION_MARGIN_M, but not past the fixed start and goal (a taut
-    path can end on a row); never lowered, which would give up the clearance."""
-    offsets = lanes.offsets + REGION_MARGIN_M
-    for j, end in ((0, path.points[0]), (-1, path.points[-1])):
-        offsets[j] = np.maximum(lanes.offsets[j], np.minimum(offsets[j], lanes.normals[j] @ end))
-    return offsets
+    """The offsets raised by REGION_MARGIN_M, but not past the ends of the region's own leg (a
+    taut path's start, goal and corners lie on rows, and where two regions meet only at the
+    corner, shrinking both would leave no way through); never lowered, which would give up
+    the clearance."""
+    ends = np.minimum(np.einsum("jrd,jd->jr", lanes.normals, path.points[:-1]),
+                      np.einsum("jrd,jd->jr", lanes.normals, path.points[1:]))
+    return np.maximum(lanes.offsets, np.minimum(lanes.offsets + REGION_MARGIN_M, ends))
 
 
 @dataclass(frozen=True)
