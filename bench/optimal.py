@@ -9,6 +9,14 @@ measured with schedule.measure (exact body clearance) when the heading is held; 
 free the controller's own lower bound on the turned body is reported. Solve times are of the
 second call on the same problem, so the solver comes from the cache (its build time is listed
 apart).
+
+The bound column is a lower bound of any rest-to-rest motion from start to goal with the heading
+held, obstacles ignored: along c = the signs of the body-frame displacement d, |c . v| <= |v|_1
+<= r w_max and |c . a| <= r alpha (the wheel diamond), so c . p covers |d|_1 no faster than a
+1-D rest-to-rest profile at those two limits. "Free bound" is the same with the body turning
+(|v|_2 <= |v_body|_1 <= r w_max, and the speed grows at most at r alpha), covering |d|_2.
+"share" is the part of the gain the bound allows that optimal took: (direct - optimal) /
+(direct - bound).
 """
 
 from __future__ import annotations
@@ -24,9 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from worlds import CLEARANCE, suite  # noqa: E402
 
-from planners import schedule  # noqa: E402
+from planners import kinematics, schedule  # noqa: E402
 from planners.global_path import plan  # noqa: E402
 from planners.kinematics import Robot  # noqa: E402
+from planners.motion_profile import rest_to_rest_time  # noqa: E402
 from planners.optimal import SOLVER_CHAINS, OptimalController  # noqa: E402
 from planners.polyline import Polyline  # noqa: E402
 from planners.world import Circle, World  # noqa: E402
@@ -41,6 +50,14 @@ def slalom(robot: Robot) -> tuple[World, Polyline]:
                   for i, (x, y) in enumerate(points[1:-1], start=1))
     world = World((-1.0, -1.0), (13.5, 4.0), posts, robot.outline, CLEARANCE)
     return world, Polyline(points)
+
+
+def lower_bounds(path: Polyline, robot: Robot, heading: float = 0.0) -> tuple[float, float]:
+    """(held, free): the obstacle-free least times of the module docstring."""
+    d = kinematics.rotation(-heading) @ (path.points[-1] - path.points[0])
+    speed, accel = robot.max_speed, robot.wheel_radius * robot.max_wheel_accel
+    return (rest_to_rest_time(float(np.sum(np.abs(d))), speed, accel),
+            rest_to_rest_time(float(np.linalg.norm(d)), speed, accel))
 
 
 def run(controller: OptimalController, path: Polyline, robot: Robot, world: World):
@@ -63,9 +80,12 @@ def main() -> None:
 
     print("\nHeading held, per case (ratio = optimal / direct duration; clearance exact):")
     columns = "".join(f"{s + ' ratio':>14}{'ms':>7}{'it':>5}" for s in SOLVER_CHAINS)
-    print(f"{'seed':>5}{'legs':>5}{'direct':>9}{columns}{'clear (m)':>11}  fallback")
+    print(f"{'seed':>5}{'legs':>5}{'direct':>9}{'bound':>7}{columns}{'share':>7}{'clear (m)':>11}"
+          "  fallback")
+    bounds = [lower_bounds(path, robot, case.world.heading) for case, path in zip(cases, paths,
+                                                                                 strict=True)]
     table = {solver: [] for solver in SOLVER_CHAINS}
-    for case, path in zip(cases, paths, strict=True):
+    for case, path, (bound, _) in zip(cases, paths, bounds, strict=True):
         line = ""
         reasons, clearances = [], []
         for solver in SOLVER_CHAINS:
@@ -78,33 +98,45 @@ def main() -> None:
             if stats.fallback:
                 reasons.append(f"{solver}: {stats.reason}")
         direct_s = table["ipopt"][-1][0].direct_duration_s
-        print(f"{case.seed:>5}{len(path.legs):>5}{direct_s:>8.2f}s{line}{min(clearances):>11.4f}"
-              f"  {'; '.join(reasons)}")
+        share = (direct_s - table["auto"][-1][0].duration_s) / (direct_s - bound)
+        print(f"{case.seed:>5}{len(path.legs):>5}{direct_s:>8.2f}s{bound / direct_s:>7.3f}{line}"
+              f"{share:>7.2f}{min(clearances):>11.4f}  {'; '.join(reasons)}")
+    held_ratio = [b[0] / r[0].direct_duration_s for b, r in zip(bounds, table["auto"],
+                                                                strict=True)]
+    free_ratio = [b[1] / r[0].direct_duration_s for b, r in zip(bounds, table["auto"],
+                                                                strict=True)]
+    print(f"\nObstacle-free lower bound / direct: held median {np.median(held_ratio):.3f} "
+          f"(range {min(held_ratio):.3f}-{max(held_ratio):.3f}, <= 0.90 on "
+          f"{sum(r <= 0.90 for r in held_ratio)}/{len(cases)}); free heading median "
+          f"{np.median(free_ratio):.3f}")
 
     print("\nSolver table, heading held:")
-    print(f"{'solver':<8}{'solved':>8}{'median ratio':>14}{'ratio solved':>14}"
+    print(f"{'solver':<8}{'solved':>8}{'median ratio':>14}{'ratio solved':>14}{'share':>7}"
           f"{'solve ms':>10}{'build ms':>10}{'iters':>7}{'clearance kept':>16}")
     for solver, rows in table.items():
         solved = [r for r in rows if not r[0].fallback]
         ratios = [r[0].duration_s / r[0].direct_duration_s for r in rows]
         solved_ratios = [r[0].duration_s / r[0].direct_duration_s for r in solved] or [np.nan]
         kept = sum(bool(r[1].keeps_clearance) for r in rows)
+        shares = [(r[0].direct_duration_s - r[0].duration_s) / (r[0].direct_duration_s - b[0])
+                  for r, b in zip(rows, bounds, strict=True)]
         print(f"{solver:<8}{len(solved):>5}/{len(rows):<2}{np.median(ratios):>14.3f}"
-              f"{np.median(solved_ratios):>14.3f}"
+              f"{np.median(solved_ratios):>14.3f}{np.median(shares):>7.2f}"
               f"{np.median([r[0].solve_time_ms for r in rows]):>10.0f}"
               f"{np.median([r[2] for r in rows]):>10.0f}"
               f"{np.median([r[0].iterations or 0 for r in rows]):>7.0f}{kept:>13}/{len(rows)}")
 
     print("\nHeading free (auto; held optimum kept when turning is not faster):")
-    free_ratios, free_turned, free_clear = [], 0, []
+    free_ratios, free_turned, free_clear, free_fallbacks = [], 0, [], 0
     for case, path in zip(cases, paths, strict=True):
         _, stats, _ = run(OptimalController("free"), path, robot, case.world)
         free_ratios.append(stats.duration_s / stats.direct_duration_s)
+        free_fallbacks += stats.fallback
         free_turned += stats.heading == "free" and not stats.fallback
         free_clear.append(np.inf if stats.min_clearance_m is None else stats.min_clearance_m)
     print(f"median ratio {np.median(free_ratios):.3f}; the turning motion won on {free_turned}/"
-          f"{len(cases)}; least clearance (exact held, lower bound turned) "
-          f"{min(free_clear):.4f} m")
+          f"{len(cases)}; fallbacks {free_fallbacks}; least clearance (exact held, lower bound "
+          f"turned) {min(free_clear):.4f} m")
 
     world, path = slalom(robot)
     print(f"\n10-leg slalom ({path.length:.1f} m, a post inside each corner), 5 solves each:")

@@ -6,10 +6,12 @@ import shapely
 
 from planners import kinematics, schedule
 from planners.direct import DirectController
+from planners.footprint import Footprint
 from planners.kinematics import Robot
-from planners.optimal import OptimalController
+from planners.motion_profile import rest_to_rest_time
+from planners.optimal import OptimalController, _leg_rows, corridor
 from planners.polyline import Polyline
-from planners.world import Rectangle, World
+from planners.world import Circle, Rectangle, World
 
 ROBOT = Robot()
 CORNER = Polyline(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
@@ -113,3 +115,37 @@ def test_fallback_is_flagged_and_is_direct_when_the_solver_cannot_finish():
     assert np.array_equal(sched.times, direct.times)
     assert np.array_equal(sched.speeds, direct.speeds)
     assert stats.duration_s == direct.duration
+
+
+def test_on_open_floor_a_monotone_corner_takes_the_least_time_any_motion_can():
+    """With the heading held no motion covers the L1 distance |d|_1 faster than a rest-to-rest
+    profile at r w_max and r alpha (the wheel diamond's limits along the sign direction);
+    on a monotone path without obstacles the blend can reach that bound, and direct cannot."""
+    sched, stats = OptimalController().run(CORNER, ROBOT, 0.0)
+    speed, accel = ROBOT.max_speed, ROBOT.wheel_radius * ROBOT.max_wheel_accel
+    bound = rest_to_rest_time(float(np.sum(np.abs(CORNER.points[-1] - CORNER.points[0]))),
+                              speed, accel)
+    assert not stats.fallback
+    assert sched.duration >= bound * (1 - 1e-9)
+    assert sched.duration <= bound * 1.001 < 0.95 * stats.direct_duration_s
+
+
+def test_a_leg_that_crosses_between_two_obstacles_is_split_and_still_blended():
+    """The middle leg touches one disc at its start and the other, on the opposite side, at its
+    end: its separating half-planes leave a region of zero width, so the leg is cut in thirds;
+    the motion must still be faster than direct and keep the clearance."""
+    robot = Robot(footprint=Footprint.circle(0.3))
+    reach = 0.4 + 0.3 + 0.05  # disc radius + robot radius + clearance: the leg grazes both
+    world = World((-3.0, -3.0), (5.0, 3.0), (Circle((0.0, reach), 0.4),
+                                             Circle((2.0, -reach), 0.4)), robot.outline, 0.05)
+    path = Polyline(np.array([[-2.0, -1.0], [0.0, 0.0], [2.0, 0.0], [4.0, 1.0]]))
+    assert np.all(world.segments_clear(path.points[:-1], path.points[1:]))
+    _, region = _leg_rows(world, path.points[1], path.points[2])
+    assert region.area < 1e-9  # the premise: the unsplit middle region has no width
+    assert len(corridor(world, path).points) > len(path.points)
+    sched, stats = OptimalController().run(path, robot, 0.0, world)
+    assert not stats.fallback, stats.reason
+    assert sched.duration < 0.95 * stats.direct_duration_s
+    metrics = schedule.measure(sched, robot, path, world)
+    assert metrics.keeps_clearance
+    assert np.allclose(metrics.end_point, path.points[-1], atol=1e-5)
