@@ -59,7 +59,8 @@ from planners.world import CLEAR_TOLERANCE, World
 BOX_M = 0.5  # half-size of the box around a leg that bounds its region
 MIN_WIDTH_M = 0.02  # a region thinner than this has its leg split
 SPLITS = 1
-INTERVALS_PER_LEG = 8
+INTERVALS_PER_LEG = 4  # measured on 20 suite paths (docs/benchmarks.md): 3 failed on 7, 4 on
+# none at the same durations as 6 and 8 (8 failed once), and fatrop converges far more often
 FREE_INTERVAL_S = 0.15  # free heading: about this long per interval (the yaw turns within one)
 H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 0.25
 ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share solvers
