@@ -94,16 +94,29 @@ def _local_pairs(nodes: np.ndarray) -> np.ndarray:
     return np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
 
 
+def grown_shapes(world: World, which: slice = slice(None)) -> list:
+    """The pieces (`which` of them) grown by their radius and the clearance, as polygons drawn
+    a hair outside the true offset curve."""
+    # GEOS rounds an arc's segment count, so a chord spans up to 1.5 quarter / q and lies
+    # R cos(3 pi / 8q) from the arc's centre: grow R so that every chord clears.
+    outside = (1 + 1e-9) / math.cos(3 * math.pi / (8 * QUAD_SEGMENTS))
+    return list(shapely.buffer(world.cores[which], (world.radii[which] + world.clearance
+                                                    + 1e-9) * outside, quad_segs=QUAD_SEGMENTS))
+
+
+def grown_union(world: World):
+    """The union of grown_shapes, once per World and clearance (World.memo)."""
+    key = ("union", world.clearance)
+    if key not in world.memo:
+        world.memo[key] = shapely.union_all(grown_shapes(world))
+    return world.memo[key]
+
+
 def corners(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Convex corners of the grown pieces' union, with each corner's two outline neighbours."""
     if not len(world.radii):
         return (np.zeros((0, 2)),) * 3
-    # GEOS rounds an arc's segment count, so a chord spans up to 1.5 quarter / q and lies
-    # R cos(3 pi / 8q) from the arc's centre: grow R so that every chord clears.
-    outside = (1 + 1e-9) / math.cos(3 * math.pi / (8 * QUAD_SEGMENTS))
-    shapes = [core.buffer((radius + world.clearance + 1e-9) * outside, quad_segs=QUAD_SEGMENTS)
-              for core, radius in zip(world.cores, world.radii, strict=True)]
-    union = shapely.union_all(shapes)
+    union = grown_union(world)
     found = []
     for polygon in getattr(union, "geoms", [union]):
         polygon = shapely.orient_polygons(polygon)

@@ -107,6 +107,10 @@ class World:
     radii: np.ndarray = field(init=False, repr=False, compare=False)
     tree: shapely.STRtree = field(init=False, repr=False, compare=False)
     bounding_circles: tuple = field(init=False, repr=False, compare=False)  # (cx, cy, r) floats
+    # What planners derive from the pieces (a grown union, a grid), keyed by clearance and
+    # bounds; shared by with_clearance copies, so a cached World keeps it across requests.
+    memo: dict = field(init=False, repr=False, compare=False)
+    base: World | None = field(init=False, repr=False, compare=False)  # see with_obstacles
 
     def __post_init__(self) -> None:
         lo = np.asarray(self.bounds_min, dtype=float)
@@ -143,14 +147,46 @@ class World:
                 radii.append(radius)
         object.__setattr__(self, "cores", np.array(cores, dtype=object))
         object.__setattr__(self, "radii", np.array(radii, dtype=float))
+        self._index()
+
+    def _index(self) -> None:
         object.__setattr__(self, "tree", shapely.STRtree(self.cores))
         shapely.prepare(self.cores)
-        circles = []
-        for core, radius in zip(self.cores, self.radii, strict=True):
-            x0, y0, x1, y1 = core.bounds
-            circles.append(((x0 + x1) / 2, (y0 + y1) / 2, math.hypot(x1 - x0, y1 - y0) / 2
-                            + float(radius)))
-        object.__setattr__(self, "bounding_circles", tuple(circles))
+        box = shapely.bounds(self.cores).reshape(-1, 4)
+        circles = np.column_stack([(box[:, 0] + box[:, 2]) / 2, (box[:, 1] + box[:, 3]) / 2,
+                                   np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1]) / 2
+                                   + self.radii])
+        object.__setattr__(self, "bounding_circles", tuple(map(tuple, circles.tolist())))
+        object.__setattr__(self, "memo", {})
+        object.__setattr__(self, "base", None)
+
+    def with_obstacles(self, obstacles: tuple[Obstacle, ...], bounds_min=None,
+                       bounds_max=None) -> World:
+        """This world with more obstacles (and other bounds, if given), its pieces reused: only
+        the added obstacles are decomposed and grown. A map's World is cached and the request's
+        own obstacles are added on top; a malformed one is named by its index in `obstacles`."""
+        lo = self.bounds_min if bounds_min is None else tuple(bounds_min)
+        hi = self.bounds_max if bounds_max is None else tuple(bounds_max)
+        if not obstacles:
+            if (lo, hi) == (self.bounds_min, self.bounds_max):
+                return self
+            other = copy.copy(self)
+            object.__setattr__(other, "bounds_min", lo)
+            object.__setattr__(other, "bounds_max", hi)
+            return other
+        extra = World(lo, hi, tuple(obstacles), self.footprint, self.clearance, self.heading)
+        joined = copy.copy(self)
+        for name in ("bounds_min", "bounds_max"):
+            object.__setattr__(joined, name, getattr(extra, name))
+        object.__setattr__(joined, "obstacles", self.obstacles + extra.obstacles)
+        object.__setattr__(joined, "circles", np.vstack([self.circles, extra.circles]))
+        object.__setattr__(joined, "polygons", self.polygons + extra.polygons)
+        object.__setattr__(joined, "pieces", self.pieces + extra.pieces)
+        object.__setattr__(joined, "cores", np.concatenate([self.cores, extra.cores]))
+        object.__setattr__(joined, "radii", np.concatenate([self.radii, extra.radii]))
+        joined._index()
+        object.__setattr__(joined, "base", self)
+        return joined
 
     @property
     def influence(self) -> float:

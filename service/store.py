@@ -1,4 +1,4 @@
-"""Durable state of the fleet API: stored plans, jobs and their items, idempotency keys.
+"""Durable state of the fleet API: stored plans, jobs and their items, idempotency keys, maps.
 
 SQLAlchemy Core over SQLite (one file under the data directory, one replica) or PostgreSQL
 (several replicas share one queue). Every method is one short transaction and blocks, so the
@@ -9,6 +9,9 @@ A job item is claimed with a lease: a replica that dies leaves a lease that runs
 item goes back to the queue. Claims use `FOR UPDATE SKIP LOCKED` on PostgreSQL (ignored by
 SQLite, whose writers are serialised anyway) and a compare-and-set on the item's status, so an
 item is never claimed twice at the same time. A replica finishes only an item it still holds.
+
+A map is a list of immutable versions, each its obstacles as converted once at upload (JSON,
+mecaplan's obstacle objects); maps do not expire with the plans' retention.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.exc import IntegrityError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 TERMINAL = ("succeeded", "failed", "cancelled")
 
 metadata = MetaData()
@@ -97,6 +100,18 @@ idempotency_keys = Table(
     Column("expires", Float, nullable=False),
 )
 
+maps = Table(
+    "maps", metadata,
+    Column("owner", String(64), primary_key=True),
+    Column("map_id", String(128), primary_key=True),
+    Column("version", Integer, primary_key=True),
+    Column("uid", String(36), nullable=False, unique=True),  # names this version in caches
+    Column("format", String(16), nullable=False),
+    Column("summary", Text, nullable=False),  # JSON: pieces, bounds, grid size, ...
+    Column("obstacles", Text, nullable=False),  # JSON list of mecaplan obstacles
+    Column("created", Float, nullable=False),
+)
+
 
 def _migrate_1_to_2(conn: Connection, retention_s: float) -> None:
     """v2 lets plans expire (plans.expires, set from the retention for plans kept by v1),
@@ -110,7 +125,25 @@ def _migrate_1_to_2(conn: Connection, retention_s: float) -> None:
     conn.execute(text("ALTER TABLE jobs ADD COLUMN callback_until FLOAT"))
 
 
-MIGRATIONS = {1: _migrate_1_to_2}
+def _migrate_2_to_3(conn: Connection, retention_s: float) -> None:
+    """v3 stores maps (the maps table); nothing older changes."""
+    maps.create(conn)
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
+
+
+@dataclass(frozen=True)
+class MapVersion:
+    """One stored version of a map; `obstacles` (JSON text) only when asked for."""
+
+    map_id: str
+    version: int
+    uid: str
+    format: str
+    summary: dict
+    created: float
+    obstacles: str | None = None
 
 
 @dataclass(frozen=True)
@@ -202,6 +235,44 @@ class Store:
                 plans.c.id == plan_id, plans.c.owner == owner,
                 plans.c.expires > time.time())).first()
         return None if row is None else json.loads(row.response)
+
+    # maps
+
+    def put_map(self, owner: str, map_id: str, fmt: str, summary: dict, obstacles: str
+                ) -> MapVersion:
+        """Stores the next version of the map; two uploads at once get two versions (the
+        loser of the primary key race tries the next number)."""
+        for _ in range(10):
+            now, uid = time.time(), str(uuid.uuid4())
+            try:
+                with self.engine.begin() as conn:
+                    latest = conn.scalar(select(func.max(maps.c.version)).where(
+                        maps.c.owner == owner, maps.c.map_id == map_id)) or 0
+                    conn.execute(insert(maps).values(
+                        owner=owner, map_id=map_id, version=latest + 1, uid=uid, format=fmt,
+                        summary=json.dumps(summary), obstacles=obstacles, created=now))
+                return MapVersion(map_id, latest + 1, uid, fmt, summary, now)
+            except IntegrityError:
+                continue
+        raise RuntimeError(f"could not store a version of map {map_id}: too many at once")
+
+    def map_versions(self, owner: str, map_id: str) -> list[MapVersion]:
+        """Every version of the map, oldest first (empty when there is no such map)."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(*_MAP_HEAD).where(
+                maps.c.owner == owner, maps.c.map_id == map_id).order_by(maps.c.version)).all()
+        return [_map_version(row) for row in rows]
+
+    def get_map(self, owner: str, map_id: str, version: int | None = None,
+                obstacles: bool = True) -> MapVersion | None:
+        """One version (the latest when `version` is None), with its obstacles if asked."""
+        columns = [*_MAP_HEAD, maps.c.obstacles] if obstacles else _MAP_HEAD
+        query = select(*columns).where(maps.c.owner == owner, maps.c.map_id == map_id)
+        query = (query.order_by(maps.c.version.desc()).limit(1) if version is None
+                 else query.where(maps.c.version == version))
+        with self.engine.connect() as conn:
+            row = conn.execute(query).first()
+        return None if row is None else _map_version(row)
 
     # jobs
 
@@ -381,6 +452,15 @@ class Store:
         with self.engine.begin() as conn:
             conn.execute(delete(idempotency_keys).where(
                 idempotency_keys.c.owner == owner, idempotency_keys.c.key == key))
+
+
+_MAP_HEAD = (maps.c.map_id, maps.c.version, maps.c.uid, maps.c.format, maps.c.summary,
+             maps.c.created)
+
+
+def _map_version(row) -> MapVersion:
+    return MapVersion(row.map_id, row.version, row.uid, row.format, json.loads(row.summary),
+                      row.created, getattr(row, "obstacles", None))
 
 
 def _sqlite_pragmas(dbapi_connection, _record) -> None:
