@@ -17,7 +17,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from planners.errors import InvalidParameter, MecaplanError, PlanningError
-from planners.grid_route import grid_route
+from planners.grid_route import cell_size, grid_route
 from planners.path_tightening import tighten
 from planners.polyline import Polyline
 from planners.roadmap import obstacle_boxes, roadmap_path
@@ -53,10 +53,11 @@ DEFAULT_TIME_LIMIT_S = 10.0  # the deadline: passing it is a TIMEOUT, never a di
 # this share of the start-goal distance (at least FOCUS_MIN_MARGIN_M); if no path is found there,
 # it searches the whole world (so at most AUTO_LEVELS searches, which the work estimate counts).
 FOCUS_MARGIN_SHARE, FOCUS_MIN_MARGIN_M, AUTO_LEVELS = 0.25, 0.5, 2
-# Above this many configuration-space pieces auto picks the route on a grid of the free space
+# Above this many obstacle pieces auto picks the route on a grid of the free space
 # (planners/grid_route.py) instead of the corner roadmap, whose edge checks grow with the
-# square of the corners: measured on bench/warehouse.py, see docs/benchmarks.md.
-GRID_ABOVE_CORES = 3000
+# square of the corners (2 s at 300 racks; past the 10 s deadline on bench/warehouse.py's 3695
+# pieces). The grid may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
+GRID_ABOVE_PIECES = 500
 
 
 @dataclass(frozen=True)
@@ -249,14 +250,14 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
     misses a narrow passage). Measured on bench/planning.py: see docs/benchmarks.md."""
     if world.segment_clear(start, goal):
         return np.array([start, goal]), "straight"
-    if len(world.cores) > GRID_ABOVE_CORES:
-        search, used = grid_route(world, start, goal), "grid"
+    if len(world.pieces) > GRID_ABOVE_PIECES:
+        search = grid_route(world, start, goal)
         if search is None:
-            search, used = ompl_path(world, start, goal, "rrtconnect",
-                                     DEFAULT_ITERATIONS["rrtconnect"], seed, deadline), "rrtconnect"
-        if search is None:
-            return None, "auto"
-        return merge_vertices(world, tighten(world, search, deadline.check)), f"auto:{used}+tighten"
+            raise PlanningError(f"no route on the free-space grid of {len(world.pieces)} pieces "
+                                f"(cells of {cell_size(world):.3g} m may close a narrower "
+                                "passage; planner.algorithm rrtconnect searches it)", "goal",
+                                "NO_VALID_PATH")
+        return merge_vertices(world, tighten(world, search, deadline.check)), "auto:grid+tighten"
     for focus in focus_worlds(world, start, goal):
         search, used = roadmap_path(focus, start, goal, samples, seed, deadline.check), "roadmap"
         if search is None:

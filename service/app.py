@@ -57,10 +57,16 @@ TITLES = {
     "IDEMPOTENCY_KEY_IN_USE": "A request with this Idempotency-Key is still being served",
     "CALLBACK_NOT_ALLOWED": "The callback URL is not on the allowlist",
     "JOB_NOT_CANCELLABLE": "The job has finished",
+    # stored maps (service/maps.py)
+    "INVALID_MAP": "The map cannot be read",
+    "MAP_TOO_LARGE": "The map is over its size limit",
+    "MAP_TOO_COMPLEX": "The map makes too many obstacle pieces",
+    "MAP_NOT_FOUND": "The plan names a map or version that is not stored",
 }
 STATUS = {"BAD_REQUEST": 400, "UNAUTHORIZED": 401, "NOT_FOUND": 404, "METHOD_NOT_ALLOWED": 405,
           "REQUEST_TIMEOUT": 408, "IDEMPOTENCY_KEY_REUSED": 409, "IDEMPOTENCY_KEY_IN_USE": 409,
-          "JOB_NOT_CANCELLABLE": 409, "PAYLOAD_TOO_LARGE": 413, "TOO_MANY_REQUESTS": 429,
+          "JOB_NOT_CANCELLABLE": 409, "PAYLOAD_TOO_LARGE": 413, "MAP_TOO_LARGE": 413,
+          "TOO_MANY_REQUESTS": 429,
           "OVERLOADED": 503, "NOT_READY": 503, "TIMEOUT": 504, "WORKER_CRASHED": 500,
           "INTERNAL_ERROR": 500}
 DOMAIN_CODES = ("START_OCCUPIED", "GOAL_OCCUPIED", "START_OUTSIDE_BOUNDS", "GOAL_OUTSIDE_BOUNDS",
@@ -232,12 +238,12 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
         """Plan, store the answer, replay it for a repeated Idempotency-Key (service/fleet.py)."""
         return await fleet.create_plan(http, request, compute_plan)
 
-    async def compute_plan(request: PlanRequest):
+    async def compute_plan(request: PlanRequest, map_data=None):
         errors = cross_field_errors(request)
         if errors:
             return problem("INVALID_REQUEST", errors[0]["message"], errors)
         try:
-            result = await pool.run(request)
+            result = await pool.run(request, map_data=map_data)
         except Overloaded:
             return problem("OVERLOADED", "too many requests in flight; retry later")
         except Timeout:

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, replace
 
 from planners.errors import MecaplanError
-from planners.global_path import AUTO_LEVELS, DEFAULT_ITERATIONS, TIMED_IN_CPP
+from planners.global_path import AUTO_LEVELS, DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from planners.motion_profile import RAMP_STEP_S, rest_to_rest_time
 from planners.mpc import MpcSettings
 
@@ -48,6 +48,9 @@ PLANNER_S_PER_ITERATION = {  # (A, B)
 # 10 s deadline at 100000; the estimate scales by sqrt(iterations / GROWTH_FROM) beyond it.
 GROWTH_FROM = 5000
 AUTO_S_PER_PIECE_SQUARED = 2.5e-5
+# Above GRID_ABOVE_PIECES auto routes on a grid (planners/grid_route.py): building the World's
+# grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint.
+AUTO_GRID_S_PER_PIECE = 1e-3
 # Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000
 # samples), 164 us on the 4-obstacle test maze (20000).
 AUTO_S_PER_SAMPLE, AUTO_S_PER_SAMPLE_PIECE = 1.2e-4, 1e-5
@@ -118,6 +121,8 @@ def planning_s(work: Work) -> float:
     if work.algorithm in TIMED_IN_CPP:
         return world + TIMED_IN_CPP[work.algorithm]
     iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
+    if work.algorithm == "auto" and work.pieces > GRID_ABOVE_PIECES:
+        return world + AUTO_GRID_S_PER_PIECE * work.pieces
     if work.algorithm == "auto":  # a focus world, then the whole one if that has no path
         rrtconnect = PLANNER_S_PER_ITERATION["rrtconnect"]
         level = AUTO_S_PER_PIECE_SQUARED * work.pieces ** 2 + iterations * (

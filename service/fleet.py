@@ -22,6 +22,7 @@ from typing import Annotated
 from fastapi import APIRouter, Body, FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 
+from service import maps
 from service.app import ANY_ROUTE, TITLES, StrictJsonRoute, declared, problem
 from service.auth import ApiKeyGuard, load_keys
 from service.callbacks import Allowlist, NotAllowed, Webhooks, secret_bytes
@@ -73,6 +74,7 @@ def install(app: FastAPI, settings: FleetSettings) -> None:
                              f"`mecaplan keys add NAME --file {settings.api_keys_file}`")
         app.add_middleware(ApiKeyGuard, keys=keys, problem=problem)
     app.include_router(router)
+    app.include_router(maps.router)
 
 
 async def start(app: FastAPI) -> None:
@@ -153,7 +155,10 @@ async def create_plan(http: Request, request: PlanRequest,
     owner = _owner(http)
 
     async def run():
-        result = await compute(request)
+        map_data = await maps.resolve(http, request)
+        if isinstance(map_data, Response):
+            return map_data
+        result = await compute(request, map_data)
         if isinstance(result, Response):
             return result
         plan_id = await asyncio.to_thread(fleet.store.put_plan, owner,
@@ -221,7 +226,9 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
     items = body.items if batch else [body]
     errors = [{"field": f"items.{i}.{e['field']}" if batch else e["field"],
                "message": e["message"]}
-              for i, item in enumerate(items) for e in cross_field_errors(item)]
+              for i, item in enumerate(items) for e in cross_field_errors(item) + (
+                  [] if item.map is None else [{"field": "map", "message": "a job cannot name "
+                                                "a map yet; POST /v1/plans can"}])]
     if errors:
         return problem("INVALID_REQUEST", errors[0]["message"], errors)
     callback_url = body.callback_url if batch else None

@@ -6,7 +6,8 @@ text, so two layers sit in front of the app:
 - `guarded_protocol`: a uvicorn HTTP protocol that caps open connections, gives every request
   a deadline to arrive whole (headers and body) and answers 408 when it does not, and turns
   h11's refusals (a bad Content-Length, oversized headers) into problem+json.
-- `BodyLimit`: an ASGI layer that reads the body up to MAX_BODY_BYTES and answers 413 beyond.
+- `BodyLimit`: an ASGI layer that reads the body up to MAX_BODY_BYTES (ROUTE_LIMITS for the
+  routes that take more: map uploads) and answers 413 beyond.
 
 Both answer through the `Refuse` callable they are given, so problems are built in one place.
 """
@@ -25,6 +26,9 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 MAX_BODY_BYTES = 1 << 20
+# A 100 m x 60 m grid at 5 cm is a 2.4 MB PGM, 3.2 MB in base64: map uploads may send 16 MiB.
+MAX_MAP_BODY_BYTES = 16 << 20
+ROUTE_LIMITS = (("PUT", "/v1/maps/", MAX_MAP_BODY_BYTES),)  # method, path prefix, bytes
 LINGER_S = 1.0  # after a refusal, input is read and dropped this long so the answer is not lost
 Refuse = Callable[..., Response]
 """problem(code, detail, errors=None, headers=None) -> the problem+json response."""
@@ -118,8 +122,17 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
     return GuardedProtocol
 
 
+def body_limit(method: str, path: str) -> int:
+    """The most bytes a request to this route may send."""
+    for route_method, prefix, limit in ROUTE_LIMITS:
+        if method == route_method and path.startswith(prefix):
+            return limit
+    return MAX_BODY_BYTES
+
+
 class BodyLimit:
-    """413 for a body over MAX_BODY_BYTES, by its Content-Length or as it streams in.
+    """413 for a body over its route's limit (body_limit), by its Content-Length or as it
+    streams in.
 
     The body is read here, up to the limit, and replayed to the app; a client that goes away
     before its body is complete never reaches the app.
@@ -131,9 +144,10 @@ class BodyLimit:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        limit = body_limit(scope.get("method", ""), scope.get("path", ""))
         length = dict(scope.get("headers", [])).get(b"content-length")
-        if length is not None and length.isdigit() and int(length) > MAX_BODY_BYTES:
-            return await self._too_large(scope, receive, send)
+        if length is not None and length.isdigit() and int(length) > limit:
+            return await self._too_large(scope, receive, send, limit)
         chunks, seen, more = [], 0, True
         while more:
             message = await receive()
@@ -142,8 +156,8 @@ class BodyLimit:
             chunks.append(message.get("body", b""))
             seen += len(chunks[-1])
             more = message.get("more_body", False)
-            if seen > MAX_BODY_BYTES:
-                return await self._too_large(scope, receive, send)
+            if seen > limit:
+                return await self._too_large(scope, receive, send, limit)
         replayed = False
 
         async def replay() -> Message:
@@ -155,8 +169,8 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _too_large(self, scope, receive, send) -> None:
-        response = self.refuse("PAYLOAD_TOO_LARGE", f"the body exceeds {MAX_BODY_BYTES} bytes",
+    async def _too_large(self, scope, receive, send, limit: int) -> None:
+        response = self.refuse("PAYLOAD_TOO_LARGE", f"the body exceeds {limit} bytes",
                                [{"field": "body", "message": "too large"}],
                                {"connection": "close"})
         await response(scope, receive, send)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 import uuid
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -29,10 +30,16 @@ from planners.optimal import OptimalController
 from planners.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
 from service import budget
 from service.budget import DEFAULT_WORK_BUDGET_S
+from service.map_data import MapData
 from service.schemas import DecompositionIn, PlannerIn, PlanRequest, RobotIn
 from sim.validate import validate
 
 BOUNDS_MARGIN_M = 1.0
+# Worlds of stored maps this worker keeps, per map version, footprint and heading (the grown
+# union and the route grid hang off each, per clearance): a warehouse map's World and grid take
+# about 1.5 s to build and some 50 MB to keep.
+MAP_WORLDS = 4
+_map_worlds: OrderedDict = OrderedDict()
 # Domain parameter names -> the request fields they come from.
 FIELDS = {"footprint.points": "robot.footprint.points", "n": "decomposition.segments",
           "max_step_m": "decomposition.max_step_m", "heading": "start.theta",
@@ -54,10 +61,10 @@ def build_robot(request: PlanRequest) -> Robot:
                  footprint=footprint)
 
 
-def build_world(request: PlanRequest, robot: Robot) -> World:
+def build_world(request: PlanRequest, robot: Robot, map_data: MapData | None = None) -> World:
     """The World of the request for the robot's outline at the held heading, its obstacles
-    merged first (planners/obstacles.py); a malformed obstacle is named by its index in the
-    request."""
+    merged first (planners/obstacles.py) and laid over the map's, if it names one; a malformed
+    obstacle is named by its index in the request."""
     obstacles = []
     for o in request.obstacles:
         if o.type == "circle":
@@ -69,20 +76,42 @@ def build_world(request: PlanRequest, robot: Robot) -> World:
     obstacles = tuple(obstacles)
     merged = merge(obstacles)
     start, goal = (request.start.x, request.start.y), (request.goal.x, request.goal.y)
-    if request.bounds is None:
-        margin = BOUNDS_MARGIN_M + robot.outline.reach + request.clearance
-        lo, hi = bounding_box([start, goal], obstacles, margin)
-    else:
+    margin = BOUNDS_MARGIN_M + robot.outline.reach + request.clearance
+    if request.bounds is not None:
         lo, hi = tuple(request.bounds.min), tuple(request.bounds.max)
+    elif map_data is not None and map_data.bounds is not None:
+        lo, hi = map_data.bounds
+    else:
+        lo, hi = bounding_box([start, goal, *(map_data.extent if map_data is not None
+                                              and map_data.extent is not None else ())],
+                              obstacles, margin)
     try:
-        return World(lo, hi, merged.obstacles, robot.outline, request.clearance,
-                     request.start.theta)
+        if map_data is None:
+            return World(lo, hi, merged.obstacles, robot.outline, request.clearance,
+                         request.start.theta)
+        return map_world(map_data, robot.outline, request.start.theta).with_clearance(
+            request.clearance).with_obstacles(merged.obstacles, lo, hi)
     except MecaplanError as error:
         if error.field and error.field.startswith("obstacles."):
             index = merged.origins[int(error.field.split(".")[1])]
             error.field = f"obstacles.{index}"
             error.detail = f"obstacle {index}: " + error.detail.split(": ", 1)[-1]
         raise
+
+
+def map_world(map_data: MapData, footprint: Footprint, heading: float) -> World:
+    """The map's obstacles as a World for this body and heading, from this worker's cache."""
+    key = (map_data.uid, footprint, heading)
+    if key in _map_worlds:
+        _map_worlds.move_to_end(key)
+        return _map_worlds[key]
+    obstacles = map_data.obstacles()
+    lo, hi = map_data.bounds or bounding_box([], obstacles, 1.0)
+    world = World(lo, hi, obstacles, footprint, 0.0, heading)
+    _map_worlds[key] = world
+    while len(_map_worlds) > MAP_WORLDS:
+        _map_worlds.popitem(last=False)
+    return world
 
 
 # The controllers a request may name, each built from the request and the robot: every one
@@ -139,20 +168,25 @@ def default_work(work: budget.Work) -> budget.Work:
                    segments=least_segments(DecompositionIn(), work.distance))
 
 
-def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S) -> dict:
-    """The whole pipeline for one validated request; raises MecaplanError on bad input and
-    WORK_TOO_LARGE when the estimated work (service/budget.py) exceeds `work_budget_s`."""
+def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
+        map_data: MapData | None = None) -> dict:
+    """The whole pipeline for one validated request, on the map it names (resolved by the
+    service: `map_data`); raises MecaplanError on bad input and WORK_TOO_LARGE when the
+    estimated work (service/budget.py) exceeds `work_budget_s`."""
+    if request.map is not None and map_data is None:
+        raise MecaplanError("the map is not available to this request (plans in jobs cannot "
+                            "name a map yet)", "map", code="MAP_NOT_FOUND")
     try:
-        return _run(request, work_budget_s)
+        return _run(request, work_budget_s, map_data)
     except MecaplanError as error:
         if error.field in FIELDS:
             error.field = FIELDS[error.field]
         raise
 
 
-def _run(request: PlanRequest, work_budget_s: float) -> dict:
+def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -> dict:
     robot = build_robot(request)
-    world = build_world(request, robot)
+    world = build_world(request, robot, map_data)
     work = work_of(request, robot, world)
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
@@ -188,6 +222,7 @@ def _run(request: PlanRequest, work_budget_s: float) -> dict:
         }
     return {
         "id": str(uuid.uuid4()),
+        **({} if map_data is None else {"map": map_data.ref}),
         "footprint": world.footprint.payload(),
         "path": {
             "waypoints": polyline.points.tolist(),

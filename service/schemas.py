@@ -157,6 +157,17 @@ class DecompositionIn(Strict):
                                            "the paper's instant speed switches")
 
 
+MAP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+MapId = Annotated[str, Field(pattern=MAP_ID_PATTERN, description=(
+    "1-128 characters: letters, digits, '.', '_', '-', not starting with a punctuation mark"))]
+
+
+class MapRef(Strict):
+    id: MapId
+    version: Annotated[int | None, Field(ge=1, le=2**31 - 1, description=(
+        "the stored version (PUT /v1/maps/{id} answers it); default the latest"))] = None
+
+
 def _unique(names: list[str]) -> list[str]:
     if len(set(names)) != len(names):
         raise ValueError("each controller may be named once")
@@ -171,6 +182,9 @@ class PlanRequest(Strict):
     start: Pose
     goal: Position
     obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = []
+    map: MapRef | None = Field(None, description=(
+        "a stored map (PUT /v1/maps/{id}) whose obstacles lie under `obstacles`; the answer's "
+        "`map` names the version used. Default bounds: a grid map's extent"))
     bounds: Bounds | None = None
     clearance: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)] = 0.25
     execution_margin: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0, description=(

@@ -70,11 +70,11 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
     conn.send(("ready", os.getpid()))
     while True:
         try:
-            request = conn.recv()
+            request, map_data = conn.recv()
         except EOFError:
             return
         try:
-            conn.send(("ok", pipeline.run(request, work_budget_s)))
+            conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
         except MecaplanError as error:
             conn.send(("domain", DomainFailure(error.code, error.detail, error.field)))
         except Exception:  # a bug, not bad input: reported as such, the worker lives on
@@ -226,9 +226,9 @@ class WorkerPool:
         alive = sum(w.process.is_alive() for w in self.workers)
         return Health(self.size, alive, self._busy, self.queued, self._restarts)
 
-    async def run(self, request, deadline_s: float | None = None):
-        """The pipeline's payload for `request`, or DomainFailure; raises Overloaded, Timeout,
-        WorkerCrashed."""
+    async def run(self, request, deadline_s: float | None = None, map_data=None):
+        """The pipeline's payload for `request` (on `map_data`, the stored map it names), or
+        DomainFailure; raises Overloaded, Timeout, WorkerCrashed."""
         if not self.accepting:
             raise Overloaded()
         self._in_flight += 1
@@ -241,7 +241,7 @@ class WorkerPool:
                 raise Timeout() from None
             self._busy += 1
             try:
-                return await self._on(worker, request, deadline - loop.time())
+                return await self._on(worker, (request, map_data), deadline - loop.time())
             finally:
                 self._busy -= 1
         finally:

@@ -29,7 +29,7 @@ from planners.polyline import frozen_array
 from planners.world import Obstacle, PolygonObstacle, Rectangle
 
 MAX_YAML_BYTES = 16 * 1024
-MAX_IMAGE_BYTES = 16 * 1024 * 1024  # 2000 x 1200 (100 m x 60 m at 5 cm): P5 2.4 MB, P2 ~9.6 MB
+MAX_IMAGE_BYTES = 12 * 1024 * 1024  # 2000 x 1200 (100 m x 60 m at 5 cm): P5 2.4 MB, P2 ~9.6 MB
 MAX_PIXELS = 4_000_000
 MAX_SIDE_PX = 20_000
 MAX_OBSTACLES = 50_000

@@ -1,0 +1,229 @@
+"""Maps as stored resources, through a real uvicorn and database: upload, versions, plans on a
+map by id, refusals that write nothing."""
+
+from __future__ import annotations
+
+import base64
+import math
+
+import httpx
+import numpy as np
+import pytest
+import shapely
+from conftest import serve
+
+from service.fleet_cli import FleetSettings
+from service.formats import ros_map
+from service.guard import MAX_MAP_BODY_BYTES
+
+RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
+FAST = {"controllers": ["direct"], "validate": False, "clearance": 0.1,
+        "robot": {"footprint": {"type": "circle", "radius": 0.15}}}
+
+
+@pytest.fixture(scope="module")
+def url(tmp_path_factory):
+    settings = FleetSettings(data_dir=str(tmp_path_factory.mktemp("maps")))
+    with serve(workers=1, queue_size=4, fleet_settings=settings) as (running, _):
+        yield running
+
+
+def hall(occupied: int, free: int, unknown: int) -> np.ndarray:
+    """Image order (row 0 at the top), 50 x 40 cells: walls, two racks with a gap, a closed
+    room whose inside is free (a hole), a diagonal ragged wall, unknown cells, specks."""
+    grid = np.full((40, 50), free, dtype=np.uint8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = occupied
+    grid[8:30, 14:17] = occupied
+    grid[8:30, 30:33] = occupied
+    grid[13:20, 30:33] = free  # a gap through the second rack
+    grid[30:38, 40:48] = occupied
+    grid[32:36, 42:46] = free  # the room's inside
+    for k in range(10):
+        grid[2 + k, 36 + k] = occupied
+    grid[2:5, 3:8] = unknown
+    grid[20, 5] = grid[35, 25] = occupied
+    return grid
+
+
+def pgm(pixels: np.ndarray) -> bytes:
+    h, w = pixels.shape
+    return f"P5\n# test\n{w} {h}\n255\n".encode() + pixels.tobytes()
+
+
+def ros_upload(image: bytes, negate: int, mode: str = "trinary", name: str = "hall.pgm",
+               **extra) -> dict:
+    yaml = (f"image: {name}\nresolution: {RESOLUTION}\norigin: [{ORIGIN[0]}, {ORIGIN[1]}, 0.0]\n"
+            f"negate: {negate}\noccupied_thresh: 0.65\nfree_thresh: 0.196\nmode: {mode}\n")
+    return {"format": "ros", "yaml": yaml, "image_base64": base64.b64encode(image).decode(),
+            **extra}
+
+
+def cell_centres(shape) -> np.ndarray:
+    h, w = shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    return np.stack([ORIGIN[0] + (cols + 0.5) * RESOLUTION,
+                     ORIGIN[1] + (h - 1 - rows + 0.5) * RESOLUTION], axis=-1)
+
+
+def shapes(obstacles: list[dict]):
+    return shapely.union_all([shapely.box(*o["min"], *o["max"]) if o["type"] == "rectangle"
+                              else shapely.Polygon(o["points"]) for o in obstacles])
+
+
+def stored_obstacles(url: str, map_id: str, version: int) -> list[dict]:
+    answer = httpx.get(f"{url}/v1/maps/{map_id}/versions/{version}", timeout=30)
+    assert answer.status_code == 200
+    return answer.json()["obstacles"]
+
+
+@pytest.mark.parametrize(("negate", "occupied", "free", "unknown"),
+                         [(1, 255, 0, 128), (0, 0, 254, 205)])
+def test_a_ros_map_is_stored_as_obstacles_matching_the_grid_cell_by_cell(url, negate, occupied,
+                                                                         free, unknown):
+    grid = hall(occupied, free, unknown)
+    for unknown_is_occupied in (True, False):
+        map_id = f"hall-{negate}-{unknown_is_occupied}"
+        put = httpx.put(f"{url}/v1/maps/{map_id}", timeout=30, json=ros_upload(
+            pgm(grid), negate, unknown_is_occupied=unknown_is_occupied))
+        assert put.status_code == 201, put.text
+        assert put.headers["location"] == f"/v1/maps/{map_id}/versions/1"
+        stored = put.json()
+        h, w = grid.shape
+        assert stored["bounds"] == [list(ORIGIN), [ORIGIN[0] + w * RESOLUTION,
+                                                   ORIGIN[1] + h * RESOLUTION]]
+        obstacles = stored_obstacles(url, map_id, 1)
+        assert stored["obstacles"] == len(obstacles)
+        centres = cell_centres(grid.shape)
+        covered = shapely.contains_xy(shapes(obstacles), centres[..., 0], centres[..., 1])
+        blocked = (grid == occupied) | (unknown_is_occupied & (grid == unknown))
+        np.testing.assert_array_equal(covered, blocked)
+        # Exact, not only at the centres: the obstacles are the blocked cells' union.
+        cells = shapely.union_all([shapely.box(x - RESOLUTION / 2, y - RESOLUTION / 2,
+                                               x + RESOLUTION / 2, y + RESOLUTION / 2)
+                                   for x, y in centres[blocked]])
+        assert shapes(obstacles).symmetric_difference(cells).area < 1e-9
+        assert len(obstacles) < blocked.sum() / 4  # merged, not one piece per cell
+
+
+def test_a_plan_on_a_stored_map_keeps_the_exact_clearance_and_names_the_version(url):
+    grid = hall(255, 0, 128)
+    for _ in range(2):
+        put = httpx.put(f"{url}/v1/maps/plan-hall", timeout=30, json=ros_upload(pgm(grid), 1))
+        assert put.status_code == 201
+    listed = httpx.get(f"{url}/v1/maps/plan-hall", timeout=10).json()
+    assert [v["version"] for v in listed["versions"]] == [1, 2] and listed["latest"] == 2
+    # Through the gap in the second rack, past the free room's walls.
+    body = FAST | {"start": {"x": -1.2, "y": 1.4}, "goal": {"x": 2.4, "y": 1.3},
+                   "map": {"id": "plan-hall"}}
+    plan = httpx.post(f"{url}/v1/plans", json=body, timeout=60)
+    assert plan.status_code == 200, plan.text
+    assert plan.json()["map"] == {"id": "plan-hall", "version": 2}
+    # Independently of the stored obstacles: the disc against the grid's own blocked cells.
+    centres = cell_centres(grid.shape)[grid != 0]
+    walls = shapely.union_all([shapely.box(x - 0.05, y - 0.05, x + 0.05, y + 0.05)
+                               for x, y in centres])
+    path = shapely.LineString(plan.json()["path"]["waypoints"])
+    assert path.distance(walls) - 0.15 >= 0.1 - 1e-9
+    pinned = httpx.post(f"{url}/v1/plans", json=body | {"map": {"id": "plan-hall", "version": 1}},
+                        timeout=60).json()
+    assert pinned["map"] == {"id": "plan-hall", "version": 1}
+    stored = httpx.get(f"{url}/v1/plans/{pinned['id']}", timeout=10).json()
+    assert stored["map"] == {"id": "plan-hall", "version": 1}
+
+
+def test_obstacles_in_the_request_lie_on_top_of_the_map(url):
+    put = httpx.put(f"{url}/v1/maps/corridor", timeout=30, json={"format": "obstacles",
+        "obstacles": [{"type": "rectangle", "min": [0.0, 1.0], "max": [6.0, 1.2]},
+                      {"type": "rectangle", "min": [0.0, -1.2], "max": [6.0, -1.0]}]})
+    assert put.status_code == 201, put.text
+    body = FAST | {"start": {"x": 0.5, "y": 0.0}, "goal": {"x": 5.5, "y": 0.0},
+                   "map": {"id": "corridor"},
+                   "obstacles": [{"type": "circle", "center": [3.0, 0.3], "radius": 0.2}]}
+    plan = httpx.post(f"{url}/v1/plans", json=body, timeout=60)
+    assert plan.status_code == 200, plan.text
+    path = shapely.LineString(plan.json()["path"]["waypoints"])
+    racks = shapely.union_all([shapely.box(0.0, 1.0, 6.0, 1.2), shapely.box(0.0, -1.2, 6.0, -1.0)])
+    assert path.distance(racks) - 0.15 >= 0.1 - 1e-9
+    assert path.distance(shapely.Point(3.0, 0.3)) - 0.2 - 0.15 >= 0.1 - 1e-9
+    assert path.length > 5.0 + 1e-3  # it bends around the added circle
+
+
+def test_geojson_polygons_with_holes_are_stored_exactly(url):
+    ring = [[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]]
+    hole = [[1, 1], [1, 3], [3, 3], [3, 1], [1, 1]]
+    put = httpx.put(f"{url}/v1/maps/yard", timeout=30, json={"format": "geojson", "geojson": {
+        "type": "FeatureCollection", "features": [
+            {"type": "Feature", "properties": {}, "geometry": {
+                "type": "Polygon", "coordinates": [ring, hole]}},
+            {"type": "Feature", "properties": {}, "geometry": {
+                "type": "MultiPolygon", "coordinates": [[[[6, 0], [7, 0], [7, 1], [6, 0]]]]}}]}})
+    assert put.status_code == 201, put.text
+    stored = shapes(stored_obstacles(url, "yard", 1))
+    expected = shapely.Polygon(ring, [hole]).union(shapely.Polygon([[6, 0], [7, 0], [7, 1]]))
+    assert stored.symmetric_difference(expected).area < 1e-9
+
+
+def test_unknown_maps_and_versions_are_named(url):
+    body = FAST | {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.0, "y": 0.0}}
+    missing = httpx.post(f"{url}/v1/plans", json=body | {"map": {"id": "nowhere"}}, timeout=30)
+    assert missing.status_code == 422
+    assert (missing.json()["code"], missing.json()["errors"][0]["field"]) == (
+        "MAP_NOT_FOUND", "map.id")
+    httpx.put(f"{url}/v1/maps/once", timeout=30, json={"format": "obstacles", "obstacles": [
+        {"type": "circle", "center": [5.0, 5.0], "radius": 0.5}]})
+    late = httpx.post(f"{url}/v1/plans", json=body | {"map": {"id": "once", "version": 7}},
+                      timeout=30)
+    assert (late.status_code, late.json()["code"], late.json()["errors"][0]["field"]) == (
+        422, "MAP_NOT_FOUND", "map.version")
+    assert httpx.get(f"{url}/v1/maps/once/versions/7", timeout=10).status_code == 404
+    assert httpx.get(f"{url}/v1/maps/nowhere", timeout=10).status_code == 404
+    job = httpx.post(f"{url}/v1/jobs", json=body | {"map": {"id": "once"}}, timeout=30)
+    assert (job.status_code, job.json()["errors"][0]["field"]) == (422, "map")
+
+
+GOOD = pgm(hall(255, 0, 128))
+
+
+@pytest.mark.parametrize(("upload", "status", "code", "field"), [
+    (ros_upload(b"P7\n4 4\n255\n" + bytes(16), 1), 422, "INVALID_MAP", "image_base64"),
+    (ros_upload(b"P5\n4 4\n" + bytes(16), 1), 422, "INVALID_MAP", "image_base64"),
+    (ros_upload(b"P5\n30000 30000\n255\n", 1), 413, "MAP_TOO_LARGE", "image_base64"),
+    (ros_upload(b"P5\n3000 2000\n255\n" + bytes(64), 1), 413, "MAP_TOO_LARGE", "image_base64"),
+    (ros_upload(b"%PDF-1.7 not an image at all", 1), 422, "INVALID_MAP", "image_base64"),
+    (ros_upload(GOOD, 1, name="../../etc/passwd"), 422, "INVALID_MAP", "yaml.image"),
+    (ros_upload(GOOD, 1, name="/etc/passwd"), 422, "INVALID_MAP", "yaml.image"),
+    (ros_upload(GOOD, 1, mode="fancy"), 422, "INVALID_MAP", "yaml.mode"),
+    (ros_upload(GOOD, 1) | {"image_base64": "not base64!"}, 422, "INVALID_MAP", "image_base64"),
+    (ros_upload(GOOD, 1) | {"yaml": "image: [a\n"}, 422, "INVALID_MAP", "yaml.image"),
+    ({"format": "geojson", "geojson": {"type": "Point", "coordinates": [0, 0]}}, 422,
+     "INVALID_MAP", "geojson.type"),
+    ({"format": "geojson", "geojson": {"type": "Polygon", "coordinates": [
+        [[0, 0], [1, 1], [1, 0], [0, 1], [0, 0]]]}}, 422, "INVALID_MAP", "geojson.coordinates"),
+    ({"format": "obstacles", "obstacles": [{"type": "rectangle", "min": [1, 1], "max": [0, 2]}]},
+     422, "INVALID_MAP", "obstacles.0"),
+    ({"format": "svg", "data": "<svg/>"}, 422, "INVALID_REQUEST", "body"),
+])
+def test_bad_maps_are_refused_and_nothing_is_written(url, upload, status, code, field):
+    answer = httpx.put(f"{url}/v1/maps/refused", json=upload, timeout=30)
+    assert answer.status_code == status, answer.text
+    assert answer.headers["content-type"] == "application/problem+json"
+    assert answer.json()["code"] == code
+    assert answer.json()["errors"][0]["field"] == field
+    assert httpx.get(f"{url}/v1/maps/refused", timeout=10).status_code == 404
+
+
+def test_map_uploads_have_their_own_size_limit(url):
+    """Larger than a plan may be (a warehouse PGM in base64 fits), but bounded."""
+    big = np.zeros((1200, 2000), dtype=np.uint8)  # 100 m x 60 m at 5 cm, all free
+    put = httpx.put(f"{url}/v1/maps/big", json=ros_upload(pgm(big), 1), timeout=60)
+    assert put.status_code == 201, put.text
+    assert math.isclose(put.json()["bounds"][1][0], ORIGIN[0] + 2000 * RESOLUTION)
+    over = b"x" * (MAX_MAP_BODY_BYTES + 1)
+    answer = httpx.put(f"{url}/v1/maps/huge", content=over, timeout=60,
+                       headers={"content-type": "application/json"})
+    assert (answer.status_code, answer.json()["code"]) == (413, "PAYLOAD_TOO_LARGE")
+    plan = httpx.post(f"{url}/v1/plans", content=b"x" * (2 << 20), timeout=60,
+                      headers={"content-type": "application/json"})
+    assert plan.status_code == 413  # other routes keep the 1 MiB limit
+    assert httpx.get(f"{url}/v1/maps/huge", timeout=10).status_code == 404
+    assert ros_map.MAX_IMAGE_BYTES * 4 / 3 <= MAX_MAP_BODY_BYTES
