@@ -225,3 +225,42 @@ def test_300_repeated_obstacles_answer_in_under_two_seconds():
     out = pipeline.run(PlanRequest.model_validate(body))
     assert time.perf_counter() - began < 2.0
     assert out["path"]["waypoints"] == single["path"]["waypoints"]  # merged to the one obstacle
+
+
+def racks_of_slats(gap_low: float) -> tuple:
+    """Four racks, each 160 touching slats (640 pieces: auto routes on its grid), in two rows;
+    the lower row's gap is at x = `gap_low`, the upper row's at x = 9."""
+    slats = []
+    for y0, gaps in ((2.0, (gap_low,)), (6.0, (9.0,))):
+        edges = [0.5, *[g + s for g in gaps for s in (-0.8, 0.8)], 19.5]
+        for x0, x1 in zip(edges[::2], edges[1::2], strict=True):
+            xs = np.linspace(x0, x1, 161)
+            slats += [Rectangle((float(a), y0), (float(b), y0 + 1.5))
+                      for a, b in zip(xs[:-1], xs[1:], strict=True)]
+    return tuple(slats)
+
+
+@pytest.mark.parametrize("gap_low", [3.0, 15.0])
+def test_auto_on_a_large_world_takes_the_best_aisle_with_exact_clearance(gap_low):
+    from planners.global_path import GRID_ABOVE_PIECES
+    from study.worlds import shortest_path_length
+
+    world = World((0.0, 0.0), (20.0, 10.0), racks_of_slats(gap_low), 0.2, 0.1)
+    assert len(world.pieces) > GRID_ABOVE_PIECES
+    start, goal = (10.0, 0.8), (4.0, 9.2)
+    path = plan(world, start, goal)
+    assert path.planner == "auto:grid+tighten"
+    slabs = shapely.union_all([shapely.box(*o.min, *o.max) for o in world.obstacles])
+    assert shapely.LineString(path.polyline.points).distance(slabs) - 0.2 >= 0.1 - 1e-9
+    best = shortest_path_length(World((0.0, 0.0), (20.0, 10.0), racks(slabs), 0.2, 0.1),
+                                start, goal)
+    assert best <= path.length <= 1.01 * best
+    grids = {key: value for key, value in world.memo.items() if key[0] == "grid"}
+    again = plan(world.with_clearance(0.1), start, goal)  # the grid is kept, not rebuilt
+    np.testing.assert_array_equal(again.polyline.points, path.polyline.points)
+    assert len(grids) == 1 and all(world.memo[key] is grid for key, grid in grids.items())
+
+
+def racks(union) -> tuple:
+    """The union of slats as whole racks (the reference's visibility graph is quadratic)."""
+    return tuple(Rectangle(tuple(g.bounds[:2]), tuple(g.bounds[2:])) for g in union.geoms)

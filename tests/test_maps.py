@@ -10,11 +10,14 @@ import httpx
 import numpy as np
 import pytest
 import shapely
+import sqlalchemy as sa
 from conftest import serve
 
+from service import auth
 from service.fleet_cli import FleetSettings
 from service.formats import ros_map
 from service.guard import MAX_MAP_BODY_BYTES
+from service.store import SCHEMA_VERSION, Store
 
 RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
 FAST = {"controllers": ["direct"], "validate": False, "clearance": 0.1,
@@ -227,3 +230,39 @@ def test_map_uploads_have_their_own_size_limit(url):
     assert plan.status_code == 413  # other routes keep the 1 MiB limit
     assert httpx.get(f"{url}/v1/maps/huge", timeout=10).status_code == 404
     assert ros_map.MAX_IMAGE_BYTES * 4 / 3 <= MAX_MAP_BODY_BYTES
+
+
+def test_a_map_is_only_seen_with_the_key_that_stored_it(tmp_path):
+    keys = tmp_path / "api-keys"
+    alice = {"Authorization": f"Bearer {auth.add_key(keys, 'alice', 4, 100)}"}
+    bob = {"Authorization": f"Bearer {auth.add_key(keys, 'bob', 4, 100)}"}
+    settings = FleetSettings(data_dir=str(tmp_path), api_keys_file=str(keys))
+    with serve(workers=1, fleet_settings=settings) as (keyed, _):
+        upload = {"format": "obstacles", "obstacles": [
+            {"type": "circle", "center": [2.0, 0.0], "radius": 0.3}]}
+        assert httpx.put(f"{keyed}/v1/maps/site", json=upload, timeout=30).status_code == 401
+        assert httpx.put(f"{keyed}/v1/maps/site", json=upload, headers=alice,
+                         timeout=30).status_code == 201
+        assert httpx.get(f"{keyed}/v1/maps/site", headers=bob, timeout=10).status_code == 404
+        body = FAST | {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 0.0},
+                       "map": {"id": "site"}}
+        refused = httpx.post(f"{keyed}/v1/plans", json=body, headers=bob, timeout=30)
+        assert (refused.status_code, refused.json()["code"]) == (422, "MAP_NOT_FOUND")
+        plan = httpx.post(f"{keyed}/v1/plans", json=body, headers=alice, timeout=60)
+        assert plan.status_code == 200 and plan.json()["path"]["length"] > 4.0 + 1e-3
+        # bob's own map of the same name is his own, version 1
+        assert httpx.put(f"{keyed}/v1/maps/site", json=upload, headers=bob,
+                         timeout=30).json()["version"] == 1
+
+
+def test_a_version_2_database_gains_the_maps_table(tmp_path):
+    url = f"sqlite:///{tmp_path / 'mecaplan.db'}"
+    store = Store(url, retention_s=86400)
+    with store.engine.begin() as conn:  # as a v2 server left it
+        conn.execute(sa.text("DROP TABLE maps"))
+        conn.execute(sa.text("UPDATE schema_version SET version = 2"))
+    store.close()
+    store = Store(url, retention_s=86400)
+    assert store.version() == SCHEMA_VERSION == 3
+    stored = store.put_map("", "m", "obstacles", {"obstacles": 0}, "[]")
+    assert (stored.version, store.get_map("", "m").obstacles) == (1, "[]")

@@ -69,3 +69,27 @@ def test_non_convex_polygon_pieces_cover_it():
 def test_default_bounds_enclose_everything():
     lo, hi = bounding_box([(0, 0), (1.5, -0.5)], (Circle((0.75, 0), 0.3),), 1.0)
     assert lo == pytest.approx((-1.0, -1.5)) and hi == pytest.approx((2.5, 1.3))
+
+
+def test_obstacles_added_to_a_world_measure_as_one_world_of_all_of_them():
+    from planners.footprint import Footprint
+
+    body = Footprint.polygon([(-0.3, -0.2), (0.3, -0.2), (0.3, 0.2), (-0.3, 0.2)])
+    base = (Rectangle((1.0, 1.0), (2.0, 1.5)), Circle((4.0, 0.0), 0.4),
+            PolygonObstacle(((0.0, 3.0), (2.0, 3.0), (2.0, 4.0), (1.0, 3.3), (0.0, 4.0))))
+    extra = (Circle((2.5, 2.5), 0.3), Rectangle((-1.0, -1.0), (-0.5, 0.5)))
+    world = World((-2.0, -2.0), (6.0, 6.0), base, body, 0.1, 0.4)
+    joined = world.with_clearance(0.2).with_obstacles(extra, (-3.0, -3.0), (7.0, 7.0))
+    whole = World((-3.0, -3.0), (7.0, 7.0), base + extra, body, 0.2, 0.4)
+    rng = np.random.default_rng(3)
+    starts, ends = rng.uniform(-3, 7, size=(400, 2)), rng.uniform(-3, 7, size=(400, 2))
+    np.testing.assert_allclose(joined.segments_clearance(starts, ends),
+                               whole.segments_clearance(starts, ends), rtol=0, atol=1e-12)
+    assert [joined.segment_clear(a, b) for a, b in zip(starts, ends, strict=True)] == [
+        whole.segment_clear(a, b) for a, b in zip(starts, ends, strict=True)]
+    assert (joined.bounds_min, joined.clearance, joined.base.obstacles) == ((-3.0, -3.0), 0.2,
+                                                                            base)
+    assert world.with_obstacles(()) is world
+    with pytest.raises(InvalidParameter) as error:
+        world.with_obstacles((Rectangle((1.0, 1.0), (0.0, 2.0)),))
+    assert error.value.field == "obstacles.0"
