@@ -15,14 +15,31 @@ configuration-space obstacles drawn *inside* their true outline, so no path is s
 from __future__ import annotations
 
 import argparse
+import base64
 import math
+import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+import httpx
 import numpy as np
+import shapely
+import shapely.affinity
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from conftest import serve  # noqa: E402
+
+from planners.footprint import Footprint  # noqa: E402
+from planners.kinematics import Robot  # noqa: E402
+from planners.world import World  # noqa: E402
+from service.fleet_cli import FleetSettings  # noqa: E402
+from service.formats import ros_map  # noqa: E402
 
 WIDTH_M, HEIGHT_M, RESOLUTION = 100.0, 60.0, 0.05
 FREE_PX, OCCUPIED_PX = 254, 0  # map_server's own shades (negate 0: dark is occupied)
@@ -77,7 +94,9 @@ def warehouse(seed: int = 0) -> np.ndarray:
             if cx < 16.0 or cy < 6.0:
                 _fill_turned(grid, cx, cy, 0.5, 0.5, math.pi / 4, rows, cols)
     placed = 0
-    while placed < 220:  # pallets and boxes, turned at random, in the open areas and aisles
+    for _ in range(100_000):  # pallets and boxes, turned at random, in the open areas
+        if placed == CLUTTER:
+            break
         cx, cy = rng.uniform(1.0, WIDTH_M - 1.0), rng.uniform(1.0, HEIGHT_M - 1.0)
         size = (1.2, 0.8) if rng.random() < 0.6 else tuple(rng.uniform(0.3, 0.7, size=2))
         r0, c0 = int(cy / RESOLUTION), int(cx / RESOLUTION)
@@ -93,5 +112,180 @@ def pgm(grid: np.ndarray) -> bytes:
     return f"P5\n{grid.shape[1]} {grid.shape[0]}\n255\n".encode() + grid.tobytes()
 
 
+CLUTTER = 220
 MAP_YAML = ("image: warehouse.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
             "occupied_thresh: 0.65\nfree_thresh: 0.196\nmode: trinary\n")
+
+
+CLEARANCE, MARGIN, DISC_RADIUS = 0.25, 0.02, 0.35
+
+
+def footprint_of(name: str) -> tuple[dict, Footprint]:
+    if name == "disc":
+        return {"type": "circle", "radius": DISC_RADIUS}, Footprint.circle(DISC_RADIUS)
+    return {"type": "body"}, Robot().outline
+
+
+def queries(world: World, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Free start and goal pairs at least 60 m apart (the map is 100 m x 60 m)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        a, b = rng.uniform((1.0, 1.0), (WIDTH_M - 1.0, HEIGHT_M - 1.0), size=(2, 2))
+        if np.linalg.norm(a - b) >= 60.0 and world.is_free(a) and world.is_free(b):
+            out.append((a, b))
+    return out
+
+
+def lower_bound_graph(world: World, shrink: float = 0.02, tolerance: float = 0.01):
+    """A visibility graph whose shortest paths are never longer than the true optimum: each
+    configuration-space piece is grown by its radius and the clearance less `shrink`, with
+    chords on the arc (inside it), simplified by less than `shrink` (still inside the true
+    outline), so the free space drawn is a superset of the true one."""
+    shapes = shapely.buffer(world.cores, world.radii + world.clearance - shrink, quad_segs=4)
+    union = shapely.union_all(shapes).simplify(tolerance)
+    region = shapely.orient_polygons(shapely.box(*world.bounds_min, *world.bounds_max)
+                                     .difference(union))
+    corners = []
+    for polygon in getattr(region, "geoms", [region]):
+        for ring in [polygon.exterior, *polygon.interiors]:
+            pts = np.asarray(ring.coords)[:-1]
+            prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+            cross = ((pts - prev)[:, 0] * (nxt - pts)[:, 1] - (pts - prev)[:, 1]
+                     * (nxt - pts)[:, 0])
+            corners.append(np.column_stack([pts, prev, nxt])[cross < 0])
+    corners = np.concatenate(corners)
+    inside = region.buffer(1e-7)
+    shapely.prepare(inside)
+    nodes = corners[:, :2]
+    i, j = np.triu_indices(len(nodes), k=1)
+    keep = np.ones(len(i), dtype=bool)
+    for a, b in ((i, j), (j, i)):  # tangent at both ends
+        s1 = _side(nodes[b], nodes[a], corners[a, 2:4])
+        s2 = _side(nodes[b], nodes[a], corners[a, 4:6])
+        keep &= ~(s1 * s2 < 0)
+    i, j = i[keep], j[keep]
+    visible = np.zeros(len(i), dtype=bool)
+    for first in range(0, len(i), 200_000):
+        chunk = slice(first, first + 200_000)
+        visible[chunk] = shapely.contains(inside, shapely.linestrings(
+            np.stack([nodes[i[chunk]], nodes[j[chunk]]], axis=1)))
+    return nodes, i[visible], j[visible], inside
+
+
+def _side(p, q, r):
+    return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1])
+                   - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+
+def lower_bound(graph, start, goal) -> float:
+    """The shortest start-goal path in the lower-bound graph."""
+    nodes, i, j, inside = graph
+    n = len(nodes)
+    ends = np.vstack([start, goal])
+    links = []
+    for k, end in enumerate(ends):
+        lines = shapely.linestrings(np.stack([np.repeat(end[None], n + 1, axis=0),
+                                              np.vstack([nodes, ends[1 - k]])], axis=1))
+        seen = np.flatnonzero(shapely.contains(inside, lines))
+        links += [(n + k, int(m) if m < n else n + 1 - k) for m in seen]
+    a = np.concatenate([i, [p for p, _ in links]])
+    b = np.concatenate([j, [q for _, q in links]])
+    everything = np.vstack([nodes, ends])
+    weights = np.linalg.norm(everything[a] - everything[b], axis=1)
+    graph = coo_matrix((weights, (a, b)), shape=(n + 2, n + 2)).tocsr()
+    return float(dijkstra(graph, directed=False, indices=n)[n + 1])
+
+
+def body_clearance(points: np.ndarray, footprint: Footprint, heading: float,
+                   cells: shapely.STRtree) -> float:
+    """The body's least distance to the grid's own occupied cells, the outline placed every
+    centimetre along the path (sampled, independent of World)."""
+    outline = shapely.union_all([shapely.buffer(shapely.MultiPoint(p.turned(heading))
+                                                .convex_hull, p.radius, quad_segs=32)
+                                 for p in footprint.parts])
+    samples = [points[:1]]
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        steps = max(1, int(math.ceil(np.linalg.norm(b - a) / 0.01)))
+        samples.append(a + np.linspace(0.0, 1.0, steps + 1)[1:, None] * (b - a))
+    placed = [shapely.affinity.translate(outline, x, y) for x, y in np.concatenate(samples)]
+    _, gaps = cells.query_nearest(placed, return_distance=True, all_matches=False)
+    return float(np.min(gaps))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--plans", type=int, default=20)
+    parser.add_argument("--footprint", choices=("body", "disc"), default="disc")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-optimum", action="store_true")
+    args = parser.parse_args()
+    grid = warehouse(args.seed)
+    image = pgm(grid)
+    began = time.perf_counter()
+    obstacles = ros_map.obstacles_from_map_server(MAP_YAML, image)
+    convert_s = time.perf_counter() - began
+    print(f"warehouse {WIDTH_M:g} m x {HEIGHT_M:g} m at {RESOLUTION} m: {grid.shape[1]} x "
+          f"{grid.shape[0]} px, PGM {len(image) / 1e6:.2f} MB, base64 "
+          f"{len(base64.b64encode(image)) / 1e6:.2f} MB; {len(obstacles)} obstacle pieces")
+    print(f"conversion (ros_map, in process): {convert_s:.3f} s")
+    spec, footprint = footprint_of(args.footprint)
+    world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, CLEARANCE + MARGIN)
+    pairs = queries(world, args.plans, args.seed + 1)
+    cells = shapely.STRtree([shapely.box(*o.min, *o.max) for o in obstacles])
+    graph = None
+    if args.footprint == "disc" and not args.no_optimum:
+        began = time.perf_counter()
+        graph = lower_bound_graph(world)
+        print(f"lower-bound visibility graph: {len(graph[0])} corners, {len(graph[1])} edges, "
+              f"{time.perf_counter() - began:.1f} s")
+    with tempfile.TemporaryDirectory() as data, serve(
+            workers=1, queue_size=4, fleet_settings=FleetSettings(data_dir=data)) as (url, _):
+        upload = {"format": "ros", "yaml": MAP_YAML,
+                  "image_base64": base64.b64encode(image).decode()}
+        began = time.perf_counter()
+        put = httpx.put(f"{url}/v1/maps/warehouse", json=upload, timeout=60)
+        upload_s = time.perf_counter() - began
+        assert put.status_code == 201, put.text
+        print(f"upload PUT /v1/maps/warehouse (base64, JSON, conversion, database): "
+              f"{upload_s:.3f} s -> version {put.json()['version']}")
+        totals, planning, ratios, margins = [], [], [], []
+        for k, (a, b) in enumerate(pairs):
+            body = {"start": {"x": float(a[0]), "y": float(a[1])},
+                    "goal": {"x": float(b[0]), "y": float(b[1])}, "clearance": CLEARANCE,
+                    "execution_margin": MARGIN, "robot": {"footprint": spec},
+                    "controllers": ["direct"], "validate": False, "map": {"id": "warehouse"}}
+            began = time.perf_counter()
+            answer = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
+            total = time.perf_counter() - began
+            if answer.status_code != 200:
+                print(f"  plan {k}: {answer.status_code} {answer.json()['code']}: "
+                      f"{answer.json()['detail']}")
+                continue
+            path = answer.json()["path"]
+            points = np.array(path["waypoints"])
+            if args.footprint == "disc":
+                _, gap = cells.query_nearest(shapely.LineString(points), return_distance=True)
+                margin = float(gap[0]) - DISC_RADIUS - CLEARANCE
+            else:
+                margin = body_clearance(points, footprint, 0.0, cells) - CLEARANCE
+            ratio = math.nan if graph is None else path["length"] / lower_bound(graph, a, b)
+            (totals if k else [None]).append(total)
+            planning.append(path["planning_time_s"]) if k else None
+            ratios.append(ratio)
+            margins.append(margin)
+            print(f"  plan {k}: {path['length']:.2f} m, {path['vertex_count']} vertices, "
+                  f"request {total:.3f} s, planning {path['planning_time_s']:.3f} s, "
+                  f"clearance margin {margin * 1000:+.2f} mm, length / lower bound {ratio:.4f}"
+                  + ("  (first: builds the map's World and grid)" if k == 0 else ""))
+    print(f"after the first: request median {statistics.median(totals):.3f} s, max "
+          f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
+    print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")
+    if graph is not None:
+        good = [r for r in ratios if math.isfinite(r)]
+        print(f"length / lower bound on the optimum: median {statistics.median(good):.4f}, "
+              f"max {max(good):.4f}, within 1.01: {sum(r <= 1.01 for r in good)}/{len(good)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -17,8 +17,8 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from planners.errors import InvalidParameter, MecaplanError, PlanningError
-from planners.grid_route import cell_size, grid_route
-from planners.path_tightening import tighten
+from planners.grid_route import cell_size, grid_routes
+from planners.path_tightening import shortcut, tighten
 from planners.polyline import Polyline
 from planners.roadmap import obstacle_boxes, roadmap_path
 from planners.vertex_merge import merge_vertices
@@ -58,6 +58,7 @@ FOCUS_MARGIN_SHARE, FOCUS_MIN_MARGIN_M, AUTO_LEVELS = 0.25, 0.5, 2
 # square of the corners (2 s at 300 racks; past the 10 s deadline on bench/warehouse.py's 3695
 # pieces). The grid may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
 GRID_ABOVE_PIECES = 500
+ROUTE_PULLED_SLACK = 1.02
 
 
 @dataclass(frozen=True)
@@ -251,13 +252,20 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
     if world.segment_clear(start, goal):
         return np.array([start, goal]), "straight"
     if len(world.pieces) > GRID_ABOVE_PIECES:
-        search = grid_route(world, start, goal)
-        if search is None:
+        routes = grid_routes(world, start, goal)
+        if not routes:
             raise PlanningError(f"no route on the free-space grid of {len(world.pieces)} pieces "
                                 f"(cells of {cell_size(world):.3g} m may close a narrower "
                                 "passage; planner.algorithm rrtconnect searches it)", "goal",
                                 "NO_VALID_PATH")
-        return merge_vertices(world, tighten(world, search, deadline.check)), "auto:grid+tighten"
+        # Tightening is the costly part: only routes whose string-pulled length is near the
+        # shortest one's are tightened (a taut path is rarely 2 % shorter than its shortcut).
+        pulled = [shortcut(world, route) for route in routes]
+        short = [_length(p) for p in pulled]
+        taut = [merge_vertices(world, tighten(world, p, deadline.check))
+                for p, length in zip(pulled, short, strict=True)
+                if length <= ROUTE_PULLED_SLACK * min(short)]
+        return min(taut, key=_length), "auto:grid+tighten"
     for focus in focus_worlds(world, start, goal):
         search, used = roadmap_path(focus, start, goal, samples, seed, deadline.check), "roadmap"
         if search is None:
@@ -267,6 +275,10 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
             taut = merge_vertices(focus, tighten(focus, search, deadline.check))
             return taut, f"auto:{used}+tighten"
     return None, "auto"
+
+
+def _length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def _drop_repeats(points: np.ndarray) -> np.ndarray:

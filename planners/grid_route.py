@@ -4,9 +4,12 @@ The configuration-space pieces grown by the clearance (roadmap.grown_union: draw
 outside the true curve) are rasterised onto square cells, filled, outlined and dilated by one
 cell, so a cell left free cannot touch them. Dijkstra over the free cells with 16 neighbours
 (straight, diagonal and knight moves, each only across free cells, so every move is clear)
-picks the route; a move's length is its true length, and a 16-neighbour grid path is at most
-2.7 % longer than the best line through the same cells, so the route takes the right aisles
-except between near-equal ones. Tightening then pulls it taut. The raster and the graph are
+picks the route; a move's length is its true length, but a 16-neighbour grid path may be up to
+2.7 % longer than the best line through the same cells, so between near-equal aisles the grid
+may prefer the wrong one. So up to ROUTES routes are returned: the best, then the best through
+a cell further than TUBE_M from the routes found so far and within ROUTE_SLACK of the best
+(from the distance fields of start and goal); tightening each and keeping the shortest gives
+the right aisles. The raster and the graph are
 built once per World and clearance (World.memo), so a cached map's later requests only search.
 A World made by World.with_obstacles rasterises only its added obstacles over its base's fill.
 """
@@ -20,8 +23,9 @@ import numpy as np
 import shapely
 from PIL import Image, ImageDraw
 from scipy import ndimage
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from planners.roadmap import grown_shapes, grown_union
 from planners.world import World
@@ -29,6 +33,7 @@ from planners.world import World
 MAX_CELLS = 400_000  # the cell grows with the world so that the grid stays this small
 MIN_CELL_M = 0.05
 ENTRY_CELLS = (3, 8)  # start and goal join free cells this many cells away (then further)
+ROUTES, ROUTE_SLACK, TUBE_M = 3, 1.03, 3.0
 # The 8 moves of one direction (the other 8 are their reverse); each lists the cells the move's
 # segment crosses besides its two ends.
 MOVES = (((1, 0), ()), ((0, 1), ()), ((1, 1), ()), ((1, -1), ()),
@@ -41,7 +46,7 @@ class Grid:
     origin: np.ndarray  # the lower-left corner of cell (0, 0)
     cell: float
     free: np.ndarray  # (ny, nx) bool, row 0 at the lowest y
-    edges: tuple[np.ndarray, np.ndarray, np.ndarray]  # from, to (flat cell index), length
+    graph: csr_matrix  # the moves between flat cell indices (both ways), by their length
 
     def centres(self, flat: np.ndarray) -> np.ndarray:
         rows, cols = np.divmod(flat, self.free.shape[1])
@@ -113,8 +118,11 @@ def grid(world: World) -> Grid:
         sources.append(src)
         targets.append(_shifted(index, dx, dy, dx, dy)[ok])
         lengths.append(np.full(len(src), math.hypot(dx, dy) * cell))
-    made = Grid(np.asarray(world.bounds_min, dtype=float), cell, free,
-                tuple(np.concatenate(a) for a in (sources, targets, lengths)))
+    sources, targets = np.concatenate(sources), np.concatenate(targets)
+    graph = coo_matrix((np.tile(np.concatenate(lengths), 2),  # both ways: a directed search
+                        (np.concatenate([sources, targets]), np.concatenate([targets, sources]))),
+                       shape=(free.size, free.size)).tocsr()
+    made = Grid(np.asarray(world.bounds_min, dtype=float), cell, free, graph)
     world.memo[key] = made
     return made
 
@@ -127,8 +135,8 @@ def _shifted(array: np.ndarray, ox: int, oy: int, dx: int, dy: int) -> np.ndarra
     return array[y0 + oy:y1 + oy, x0 + ox:x1 + ox]
 
 
-def _entries(world: World, made: Grid, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Free cells near `point` joined to it by a clear segment, and those segments' lengths."""
+def _entry(world: World, made: Grid, point: np.ndarray) -> int | None:
+    """The nearest free cell joined to `point` by a clear segment (its route starts there)."""
     ny, nx = made.free.shape
     col, row = ((point - made.origin) / made.cell).astype(int)
     for reach in ENTRY_CELLS:
@@ -139,38 +147,52 @@ def _entries(world: World, made: Grid, point: np.ndarray) -> tuple[np.ndarray, n
         flat = rows[keep] * nx + cols[keep]
         if not len(flat):
             continue
-        centres = made.centres(flat)
-        clear = world.segments_clear(np.repeat(point[None], len(flat), axis=0), centres)
+        flat = flat[np.argsort(np.linalg.norm(made.centres(flat) - point, axis=1),
+                               kind="stable")]
+        clear = world.segments_clear(np.repeat(point[None], len(flat), axis=0),
+                                     made.centres(flat))
         if np.any(clear):
-            return flat[clear], np.linalg.norm(centres[clear] - point, axis=1)
-    return np.zeros(0, dtype=int), np.zeros(0)
+            return int(flat[np.argmax(clear)])
+    return None
 
 
-def grid_route(world: World, start, goal) -> np.ndarray | None:
-    """A clear polyline from start to goal along the shortest grid route, or None."""
+def grid_routes(world: World, start, goal) -> list[np.ndarray]:
+    """Clear polylines from start to goal along the best grid routes (module docstring),
+    best first; empty when the grid joins them by none."""
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     made = grid(world)
-    cells = made.free.size
-    first, first_len = _entries(world, made, start)
-    last, last_len = _entries(world, made, goal)
-    if not len(first) or not len(last):
-        return None
-    a, b, w = made.edges
-    rows = np.concatenate([a, np.full(len(first), cells), last])
-    cols = np.concatenate([b, first, np.full(len(last), cells + 1)])
-    graph = coo_matrix((np.concatenate([w, first_len, last_len]), (rows, cols)),
-                       shape=(cells + 2, cells + 2)).tocsr()
-    dist, previous = dijkstra(graph, directed=False, indices=cells, return_predecessors=True)
-    if not np.isfinite(dist[cells + 1]):
-        return None
-    order = [int(previous[cells + 1])]
-    while order[-1] != cells:
-        order.append(int(previous[order[-1]]))
-    points = np.vstack([start, made.centres(np.array(order[-2::-1])), goal])
-    points = _turns(points)
-    if not np.all(world.segments_clear(points[:-1], points[1:])):  # a guard: moves are clear
-        return None
-    return points
+    first, last = _entry(world, made, start), _entry(world, made, goal)
+    if first is None or last is None:
+        return []
+    dist, previous = dijkstra(made.graph, indices=[first, last], return_predecessors=True)
+    best = dist[0, last]
+    if not np.isfinite(best):
+        return []
+    through = dist[0] + dist[1]
+    near = np.flatnonzero(through <= ROUTE_SLACK * best)  # cells of near-best routes
+    far = np.ones(len(near), dtype=bool)
+    routes, via = [], last
+    while len(routes) < ROUTES:
+        chain = np.array(_chain(previous[0], via, first)[::-1] + _chain(previous[1], via,
+                                                                        last)[1:])
+        points = _turns(np.vstack([start, made.centres(chain), goal]))
+        if np.all(world.segments_clear(points[:-1], points[1:])):  # a guard: moves are clear
+            routes.append(points)
+        gap, _ = cKDTree(made.centres(chain)).query(made.centres(near[far]),
+                                                    distance_upper_bound=TUBE_M)
+        far[np.flatnonzero(far)[np.isfinite(gap)]] = False
+        if not np.any(far):
+            break
+        via = int(near[far][np.argmin(through[near[far]])])
+    return routes
+
+
+def _chain(previous: np.ndarray, node: int, root: int) -> list[int]:
+    """Nodes from `node` back to `root` along a Dijkstra predecessor tree."""
+    out = [node]
+    while out[-1] != root:
+        out.append(int(previous[out[-1]]))
+    return out
 
 
 def _turns(points: np.ndarray) -> np.ndarray:
