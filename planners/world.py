@@ -22,6 +22,7 @@ from planners.footprint import POINT, Footprint, grown
 
 CLEAR_TOLERANCE = 1e-9  # metres; a move at exactly the clearance counts as clear
 TREE_ABOVE_PIECES = 48  # measured: below this a Python bounding-circle pass beats a tree query
+QUERY_PIECE_M = 4.0  # segments_clear queries the tree with pieces of moves at most this long
 
 
 @dataclass(frozen=True)
@@ -232,8 +233,31 @@ class World:
         return best
 
     def segments_clear(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """Whether each move keeps the clearance from every obstacle."""
-        return self.segments_clearance(starts, ends) >= self.clearance - CLEAR_TOLERANCE
+        """Whether each move keeps the clearance from every obstacle: no piece closer than it
+        (the same test as segments_clearance >= clearance, without finding the nearest).
+        Long moves are queried in pieces of at most QUERY_PIECE_M, whose small boxes meet few
+        pieces' boxes in the tree (a move across a warehouse meets thousands)."""
+        starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+        ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+        clear = np.ones(len(starts), dtype=bool)
+        if not len(self.radii) or not len(starts):
+            return clear
+        counts = np.maximum(1, np.ceil(np.linalg.norm(ends - starts, axis=1)
+                                       / QUERY_PIECE_M)).astype(int)
+        owner = np.repeat(np.arange(len(starts)), counts)
+        step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+        t0, t1 = step / counts[owner], (step + 1) / counts[owner]
+        delta = ends[owner] - starts[owner]
+        a = starts[owner] + t0[:, None] * delta
+        b = np.where((step + 1 == counts[owner])[:, None], ends[owner],
+                     starts[owner] + t1[:, None] * delta)
+        lines = _moves(a, b)
+        limit = self.clearance - CLEAR_TOLERANCE
+        which, piece = self.tree.query(lines, predicate="dwithin",
+                                       distance=max(limit + self.max_radius, 0.0))
+        gaps = shapely.distance(lines[which], self.cores[piece]) - self.radii[piece]
+        clear[owner[which[gaps < limit]]] = False
+        return clear
 
     def segment_clear(self, a, b) -> bool:
         """Scalar form of segments_clear, the planner's hot path (one call per OMPL edge).
