@@ -38,7 +38,8 @@ def far_apart_circles(count: int) -> list[dict]:
     ({"robot": {"max_wheel_accel": 0.1}}, "robot.max_wheel_accel"),
     ({"goal": {"x": 1e4, "y": 0.0}}, "goal"),
     ({"goal": {"x": 60.0, "y": 60.0}, "obstacles": far_apart_circles(1000),
-      "validate": False, "controllers": ["direct"]}, "obstacles"),
+      "planner": {"algorithm": "rrtstar"}, "validate": False, "controllers": ["direct"]},
+     "obstacles"),  # (auto routes 1000 pieces on its grid, well within the budget)
     ({"planner": {"algorithm": "rrtstar", "iterations": 1_000_000}}, "planner.iterations"),
     ({"decomposition": {"segments": 1000, "wheel_speed": 0.1}}, "decomposition.wheel_speed"),
 ])
