@@ -171,6 +171,7 @@ async def get_version(map_id: MapIdPath, version: Annotated[int, Path(ge=1, le=2
                                     version)
     if found is None:
         return problem("NOT_FOUND", f"no version {version} of map {map_id} for this API key")
+    # The stored obstacles are JSON already: spliced in, not parsed and written again.
     return Response(json.dumps(_version(found))[:-1] + ', "obstacles": ' + found.obstacles + "}",
                     media_type="application/json")
 

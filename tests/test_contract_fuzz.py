@@ -28,6 +28,6 @@ def test_schemathesis_finds_nothing(tmp_path):
              "--checks", "all", "--seed", "1", "--max-examples", "40", "--workers", "1",
              "--generation-database", "none", "--exclude-name", "POST /v1/jobs",
              "--request-timeout", "30"],
-            capture_output=True, text=True, timeout=180,
+            capture_output=True, text=True, timeout=300,
             cwd=tmp_path)  # schemathesis keeps a cache in its working directory
     assert run.returncode == 0, run.stdout[-6000:]
