@@ -36,9 +36,9 @@ from sim.validate import validate
 
 BOUNDS_MARGIN_M = 1.0
 # Worlds of stored maps this worker keeps, per map version, footprint and heading (the grown
-# union and the route grid hang off each, per clearance): a warehouse map's World and grid take
-# about 1.5 s to build and some 50 MB to keep.
-MAP_WORLDS = 4
+# union and the route grid hang off each, per clearance): bench/warehouse.py's map with the
+# body footprint: its first plan request took 4.1 s (World, grid, plan), World and grid 129 MB RSS.
+MAP_WORLDS = 2
 _map_worlds: OrderedDict = OrderedDict()
 # Domain parameter names -> the request fields they come from.
 FIELDS = {"footprint.points": "robot.footprint.points", "n": "decomposition.segments",
