@@ -339,7 +339,7 @@ def test_a_version_1_database_is_migrated(tmp_path):
     assert [c.index for c in store.claim("replica", 5, 10.0)] == [0]
     assert store.get_job("j", "").items[0].attempts == 1
     store.close()
-    assert Store(f"sqlite:///{path}", retention_s=86400).version() == 2  # opened again: as is
+    assert Store(f"sqlite:///{path}", retention_s=86400).version() == SCHEMA_VERSION  # as is
 
 
 @contextmanager
