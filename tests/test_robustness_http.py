@@ -255,7 +255,8 @@ ABUSIVE = [
     PLAN | {"goal": {"x": 9999.0, "y": 0.0}, "controllers": ["decomposition", "direct", "mpc"],
             "validate": True},
     PLAN | {"obstacles": [{"type": "circle", "center": [50.0 + i, 50.0], "radius": 0.2}
-                          for i in range(1000)], "validate": True},
+                          for i in range(1000)], "validate": True,
+            "planner": {"algorithm": "rrtstar"}},  # auto routes 1000 pieces on a grid, cheaply
 ]
 
 
