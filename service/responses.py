@@ -20,7 +20,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.schemas import CONTROLLERS
+from service.schemas import CONTROLLERS, Obstacle
 
 
 def _open(schema: dict, _: type) -> None:
@@ -265,6 +265,11 @@ class ControllerResult(Body):
     validation: Validation | None = _f("null when the request says validate: false")
 
 
+class MapUsed(Body):
+    id: str = _f("the map's id, as in PUT /v1/maps/{id}")
+    version: int = _f("the version planned on (the latest when the request named none)")
+
+
 class Plan(Body):
     """The v1 answer of POST /v1/plans and GET /v1/plans/{id}."""
 
@@ -274,6 +279,47 @@ class Plan(Body):
     legs: list[Leg]
     controllers: dict[ControllerName, ControllerResult] = _f(
         "one entry per requested controller, in the request's order")
+    map: MapUsed | None = _f("the stored map version planned on; absent when the request named "
+                             "no map", default=None)
+
+
+# stored maps (service/maps.py) -------------------------------------------------------------
+
+class MapGrid(Body):
+    width: int = _f("pixels")
+    height: int = _f("pixels")
+    resolution: float = _f("m per pixel")
+    origin: list[float] = _f("[x, y, yaw] of the lower-left pixel: m, m, rad")
+    mode: str = _f("map_server mode: trinary, scale or raw")
+    negate: int = _f("map_server negate: 1 when white is occupied")
+    unknown_is_occupied: bool = _f("unknown cells were turned into obstacles")
+
+
+class MapVersionInfo(Body):
+    """One stored version, without its obstacles (PUT's 201 answer, one row of the list)."""
+
+    id: str = _f("the map's id")
+    version: int = _f("1 for the first upload, one more for each")
+    format: Literal["ros", "geojson", "obstacles"] = _f("what was uploaded")
+    created: str = _f("ISO 8601, UTC")
+    bounds: list[Point] | None = _f("[[xmin, ymin], [xmax, ymax]], m: a ROS grid's extent, "
+                                    "the default bounds of a plan on it; null for other formats")
+    grid: MapGrid | None = _f("the ROS grid read; absent for other formats", default=None)
+    obstacles: int = _f("obstacles after conversion (merged cells, polygons)")
+    extent: list[Point] | None = _f("[[xmin, ymin], [xmax, ymax]] of the obstacles, m; null "
+                                    "when there are none")
+
+
+class MapVersions(Body):
+    id: str = _f("the map's id")
+    latest: int = _f("the version a plan naming no version uses")
+    versions: list[MapVersionInfo] = _f("oldest first")
+
+
+class MapVersionObstacles(MapVersionInfo):
+    """GET /v1/maps/{id}/versions/{v}: the row with the obstacles themselves."""
+
+    obstacles: list[Obstacle] = _f("as a plan request's obstacles would give them; m")
 
 
 # the compact form (?format=compact, service/compact.py) --------------------------------------

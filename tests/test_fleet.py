@@ -40,9 +40,9 @@ FAST = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
 
 def slow(seconds: float) -> dict:
     """A request that keeps its worker busy for about `seconds` or more: a straight run that
-    is simulated (about 10 m of travel per second of wall time here, more on a slower
-    machine)."""
-    return FAST | {"goal": {"x": 10.0 * seconds, "y": 0.0}, "validate": True}
+    is simulated (measured 50-60 m of travel per second of wall time here with 4 ms MuJoCo
+    steps, less on a slower machine)."""
+    return FAST | {"goal": {"x": 40.0 * seconds, "y": 0.0}, "validate": True}
 
 
 def free_port() -> int:
@@ -332,14 +332,14 @@ def test_a_version_1_database_is_migrated(tmp_path):
         db.execute("INSERT INTO job_items VALUES ('j', 0, '{}', 'queued', NULL, NULL, NULL, "
                    "NULL, ?)", (now,))
     store = Store(f"sqlite:///{path}", retention_s=2 * 86400)
-    assert store.version() == SCHEMA_VERSION == 2
+    assert store.version() == SCHEMA_VERSION == 3
     assert store.get_plan("old", "") == {"id": "old"}
     assert store.get_plan("older", "") is None  # past the retention, counted from created
     assert store.get_job("j", "").items[0].attempts == 0
     assert [c.index for c in store.claim("replica", 5, 10.0)] == [0]
     assert store.get_job("j", "").items[0].attempts == 1
     store.close()
-    assert Store(f"sqlite:///{path}", retention_s=86400).version() == 2  # opened again: as is
+    assert Store(f"sqlite:///{path}", retention_s=86400).version() == SCHEMA_VERSION  # as is
 
 
 @contextmanager
