@@ -6,7 +6,9 @@ measures the decomposition, direct and MPC alike.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -70,15 +72,30 @@ class WheelSchedule:
         ]
 
 
+class FeedbackPolicy(Protocol):
+    """A controller run in closed loop (sim/closed_loop.py): every `period_s` it is given the
+    measured chassis state and answers the wheel speeds to hold until its next call, or None
+    once it is done (at the goal, or out of time)."""
+
+    period_s: float
+
+    def __call__(self, t: float, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray | None:
+        """t: s since the motion started; pose (x, y, theta) and velocity (vx, vy, wz), world
+        frame; returns wheel speeds (4,) in WHEEL_ORDER, rad/s."""
+
+
 @dataclass(frozen=True)
 class Motion:
     """What a controller hands the pipeline: its schedule, the waypoints that show its motion,
-    its own statistics (merged into its metrics) and, for the staircase, the legs' payload."""
+    its own statistics (merged into its metrics), for the staircase the legs' payload and, for
+    a controller with feedback, a factory of fresh FeedbackPolicy runs (None: open loop only,
+    the schedule is all there is to drive)."""
 
     schedule: WheelSchedule
     waypoints: np.ndarray
     stats: dict = field(default_factory=dict)
     legs: tuple[dict, ...] | None = None
+    feedback: Callable[[], FeedbackPolicy] | None = None
 
 
 def downsample(rows: np.ndarray, count: int = MAX_ROWS) -> np.ndarray:

@@ -2,13 +2,16 @@
 
 The wheels get the schedule through velocity actuators (the paper's simple wheel PID at constant
 speed) behind the robot's drive calibration (sim/calibration.py); nothing closes the loop on
-position. The body's clearance is MuJoCo's distance between its geoms and the obstacles'
+position here (sim/closed_loop.py drives a controller's feedback policy through the same Run).
+A disturbance (sim/disturbance.py) may change the model, push the chassis or add wheel noise.
+The body's clearance is MuJoCo's distance between its geoms and the obstacles'
 (sim/clearance.py), read every chunk of steps over the whole run. Unstable physics is a failed
 validation with a reason, never an exception.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -22,6 +25,7 @@ from planners.schedule import WheelSchedule, downsample, rollout
 from planners.world import World
 from sim import clearance as body_clearance
 from sim.calibration import Calibration, calibration
+from sim.disturbance import NONE, Disturbance
 from sim.model import TIMESTEP, chassis_height, compiled, obstacle_geoms
 
 CHUNK = 5  # physics steps between reads of contacts, clearance, stability and energy (10 ms)
@@ -99,6 +103,9 @@ class SimResult:
     wall_time_s: float
     drive: Calibration  # the drive calibration the run used
     tolerances: Tolerances = TOLERANCES
+    mode: str = "open_loop"  # "open_loop": the schedule replayed; "closed_loop": its feedback
+    disturbance: dict | None = None  # as requested; None: undisturbed
+    applied: WheelSchedule | None = None  # closed loop: the wheel commands it actually sent
 
     def payload(self) -> dict:
         return {
@@ -120,6 +127,10 @@ class SimResult:
             "wall_time_s": self.wall_time_s,
             "drive_calibration": self.drive.payload(),
             "tolerances": self.tolerances.payload(),
+            "mode": self.mode,
+            "disturbance": self.disturbance,
+            "applied_commands": None if self.applied is None else {
+                "wheel_order": list(WHEEL_ORDER), "intervals": self.applied.intervals()},
         }
 
 
@@ -186,92 +197,138 @@ def judge(instability: str | None, collisions: int, clearance: float, requested:
     return tuple(failures)
 
 
-def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline,
-             wheel_phase_rad: float = 0.0, drive: Calibration | None = None) -> SimResult:
-    """Drive `schedule` from its start pose and judge it against `world.clearance`, the
-    clearance requested; `wheel_phase_rad` turns every wheel (and so which roller touches the
-    floor) before the start; `drive` replaces the robot's measured calibration
-    (`Calibration(1.0, 0.0)`: none, to see the raw model)."""
-    began = time.perf_counter()
-    model = compiled(robot, world)
-    data = mujoco.MjData(model)
-    mujoco.mj_resetData(model, data)
-    rest_z = chassis_height(robot)
-    data.qpos[:3] = [schedule.start[0], schedule.start[1], rest_z]
-    half = schedule.heading / 2
-    data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
-    for name in WHEEL_ORDER:
-        data.qpos[model.jnt_qposadr[model.joint(name).id]] = wheel_phase_rad
-    mujoco.mj_forward(model, data)
-    actuators = [model.actuator(name).id for name in WHEEL_ORDER]
-    wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
-    chassis = model.body("chassis").id
-    robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
-    obstacles, points = obstacle_geoms(model, world)
-    obstacle_geom = np.zeros(model.ngeom, dtype=bool)
-    obstacle_geom[obstacles] = True
-    clearance = body_clearance.Tracker(model, body_clearance.probe(model, robot, obstacles, points))
-    drive = calibration(robot) if drive is None else drive
+class Run:
+    """One simulated drive: the model (with its disturbance) at the start pose, stepped in
+    chunks of constant command by `drive`, with what `judge` needs read every chunk."""
 
-    # Step in chunks of constant command (at most CHUNK steps, ending on interval boundaries);
-    # contacts, clearance, stability and energy are read once per chunk.
+    def __init__(self, schedule: WheelSchedule, world: World, robot: Robot,
+                 wheel_phase_rad: float = 0.0, drive: Calibration | None = None,
+                 disturbance: Disturbance = NONE):
+        self.began = time.perf_counter()
+        self.robot, self.world, self.disturbance = robot, world, disturbance
+        model = disturbance.model(compiled(robot, world))
+        data = mujoco.MjData(model)
+        mujoco.mj_resetData(model, data)
+        self.rest_z = chassis_height(robot)
+        data.qpos[:3] = [schedule.start[0], schedule.start[1], self.rest_z]
+        half = schedule.heading / 2
+        data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        for name in WHEEL_ORDER:
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = wheel_phase_rad
+        mujoco.mj_forward(model, data)
+        self.model, self.data = model, data
+        self.actuators = [model.actuator(name).id for name in WHEEL_ORDER]
+        self.wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
+        self.chassis = model.body("chassis").id
+        self.chassis_dof = model.jnt_dofadr[model.joint("chassis").id]
+        self.robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
+        obstacles, points = obstacle_geoms(model, world)
+        self.obstacle_geom = np.zeros(model.ngeom, dtype=bool)
+        self.obstacle_geom[obstacles] = True
+        self.clearance = body_clearance.Tracker(
+            model, body_clearance.probe(model, robot, obstacles, points))
+        self.drive = calibration(robot) if drive is None else drive
+        self.settle_steps = int(round(SETTLE_S / TIMESTEP))
+        self.step = 0
+        self.samples = []  # (t, x, y, yaw) after every chunk once the schedule has started
+        self.energy, self.collisions, self.reason = 0.0, 0, None
+
+    @property
+    def t(self) -> float:
+        """Seconds since the schedule started (negative while settling)."""
+        return (self.step - self.settle_steps) * TIMESTEP
+
+    def chassis_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The measured pose (x, y, yaw) and velocity (vx, vy, wz), world frame."""
+        pos, qvel = self.data.xpos[self.chassis], self.data.qvel
+        yaw = _yaw(self.data.xquat[self.chassis])
+        linear = qvel[self.chassis_dof:self.chassis_dof + 2]
+        spin = self.data.xmat[self.chassis].reshape(3, 3) @ qvel[
+            self.chassis_dof + 3:self.chassis_dof + 6]  # the free joint's is body-local
+        return np.array([pos[0], pos[1], yaw]), np.array([linear[0], linear[1], spin[2]])
+
+    def drive_plan(self, plan) -> None:
+        """Step through `plan`, (physics steps, wheel speeds) pairs after the settling ones; it
+        may be a generator that reads chassis_state() as it goes. Stops at an instability."""
+        model, data, disturbance = self.model, self.data, self.disturbance
+        settle = [(self.settle_steps, np.zeros(4))]
+        stop = [(int(round(STOP_S / TIMESTEP)), np.zeros(4))]
+        touching = set()
+        self.clearance.update(data)
+        for remaining, command in itertools.chain(settle, plan, stop):
+            while remaining > 0 and self.reason is None:
+                noise = disturbance.noise(self.t)
+                wheels = command if noise is None else command + noise
+                data.ctrl[self.actuators] = self.drive.command(wheels, self.robot)
+                force = disturbance.force(self.t, _yaw(data.xquat[self.chassis]))
+                data.xfrc_applied[self.chassis, :3] = 0.0 if force is None else force
+                chunk = min(CHUNK, remaining)
+                mujoco.mj_step(model, data, nstep=chunk)
+                remaining -= chunk
+                self.step += chunk
+                self.reason = _instability(data, self.chassis, self.rest_z)
+                self.energy += float(np.sum(np.abs(
+                    data.actuator_force[self.actuators] * data.qvel[self.wheel_dofs]))
+                ) * chunk * TIMESTEP
+                now = _obstacles_touched(data, self.robot_geom, self.obstacle_geom)
+                self.collisions += len(now - touching)
+                touching = now
+                if self.reason is None:
+                    self.clearance.update(data)
+                if self.t >= 0 and self.reason is None:
+                    pos = data.xpos[self.chassis]
+                    self.samples.append((self.t, pos[0], pos[1], _yaw(data.xquat[self.chassis])))
+            if self.reason is not None:
+                break
+
+    def result(self, schedule: WheelSchedule, path: Polyline, mode: str = "open_loop",
+               applied: WheelSchedule | None = None) -> SimResult:
+        """Judge the run against `world.clearance`, the goal and the heading `schedule` drives."""
+        trajectory = np.array(self.samples).reshape(-1, 4)
+        if len(trajectory) == 0:
+            trajectory = np.array([[0.0, *schedule.start, schedule.heading]])
+        xy = trajectory[:, 1:3]
+        final_error = float(np.linalg.norm(xy[-1] - path.points[-1]))
+        # Against the heading the schedule itself drives at each instant (held: its start
+        # heading; a turning motion: its own integrated yaw), so turning on purpose is not drift.
+        roll = rollout(schedule, self.robot)
+        planned = np.interp(trajectory[:, 0], schedule.times, roll.headings)
+        drift = float(np.max(np.abs(np.angle(np.exp(1j * (trajectory[:, 3] - planned))))))
+        least = self.clearance.least
+        failures = judge(self.reason, self.collisions, least, self.world.clearance, final_error,
+                         path.length, drift)
+        return SimResult(
+            passed=not failures,
+            reason=failures[0].text if failures else None,
+            failures=failures,
+            final_position_error_m=final_error,
+            max_deviation_m=float(np.max(path.distance(xy))),
+            yaw_drift_rad=drift,
+            min_clearance_m=least,
+            requested_clearance_m=self.world.clearance,
+            collisions=self.collisions,
+            achieved_beta_deg=achieved_directions(path, xy),
+            energy_j=self.energy,
+            trajectory=downsample(trajectory),
+            sim_time_s=self.step * TIMESTEP,
+            wall_time_s=time.perf_counter() - self.began,
+            drive=self.drive,
+            mode=mode,
+            disturbance=self.disturbance.payload(),
+            applied=applied,
+        )
+
+
+def validate(schedule: WheelSchedule, world: World, robot: Robot, path: Polyline,
+             wheel_phase_rad: float = 0.0, drive: Calibration | None = None,
+             disturbance: Disturbance = NONE) -> SimResult:
+    """Drive `schedule` open loop from its start pose and judge it against `world.clearance`,
+    the clearance requested; `wheel_phase_rad` turns every wheel (and so which roller touches
+    the floor) before the start; `drive` replaces the robot's measured calibration
+    (`Calibration(1.0, 0.0)`: none, to see the raw model); `disturbance` (sim/disturbance.py)
+    changes the model or pushes the robot."""
+    run = Run(schedule, world, robot, wheel_phase_rad, drive, disturbance)
     boundaries = np.round(schedule.times / TIMESTEP).astype(int)
-    settle_steps = int(round(SETTLE_S / TIMESTEP))
-    plan = [(settle_steps, np.zeros(4))]  # (physics steps, wheel command)
-    plan += [(int(b - a), w) for a, b, w in
-             zip(boundaries[:-1], boundaries[1:], schedule.speeds, strict=True) if b > a]
-    plan.append((int(round(STOP_S / TIMESTEP)), np.zeros(4)))
-    samples = []  # (t, x, y, yaw) after every chunk once the schedule has started
-    energy, collisions, touching = 0.0, 0, set()
-    clearance.update(data)
-    reason, step = None, 0
-    for remaining, command in plan:
-        data.ctrl[actuators] = drive.command(command, robot)
-        while remaining > 0 and reason is None:
-            chunk = min(CHUNK, remaining)
-            mujoco.mj_step(model, data, nstep=chunk)
-            remaining -= chunk
-            step += chunk
-            reason = _instability(data, chassis, rest_z)
-            energy += float(np.sum(np.abs(data.actuator_force[actuators]
-                                          * data.qvel[wheel_dofs]))) * chunk * TIMESTEP
-            now = _obstacles_touched(data, robot_geom, obstacle_geom)
-            collisions += len(now - touching)
-            touching = now
-            if reason is None:
-                clearance.update(data)
-            if step >= settle_steps and reason is None:
-                pos = data.xpos[chassis]
-                samples.append(((step - settle_steps) * TIMESTEP, pos[0], pos[1],
-                                _yaw(data.xquat[chassis])))
-        if reason is not None:
-            break
-    trajectory = np.array(samples).reshape(-1, 4)
-    if len(trajectory) == 0:
-        trajectory = np.array([[0.0, *schedule.start, schedule.heading]])
-    xy = trajectory[:, 1:3]
-    final_error = float(np.linalg.norm(xy[-1] - path.points[-1]))
-    # Against the heading the schedule itself drives at each instant (held: its start heading;
-    # a turning motion: its own integrated yaw), so turning on purpose is not drift.
-    roll = rollout(schedule, robot)
-    planned = np.interp(trajectory[:, 0], schedule.times, roll.headings)
-    drift = float(np.max(np.abs(np.angle(np.exp(1j * (trajectory[:, 3] - planned))))))
-    failures = judge(reason, collisions, clearance.least, world.clearance, final_error, path.length,
-                     drift)
-    return SimResult(
-        passed=not failures,
-        reason=failures[0].text if failures else None,
-        failures=failures,
-        final_position_error_m=final_error,
-        max_deviation_m=float(np.max(path.distance(xy))),
-        yaw_drift_rad=drift,
-        min_clearance_m=clearance.least,
-        requested_clearance_m=world.clearance,
-        collisions=collisions,
-        achieved_beta_deg=achieved_directions(path, xy),
-        energy_j=energy,
-        trajectory=downsample(trajectory),
-        sim_time_s=step * TIMESTEP,
-        wall_time_s=time.perf_counter() - began,
-        drive=drive,
-    )
+    run.drive_plan([(int(b - a), w) for a, b, w in
+                    zip(boundaries[:-1], boundaries[1:], schedule.speeds, strict=True) if b > a])
+    return run.result(schedule, path)
