@@ -240,8 +240,8 @@ class Tracker:
         v = np.concatenate([to_body @ velocity[:2], [velocity[2]]])
         if self.done(t, pose, v):
             return None
-        # A measured velocity past the wheel cap (a push the wheels slid under) cannot be
-        # constrained back in one step: start from its largest multiple the wheels can run.
+        # A measured velocity past the wheel cap (wheels spun by a push) cannot be constrained
+        # back in one step: start from its largest multiple the wheels can run.
         over = np.max(np.abs(self.m @ v)) / self.robot.max_wheel_speed
         if over > 1.0:
             v = v / over

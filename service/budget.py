@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from planners.errors import MecaplanError
 from planners.global_path import AUTO_LEVELS, DEFAULT_ITERATIONS, TIMED_IN_CPP
 from planners.motion_profile import RAMP_STEP_S, rest_to_rest_time
-from planners.mpc import MpcSettings
+from planners.mpc import CLOSED_LOOP, DEFAULT_SPEED_FRACTION, SETTLE_STEPS, MpcSettings
 
 DEFAULT_WORK_BUDGET_S = 15.0
 SIM_TIMESTEP_S = 0.002  # MuJoCo's step (sim/model.py)
@@ -28,9 +28,10 @@ SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
 # machine; 6500-8700 were measured through pipeline.run while other sessions loaded both cores.
 SIM_STEPS_PER_S = 10000.0
 # One MPC step (QP by daqp plus the Python around it): 0.87 ms measured through pipeline.run on
-# 190- and 495-step runs; settling may add MpcController's 400 steps.
+# 190- and 495-step runs; settling may add MpcController's 400 steps. Validated, it runs again
+# in closed loop (counted whatever validation.mode: an upper bound), settling up to 60 steps.
 MPC_STEP_S = 1.2e-3
-MPC_SETTLE_STEPS = 400
+MPC_SETTLE_STEPS = SETTLE_STEPS
 # Building, measuring and serialising one schedule interval (rollout, metrics, JSON).
 INTERVAL_S = 3e-5
 # Planner seconds per iteration: A + B x obstacle pieces, the larger of two measurements of
@@ -76,6 +77,8 @@ class Work:
     controllers: tuple[str, ...]
     validate: bool
     planned: bool = False  # planning is done: its cost is spent, not estimated
+    mpc_reference: str = "direct"
+    mpc_speed_fraction: float = DEFAULT_SPEED_FRACTION
 
 
 # The request field each parameter of Work comes from (the distance and the obstacles are the
@@ -97,9 +100,9 @@ def schedule_s(work: Work, controller: str) -> float:
             return work.distance / speed
         return work.legs * work.segments * rest_to_rest_time(step, speed, accel)
     speed = work.wheel_radius * work.max_wheel_speed
-    if controller == "mpc":
-        share = MpcSettings()
-        speed, accel = speed * share.speed_share, accel * share.accel_share
+    if controller == "mpc":  # the reference slowed in time by the fraction
+        fraction = work.mpc_speed_fraction
+        speed, accel = speed * fraction, accel * fraction ** 2
     return work.legs * rest_to_rest_time(leg, speed, accel)
 
 
@@ -136,8 +139,10 @@ def controller_s(work: Work, controller: str, duration: float | None = None) -> 
     seconds = intervals(work, controller, duration) * INTERVAL_S
     if controller == "mpc":
         seconds += (duration / MpcSettings().dt + MPC_SETTLE_STEPS) * MPC_STEP_S
-    if controller == "optimal":  # its motion is never slower than direct's: same duration bound
-        seconds += OPTIMAL_S_PER_LEG * work.legs
+        if work.validate:
+            seconds += (duration / MpcSettings().dt + CLOSED_LOOP["settle_steps"]) * MPC_STEP_S
+    if controller == "optimal" or (controller == "mpc" and work.mpc_reference == "optimal"):
+        seconds += OPTIMAL_S_PER_LEG * work.legs  # never slower than direct: same bound
     if work.validate:
         seconds += (duration + SIM_EXTRA_S) / SIM_TIMESTEP_S / SIM_STEPS_PER_S
     return seconds

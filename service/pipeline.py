@@ -30,7 +30,7 @@ from planners.world import Circle, PolygonObstacle, Rectangle, World, bounding_b
 from service import budget
 from service.budget import DEFAULT_WORK_BUDGET_S
 from service.schemas import DecompositionIn, PlannerIn, PlanRequest, RobotIn
-from sim.validate import validate
+from sim.closed_loop import validate_motion
 
 BOUNDS_MARGIN_M = 1.0
 # Domain parameter names -> the request fields they come from.
@@ -93,7 +93,8 @@ CONTROLLERS: dict[str, Callable[[PlanRequest, Robot], object]] = {
         request.decomposition.wheel_speed or robot.max_wheel_speed,
         request.decomposition.ramped, request.decomposition.max_step_m),
     "direct": lambda request, robot: DirectController(),
-    "mpc": lambda request, robot: MpcController(),
+    "mpc": lambda request, robot: MpcController(reference=request.mpc.reference,
+                                                speed_fraction=request.mpc.speed_fraction),
     "optimal": lambda request, robot: OptimalController(request.optimal.heading,
                                                         request.goal.theta),
 }
@@ -120,7 +121,8 @@ def work_of(request: PlanRequest, robot: Robot, world: World) -> budget.Work:
         max_wheel_accel=robot.max_wheel_accel,
         wheel_speed=spec.wheel_speed or robot.max_wheel_speed,
         segments=least_segments(spec, distance), ramped=spec.ramped,
-        controllers=tuple(request.controllers), validate=request.validate_)
+        controllers=tuple(request.controllers), validate=request.validate_,
+        mpc_reference=request.mpc.reference, mpc_speed_fraction=request.mpc.speed_fraction)
 
 
 def least_segments(spec: DecompositionIn, distance: float) -> int:
@@ -179,7 +181,10 @@ def _run(request: PlanRequest, work_budget_s: float) -> dict:
         budget.check(work, work_budget_s, f"after the {name} schedule", defaults, durations)
         legs = list(motion.legs) if motion.legs is not None else legs
         metrics = schedule_metrics.measure(sched, robot, polyline, world, fastest)
-        result = validate(sched, world, robot, polyline) if request.validate_ else None
+        check = request.validation
+        result = None if not request.validate_ else validate_motion(
+            motion, world, robot, polyline, check.mode,
+            None if check.disturbance is None else check.disturbance.model_dump())
         out[name] = {
             "waypoints": np.asarray(motion.waypoints).round(6).tolist(),
             "wheel_schedule": {"wheel_order": list(WHEEL_ORDER), "intervals": sched.intervals()},

@@ -53,6 +53,66 @@ class OptimalIn(Strict):
         "at goal.theta, else the start heading), its clearance then a stated lower bound"))
 
 
+class MpcIn(Strict):
+    reference: Literal["direct", "optimal"] = Field("direct", description=(
+        "the motion the MPC tracks: direct's (legs rest to rest at the diamond limit) or "
+        "optimal's minimum-time motion with the heading held (its fallback to direct reported "
+        "under metrics.mpc.reference_solve)"))
+    speed_fraction: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=1.0, description=(
+        "0.5-1: the reference is slowed in time by this, so it runs at this share of the wheel "
+        "speed limit and its square of the acceleration limit, the rest left for feedback; "
+        "reported in metrics.mpc"))] = 0.95
+
+
+class SlipIn(Strict):
+    kind: Literal["slip"]
+    friction_scale: Annotated[float, Field(allow_inf_nan=False, ge=0.05, le=1.0, description=(
+        "0.05-1: the sliding friction of the rollers and the floor is scaled by this (both: "
+        "MuJoCo takes the larger friction of two geoms in contact); 1 is the nominal grip"))]
+
+
+class PayloadIn(Strict):
+    kind: Literal["payload"]
+    mass_kg: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=40.0, description=(
+        "kg, 0-40: carried on the chassis (20 kg itself), the drive calibrated without it"))]
+
+
+class PushIn(Strict):
+    kind: Literal["push"]
+    impulse_ns: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0, description=(
+        "N s, 0-100: the push's impulse on the chassis, spread evenly over duration_s"))]
+    at_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=600.0, description=(
+        "s, 0-600 after the motion starts; counted in the 10 ms reads of the run"))]
+    direction_deg: Annotated[float, Field(allow_inf_nan=False, ge=-360.0, le=360.0, description=(
+        "degrees from the robot's forward axis at that moment; 90 (default) pushes to its "
+        "left"))] = 90.0
+    duration_s: Annotated[float, Field(allow_inf_nan=False, ge=0.01, le=1.0, description=(
+        "s, 0.01-1: how long the force acts, in 10 ms"))] = 0.1
+
+
+class WheelNoiseIn(Strict):
+    kind: Literal["wheel_noise"]
+    std_rad_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=5.0, description=(
+        "rad/s, 0-5: standard deviation of each wheel's speed error, added to its command"))]
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1, description=(
+        "the errors' seed: the same seed, the same errors"))] = 1
+    hold_s: Annotated[float, Field(allow_inf_nan=False, ge=0.01, le=1.0, description=(
+        "s, 0.01-1: a new error is drawn this often"))] = 0.05
+
+
+DisturbanceIn = Annotated[SlipIn | PayloadIn | PushIn | WheelNoiseIn,
+                          Field(discriminator="kind")]
+
+
+class ValidationIn(Strict):
+    mode: Literal["open_loop", "closed_loop"] | None = Field(None, description=(
+        "open_loop: the wheel schedule replayed; closed_loop: the controller's feedback runs "
+        "on the simulated chassis state (only mpc has one: asking it of another controller is "
+        "422 naming validation.mode); default each controller's own, closed_loop for mpc"))
+    disturbance: DisturbanceIn | None = Field(None, description=(
+        "one disturbance of the simulated run, by kind: slip, payload, push or wheel_noise"))
+
+
 class CircleIn(Strict):
     type: Literal["circle"]
     center: Point
@@ -187,7 +247,10 @@ class PlanRequest(Strict):
                                                       "the three of v1, optimal on request"),
         AfterValidator(_unique)] = list(DEFAULT_CONTROLLERS)
     optimal: OptimalIn = OptimalIn()
+    mpc: MpcIn = MpcIn()
     validate_: bool = Field(True, alias="validate")
+    validation: ValidationIn = Field(ValidationIn(), description=(
+        "how the MuJoCo validation runs; ignored when validate is false"))
 
     model_config = STRICT | ConfigDict(populate_by_name=True)
 

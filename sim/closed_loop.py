@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from planners.errors import InvalidParameter
 from planners.kinematics import Robot
 from planners.polyline import Polyline
-from planners.schedule import FeedbackPolicy, WheelSchedule
+from planners.schedule import FeedbackPolicy, Motion, WheelSchedule
 from planners.world import World
 from sim.calibration import Calibration
-from sim.disturbance import NONE, Disturbance
+from sim.disturbance import NONE, Disturbance, from_spec
 from sim.model import TIMESTEP
-from sim.validate import Run, SimResult
+from sim.validate import Run, SimResult, validate
 
 
 def _policy_plan(run: Run, policy: FeedbackPolicy, applied: list):
@@ -43,3 +44,20 @@ def closed_loop(policy: FeedbackPolicy, planned: WheelSchedule, world: World, ro
                          speeds=np.array(applied).reshape(-1, 4), start=planned.start,
                          heading=planned.heading)
     return run.result(planned, path, "closed_loop", sent)
+
+
+def validate_motion(motion: Motion, world: World, robot: Robot, path: Polyline,
+                    mode: str | None = None, disturbance: dict | None = None) -> SimResult:
+    """Validate a controller's motion: closed loop when it has a feedback policy (or `mode`
+    says so), else its schedule replayed; `disturbance` as sim/disturbance.from_spec reads it.
+    Closed loop for a motion without feedback is refused, naming validation.mode."""
+    mode = mode or ("open_loop" if motion.feedback is None else "closed_loop")
+    disturbed = from_spec(disturbance)
+    if mode == "open_loop":
+        return validate(motion.schedule, world, robot, path, disturbance=disturbed)
+    if motion.feedback is None:
+        raise InvalidParameter("validation.mode closed_loop needs a controller with a feedback "
+                               "policy (mpc); the others can only be replayed open loop",
+                               "validation.mode")
+    return closed_loop(motion.feedback(), motion.schedule, world, robot, path,
+                       disturbance=disturbed)

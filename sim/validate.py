@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from planners.kinematics import WHEEL_ORDER, Robot
+from planners.kinematics import WHEEL_ORDER, Robot, forward
 from planners.polyline import Polyline
 from planners.schedule import WheelSchedule, downsample, rollout
 from planners.world import World
@@ -220,7 +220,6 @@ class Run:
         self.actuators = [model.actuator(name).id for name in WHEEL_ORDER]
         self.wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
         self.chassis = model.body("chassis").id
-        self.chassis_dof = model.jnt_dofadr[model.joint("chassis").id]
         self.robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
         obstacles, points = obstacle_geoms(model, world)
         self.obstacle_geom = np.zeros(model.ngeom, dtype=bool)
@@ -239,13 +238,16 @@ class Run:
         return (self.step - self.settle_steps) * TIMESTEP
 
     def chassis_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The measured pose (x, y, yaw) and velocity (vx, vy, wz), world frame."""
-        pos, qvel = self.data.xpos[self.chassis], self.data.qvel
+        """The measured pose (x, y, yaw) of the chassis and its velocity (vx, vy, wz) in the
+        world frame as the wheel encoders give it (the forward kinematics of the wheels'
+        measured speeds, as a real base measures it): under a push the chassis slides while the
+        wheels hold their speed, and feedback that took the sliding velocity as the wheels'
+        would first command the wheels along with the push."""
+        pos = self.data.xpos[self.chassis]
         yaw = _yaw(self.data.xquat[self.chassis])
-        linear = qvel[self.chassis_dof:self.chassis_dof + 2]
-        spin = self.data.xmat[self.chassis].reshape(3, 3) @ qvel[
-            self.chassis_dof + 3:self.chassis_dof + 6]  # the free joint's is body-local
-        return np.array([pos[0], pos[1], yaw]), np.array([linear[0], linear[1], spin[2]])
+        vx, vy, wz = forward(self.robot, self.data.qvel[self.wheel_dofs])
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([pos[0], pos[1], yaw]), np.array([c * vx - s * vy, s * vx + c * vy, wz])
 
     def drive_plan(self, plan) -> None:
         """Step through `plan`, (physics steps, wheel speeds) pairs after the settling ones; it
