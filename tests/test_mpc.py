@@ -2,11 +2,15 @@ import numpy as np
 import pytest
 
 from planners import kinematics, schedule
+from planners.direct import DirectController
+from planners.errors import InvalidParameter
 from planners.kinematics import Robot
 from planners.mpc import MpcController, MpcSettings
 from planners.polyline import Polyline
+from planners.world import World
 
 ROBOT = Robot()
+OPEN = World((-1.0, -1.0), (3.0, 4.0))
 
 
 def ell(degrees: float) -> Polyline:
@@ -46,3 +50,64 @@ def test_a_failing_solver_is_reported_not_raised():
     assert stats.failures > 0
     assert stats.payload()["failed_solves"] == stats.failures
     assert sched.speeds.shape[1] == 4
+
+
+def test_the_speed_fraction_slows_the_reference_and_is_reported():
+    path = ell(30.0)
+    direct = DirectController().schedule(path, ROBOT).duration
+    for fraction in (0.6, 0.95):
+        motion = MpcController(speed_fraction=fraction).motion(path, ROBOT, OPEN)
+        reported = motion.stats["mpc"]
+        assert reported["speed_fraction"] == fraction and reported["reference"] == "direct"
+        assert reported["reference_duration_s"] == pytest.approx(direct / fraction)
+        assert motion.schedule.duration >= direct / fraction
+        # the tracking lag it catches up takes a little of the headroom, not all of it
+        peak = np.max(np.abs(motion.schedule.speeds))
+        assert fraction * ROBOT.max_wheel_speed * 0.98 <= peak <= (
+            fraction * ROBOT.max_wheel_speed * 1.02)
+
+
+def test_at_the_full_limits_the_wheel_constraints_are_active_and_counted():
+    path = ell(30.0)
+    _, full = MpcController(speed_fraction=1.0).run(path, ROBOT)
+    _, slowed = MpcController(speed_fraction=0.8).run(path, ROBOT)
+    active = full.payload()["wheel_limit_active_steps"]
+    assert active["speed"] > 0 and active["any"] >= max(active["speed"], active["acceleration"])
+    assert slowed.payload()["wheel_limit_active_steps"]["speed"] == 0
+
+
+def test_a_turned_body_is_turned_back():
+    path = ell(0.0)
+    controller = MpcController()
+    tracker = controller.policy(ROBOT, controller.tracked(path, ROBOT, 0.0), 0.0)
+    pose, twist = np.array([0.0, 0.0, 0.15]), np.zeros(3)  # knocked 8.6 degrees off
+    dt, headings = tracker.period_s, []
+    for step in range(60):
+        mid, end = tracker.step(step * dt, pose, twist)
+        rot = kinematics.rotation(pose[2])
+        pose = pose + np.concatenate([rot @ schedule.twist_displacement(mid, dt), [dt * mid[2]]])
+        twist = np.concatenate([rot @ end[:2], [end[2]]])
+        headings.append(pose[2])
+    assert abs(pose[2]) < 0.005 and min(headings) > -0.02  # back in 3 s, overshooting little
+    assert headings[10] < 0.05
+
+
+def test_tracking_the_optimal_motion_is_faster_than_tracking_direct():
+    world = World((-1.0, -1.0), (3.0, 4.0))
+    path = ell(30.0)
+    direct = MpcController().motion(path, ROBOT, world)
+    optimal = MpcController(reference="optimal").motion(path, ROBOT, world)
+    assert optimal.stats["mpc"]["reference"] == "optimal"
+    assert optimal.stats["mpc"]["reference_solve"]["fallback"] is False
+    assert optimal.schedule.duration < direct.schedule.duration
+    metrics = schedule.measure(optimal.schedule, ROBOT, path, world)
+    assert np.linalg.norm(np.subtract(metrics.end_point, path.points[-1])) <= 0.005
+
+
+def test_an_unknown_reference_or_fraction_is_refused_naming_the_field():
+    with pytest.raises(InvalidParameter) as error:
+        MpcController(reference="paper")
+    assert error.value.field == "mpc.reference"
+    with pytest.raises(InvalidParameter) as error:
+        MpcController(speed_fraction=1.2)
+    assert error.value.field == "mpc.speed_fraction"
