@@ -1,5 +1,6 @@
-"""The MPC tracker against the same QP through Opti + IPOPT and against do-mpc's defaults, and
-the three controllers side by side, all in one run on the same problems.
+"""The MPC tracker against the same QP through Opti + IPOPT and against do-mpc's defaults, its
+two references at several fractions of the limits (how many steps a wheel limit is active on),
+and the controllers side by side, all in one run on the same problems.
 
     .venv/bin/python bench/mpc.py
 
@@ -23,8 +24,9 @@ from planners import paper, schedule  # noqa: E402
 from planners.decomposition import DecompositionController  # noqa: E402
 from planners.direct import DirectController  # noqa: E402
 from planners.kinematics import Robot  # noqa: E402
-from planners.mpc import MpcController, MpcSettings, reference, wheel_map  # noqa: E402
+from planners.mpc import DIMS, MpcController, MpcSettings, wheel_map  # noqa: E402
 from planners.polyline import Polyline  # noqa: E402
+from planners.world import World  # noqa: E402
 
 
 def ell(degrees: float) -> Polyline:
@@ -63,25 +65,27 @@ class OptiStep:
 
 
 def do_mpc_run(path: Polyline, robot: Robot, settings: MpcSettings):
-    """The same tracking problem posed the do-mpc way, with its default settings."""
+    """The same tracking problem (position, heading and their rates, same weights, same wheel
+    limits, same reference) posed the do-mpc way, with its default settings."""
     import do_mpc
 
     n, dt = settings.horizon, settings.dt
     m = wheel_map(robot)
-    ref = reference(path.points - path.points[0], robot, settings)
+    ref = MpcController().tracked(path, robot, 0.0)
+    weights = ca.diag(ca.DM([settings.position_weight] * 2 + [settings.heading_weight]))
+    rate_weights = ca.diag(ca.DM(settings.velocity_weight * np.array([1.0, 1.0, robot.k ** 2])))
     model = do_mpc.model.Model("discrete")
-    p, v = model.set_variable("_x", "p", (2, 1)), model.set_variable("_x", "v", (2, 1))
-    a = model.set_variable("_u", "a", (2, 1))
-    r, rv = model.set_variable("_tvp", "r", (2, 1)), model.set_variable("_tvp", "rv", (2, 1))
+    p, v = model.set_variable("_x", "p", (DIMS, 1)), model.set_variable("_x", "v", (DIMS, 1))
+    a = model.set_variable("_u", "a", (DIMS, 1))
+    r, rv = model.set_variable("_tvp", "r", (DIMS, 1)), model.set_variable("_tvp", "rv", (DIMS, 1))
     model.set_rhs("p", p + dt * (v + 0.5 * dt * a))
     model.set_rhs("v", v + dt * a)
     model.setup()
     mpc = do_mpc.controller.MPC(model)
     mpc.settings.n_horizon, mpc.settings.t_step = n, dt
     mpc.settings.supress_ipopt_output()
-    stage = (settings.position_weight * ca.sumsqr(p - r)
-             + settings.velocity_weight * ca.sumsqr(v - rv))
-    mpc.set_objective(lterm=stage, mterm=settings.position_weight * ca.sumsqr(p - r))
+    stage = ca.bilin(weights, p - r, p - r) + ca.bilin(rate_weights, v - rv, v - rv)
+    mpc.set_objective(lterm=stage, mterm=ca.bilin(weights, p - r, p - r))
     mpc.set_rterm(a=settings.accel_weight)
     for i in range(4):  # |M v| and |M a| wheelwise, as two smooth one-sided constraints each
         for sign in (1, -1):
@@ -94,12 +98,13 @@ def do_mpc_run(path: Polyline, robot: Robot, settings: MpcSettings):
     def tvp(_):
         pos, vel = ref.at(clock["t"] + dt * np.arange(n + 1))
         for k in range(n + 1):
-            template["_tvp", k, "r"], template["_tvp", k, "rv"] = pos[k], vel[k]
+            template["_tvp", k, "r"] = [*(pos[k] - path.points[0]), 0.0]
+            template["_tvp", k, "rv"] = [*vel[k], 0.0]
         return template
 
     mpc.set_tvp_fun(tvp)
     mpc.setup()
-    state = np.zeros((4, 1))
+    state = np.zeros((2 * DIMS, 1))
     mpc.x0 = state
     mpc.set_initial_guess()
     times, positions = [], [state[:2, 0].copy()]
@@ -110,12 +115,38 @@ def do_mpc_run(path: Polyline, robot: Robot, settings: MpcSettings):
         u = mpc.make_step(state)
         times.append(1000.0 * (time.perf_counter() - began))
         accel = np.asarray(u).ravel()
-        state[:2, 0] += dt * (state[2:, 0] + 0.5 * dt * accel)
-        state[2:, 0] += dt * accel
+        state[:DIMS, 0] += dt * (state[DIMS:, 0] + 0.5 * dt * accel)
+        state[DIMS:, 0] += dt * accel
         positions.append(state[:2, 0].copy())
     xy = np.array(positions) + path.points[0]
     return (np.array(times), float(np.max(path.distance(xy))),
             float(np.linalg.norm(xy[-1] - path.points[-1])), steps * dt)
+
+
+def references(robot: Robot) -> None:
+    """Each reference at each fraction of the limits: duration against direct's, how many of
+    the steps run a wheel at a limit (speed, acceleration, either), and the step time."""
+    print("\nThe references at fractions of the limits (limit-active steps of all steps):")
+    print(f"{'problem':<9}{'reference':<10}{'fraction':>9}{'duration':>10}{'/direct':>9}"
+          f"{'speed':>7}{'accel':>7}{'any':>7}{'steps':>7}{'median':>8}{'p95':>7}")
+    steps_ms = []
+    for name, path in PROBLEMS.items():
+        world = World(tuple(path.points.min(axis=0) - 2.0), tuple(path.points.max(axis=0) + 2.0))
+        direct = DirectController().schedule(path, robot).duration
+        for ref in ("direct", "optimal"):
+            for fraction in (0.8, 0.95, 1.0):
+                controller = MpcController(reference=ref, speed_fraction=fraction)
+                tracked = controller.tracked(path, robot, 0.0, world)
+                sched, stats = controller.run(path, robot, world=world, ref=tracked)
+                times = np.array(stats.solve_times_ms)
+                steps_ms.append(times)
+                print(f"{name:<9}{ref:<10}{fraction:>9.2f}{sched.duration:>9.2f}s"
+                      f"{sched.duration / direct:>9.3f}{stats.speed_active:>7}"
+                      f"{stats.accel_active:>7}{stats.any_active:>7}{len(times):>7}"
+                      f"{np.median(times):>8.3f}{np.percentile(times, 95):>7.3f}")
+    every = np.concatenate(steps_ms)
+    print(f"all steps above: median {np.median(every):.3f} ms, p95 "
+          f"{np.percentile(every, 95):.3f} ms over {len(every)} steps")
 
 
 def main() -> None:
@@ -153,7 +184,9 @@ def main() -> None:
     print("\nmedian over problems of (their median step time / ours): "
           + ", ".join(f"{k} {np.median(v):.1f}x" for k, v in ratios.items()))
 
-    print("\nThe three controllers on the same paths:")
+    references(robot)
+
+    print("\nThe three controllers on the same paths (mpc: direct's reference at 0.95):")
     print(f"{'problem':<9}{'controller':<15}{'duration':>9}{'distance':>10}{'max dev':>9}"
           f"{'wheel rot':>11}{'dir chg':>8}")
     controllers = {"decomposition": DecompositionController(5, robot.max_wheel_speed),

@@ -1,0 +1,98 @@
+"""Decomposition, direct and optimal replayed open loop and mpc in closed loop, on the same
+worlds, undisturbed and under each disturbance, through the service's own pipeline.
+
+    .venv/bin/python bench/disturbances.py [--worlds 5] [--clearance 0.1]
+
+The worlds of bench/worlds.py with the default robot (its real body as footprint). Each world
+is planned once per disturbance (the same request but for validation.disturbance, so the same
+path and schedules: planning is seeded). Prints per disturbance and controller: the validation
+pass rate, the final error (median and worst), the least simulated body clearance minus C, the
+duration (median; for mpc the commands it applied) and the failures by criterion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from worlds import suite  # noqa: E402
+
+from planners.errors import MecaplanError  # noqa: E402
+from planners.kinematics import Robot  # noqa: E402
+from service import pipeline  # noqa: E402
+from service.schemas import PlanRequest  # noqa: E402
+from study.suites import obstacle_json  # noqa: E402
+
+CONTROLLERS = ("decomposition", "direct", "optimal", "mpc")
+DISTURBANCES = {
+    "none": None,
+    "slip 0.3": {"kind": "slip", "friction_scale": 0.3},
+    "payload 20 kg": {"kind": "payload", "mass_kg": 20.0},
+    "push 60 N s at 2 s": {"kind": "push", "impulse_ns": 60.0, "at_s": 2.0},
+    "noise 1 rad/s": {"kind": "wheel_noise", "std_rad_s": 1.0, "seed": 3},
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--worlds", type=int, default=5)
+    parser.add_argument("--clearance", type=float, default=0.1)
+    args = parser.parse_args()
+    cases = suite(args.worlds, footprint=Robot().outline)
+    began = time.perf_counter()
+    print(f"{len(cases)} worlds (bench/worlds.py seeds {[c.seed for c in cases]}), the default "
+          f"robot's body, clearance {args.clearance} m, mpc's defaults (direct's reference at "
+          f"0.95 of the limits); final error and clearance margin in mm")
+    print(f"{'disturbance':<20}{'controller':<15}{'mode':<12}{'passed':>7}{'final med':>10}"
+          f"{'final max':>10}{'margin min':>11}{'duration':>9}  failures")
+    for label, disturbance in DISTURBANCES.items():
+        rows = {name: [] for name in CONTROLLERS}
+        modes, failures, refusals = {}, {name: Counter() for name in CONTROLLERS}, Counter()
+        for case in cases:
+            request = PlanRequest.model_validate({
+                "start": {"x": case.start[0], "y": case.start[1]},
+                "goal": {"x": case.goal[0], "y": case.goal[1]},
+                "obstacles": [obstacle_json(o) for o in case.world.obstacles],
+                "bounds": {"min": list(case.world.bounds_min),
+                           "max": list(case.world.bounds_max)},
+                "clearance": args.clearance, "controllers": list(CONTROLLERS),
+                "validation": {"disturbance": disturbance},
+            })
+            try:
+                answer = pipeline.run(request)
+            except MecaplanError as error:
+                refusals[error.code] += 1
+                continue
+            for name, result in answer["controllers"].items():
+                validation = result["validation"]
+                modes[name] = validation["mode"]
+                applied = validation["applied_commands"]
+                duration = (applied["intervals"][-1]["t_end"] if applied
+                            else result["metrics"]["duration_s"])
+                rows[name].append((validation["passed"], validation["final_position_error_m"],
+                                   validation["min_clearance_m"] - args.clearance, duration))
+                failures[name].update(f["criterion"] for f in validation["failures"])
+        for name, values in rows.items():
+            if not values:
+                continue
+            passed, final, margin, duration = (np.array(v, dtype=float)
+                                               for v in zip(*values, strict=True))
+            print(f"{label:<20}{name:<15}{modes[name]:<12}{passed.mean():>7.0%}"
+                  f"{1000 * np.median(final):>10.1f}{1000 * final.max():>10.1f}"
+                  f"{1000 * margin.min():>11.1f}{np.median(duration):>8.2f}s  "
+                  f"{dict(failures[name]) or '-'}")
+        if refusals:
+            print(f"{label:<20}refused: {dict(refusals)}")
+    print(f"wall time {time.perf_counter() - began:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
