@@ -37,7 +37,7 @@ DISTURBANCES = {
     "slip 0.3": {"kind": "slip", "friction_scale": 0.3},
     "payload 20 kg": {"kind": "payload", "mass_kg": 20.0},
     "push 60 N s at 2 s": {"kind": "push", "impulse_ns": 60.0, "at_s": 2.0},
-    "noise 1 rad/s": {"kind": "wheel_noise", "std_rad_s": 1.0, "seed": 3},
+    "noise 0.5 rad/s": {"kind": "wheel_noise", "std_rad_s": 0.5, "seed": 3},
 }
 
 

@@ -60,7 +60,7 @@ class MpcSettings:
     horizon: int = 20
     dt: float = 0.05
     position_weight: float = 200.0
-    heading_weight: float = 200.0  # per rad^2, against position_weight's per m^2
+    heading_weight: float = 1000.0  # per rad^2, against position_weight's per m^2
     velocity_weight: float = 2.0
     accel_weight: float = 0.01
     solver: str = "daqp"
@@ -221,6 +221,7 @@ class Tracker:
         self.goal_tolerance, self.rest_speed = goal_tolerance, rest_speed
         self.steps_max = int(math.ceil(ref.duration / settings.dt)) + settle_steps
         self.guess = np.zeros(DIMS * settings.horizon)
+        self.last_end = None  # (world vx, vy, wz) the last step ended on, as commanded
         self.times, self.iters = [], []
         self.failures = self.speed_active = self.accel_active = self.any_active = 0
 
@@ -259,6 +260,13 @@ class Tracker:
         speed_now = np.tile(m @ v, n)
         lba = np.concatenate([-w_max - speed_now, np.full(4 * n, -alpha)])
         uba = np.concatenate([w_max - speed_now, np.full(4 * n, alpha)])
+        if self.last_end is not None:
+            # The first step's wheel acceleration counts from the command the wheels were last
+            # given, not from the measured speed: servo lag is not a reason to accelerate less.
+            last = np.concatenate([to_body @ self.last_end[:2], [self.last_end[2]]])
+            lag = m @ (last - v) / dt
+            lba[4 * n:4 * n + 4] += lag
+            uba[4 * n:4 * n + 4] += lag
         began = time.perf_counter()
         x, iterations = self.solve(g, lba, uba, self.guess)
         self.times.append(1000.0 * (time.perf_counter() - began))
@@ -268,8 +276,6 @@ class Tracker:
             self.failures += 1
             x = self.guess
         accel = x[:DIMS]
-        if np.any(np.abs(m @ accel) > alpha * (1 + 1e-6)):
-            accel = accel * alpha / np.max(np.abs(m @ accel))
         end = v + dt * accel
         speed_hit = bool(np.max(np.abs(m @ end)) >= w_max * (1 - ACTIVE))
         accel_hit = bool(np.max(np.abs(m @ accel)) >= alpha * (1 - ACTIVE))
@@ -277,6 +283,8 @@ class Tracker:
         self.accel_active += accel_hit
         self.any_active += speed_hit or accel_hit
         self.guess = np.concatenate([x[DIMS:], np.zeros(DIMS)])
+        turn = kinematics.rotation(float(pose[2]))
+        self.last_end = np.concatenate([turn @ end[:2], [end[2]]])
         return v + 0.5 * dt * accel, end
 
     def __call__(self, t: float, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray | None:

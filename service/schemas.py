@@ -93,7 +93,8 @@ class PushIn(Strict):
 class WheelNoiseIn(Strict):
     kind: Literal["wheel_noise"]
     std_rad_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=5.0, description=(
-        "rad/s, 0-5: standard deviation of each wheel's speed error, added to its command"))]
+        "rad/s, 0-5: standard deviation of each wheel's speed error, added to its command "
+        "while the drive is commanded to move (at rest it holds still)"))]
     seed: Annotated[int, Field(ge=0, le=2**31 - 1, description=(
         "the errors' seed: the same seed, the same errors"))] = 1
     hold_s: Annotated[float, Field(allow_inf_nan=False, ge=0.01, le=1.0, description=(

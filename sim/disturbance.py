@@ -98,7 +98,7 @@ class Push(Disturbance):
 @dataclass(frozen=True)
 class WheelNoise(Disturbance):
     """Each wheel's speed off its command by a normal error of std_rad_s, drawn anew every
-    hold_s from `seed` (the same seed, the same errors)."""
+    hold_s from `seed` (the same seed, the same errors); a drive commanded to rest holds still."""
 
     std_rad_s: float
     seed: int

@@ -259,7 +259,7 @@ class Run:
         self.clearance.update(data)
         for remaining, command in itertools.chain(settle, plan, stop):
             while remaining > 0 and self.reason is None:
-                noise = disturbance.noise(self.t)
+                noise = disturbance.noise(self.t) if np.any(command) else None  # at rest, held
                 wheels = command if noise is None else command + noise
                 data.ctrl[self.actuators] = self.drive.command(wheels, self.robot)
                 force = disturbance.force(self.t, _yaw(data.xquat[self.chassis]))
