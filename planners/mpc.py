@@ -18,7 +18,10 @@ from the shifted last solution. The reference is another controller's motion (`d
 default, or `optimal`'s with its heading held), slowed in time by `speed_fraction`: its speeds
 at that fraction of the limits, its accelerations at its square, leaving the rest for feedback.
 Planning runs the loop on the model itself to give the schedule; `policy` gives the same loop
-for the simulator to run on the measured chassis (sim/closed_loop.py).
+for the simulator to run on the measured chassis (sim/closed_loop.py). There the first step's
+wheel acceleration is bounded from the last command rather than the measured wheel speed: the
+servos lag their command while accelerating, and bounding from the lagging speed made the loop
+accelerate less than the reference (16 cm behind on a 10 m path, against 12 mm this way).
 """
 
 from __future__ import annotations
