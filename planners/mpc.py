@@ -60,7 +60,7 @@ CLOSED_LOOP = {"goal_tolerance": 2e-3, "rest_speed": 0.2, "settle_steps": 60}
 class MpcSettings:
     """The QP's shape and weights (what its cached solver depends on)."""
 
-    horizon: int = 20
+    horizon: int = 15
     dt: float = 0.05
     position_weight: float = 200.0
     heading_weight: float = 1000.0  # per rad^2, against position_weight's per m^2
