@@ -258,10 +258,12 @@ class Run:
         touching = set()
         self.clearance.update(data)
         for remaining, command in itertools.chain(settle, plan, stop):
+            calibrated = self.drive.command(command, self.robot)
+            moving = bool(np.any(command))  # wheel noise only then: at rest the drive holds
             while remaining > 0 and self.reason is None:
-                noise = disturbance.noise(self.t) if np.any(command) else None  # at rest, held
-                wheels = command if noise is None else command + noise
-                data.ctrl[self.actuators] = self.drive.command(wheels, self.robot)
+                noise = disturbance.noise(self.t) if moving else None
+                data.ctrl[self.actuators] = calibrated if noise is None else self.drive.command(
+                    command + noise, self.robot)
                 force = disturbance.force(self.t, _yaw(data.xquat[self.chassis]))
                 data.xfrc_applied[self.chassis, :3] = 0.0 if force is None else force
                 chunk = min(CHUNK, remaining)
