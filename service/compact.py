@@ -2,7 +2,8 @@
 
 Each wheel schedule becomes parallel arrays (the M + 1 interval boundaries, and per wheel its
 M speeds) rounded to 1e-6 (1 us, 1 urad/s: the end of a 10 m run moves by micrometres), and
-the bulky arrays a robot does not need (the MuJoCo trajectories) are null unless named in
+the bulky arrays a robot does not need (the MuJoCo trajectories, a closed loop's applied
+commands) are null unless named in
 `include`. Everything else is the v1 answer unchanged. The model is
 service/responses.py CompactPlan; making another array optional is one line in INCLUDES.
 """
@@ -13,7 +14,8 @@ from collections.abc import Iterable
 
 DIGITS = 6
 # include name -> (the controller result's sub-object, its key): null unless asked for.
-INCLUDES = {"trajectory": ("validation", "trajectory")}
+INCLUDES = {"trajectory": ("validation", "trajectory"),
+            "applied_commands": ("validation", "applied_commands")}
 
 
 def compact(plan: dict, include: Iterable[str] = ()) -> dict:
@@ -26,6 +28,9 @@ def compact(plan: dict, include: Iterable[str] = ()) -> dict:
 
 def _controller(result: dict, dropped: list[tuple[str, str]]) -> dict:
     out = result | {"wheel_schedule": schedule_arrays(result["wheel_schedule"])}
+    applied = (out.get("validation") or {}).get("applied_commands")
+    if applied is not None:  # a closed loop's commands: a schedule too
+        out["validation"] = out["validation"] | {"applied_commands": schedule_arrays(applied)}
     for part, key in dropped:
         if out.get(part) is not None and key in out[part]:
             out[part] = out[part] | {key: None}

@@ -20,7 +20,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.schemas import CONTROLLERS, Obstacle
+from service.schemas import CONTROLLERS, DisturbanceIn, Obstacle
 
 
 def _open(schema: dict, _: type) -> None:
@@ -177,6 +177,30 @@ class OptimalStats(Body):
                                        "turns); null without obstacles")
 
 
+class LimitActiveSteps(Body):
+    speed: int = _f("steps with a wheel at its speed limit")
+    acceleration: int = _f("steps with a wheel at its acceleration limit")
+    any: int = _f("steps with either")
+
+
+class ReferenceSolve(Body):
+    fallback: bool = _f("true: optimal fell back, so direct's motion is tracked")
+    reason: str | None = _f("why it fell back")
+    duration_s: float = _f("s: the optimal motion's duration before slowing")
+
+
+class MpcSettingsOut(Body):
+    """What the MPC tracked and how; never hidden, so two answers compare."""
+
+    reference: Literal["direct", "optimal"] = _f("the motion tracked")
+    speed_fraction: float = _f("of the wheel limits the reference is slowed to (time scaled: "
+                               "speeds x f, accelerations x f^2)")
+    reference_duration_s: float = _f("s: the reference before slowing")
+    horizon: int = _f("steps of the prediction horizon")
+    dt_s: float = _f("s: the control period")
+    reference_solve: ReferenceSolve | None = _f("the optimal reference's solve; null for direct")
+
+
 class Metrics(Body):
     """Measured from the schedule alone (integrated through the forward kinematics), the same
     code for every controller; the controller-specific statistics at the end are absent for
@@ -205,6 +229,9 @@ class Metrics(Body):
                                            "that do not count them (daqp)", default=None)
     steps: int | None = _f("mpc: control steps", default=None)
     failed_solves: int | None = _f("mpc: steps whose QP failed", default=None)
+    wheel_limit_active_steps: LimitActiveSteps | None = _f(
+        "mpc: steps of its model run with a wheel constraint active", default=None)
+    mpc: MpcSettingsOut | None = _f("mpc: what it tracked, at what fraction", default=None)
     # optimal
     optimal: OptimalStats | None = _f("optimal: the solve", default=None)
 
@@ -234,9 +261,17 @@ TrajectoryRow = Annotated[tuple[float, float, float, float],
 
 
 class Validation(Body):
-    """The schedule driven open loop on the MuJoCo roller-wheel robot."""
+    """The motion run on the MuJoCo roller-wheel robot: its schedule replayed (open loop), or
+    the controller's feedback on the simulated state (closed loop, mpc)."""
 
     simulator: Literal["mujoco"]
+    mode: Literal["open_loop", "closed_loop"] = _f(
+        "open_loop: wheel_schedule replayed; closed_loop: the MPC run at its rate on the "
+        "measured chassis pose, its commands the wheel commands")
+    disturbance: DisturbanceIn | None = _f("the disturbance applied, as requested; null: none")
+    applied_commands: WheelSchedule | None = _f(
+        "closed loop: the wheel commands actually sent (rad/s); null when open loop",
+        default=None)
     passed: bool = _f("no contact, the clearance kept within tolerance, the goal reached, the "
                       "heading held, the physics stable")
     reason: str | None = _f("the first failure's text")
@@ -340,6 +375,8 @@ class CompactWheelSchedule(Body):
 
 class CompactValidation(Validation):
     trajectory: list[TrajectoryRow] | None = _f("only with include=trajectory; else null")
+    applied_commands: CompactWheelSchedule | None = _f(
+        "closed loop, only with include=applied_commands; else null", default=None)
 
 
 class CompactControllerResult(ControllerResult):

@@ -131,32 +131,50 @@ def test_a_field_the_model_does_not_name_is_caught(plans):
         check_openapi("Plan", plan)
 
 
+def arrays_match_intervals(arrays: dict, v1: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The compact schedule's (times, speeds), checked against the v1 intervals to 5e-7."""
+    times = np.array(arrays["times"])
+    speeds = np.array([arrays["wheel_speeds"][w] for w in v1["wheel_order"]]).T
+    exact_times = [v1["intervals"][0]["t_start"]] + [i["t_end"] for i in v1["intervals"]]
+    exact_speeds = [i["wheel_speeds"] for i in v1["intervals"]]
+    assert np.max(np.abs(times - exact_times)) <= 5e-7
+    assert np.max(np.abs(speeds - exact_speeds)) <= 5e-7
+    return times, speeds
+
+
 def test_the_compact_form_is_the_same_plan_in_under_40_kb(running, plans):
     reply = plans["readme"]
     plan = reply.json()
     packed = running.post("/v1/plans?format=compact", json=PLAN_EXAMPLE, headers=IDENTITY)
     assert len(packed.content) <= COMPACT_LIMIT_BYTES < len(reply.content)
     stored = running.get(f"/v1/plans/{plan['id']}?format=compact", headers=IDENTITY).json()
-    full = running.get(f"/v1/plans/{plan['id']}?format=compact&include=trajectory").json()
+    full = running.get(f"/v1/plans/{plan['id']}?format=compact&include=trajectory"
+                       "&include=applied_commands").json()
     assert stored["format"] == "compact" and stored["id"] == plan["id"]
     assert {k: v for k, v in stored.items() if k not in ("format", "controllers")} == {
         k: v for k, v in plan.items() if k != "controllers"}
     robot = Robot()
+    closed_loops = 0
     for name, result in plan["controllers"].items():
         short, v1 = stored["controllers"][name], result["wheel_schedule"]
         assert short["validation"]["trajectory"] is None
-        assert full["controllers"][name]["validation"] == result["validation"]
+        assert short["validation"]["applied_commands"] is None
+        everything, applied = full["controllers"][name]["validation"], result["validation"][
+            "applied_commands"]
+        assert {k: v for k, v in everything.items() if k != "applied_commands"} == {
+            k: v for k, v in result["validation"].items() if k != "applied_commands"}
+        if applied is None:
+            assert everything["applied_commands"] is None
+        else:
+            closed_loops += 1
+            arrays_match_intervals(everything["applied_commands"], applied)
         assert short["metrics"] == result["metrics"] and short["waypoints"] == result["waypoints"]
-        times = np.array(short["wheel_schedule"]["times"])
-        speeds = np.array([short["wheel_schedule"]["wheel_speeds"][w] for w in v1["wheel_order"]]).T
-        exact_times = [v1["intervals"][0]["t_start"]] + [i["t_end"] for i in v1["intervals"]]
-        exact_speeds = [i["wheel_speeds"] for i in v1["intervals"]]
-        assert np.max(np.abs(times - exact_times)) <= 5e-7
-        assert np.max(np.abs(speeds - exact_speeds)) <= 5e-7
+        times, speeds = arrays_match_intervals(short["wheel_schedule"], v1)
         # Driven exactly, the rounded schedule ends where the v1 one does, to a micrometre.
         start = np.array(plan["path"]["waypoints"][0])
         end = rollout(WheelSchedule(times, speeds, start), robot).positions[-1]
         assert np.linalg.norm(end - result["metrics"]["end_point"]) < 1e-6
+    assert closed_loops == 1  # the README example's mpc runs closed loop
 
 
 def test_gzip_for_clients_that_accept_it(running, plans):
@@ -195,7 +213,8 @@ def test_an_idempotent_replay_comes_in_the_form_asked_for(running):
     assert first.status_code == again.status_code == 200
     assert again.headers["idempotent-replayed"] == "true"
     assert again.json()["id"] == first.json()["id"] and again.json()["format"] == "compact"
-    assert set(INCLUDES) == {"trajectory"}  # the guide and the descriptions name this one
+    guide = (ROOT / "docs" / "integration.md").read_text()
+    assert all(f"include={name}" in guide for name in INCLUDES)  # the guide names each one
 
 
 # the integrator's guide ----------------------------------------------------------------------
