@@ -213,12 +213,31 @@ def body_clearance(points: np.ndarray, footprint: Footprint, heading: float,
     return float(np.min(gaps))
 
 
+def validated(url: str, body: dict, k: int) -> None:
+    """The same request validated in MuJoCo (direct: a cross-map run is 70-90 m, and all three
+    controllers validated are more work than the budget allows)."""
+    began = time.perf_counter()
+    answer = httpx.post(f"{url}/v1/plans", timeout=120, json=body | {"validate": True})
+    total = time.perf_counter() - began
+    if answer.status_code != 200:
+        print(f"  validated {k}: {answer.status_code} {answer.json()['code']}")
+        return
+    runs = {name: c["validation"] for name, c in answer.json()["controllers"].items()}
+    print(f"  validated {k}: request {total:.3f} s; " + ", ".join(
+        f"{name} {'passed' if v['passed'] else 'FAILED ' + v['reason']} in "
+        f"{v['wall_time_s']:.2f} s (clearance {v['min_clearance_m']:.3f} m)"
+        for name, v in runs.items()))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--plans", type=int, default=20)
     parser.add_argument("--footprint", choices=("body", "disc"), default="disc")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-optimum", action="store_true")
+    parser.add_argument("--validated", type=int, default=0,
+                        help="then this many of the plans again, direct validated in MuJoCo "
+                             "(sim/neighbourhood.py at work)")
     args = parser.parse_args()
     grid = warehouse(args.seed)
     image = pgm(grid)
@@ -278,6 +297,8 @@ def main() -> None:
                   f"request {total:.3f} s, planning {path['planning_time_s']:.3f} s, "
                   f"clearance margin {margin * 1000:+.2f} mm, length / lower bound {ratio:.4f}"
                   + ("  (first: builds the map's World and grid)" if k == 0 else ""))
+            if k < args.validated:
+                validated(url, body, k)
     print(f"after the first: request median {statistics.median(totals):.3f} s, max "
           f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
     print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")

@@ -20,12 +20,13 @@ from planners.errors import MecaplanError
 from planners.global_path import AUTO_LEVELS, DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from planners.motion_profile import RAMP_STEP_S, rest_to_rest_time
 from planners.mpc import CLOSED_LOOP, DEFAULT_SPEED_FRACTION, SETTLE_STEPS, MpcSettings
+from sim.model import TIMESTEP
 
 DEFAULT_WORK_BUDGET_S = 15.0
-SIM_TIMESTEP_S = 0.002  # MuJoCo's step (sim/model.py)
 SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
-# MuJoCo steps per second of wall time: bench/sim.py gives 18000 (36x real time) on an idle
-# machine; 6500-8700 were measured through pipeline.run while other sessions loaded both cores.
+# MuJoCo steps (sim/model.py's TIMESTEP) per second of wall time: bench/sim.py gave 18000 at
+# 2 ms steps (36x real time) on an idle machine, 16000-17000 at 4 ms (64-69x, CPU time); 6500-8700
+# were measured through pipeline.run while other sessions loaded both cores.
 SIM_STEPS_PER_S = 10000.0
 # One MPC step (QP by daqp plus the Python around it): 0.87 ms measured through pipeline.run on
 # 190- and 495-step runs; settling may add MpcController's 400 steps. Validated, it runs again
@@ -149,7 +150,7 @@ def controller_s(work: Work, controller: str, duration: float | None = None) -> 
     if controller == "optimal" or (controller == "mpc" and work.mpc_reference == "optimal"):
         seconds += OPTIMAL_S_PER_LEG * work.legs  # never slower than direct: same bound
     if work.validate:
-        seconds += (duration + SIM_EXTRA_S) / SIM_TIMESTEP_S / SIM_STEPS_PER_S
+        seconds += (duration + SIM_EXTRA_S) / TIMESTEP / SIM_STEPS_PER_S
     return seconds
 
 

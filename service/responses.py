@@ -237,7 +237,10 @@ class Metrics(Body):
 
 
 class ValidationFailure(Body):
-    criterion: Literal["stability", "contact", "clearance", "final_error", "yaw_drift"]
+    criterion: Literal["stability", "contact", "clearance", "final_error", "yaw_drift",
+                       "neighbourhood"] = _f("neighbourhood: on a world of more than 64 pieces "
+                                             "only those near the path are simulated, and the "
+                                             "run strayed beyond them")
     measured: float | None = _f("in unit; null for stability")
     threshold: float | None = _f("in unit; null for stability")
     unit: str | None = _f("\"m\", \"rad\" or \"contacts\"")

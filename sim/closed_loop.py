@@ -9,6 +9,8 @@ is the policy's run on its own model and gives the heading the run is judged aga
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from planners.errors import InvalidParameter
@@ -16,10 +18,11 @@ from planners.kinematics import Robot
 from planners.polyline import Polyline
 from planners.schedule import FeedbackPolicy, Motion, WheelSchedule
 from planners.world import World
+from sim import neighbourhood
 from sim.calibration import Calibration
 from sim.disturbance import NONE, Disturbance, from_spec
 from sim.model import TIMESTEP
-from sim.validate import Run, SimResult, validate
+from sim.validate import Failure, Run, SimResult, validate
 
 
 def _policy_plan(run: Run, policy: FeedbackPolicy, applied: list):
@@ -53,11 +56,20 @@ def validate_motion(motion: Motion, world: World, robot: Robot, path: Polyline,
     Closed loop for a motion without feedback is refused, naming validation.mode."""
     mode = mode or ("open_loop" if motion.feedback is None else "closed_loop")
     disturbed = from_spec(disturbance)
-    if mode == "open_loop":
-        return validate(motion.schedule, world, robot, path, disturbance=disturbed)
-    if motion.feedback is None:
+    if mode == "closed_loop" and motion.feedback is None:
         raise InvalidParameter("validation.mode closed_loop needs a controller with a feedback "
                                "policy (mpc); the others can only be replayed open loop",
                                "validation.mode")
-    return closed_loop(motion.feedback(), motion.schedule, world, robot, path,
-                       disturbance=disturbed)
+    simulated = neighbourhood.near(world, path.points)
+    if mode == "open_loop":
+        result = validate(motion.schedule, simulated, robot, path, disturbance=disturbed)
+    else:
+        result = closed_loop(motion.feedback(), motion.schedule, simulated, robot, path,
+                             disturbance=disturbed)
+    if simulated is world or result.max_deviation_m <= neighbourhood.NEAR_M:
+        return result
+    strayed = Failure("neighbourhood", result.max_deviation_m, neighbourhood.NEAR_M, "m",
+                      f"strayed {result.max_deviation_m:.2f} m from the path, beyond the "
+                      f"{neighbourhood.NEAR_M} m whose obstacles were simulated")
+    return replace(result, passed=False, reason=result.reason or strayed.text,
+                   failures=(*result.failures, strayed))

@@ -76,7 +76,8 @@ TOLERANCES = Tolerances()
 class Failure:
     """One criterion `passed` needs that the run did not meet."""
 
-    criterion: str  # "stability", "contact", "clearance", "final_error" or "yaw_drift"
+    criterion: str  # "stability", "contact", "clearance", "final_error", "yaw_drift" or
+    # "neighbourhood" (sim/neighbourhood.py)
     measured: float | None  # None for stability, which has no number
     threshold: float | None
     unit: str | None

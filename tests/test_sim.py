@@ -3,6 +3,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+import shapely
 
 from planners import paper
 from planners.decomposition import DecompositionController
@@ -12,8 +13,9 @@ from planners.kinematics import WHEEL_ORDER, Robot, inverse
 from planners.polyline import Polyline
 from planners.schedule import WheelSchedule
 from planners.world import Circle, PolygonObstacle, Rectangle, World
-from sim import clearance
+from sim import clearance, neighbourhood
 from sim.calibration import Calibration
+from sim.closed_loop import validate_motion
 from sim.model import chassis_height, compiled, obstacle_geoms
 from sim.validate import TOLERANCES, judge, validate
 
@@ -220,3 +222,27 @@ def test_the_clearance_tracker_skipping_checks_while_driving_and_turning_misses_
                                  for g in tracker.p.robot_geoms))
             assert tracker.least == pytest.approx(brute, abs=1e-12)
     assert skipped > 0  # the skipping was exercised
+
+
+def test_on_a_large_world_only_the_obstacles_near_the_path_are_simulated_with_the_same_result():
+    # 200 posts 3-10 m off a 1.5 m run, and the box it passes 5 cm from (as above).
+    far = tuple(Circle((x, y), 0.05) for x in np.linspace(-4.0, 6.0, 20)
+                for y in np.linspace(3.0, 10.0, 10))
+    world = World((-5.0, -5.0), (7.0, 11.0), (Rectangle((0.5, 0.225), (1.0, 0.6)), *far),
+                  ROBOT.outline, 0.25)
+    path = Polyline(np.array([(0.0, 0.0), (1.5, 0.0)]))
+    simulated = neighbourhood.near(world, path.points)
+    assert len(world.pieces) > neighbourhood.SIMULATE_ALL_UP_TO
+    # Kept: every piece whose core the centre could reach within the clearance from NEAR_M off
+    # the path; the far posts (3 m and more, beyond 2 m plus the body's reach) are not.
+    line = shapely.LineString(path.points)
+    reach = neighbourhood.NEAR_M + world.max_radius + world.clearance
+    expected = {i // len(world.footprint.parts) for i, core in enumerate(world.cores)
+                if shapely.distance(line, core) <= reach}
+    assert len(simulated.pieces) == len(expected) < len(world.pieces)
+    motion = DirectController().motion(path, ROBOT, world)
+    whole = validate(motion.schedule, world, ROBOT, path)
+    near = validate_motion(motion, world, ROBOT, path)
+    assert not near.passed and [f.criterion for f in near.failures] == ["clearance"]
+    assert near.min_clearance_m == pytest.approx(whole.min_clearance_m, abs=1e-9)
+    assert near.final_position_error_m == pytest.approx(whole.final_position_error_m, abs=1e-9)

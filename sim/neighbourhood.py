@@ -1,0 +1,34 @@
+"""The obstacles a simulated run can meet. On a warehouse map MuJoCo would otherwise build and
+step thousands of far pieces (a 6 m validated request on bench/warehouse.py's map took 19 s);
+it gets those within NEAR_M of the planned path instead, and a run that strays farther from the
+path than that fails (`neighbourhood`), so what it says of the clearance stays exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from planners.world import Circle, PolygonObstacle, World
+
+NEAR_M = 2.0  # how far from the path the simulated robot may stray and still be judged
+SIMULATE_ALL_UP_TO = 64  # pieces: small worlds are simulated whole, as before
+
+
+def near(world: World, path_points: np.ndarray) -> World:
+    """`world` with only the pieces the body could come within the clearance of while its
+    centre stays within NEAR_M of the polyline `path_points` (all of them in a small world)."""
+    if len(world.pieces) <= SIMULATE_ALL_UP_TO:
+        return world
+    points = np.asarray(path_points, dtype=float)
+    line = shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
+    # The tree holds the configuration-space cores (one per piece and body part); a core
+    # within its radius plus the clearance of the centre's reach is one the body can meet.
+    hits = world.tree.query(line, predicate="dwithin",
+                            distance=NEAR_M + world.max_radius + world.clearance)
+    pieces = [world.pieces[i] for i in np.unique(hits // len(world.footprint.parts))]
+    obstacles = tuple(
+        Circle(tuple(p.center), p.radius) if p.polygon is None
+        else PolygonObstacle(tuple(map(tuple, p.polygon.exterior.coords[:-1])))
+        for p in pieces)
+    return World(world.bounds_min, world.bounds_max, obstacles, world.footprint, world.clearance,
+                 world.heading)
