@@ -35,13 +35,17 @@ def far_apart_circles(count: int) -> list[dict]:
 
 @pytest.mark.parametrize("change,field", [
     ({"robot": {"wheel_radius": 0.01}, "goal": {"x": 20.0, "y": 0.0}}, "robot.wheel_radius"),
-    ({"robot": {"max_wheel_accel": 0.1}}, "robot.max_wheel_accel"),
+    # (the README example at 0.1 rad/s^2 is about 6 s of work since MuJoCo's 4 ms steps:
+    # allowed; 30 m at it is not)
+    ({"robot": {"max_wheel_accel": 0.1}, "goal": {"x": 30.0, "y": 0.0}, "obstacles": []},
+     "robot.max_wheel_accel"),
     ({"goal": {"x": 1e4, "y": 0.0}}, "goal"),
     ({"goal": {"x": 60.0, "y": 60.0}, "obstacles": far_apart_circles(1000),
       "planner": {"algorithm": "rrtstar"}, "validate": False, "controllers": ["direct"]},
      "obstacles"),  # (auto routes 1000 pieces on its grid, well within the budget)
     ({"planner": {"algorithm": "rrtstar", "iterations": 1_000_000}}, "planner.iterations"),
-    ({"decomposition": {"segments": 1000, "wheel_speed": 0.1}}, "decomposition.wheel_speed"),
+    ({"decomposition": {"segments": 1000, "wheel_speed": 0.1}, "goal": {"x": 3.0, "y": -1.0}},
+     "decomposition.wheel_speed"),  # (the README example's 1.6 m at this is 10 s: allowed)
 ])
 def test_too_much_work_is_refused_at_once_naming_the_field(change, field):
     began = time.perf_counter()

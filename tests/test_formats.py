@@ -128,8 +128,13 @@ def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, co
         at = [int(np.argmin(np.linalg.norm(motion - p, axis=1))) for p in xy]
         assert np.all(np.diff(at) > 0) and at[-1] == len(motion) - 1
         np.testing.assert_allclose(xy, motion[at], atol=1e-5)
-        for p, v in zip(xy[:-1], vertices[:-1], strict=True):  # the last: where it stops
-            assert np.linalg.norm(p - v) <= np.min(np.linalg.norm(motion - v, axis=1)) + 1e-5
+        # The least total distance in order (service/formats/motion.py): so each node, its
+        # neighbours fixed, is the motion's nearest point to its vertex between them (the
+        # first is the start; the last, where it stops).
+        for i in range(1, len(xy) - 1):
+            between = motion[at[i - 1] + 1:at[i + 1]]
+            nearest = np.min(np.linalg.norm(between - vertices[i], axis=1))
+            assert np.linalg.norm(xy[i] - vertices[i]) <= nearest + 1e-5
     else:
         np.testing.assert_allclose(xy, vertices, atol=1e-12)
     assert [n["sequenceId"] for n in nodes] == list(range(0, 2 * len(nodes), 2))
