@@ -16,6 +16,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from conftest import without_straight_runs
 from fastapi.testclient import TestClient
 from scipy.interpolate import BSpline
 
@@ -267,16 +268,6 @@ def path_of(client, plan_id: str, **query) -> dict:
     answer = client.get(f"/v1/plans/{plan_id}/path", params=query)
     assert answer.status_code == 200, answer.text
     return answer.json()
-
-
-def without_straight_runs(points: np.ndarray) -> np.ndarray:
-    keep = [0]
-    for i in range(1, len(points) - 1):
-        into, out = points[i] - points[keep[-1]], points[i + 1] - points[i]
-        cross = into[0] * out[1] - into[1] * out[0]
-        if abs(cross) > 1e-5 * np.linalg.norm(into) * np.linalg.norm(out) or into @ out < 0:
-            keep.append(i)
-    return points[keep + [len(points) - 1]]
 
 
 @pytest.mark.parametrize("controller", ["decomposition", "direct", "path"])

@@ -16,6 +16,7 @@ import jsonschema
 import numpy as np
 import pytest
 import shapely
+from conftest import without_straight_runs
 from scipy.interpolate import BSpline
 
 from planners import kinematics
@@ -71,17 +72,6 @@ def planned():
     return out
 
 
-def without_straight_runs(points: np.ndarray) -> np.ndarray:
-    """The points less those in the middle of a straight run (two moves in one direction, as
-    a staircase gives when a y-first step follows an x-first one); the waypoints are rounded to
-    1 um, so a run bends by up to about 1e-5 rad."""
-    keep = [0]
-    for i in range(1, len(points) - 1):
-        into, out = points[i] - points[keep[-1]], points[i + 1] - points[i]
-        cross = into[0] * out[1] - into[1] * out[0]
-        if abs(cross) > 1e-5 * np.linalg.norm(into) * np.linalg.norm(out) or into @ out < 0:
-            keep.append(i)
-    return points[keep + [len(points) - 1]]
 
 
 def wrapped(angle: float) -> float:
