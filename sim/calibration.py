@@ -37,6 +37,7 @@ TOP_WHEEL_SPEED = 16.0
 # A fit outside these is not a calibration (a robot the model cannot drive at cruise, e.g. far
 # from the sizes it was tuned for): the drive is then left as it is, and the payload says so.
 GAIN_RANGE = (0.9, 1.1)
+MOVING_M_S = 1e-6  # below this the travel has no direction to correct: a turn in place
 
 
 @dataclass(frozen=True)
@@ -47,10 +48,16 @@ class Calibration:
     loss: float  # m/s of commanded body speed that moves nothing
 
     def command(self, speeds: np.ndarray, robot: Robot) -> np.ndarray:
-        """The wheel commands (4,) that make the robot move as `speeds` say."""
+        """The wheel commands (4,) that make the robot move as `speeds` say. The loss is a
+        speed of travel, so only the twist's travel is corrected for it; its turn rate is
+        scaled by the gain alone. (Scaling all four wheels by the travel's factor, as this
+        did, multiplied a turn in place with a trace of travel by up to thousands: a turning
+        optimal motion spun 1 rad off in MuJoCo.) With the heading held, the two agree."""
         twist = forward(robot, speeds)
         speed = float(np.hypot(twist[0], twist[1]))
-        return speeds * ((speed + self.loss) / (self.gain * speed) if speed > 0 else 1 / self.gain)
+        travel = (speed + self.loss) / (self.gain * speed) if speed > MOVING_M_S else 1 / self.gain
+        return inverse(robot, np.array([twist[0] * travel, twist[1] * travel,
+                                        twist[2] / self.gain]))
 
     def payload(self) -> dict:
         return {"gain": self.gain, "loss_m_s": self.loss}

@@ -11,7 +11,7 @@ from planners.direct import DirectController
 from planners.footprint import ROLLERS
 from planners.kinematics import WHEEL_ORDER, Robot, inverse
 from planners.polyline import Polyline
-from planners.schedule import WheelSchedule
+from planners.schedule import WheelSchedule, rollout
 from planners.world import Circle, PolygonObstacle, Rectangle, World
 from sim import clearance, neighbourhood
 from sim.calibration import Calibration
@@ -246,3 +246,17 @@ def test_on_a_large_world_only_the_obstacles_near_the_path_are_simulated_with_th
     assert not near.passed and [f.criterion for f in near.failures] == ["clearance"]
     assert near.min_clearance_m == pytest.approx(whole.min_clearance_m, abs=1e-9)
     assert near.final_position_error_m == pytest.approx(whole.final_position_error_m, abs=1e-9)
+
+
+def test_a_turn_with_a_trace_of_travel_turns_as_scheduled():
+    # The drive calibration corrects the travel for its loss; a turn in place with 0.5 mm/s of
+    # travel must not have its turn rate multiplied by that correction (it was, 2.5x here).
+    wheels = inverse(ROBOT, np.array([0.0005, 0.0, 0.5]))
+    schedule = WheelSchedule(np.array([0.0, 0.3, 1.7, 2.0]),
+                             np.array([wheels * 0.5, wheels, wheels * 0.5]), np.zeros(2), 0.0)
+    planned = rollout(schedule, ROBOT)
+    result = validate(schedule, World((-2.0, -2.0), (2.0, 2.0)), ROBOT,
+                      Polyline(np.array([(0.0, 0.0), (0.01, 0.0)])))
+    assert planned.headings[-1] == pytest.approx(0.85)
+    assert result.trajectory[-1, 3] == pytest.approx(planned.headings[-1], abs=0.02)
+    assert np.linalg.norm(result.trajectory[-1, 1:3] - planned.positions[-1]) < 0.01
