@@ -106,11 +106,14 @@ def problem(code: str, detail: str, errors: list[dict] | None = None,
 def _field(error: dict) -> str:
     """A pydantic error location as a dotted request field ("obstacles.3.radius"). The tags
     pydantic adds for the members of a plain union ("constrained-int", "literal['auto']") are
-    not fields and are left out; a discriminated union's tag ("circle") is kept."""
+    not fields and are left out; a discriminated union's tag ("circle") is kept, and a tag
+    that names no member is blamed on the tag's own field ("validation.disturbance.kind")."""
     if error["type"] == "json_invalid":
         return "body"
     parts = [str(p) for p in error["loc"] if p != "body"]
-    return ".".join(p for p in parts if not any(c in p for c in "-[(")) or "body"
+    if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        parts.append(str(error.get("ctx", {}).get("discriminator", "")).strip("'\""))
+    return ".".join(p for p in parts if p and not any(c in p for c in "-[(")) or "body"
 
 
 def _methods(app: FastAPI, path: str) -> list[str]:
@@ -196,7 +199,13 @@ ANY_ROUTE = declared(
     (500, "INTERNAL_ERROR: a bug; it is logged with the request id"),
     (503, "OVERLOADED: too many open connections"),
 )
-PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(
+# The fleet layer's answers (service/fleet.py), on every /v1 route it guards.
+AUTH_ERRORS = ((401, "UNAUTHORIZED: no API key, or an unknown one (when keys are configured)"),
+               (429, "TOO_MANY_REQUESTS: over the key's concurrency or rate (Retry-After)"))
+IDEMPOTENCY_ERRORS = ((409, "IDEMPOTENCY_KEY_REUSED: the key was used with another body; "
+                            "IDEMPOTENCY_KEY_IN_USE: the first request with it is still "
+                            "being served"),)
+PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(*AUTH_ERRORS, *IDEMPOTENCY_ERRORS,
     (422, "INVALID_REQUEST (with the offending fields; also malformed JSON, invalid UTF-8, "
           "nesting deeper than 32, a repeated key), or a request the domain refuses: "
           + ", ".join(DOMAIN_CODES)),

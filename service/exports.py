@@ -24,8 +24,8 @@ from sqlalchemy import select
 
 from planners.errors import MecaplanError
 from service import pipeline
-from service.app import TITLES, problem
-from service.fleet import AUTH_ERRORS, _documented, _owner
+from service.app import AUTH_ERRORS, TITLES, problem
+from service.fleet import _documented, _owner
 from service.formats import nav_path
 from service.formats.motion import PATH
 from service.formats.nav_path import nav_msgs_path, trajectory

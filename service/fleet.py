@@ -25,6 +25,8 @@ from fastapi.responses import JSONResponse, Response
 from service import maps
 from service.app import (
     ANY_ROUTE,
+    AUTH_ERRORS,
+    IDEMPOTENCY_ERRORS,
     PLAN_200,
     TITLES,
     Answer,
@@ -52,11 +54,6 @@ def _documented(*pairs: tuple[int, str]) -> dict:
     return ANY_ROUTE | declared((422, "INVALID_REQUEST: a malformed id or body"), *pairs)
 
 
-AUTH_ERRORS = ((401, "UNAUTHORIZED: no API key, or an unknown one (when keys are configured)"),
-               (429, "TOO_MANY_REQUESTS: over the key's concurrency or rate (Retry-After)"))
-IDEMPOTENCY_ERRORS = ((409, "IDEMPOTENCY_KEY_REUSED: the key was used with another body; "
-                            "IDEMPOTENCY_KEY_IN_USE: the first request with it is still "
-                            "being served"),)
 NOT_FOUND = ((404, "NOT_FOUND: no such resource for this API key (or it expired)"),)
 
 

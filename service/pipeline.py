@@ -183,6 +183,9 @@ def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
     except MecaplanError as error:
         if error.field in FIELDS:
             error.field = FIELDS[error.field]
+        if error.field == "obstacles" and map_data is not None and error.code == "WORK_TOO_LARGE":
+            error.field = "map"  # the map's pieces are the obstacles that drive it
+            error.detail = error.detail.replace("obstacles drives it", "map drives it")
         raise
 
 

@@ -329,7 +329,7 @@ class MapGrid(Body):
     resolution: float = _f("m per pixel")
     origin: list[float] = _f("[x, y, yaw] of the lower-left pixel: m, m, rad")
     mode: str = _f("map_server mode: trinary, scale or raw")
-    negate: int = _f("map_server negate: 1 when white is occupied")
+    negate: bool = _f("map_server negate: true (1) when white is occupied")
     unknown_is_occupied: bool = _f("unknown cells were turned into obstacles")
 
 

@@ -82,7 +82,7 @@ SMALL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 0.6, "y": 0.2}, "clearance
 
 
 @pytest.mark.parametrize("change,field", [
-    ({"validation": {"disturbance": {"kind": "earthquake"}}}, "validation.disturbance"),
+    ({"validation": {"disturbance": {"kind": "earthquake"}}}, "validation.disturbance.kind"),
     ({"validation": {"disturbance": {"kind": "push", "impulse_ns": -1, "at_s": 1}}},
      "validation.disturbance.push.impulse_ns"),
     ({"validation": {"disturbance": {"kind": "push", "impulse_ns": 5}}},

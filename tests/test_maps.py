@@ -14,11 +14,14 @@ import shapely
 import sqlalchemy as sa
 from conftest import serve
 
-from service import auth
+from planners.errors import MecaplanError
+from service import auth, pipeline
 from service.fleet_cli import FleetSettings
 from service.formats import ros_map
 from service.guard import MAX_MAP_BODY_BYTES
+from service.map_data import map_data
 from service.responses import MapVersionInfo, MapVersionObstacles, MapVersions
+from service.schemas import PlanRequest
 from service.store import SCHEMA_VERSION, Store
 
 RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
@@ -215,7 +218,7 @@ GOOD = pgm(hall(255, 0, 128))
         [[0, 0], [1, 1], [1, 0], [0, 1], [0, 0]]]}}, 422, "INVALID_MAP", "geojson.coordinates"),
     ({"format": "obstacles", "obstacles": [{"type": "rectangle", "min": [1, 1], "max": [0, 2]}]},
      422, "INVALID_MAP", "obstacles.0"),
-    ({"format": "svg", "data": "<svg/>"}, 422, "INVALID_REQUEST", "body"),
+    ({"format": "svg", "data": "<svg/>"}, 422, "INVALID_REQUEST", "format"),
 ])
 def test_bad_maps_are_refused_and_nothing_is_written(url, upload, status, code, field):
     answer = httpx.put(f"{url}/v1/maps/refused", json=upload, timeout=30)
@@ -277,3 +280,17 @@ def test_a_version_2_database_gains_the_maps_table(tmp_path):
     assert store.version() == SCHEMA_VERSION == 3
     stored = store.put_map("", "m", "obstacles", {"obstacles": 0}, "[]")
     assert (stored.version, store.get_map("", "m").obstacles) == (1, "[]")
+
+
+def test_too_much_work_on_a_map_names_the_map_not_the_obstacles_the_request_never_sent():
+    racks = [{"type": "rectangle", "min": [x, y], "max": [x + 0.5, y + 0.2]}
+             for x in np.arange(2.0, 40.0, 1.0) for y in np.arange(2.0, 40.0, 1.0)]
+    stored = map_data("racks", 1, "racks-1", {"bounds": None, "extent": [[2, 2], [40.5, 39.2]]},
+                      json.dumps(racks))
+    request = PlanRequest.model_validate({"start": {"x": 0.5, "y": 0.5},
+                                          "goal": {"x": 41.0, "y": 40.0},
+                                          "map": {"id": "racks"}, "validate": False,
+                                          "controllers": ["direct"]})
+    with pytest.raises(MecaplanError) as refused:
+        pipeline.run(request, work_budget_s=0.01, map_data=stored)
+    assert refused.value.code == "WORK_TOO_LARGE" and refused.value.field == "map"
