@@ -60,6 +60,7 @@ TITLES = {
     # the fleet API (service/fleet.py): stored plans, jobs, idempotency, callbacks, API keys
     "UNAUTHORIZED": "A valid API key is needed",
     "TOO_MANY_REQUESTS": "Over the API key's quota",
+    "UNSUPPORTED_MEDIA_TYPE": "The request body's encoding is not accepted",
     "IDEMPOTENCY_KEY_REUSED": "The Idempotency-Key was used with another body",
     "IDEMPOTENCY_KEY_IN_USE": "A request with this Idempotency-Key is still being served",
     "CALLBACK_NOT_ALLOWED": "The callback URL is not on the allowlist",
@@ -81,6 +82,7 @@ TITLES = {
 STATUS = {"BAD_REQUEST": 400, "UNAUTHORIZED": 401, "NOT_FOUND": 404, "METHOD_NOT_ALLOWED": 405,
           "REQUEST_TIMEOUT": 408, "IDEMPOTENCY_KEY_REUSED": 409, "IDEMPOTENCY_KEY_IN_USE": 409,
           "JOB_NOT_CANCELLABLE": 409, "PAYLOAD_TOO_LARGE": 413, "MAP_TOO_LARGE": 413,
+          "UNSUPPORTED_MEDIA_TYPE": 415,
           "TOO_MANY_REQUESTS": 429, "UNKNOWN_CONTROLLER": 404,
           "OVERLOADED": 503, "NOT_READY": 503, "TIMEOUT": 504, "WORKER_CRASHED": 500,
           "INTERNAL_ERROR": 500}
@@ -133,6 +135,12 @@ class StrictJsonRoute(APIRoute):
             return handler
 
         async def checked(request: Request) -> Response:
+            encoding = request.headers.get("content-encoding", "identity").strip().lower()
+            if encoding != "identity":  # a compressed body is not read as if it were JSON
+                detail = (f"Content-Encoding {encoding!r} is not accepted: send the JSON body "
+                          "uncompressed (answers are gzip-compressed on Accept-Encoding)")
+                return problem("UNSUPPORTED_MEDIA_TYPE", detail,
+                               [{"field": "Content-Encoding", "message": detail}])
             error = strictjson.check(await request.body())
             if error is not None:
                 return problem("INVALID_REQUEST", error.message,
@@ -206,6 +214,7 @@ IDEMPOTENCY_ERRORS = ((409, "IDEMPOTENCY_KEY_REUSED: the key was used with anoth
                             "IDEMPOTENCY_KEY_IN_USE: the first request with it is still "
                             "being served"),)
 PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(*AUTH_ERRORS, *IDEMPOTENCY_ERRORS,
+    (415, "UNSUPPORTED_MEDIA_TYPE: a Content-Encoding on the body (send it uncompressed)"),
     (422, "INVALID_REQUEST (with the offending fields; also malformed JSON, invalid UTF-8, "
           "nesting deeper than 32, a repeated key), or a request the domain refuses: "
           + ", ".join(DOMAIN_CODES)),

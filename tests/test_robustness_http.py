@@ -1,6 +1,7 @@
 """Hostile and unlucky peers, against a real uvicorn with real workers (issue 9, items 5 to 8)."""
 
 import asyncio
+import gzip
 import json
 import logging
 import os
@@ -69,6 +70,16 @@ def test_every_error_is_problem_json(url, method, path, content, code, field):
     assert_problem(reply, status, code, field)
     if code == "METHOD_NOT_ALLOWED":
         assert reply.headers["allow"] == "POST"
+
+
+@pytest.mark.parametrize("path", ["/v1/plans", "/v1/jobs", "/v1/maps/packed"])
+def test_a_compressed_body_is_415_not_read_as_json(url, path):
+    body = gzip.compress(json.dumps({"start": {"x": 0, "y": 0}, "goal": {"x": 1, "y": 0}})
+                         .encode())
+    reply = httpx.request("PUT" if "maps" in path else "POST", f"{url}{path}", content=body,
+                          headers={"content-type": "application/json",
+                                   "content-encoding": "gzip"})
+    assert_problem(reply, 415, "UNSUPPORTED_MEDIA_TYPE", "Content-Encoding")
 
 
 @pytest.mark.parametrize("change,field", [
