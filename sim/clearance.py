@@ -36,7 +36,7 @@ import shapely
 
 from planners.footprint import Footprint
 from planners.kinematics import Robot
-from sim.model import HUB_TRAVEL, POINT_OBSTACLE_RADIUS
+from sim.model import HUB_TRAVEL, POINT_OBSTACLE_RADIUS, robot_geoms
 
 DIRECTIONS = 16  # fixed bound directions, 22.5 degrees apart: a bound >= cos(11.25) = 98 %
 # The box is grown for tilts up to this (or the tilt at the check, if more); a check made
@@ -97,9 +97,7 @@ def probe(model: mujoco.MjModel, robot: Robot, obstacle_geoms: np.ndarray,
     the origin, so their model pose is their place); `point_obstacles` marks the posts that
     stand for radius-0 obstacles."""
     chassis = model.body("chassis").id
-    geoms = np.array([g for g in range(model.ngeom)
-                      if model.body_rootid[model.geom_bodyid[g]] == chassis
-                      and model.geom_contype[g]], dtype=int)
+    geoms = np.flatnonzero(robot_geoms(model) & (model.geom_contype != 0))
     planes = [_half_planes(model, int(g), bool(point))
               for g, point in zip(obstacle_geoms, point_obstacles, strict=True)]
     size = max([len(n) for n, _ in planes], default=1)

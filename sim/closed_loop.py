@@ -25,9 +25,14 @@ from sim.model import TIMESTEP
 from sim.validate import Failure, Run, SimResult, validate
 
 
+def _period_steps(policy: FeedbackPolicy) -> int:
+    """Physics steps per control period (at least one)."""
+    return max(1, int(round(policy.period_s / TIMESTEP)))
+
+
 def _policy_plan(run: Run, policy: FeedbackPolicy, applied: list):
     """(physics steps, wheels) per period, each from the state measured at its start."""
-    steps = max(1, int(round(policy.period_s / TIMESTEP)))
+    steps = _period_steps(policy)
     period = steps * TIMESTEP
     while (wheels := policy(len(applied) * period, *run.chassis_state())) is not None:
         wheels = np.asarray(wheels, dtype=float)
@@ -42,8 +47,7 @@ def closed_loop(policy: FeedbackPolicy, planned: WheelSchedule, world: World, ro
     run = Run(planned, world, robot, drive=drive, disturbance=disturbance)
     applied: list[np.ndarray] = []
     run.drive_plan(_policy_plan(run, policy, applied))
-    period = max(1, int(round(policy.period_s / TIMESTEP))) * TIMESTEP
-    sent = WheelSchedule(times=period * np.arange(len(applied) + 1),
+    sent = WheelSchedule(times=_period_steps(policy) * TIMESTEP * np.arange(len(applied) + 1),
                          speeds=np.array(applied).reshape(-1, 4), start=planned.start,
                          heading=planned.heading)
     return run.result(planned, path, "closed_loop", sent)

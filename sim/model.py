@@ -137,6 +137,12 @@ def obstacle_geoms(model: mujoco.MjModel, world: World) -> tuple[np.ndarray, np.
     return ids, points
 
 
+def robot_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Which geoms are the robot's (ngeom booleans): those of the chassis's body tree. Not
+    `geom_bodyid != 0`: each obstacle has a body of its own too."""
+    return model.body_rootid[model.geom_bodyid] == model.body("chassis").id
+
+
 def chassis_height(robot: Robot) -> float:
     """Height of the chassis frame at rest: the wheel axles, lowered by the loaded springs."""
     load = (CHASSIS_MASS + 4 * (0.7 + ROLLERS * 0.02)) * 9.81 / 4

@@ -26,7 +26,7 @@ from planners.world import World
 from sim import clearance as body_clearance
 from sim.calibration import Calibration, calibration
 from sim.disturbance import NONE, Disturbance
-from sim.model import TIMESTEP, chassis_height, compiled, obstacle_geoms
+from sim.model import TIMESTEP, chassis_height, compiled, obstacle_geoms, robot_geoms
 
 # Physics steps between reads of contacts, clearance, stability and energy: at most 10 ms
 # (Tolerances.clearance_m rests on it), 8 ms at sim/model.py's 4 ms step.
@@ -223,7 +223,7 @@ class Run:
         self.actuators = [model.actuator(name).id for name in WHEEL_ORDER]
         self.wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
         self.chassis = model.body("chassis").id
-        self.robot_geom = np.array([model.geom_bodyid[g] != 0 for g in range(model.ngeom)])
+        self.robot_geom = robot_geoms(model)
         obstacles, points = obstacle_geoms(model, world)
         self.obstacle_geom = np.zeros(model.ngeom, dtype=bool)
         self.obstacle_geom[obstacles] = True
