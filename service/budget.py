@@ -83,6 +83,7 @@ class Work:
     planned: bool = False  # planning is done: its cost is spent, not estimated
     mpc_reference: str = "direct"
     mpc_speed_fraction: float = DEFAULT_SPEED_FRACTION
+    obstacles_field: str = "obstacles"  # where the pieces come from: "map" when it names one
 
 
 # The request field each parameter of Work comes from (the distance and the obstacles are the
@@ -175,8 +176,8 @@ def check(work: Work, budget_s: float, stage: str, defaults: Work,
 
 def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> str:
     """The parameter whose default value cuts the estimate most, if that cut is at least
-    twofold; else `obstacles` if planning dominates the estimate, `goal` (the distance) if the
-    schedules do."""
+    twofold; else the obstacles (`obstacles`, or `map`) if planning dominates the estimate,
+    `goal` (the distance) if the schedules do."""
     base = total_s(work, durations)
     best, field = base / 2, None
     for name, request_field in PARAMETERS.items():
@@ -187,4 +188,4 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
             best, field = seconds, request_field
     if field is not None:
         return field
-    return "obstacles" if planning_s(work) > base / 2 else "goal"
+    return work.obstacles_field if planning_s(work) > base / 2 else "goal"

@@ -151,7 +151,8 @@ def work_of(request: PlanRequest, robot: Robot, world: World) -> budget.Work:
         wheel_speed=spec.wheel_speed or robot.max_wheel_speed,
         segments=least_segments(spec, distance), ramped=spec.ramped,
         controllers=tuple(request.controllers), validate=request.validate_,
-        mpc_reference=request.mpc.reference, mpc_speed_fraction=request.mpc.speed_fraction)
+        mpc_reference=request.mpc.reference, mpc_speed_fraction=request.mpc.speed_fraction,
+        obstacles_field="obstacles" if request.map is None else "map")
 
 
 def least_segments(spec: DecompositionIn, distance: float) -> int:
@@ -183,9 +184,6 @@ def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
     except MecaplanError as error:
         if error.field in FIELDS:
             error.field = FIELDS[error.field]
-        if error.field == "obstacles" and map_data is not None and error.code == "WORK_TOO_LARGE":
-            error.field = "map"  # the map's pieces are the obstacles that drive it
-            error.detail = error.detail.replace("obstacles drives it", "map drives it")
         raise
 
 
