@@ -25,7 +25,8 @@ from pydantic import Field
 from planners.errors import MecaplanError
 from planners.footprint import POINT
 from planners.obstacles import merge
-from planners.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
+from planners.world import World, bounding_box
+from service import pipeline
 from service.app import ANY_ROUTE, StrictJsonRoute, declared, problem
 from service.formats import geojson, ros_map
 from service.guard import MAX_MAP_BODY_BYTES
@@ -106,9 +107,7 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
         if isinstance(upload, GeoJsonMapIn):
             given = geojson.obstacles_from_geojson(upload.geojson, MAX_MAP_OBSTACLES)
         else:
-            given = tuple(Circle(tuple(o.center), o.radius) if o.type == "circle"
-                          else PolygonObstacle(tuple(map(tuple, o.points))) if o.type == "polygon"
-                          else Rectangle(tuple(o.min), tuple(o.max)) for o in upload.obstacles)
+            given = pipeline.obstacles_of(upload.obstacles)
         merged = merge(given)
         obstacles = merged.obstacles
         lo, hi = bounding_box([], obstacles, 0.0)

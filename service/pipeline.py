@@ -28,10 +28,11 @@ from planners.mpc import MpcController
 from planners.obstacles import merge
 from planners.optimal import OptimalController
 from planners.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
+from planners.world import Obstacle as PlanarObstacle  # the request's is schemas.Obstacle
 from service import budget
 from service.budget import DEFAULT_WORK_BUDGET_S
 from service.map_data import MapData
-from service.schemas import DecompositionIn, PlannerIn, PlanRequest, RobotIn
+from service.schemas import DecompositionIn, Obstacle, PlannerIn, PlanRequest, RobotIn
 from sim.closed_loop import validate_motion
 
 BOUNDS_MARGIN_M = 1.0
@@ -61,19 +62,18 @@ def build_robot(request: PlanRequest) -> Robot:
                  footprint=footprint)
 
 
+def obstacles_of(items: list[Obstacle]) -> tuple[PlanarObstacle, ...]:
+    """The request's (or a map upload's) obstacles as the planners' values."""
+    return tuple(Circle(tuple(o.center), o.radius) if o.type == "circle"
+                 else PolygonObstacle(tuple(tuple(p) for p in o.points)) if o.type == "polygon"
+                 else Rectangle(tuple(o.min), tuple(o.max)) for o in items)
+
+
 def build_world(request: PlanRequest, robot: Robot, map_data: MapData | None = None) -> World:
     """The World of the request for the robot's outline at the held heading, its obstacles
     merged first (planners/obstacles.py) and laid over the map's, if it names one; a malformed
     obstacle is named by its index in the request."""
-    obstacles = []
-    for o in request.obstacles:
-        if o.type == "circle":
-            obstacles.append(Circle(tuple(o.center), o.radius))
-        elif o.type == "polygon":
-            obstacles.append(PolygonObstacle(tuple(tuple(p) for p in o.points)))
-        else:
-            obstacles.append(Rectangle(tuple(o.min), tuple(o.max)))
-    obstacles = tuple(obstacles)
+    obstacles = obstacles_of(request.obstacles)
     merged = merge(obstacles)
     start, goal = (request.start.x, request.start.y), (request.goal.x, request.goal.y)
     margin = BOUNDS_MARGIN_M + robot.outline.reach + request.clearance
