@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import asyncio
 import datetime as dt
-import json
 import logging
-import time
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel
-from sqlalchemy import select
 
 from planners.errors import MecaplanError
 from service import pipeline
@@ -32,7 +29,7 @@ from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import order_from_plan
 from service.formats.vda5050_schema import openapi_schema
 from service.schemas import CONTROLLERS, PlanRequest
-from service.store import Store, plans
+from service.store import Store
 
 log = logging.getLogger("mecaplan.exports")
 router = APIRouter()
@@ -52,14 +49,12 @@ CONTROLLER_HELP = ("whose motion: decomposition (the staircase corners), direct,
 
 
 def _stored(store: Store, plan_id: str, owner: str) -> tuple[PlanRequest, dict] | None:
-    """The plan's request and payload, read as Store.get_plan reads the payload alone."""
-    with store.engine.connect() as conn:
-        row = conn.execute(select(plans.c.request, plans.c.response).where(
-            plans.c.id == plan_id, plans.c.owner == owner,
-            plans.c.expires > time.time())).first()
-    if row is None:
+    """The plan's request and payload."""
+    found = store.get_plan_and_request(plan_id, owner)
+    if found is None:
         return None
-    return PlanRequest.model_validate_json(row.request), json.loads(row.response)
+    request, payload = found
+    return PlanRequest.model_validate_json(request), payload
 
 
 async def _export(http: Request, plan_id: str, write) -> Response:

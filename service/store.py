@@ -230,11 +230,20 @@ class Store:
             return _put_plan(conn, owner, request, response, self.retention_s)
 
     def get_plan(self, plan_id: str, owner: str) -> dict | None:
+        row = self._plan_row(plan_id, owner, plans.c.response)
+        return None if row is None else json.loads(row.response)
+
+    def get_plan_and_request(self, plan_id: str, owner: str) -> tuple[str, dict] | None:
+        """The request (its JSON, as stored) and the payload: what an export rebuilds from."""
+        row = self._plan_row(plan_id, owner, plans.c.request, plans.c.response)
+        return None if row is None else (row.request, json.loads(row.response))
+
+    def _plan_row(self, plan_id: str, owner: str, *columns):
+        """The unexpired plan's `columns`, if `owner` stored it."""
         with self.engine.connect() as conn:
-            row = conn.execute(select(plans.c.response).where(
+            return conn.execute(select(*columns).where(
                 plans.c.id == plan_id, plans.c.owner == owner,
                 plans.c.expires > time.time())).first()
-        return None if row is None else json.loads(row.response)
 
     # maps
 
