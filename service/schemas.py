@@ -14,6 +14,7 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 from planners import global_path
 from planners.errors import MecaplanError
 from planners.global_path import ALGORITHMS, DEFAULT_ITERATIONS, TIMED_IN_CPP
+from planners.mpc import DEFAULT_SPEED_FRACTION, REFERENCES, SPEED_FRACTION_RANGE
 from service.formats.factsheet import robot_from_factsheet, source_field
 
 COORDINATE_LIMIT_M = 1e4
@@ -57,14 +58,15 @@ class OptimalIn(Strict):
 
 
 class MpcIn(Strict):
-    reference: Literal["direct", "optimal"] = Field("direct", description=(
+    reference: Literal[REFERENCES] = Field("direct", description=(
         "the motion the MPC tracks: direct's (legs rest to rest at the diamond limit) or "
         "optimal's minimum-time motion with the heading held (its fallback to direct reported "
         "under metrics.mpc.reference_solve)"))
-    speed_fraction: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=1.0, description=(
+    speed_fraction: Annotated[float, Field(allow_inf_nan=False, ge=SPEED_FRACTION_RANGE[0],
+                                           le=SPEED_FRACTION_RANGE[1], description=(
         "0.5-1: the reference is slowed in time by this, so it runs at this share of the wheel "
         "speed limit and its square of the acceleration limit, the rest left for feedback; "
-        "reported in metrics.mpc"))] = 0.95
+        "reported in metrics.mpc"))] = DEFAULT_SPEED_FRACTION
 
 
 class SlipIn(Strict):
