@@ -14,7 +14,7 @@ $(STAMP): requirements.lock pyproject.toml
 	touch $(STAMP)
 
 lint: install
-	.venv/bin/ruff check planners sim service tests bench study
+	.venv/bin/ruff check planners sim service tests bench
 
 test: install lint
 	.venv/bin/pytest

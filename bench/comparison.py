@@ -24,10 +24,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from worlds import suite  # noqa: E402
 
 from planners.errors import MecaplanError  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from service import pipeline  # noqa: E402
-from service.schemas import PlanRequest  # noqa: E402
-from study.suites import obstacle_json  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
+from service.contract.plan_request import PlanRequest  # noqa: E402
+from service.formats.obstacles import obstacle_json  # noqa: E402
+from service.planning import pipeline  # noqa: E402
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 

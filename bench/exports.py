@@ -20,10 +20,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from service import pipeline  # noqa: E402
+from service.contract.plan_request import PlanRequest  # noqa: E402
 from service.formats.nav_path import trajectory  # noqa: E402
 from service.formats.vda5050 import order_from_plan  # noqa: E402
-from service.schemas import PlanRequest  # noqa: E402
+from service.planning import pipeline  # noqa: E402
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 

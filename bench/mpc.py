@@ -20,13 +20,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from planners import paper, schedule  # noqa: E402
-from planners.decomposition import DecompositionController  # noqa: E402
-from planners.direct import DirectController  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.mpc import DIMS, MpcController, MpcSettings, wheel_map  # noqa: E402
-from planners.polyline import Polyline  # noqa: E402
-from planners.world import World  # noqa: E402
+from planners import paper  # noqa: E402
+from planners.control.decomposition import DecompositionController  # noqa: E402
+from planners.control.direct import DirectController  # noqa: E402
+from planners.control.metrics import measure  # noqa: E402
+from planners.control.mpc import DIMS, MpcController, MpcSettings, wheel_map  # noqa: E402
+from planners.geometry.polyline import Polyline  # noqa: E402
+from planners.geometry.world import World  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
 
 
 def ell(degrees: float) -> Polyline:
@@ -168,7 +169,7 @@ def main() -> None:
         rows["opti+ipopt"] = (np.array(stats.solve_times_ms), sched)
         ours = np.median(rows["daqp"][0])
         for solver, (times, sched) in rows.items():
-            metrics = schedule.measure(sched, robot, path)
+            metrics = measure(sched, robot, path)
             final = np.linalg.norm(np.subtract(metrics.end_point, path.points[-1]))
             ratio = np.median(times) / ours
             if solver in ratios:
@@ -193,7 +194,7 @@ def main() -> None:
                    "direct": DirectController(), "mpc": MpcController(settings)}
     for name, path in PROBLEMS.items():
         for label, controller in controllers.items():
-            metrics = schedule.measure(controller.schedule(path, robot), robot, path)
+            metrics = measure(controller.schedule(path, robot), robot, path)
             print(f"{name:<9}{label:<15}{metrics.duration_s:>8.2f}s{metrics.distance_m:>9.3f}m"
                   f"{1000 * metrics.max_deviation_m:>7.1f}mm{metrics.wheel_rotation_rad:>10.0f}r"
                   f"{metrics.direction_changes:>8}")

@@ -32,13 +32,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from worlds import CLEARANCE, suite  # noqa: E402
 
-from planners import kinematics, schedule  # noqa: E402
-from planners.global_path import plan  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.motion_profile import rest_to_rest_time  # noqa: E402
-from planners.optimal import SOLVER_CHAINS, OptimalController  # noqa: E402
-from planners.polyline import Polyline  # noqa: E402
-from planners.world import Circle, World  # noqa: E402
+from planners.control.metrics import measure  # noqa: E402
+from planners.control.optimal import SOLVER_CHAINS, OptimalController  # noqa: E402
+from planners.geometry.polyline import Polyline  # noqa: E402
+from planners.geometry.world import Circle, World  # noqa: E402
+from planners.paths.global_path import plan  # noqa: E402
+from planners.robot import kinematics  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
+from planners.robot.motion_profile import rest_to_rest_time  # noqa: E402
 
 INSIDE_M = 0.85
 
@@ -90,7 +91,7 @@ def main() -> None:
         reasons, clearances = [], []
         for solver in SOLVER_CHAINS:
             sched, stats, built = run(OptimalController(solver=solver), path, robot, case.world)
-            metrics = schedule.measure(sched, robot, path, case.world)
+            metrics = measure(sched, robot, path, case.world)
             table[solver].append((stats, metrics, built))
             line += (f"{stats.duration_s / stats.direct_duration_s:>14.3f}"
                      f"{stats.solve_time_ms:>7.0f}{stats.iterations or 0:>5}")

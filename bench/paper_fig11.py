@@ -23,11 +23,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from planners import paper  # noqa: E402
-from planners.decomposition import DecompositionController  # noqa: E402
-from planners.direct import DirectController  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.polyline import Polyline  # noqa: E402
-from planners.world import World  # noqa: E402
+from planners.control.decomposition import DecompositionController  # noqa: E402
+from planners.control.direct import DirectController  # noqa: E402
+from planners.geometry.polyline import Polyline  # noqa: E402
+from planners.geometry.world import World  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
 from sim.validate import validate  # noqa: E402
 
 

@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from worlds import FOOTPRINT, suite  # noqa: E402
 
 from planners.errors import PlanningError  # noqa: E402
-from planners.global_path import ALGORITHMS, plan  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.world import Circle, World  # noqa: E402
+from planners.geometry.world import Circle, World  # noqa: E402
+from planners.paths.global_path import ALGORITHMS, plan  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
 
 
 def dense_world(seed: int, count: int = 200) -> World:

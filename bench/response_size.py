@@ -31,9 +31,9 @@ from starlette.responses import JSONResponse
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # the project's service package, not bench/service.py
 
-from service.compact import compact  # noqa: E402
-from service.responses import Plan  # noqa: E402
-from service.schemas import PLAN_EXAMPLE  # noqa: E402
+from service.contract.answers import Plan  # noqa: E402
+from service.contract.plan_request import PLAN_EXAMPLE  # noqa: E402
+from service.planning.render import compact  # noqa: E402
 
 REQUESTS = {"README example": PLAN_EXAMPLE,
             "segments 1000": PLAN_EXAMPLE | {"decomposition": {"segments": 1000}}}

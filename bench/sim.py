@@ -34,12 +34,12 @@ TREE = Path(sys.argv[sys.argv.index("--tree") + 1]) if "--tree" in sys.argv else
 sys.path.insert(0, str(TREE))
 
 from bench.worlds import random_world  # noqa: E402
-from planners.direct import DirectController  # noqa: E402
-from planners.global_path import plan  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.mpc import MpcController  # noqa: E402
-from planners.polyline import Polyline  # noqa: E402
-from planners.world import Circle, Rectangle, World  # noqa: E402
+from planners.control.direct import DirectController  # noqa: E402
+from planners.control.mpc import MpcController  # noqa: E402
+from planners.geometry.polyline import Polyline  # noqa: E402
+from planners.geometry.world import Circle, Rectangle, World  # noqa: E402
+from planners.paths.global_path import plan  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
 from sim.calibration import Calibration, calibration  # noqa: E402
 from sim.model import ROLLERS  # noqa: E402
 from sim.validate import validate  # noqa: E402

@@ -25,11 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from worlds import CLEARANCE, random_world  # noqa: E402
 
 from planners import paper  # noqa: E402
-from planners.decomposition import Y_FIRST, DecompositionController  # noqa: E402
+from planners.control.decomposition import Y_FIRST, DecompositionController  # noqa: E402
 from planners.errors import MecaplanError  # noqa: E402
-from planners.global_path import plan  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.world import Circle, World, bounding_box  # noqa: E402
+from planners.geometry.world import Circle, World, bounding_box  # noqa: E402
+from planners.paths.global_path import plan  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
 
 
 def body_world(seed: int, heading: float) -> World:

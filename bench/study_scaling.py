@@ -20,8 +20,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # not bench/service.py
 
-from service.schemas import CONTROLLERS  # noqa: E402
-from study import run, suites  # noqa: E402
+from service.contract.plan_request import CONTROLLERS  # noqa: E402
+from service.study import (
+    run,  # noqa: E402
+    suites,  # noqa: E402
+)
 
 TIMINGS = {"compute_time_s", "wall_time_s", "solve_time_ms", "wall_s"}
 

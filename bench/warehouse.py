@@ -35,10 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from conftest import serve  # noqa: E402
 
-from planners.footprint import Footprint  # noqa: E402
-from planners.kinematics import Robot  # noqa: E402
-from planners.world import World  # noqa: E402
-from service.fleet_cli import FleetSettings  # noqa: E402
+from planners.geometry.footprint import Footprint  # noqa: E402
+from planners.geometry.world import World  # noqa: E402
+from planners.robot.body import Robot  # noqa: E402
+from service.fleet.settings import FleetSettings  # noqa: E402
 from service.formats import ros_map  # noqa: E402
 
 WIDTH_M, HEIGHT_M, RESOLUTION = 100.0, 60.0, 0.05

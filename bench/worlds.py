@@ -1,7 +1,7 @@
 """The generated benchmark suite, now in study/worlds.py so the installed `mecaplan study` can
 import it; re-exported here for the bench scripts."""
 
-from study.worlds import (  # noqa: F401
+from service.study.worlds import (  # noqa: F401
     CLEARANCE,
     FOOTPRINT,
     Case,

@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners import schedule
-from planners.decomposition import Staircase
-from planners.kinematics import Robot
-from planners.polyline import Polyline
+from planners.control import base as schedule
+from planners.control.decomposition import Staircase
+from planners.geometry.polyline import Polyline
+from planners.robot.body import Robot
 
 # Case-study lengths, metres: AB0, AA0 (= BB0), AO and the clearance C.
 AB0, AA0, AO, CLEARANCE = 1.50, 0.50, 0.75, 0.25

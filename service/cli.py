@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from service import fleet_cli
+from service.fleet import settings as fleet_cli
 
 
 def point(xy: tuple[float, float]) -> str:
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     fleet_cli.add_arguments(serve)
     fleet_cli.add_keys_command(sub)
     # `mecaplan study` (study/command.py): many worlds on Dask, and their report.
-    from study import command as study
+    from service.study import command as study
 
     study.add_arguments(sub.add_parser("study", help=study.HELP, description=study.HELP))
     args = parser.parse_args(argv)
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     elif args.command == "study":
         study.main(args)
     else:
-        from service.observability import configure_logging
+        from service.http.observability import configure_logging
         from service.server import ServerSettings, serve
 
         configure_logging(args.log_format)

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import uvicorn
 
-from service.app import create_app, problem
-from service.guard import guarded_protocol
+from service.app import create_app
+from service.http.guard import guarded_protocol
+from service.http.problems import problem
 
 
 @dataclass(frozen=True)

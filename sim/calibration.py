@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from planners.kinematics import WHEEL_ORDER, Robot, forward, inverse
+from planners.robot.body import Robot
+from planners.robot.kinematics import WHEEL_ORDER, forward, inverse
 from sim.model import TIMESTEP, chassis_height, compiled
 
 SETTLE_S = 0.3  # at rest first, so the springs take the load

@@ -34,8 +34,7 @@ import mujoco
 import numpy as np
 import shapely
 
-from planners.footprint import Footprint
-from planners.kinematics import Robot
+from planners.robot.body import Robot, body_outline
 from sim.model import HUB_TRAVEL, POINT_OBSTACLE_RADIUS, robot_geoms
 
 DIRECTIONS = 16  # fixed bound directions, 22.5 degrees apart: a bound >= cos(11.25) = 98 %
@@ -106,7 +105,7 @@ def probe(model: mujoco.MjModel, robot: Robot, obstacle_geoms: np.ndarray,
         rows[k] = [*n[0], -h[0]]
         rows[k, :len(n)] = np.column_stack([n, -h])
     # The outline planning uses holds the rollers at any wheel angle, and the chassis.
-    parts = Footprint.body(robot).parts
+    parts = body_outline(robot).parts
     half = np.max([np.abs(np.asarray(p.core)).max(axis=0) + p.radius for p in parts], axis=0)
     return Probe(
         robot_geoms=geoms,

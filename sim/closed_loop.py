@@ -13,11 +13,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from planners.control.base import FeedbackPolicy, Motion, WheelSchedule
 from planners.errors import InvalidParameter
-from planners.kinematics import Robot
-from planners.polyline import Polyline
-from planners.schedule import FeedbackPolicy, Motion, WheelSchedule
-from planners.world import World
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import Robot
 from sim import neighbourhood
 from sim.calibration import Calibration
 from sim.disturbance import NONE, Disturbance, from_spec

@@ -15,9 +15,8 @@ import math
 import mujoco
 import numpy as np
 
-from planners.footprint import ROLLERS, chassis_half_width, roller_radius, roller_ring
-from planners.kinematics import Robot
-from planners.world import World
+from planners.geometry.world import World
+from planners.robot.body import ROLLERS, Robot, chassis_half_width, roller_radius, roller_ring
 
 # Contact and solver settings, each measured with bench/sim.py's 10.5 s schedule (CPU time,
 # old and new alternated in one process) and its direction, Figure 11 and 10 m checks:

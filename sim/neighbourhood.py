@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from planners.world import Circle, PolygonObstacle, World
+from planners.geometry.world import Circle, PolygonObstacle, World
 
 NEAR_M = 2.0  # how far from the path the simulated robot may stray and still be judged
 SIMULATE_ALL_UP_TO = 64  # pieces: small worlds are simulated whole, as before

@@ -19,10 +19,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from planners.kinematics import WHEEL_ORDER, Robot, forward
-from planners.polyline import Polyline
-from planners.schedule import WheelSchedule, downsample, rollout
-from planners.world import World
+from planners.control.base import WheelSchedule, downsample, rollout
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import Robot
+from planners.robot.kinematics import WHEEL_ORDER, forward
 from sim import clearance as body_clearance
 from sim.calibration import Calibration, calibration
 from sim.disturbance import NONE, Disturbance

@@ -7,9 +7,9 @@ import pytest
 from pydantic import ValidationError
 
 from planners.errors import MecaplanError
-from service import pipeline
-from service.budget import DEFAULT_WORK_BUDGET_S
-from service.schemas import PLAN_EXAMPLE, PlanRequest
+from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
+from service.planning import pipeline
+from service.planning.budget import DEFAULT_WORK_BUDGET_S
 
 
 def request(**change) -> PlanRequest:

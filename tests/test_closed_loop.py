@@ -5,12 +5,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from planners.decomposition import DecompositionController
-from planners.footprint import ROLLERS
-from planners.kinematics import Robot
-from planners.mpc import MpcController
-from planners.polyline import Polyline
-from planners.world import World
+from planners.control.decomposition import DecompositionController
+from planners.control.mpc import MpcController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import ROLLERS, Robot
 from sim.closed_loop import closed_loop
 from sim.disturbance import Payload, Push, Slip, WheelNoise
 from sim.model import compiled

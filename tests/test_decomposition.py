@@ -4,19 +4,20 @@ import numpy as np
 import pytest
 import shapely
 
-from planners import schedule
-from planners.decomposition import (
+from planners.control import base as schedule
+from planners.control.decomposition import (
     AkansieParameters,
     DecompositionController,
     Staircase,
     leg_payload,
 )
+from planners.control.metrics import measure
 from planners.errors import InvalidParameter, MecaplanError
-from planners.footprint import Footprint
-from planners.global_path import plan
-from planners.kinematics import Robot
-from planners.polyline import Polyline
-from planners.world import Circle, PolygonObstacle, Rectangle, World
+from planners.geometry.footprint import Footprint
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
+from planners.paths.global_path import plan
+from planners.robot.body import Robot
 
 ROBOT = Robot()
 
@@ -101,7 +102,7 @@ def test_polyline_becomes_one_continuous_schedule():
     assert np.allclose(roll.positions[-1], path.points[-1], atol=1e-9)
     corners = controller.waypoints(path)
     assert np.allclose(roll.positions, corners, atol=1e-9)
-    metrics = schedule.measure(sched, ROBOT, path)
+    metrics = measure(sched, ROBOT, path)
     # the staircase's corners are d sin(2 beta) / (2n) off each leg; the worst leg sets the max
     worst = max(
         abs(math.sin(2 * math.atan2(b[1] - a[1], b[0] - a[0]))) * np.linalg.norm(b - a) / 6

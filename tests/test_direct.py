@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
 
-from planners import kinematics, schedule
-from planners.direct import DirectController, least_time
-from planners.kinematics import Robot
-from planners.polyline import Polyline
-from planners.world import Rectangle, World
+from planners.control.direct import DirectController, least_time
+from planners.control.metrics import measure
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Rectangle, World
+from planners.robot import kinematics
+from planners.robot.body import Robot
 
 ROBOT = Robot()
 PATH = Polyline(np.array([[0, 0], [1.0, 0.5], [1.5, -0.5], [-0.3, -0.2]]))
@@ -13,7 +14,7 @@ PATH = Polyline(np.array([[0, 0], [1.0, 0.5], [1.5, -0.5], [-0.3, -0.2]]))
 
 def test_direct_follows_the_legs_and_ends_at_the_goal():
     sched = DirectController().schedule(PATH, ROBOT)
-    metrics = schedule.measure(sched, ROBOT, PATH)
+    metrics = measure(sched, ROBOT, PATH)
     assert np.allclose(metrics.end_point, PATH.points[-1], atol=1e-9)
     assert metrics.max_deviation_m < 1e-9
     assert metrics.distance_m == pytest.approx(PATH.length, rel=1e-9)
@@ -38,11 +39,11 @@ def test_long_leg_reaches_the_diamond_limit():
 
 def test_direct_takes_the_least_time_and_slower_schedules_show_it():
     fastest = least_time(PATH, ROBOT)
-    metrics = schedule.measure(DirectController().schedule(PATH, ROBOT), ROBOT, PATH,
+    metrics = measure(DirectController().schedule(PATH, ROBOT), ROBOT, PATH,
                                least_time_s=fastest)
     assert metrics.time_ratio == pytest.approx(1.0, rel=1e-9)
     slow = Robot(max_wheel_speed=8.0)
-    slowed = schedule.measure(DirectController().schedule(PATH, slow), ROBOT, PATH,
+    slowed = measure(DirectController().schedule(PATH, slow), ROBOT, PATH,
                               least_time_s=fastest)
     assert slowed.time_ratio > 1.2 and slowed.peak_wheel_speed == pytest.approx(8.0)
 
@@ -51,16 +52,16 @@ def test_motion_clearance_is_measured_with_the_body_along_every_move():
     path = Polyline(np.array([[0.0, 0.0], [2.0, 0.0]]))
     wall = (Rectangle((0.8, 0.3), (1.2, 0.6)),)
     world = World((-1, -1), (3, 1), wall, ROBOT.outline, 0.05)
-    metrics = schedule.measure(DirectController().schedule(path, ROBOT), ROBOT, path, world)
+    metrics = measure(DirectController().schedule(path, ROBOT), ROBOT, path, world)
     gap = 0.3 - ROBOT.outline.shape().bounds[3]  # the body's side passes under the box
     assert metrics.min_clearance_m == pytest.approx(gap) and metrics.keeps_clearance
     tight = World((-1, -1), (3, 1), wall, ROBOT.outline, gap + 0.01)
-    assert not schedule.measure(DirectController().schedule(path, ROBOT), ROBOT, path,
+    assert not measure(DirectController().schedule(path, ROBOT), ROBOT, path,
                                 tight).keeps_clearance
 
 
 def test_reversals_and_accelerations_count_what_the_wheels_do():
     sched = DirectController().schedule(Polyline(np.array([[0, 0], [1.0, 0], [0.0, 0.0]])), ROBOT)
-    metrics = schedule.measure(sched, ROBOT, PATH)
+    metrics = measure(sched, ROBOT, PATH)
     assert metrics.wheel_reversals == 4  # forward, then back: every wheel changes sign once
     assert metrics.peak_wheel_accel == pytest.approx(ROBOT.max_wheel_accel, rel=1e-6)

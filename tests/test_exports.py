@@ -20,13 +20,14 @@ from conftest import without_straight_runs
 from fastapi.testclient import TestClient
 from scipy.interpolate import BSpline
 
-from planners.schedule import rollout
-from planners.world import CLEAR_TOLERANCE
-from service import auth, pipeline
+from planners.control.base import rollout
+from planners.geometry.world import CLEAR_TOLERANCE
 from service.app import create_app
-from service.fleet_cli import FleetSettings
+from service.contract.plan_request import PlanRequest
+from service.fleet import keys as auth
+from service.fleet.settings import FleetSettings
 from service.formats.motion import schedule_of
-from service.schemas import PlanRequest
+from service.planning import pipeline
 
 SHARED = Path("/work/shared/vda5050/2.1.0")
 VENDORED = Path(__file__).resolve().parents[1] / "service/formats/vda5050_2_1_0"

@@ -27,9 +27,9 @@ import pytest
 import sqlalchemy as sa
 from conftest import serve, wait_healthy
 
-from service import auth
-from service.fleet_cli import FleetSettings
-from service.store import SCHEMA_VERSION, Store
+from service.fleet import keys as auth
+from service.fleet.settings import FleetSettings
+from service.fleet.store import SCHEMA_VERSION, Store
 
 ROOT = Path(__file__).resolve().parents[1]
 MECAPLAN = str(Path(sys.executable).parent / "mecaplan")

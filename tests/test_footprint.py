@@ -7,9 +7,9 @@ import pytest
 import shapely
 
 from planners.errors import InvalidParameter
-from planners.footprint import Footprint
-from planners.kinematics import Robot
-from planners.world import Circle, PolygonObstacle, Rectangle, World
+from planners.geometry.footprint import Footprint
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
+from planners.robot.body import Robot
 
 OBSTACLES = (Circle((0.75, 0.0), 0.0), Circle((2.0, 1.0), 0.3), Rectangle((1.0, -1.5), (1.6, -0.9)),
              PolygonObstacle(((2.4, -1.0), (3.4, -1.0), (3.4, -0.7), (2.7, -0.7), (2.7, 0.3),

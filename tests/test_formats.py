@@ -19,20 +19,20 @@ import shapely
 from conftest import without_straight_runs
 from scipy.interpolate import BSpline
 
-from planners import kinematics
+from planners.control.base import rollout
 from planners.errors import MecaplanError
-from planners.footprint import Footprint
-from planners.kinematics import Robot
-from planners.schedule import rollout
-from planners.world import World
-from service import pipeline
+from planners.geometry.footprint import Footprint
+from planners.geometry.world import World
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from service.contract.plan_request import PlanRequest
 from service.formats import ros_map
 from service.formats.factsheet import factsheet_from_robot, robot_from_factsheet
 from service.formats.motion import schedule_of
 from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
-from service.schemas import PlanRequest
+from service.planning import pipeline
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners

@@ -11,11 +11,11 @@ import shapely
 
 from planners import paper
 from planners.errors import MecaplanError, PlanningError
-from planners.global_path import ALGORITHMS, plan
-from planners.obstacles import merge
-from planners.world import Circle, PolygonObstacle, Rectangle, World
-from service import pipeline
-from service.schemas import PLAN_EXAMPLE, PlanRequest
+from planners.geometry.obstacles import merge
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
+from planners.paths.global_path import ALGORITHMS, plan
+from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
+from service.planning import pipeline
 
 CASE = World((-1.0, -2.0), (4.0, 2.0), (Circle(tuple(paper.CASE_OBSTACLE), 0.0),), 0.0,
              paper.CLEARANCE)
@@ -242,8 +242,8 @@ def racks_of_slats(gap_low: float) -> tuple:
 
 @pytest.mark.parametrize("gap_low", [3.0, 15.0])
 def test_auto_on_a_large_world_takes_the_best_aisle_with_exact_clearance(gap_low):
-    from planners.global_path import GRID_ABOVE_PIECES
-    from study.worlds import shortest_path_length
+    from planners.paths.global_path import GRID_ABOVE_PIECES
+    from service.study.worlds import shortest_path_length
 
     world = World((0.0, 0.0), (20.0, 10.0), racks_of_slats(gap_low), 0.2, 0.1)
     assert len(world.pieces) > GRID_ABOVE_PIECES

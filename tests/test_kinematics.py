@@ -3,9 +3,10 @@ import math
 import numpy as np
 import pytest
 
-from planners import kinematics
 from planners.errors import InvalidParameter
-from planners.kinematics import WHEEL_ORDER, Robot
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from planners.robot.kinematics import WHEEL_ORDER
 
 
 def test_wheel_order_is_explicit():

@@ -15,14 +15,15 @@ import sqlalchemy as sa
 from conftest import serve
 
 from planners.errors import MecaplanError
-from service import auth, pipeline
-from service.fleet_cli import FleetSettings
+from service.contract.answers import MapVersionInfo, MapVersionObstacles, MapVersions
+from service.contract.plan_request import PlanRequest
+from service.fleet import keys as auth
+from service.fleet.settings import FleetSettings
+from service.fleet.store import SCHEMA_VERSION, Store
 from service.formats import ros_map
-from service.guard import MAX_MAP_BODY_BYTES
-from service.map_data import map_data
-from service.responses import MapVersionInfo, MapVersionObstacles, MapVersions
-from service.schemas import PlanRequest
-from service.store import SCHEMA_VERSION, Store
+from service.http.guard import MAX_MAP_BODY_BYTES
+from service.planning import pipeline
+from service.planning.map_data import map_data
 
 RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
 FAST = {"controllers": ["direct"], "validate": False, "clearance": 0.1,

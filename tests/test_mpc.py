@@ -1,13 +1,15 @@
 import numpy as np
 import pytest
 
-from planners import kinematics, schedule
-from planners.direct import DirectController
+from planners.control import base as schedule
+from planners.control.direct import DirectController
+from planners.control.metrics import measure
+from planners.control.mpc import MpcController, MpcSettings
 from planners.errors import InvalidParameter
-from planners.kinematics import Robot
-from planners.mpc import MpcController, MpcSettings
-from planners.polyline import Polyline
-from planners.world import World
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot import kinematics
+from planners.robot.body import Robot
 
 ROBOT = Robot()
 OPEN = World((-1.0, -1.0), (3.0, 4.0))
@@ -22,7 +24,7 @@ def ell(degrees: float) -> Polyline:
 def test_tracks_an_ell_within_the_wheel_limits_and_stops_at_the_goal(degrees):
     path = ell(degrees)
     sched, stats = MpcController().run(path, ROBOT)
-    metrics = schedule.measure(sched, ROBOT, path)
+    metrics = measure(sched, ROBOT, path)
     assert np.linalg.norm(np.subtract(metrics.end_point, path.points[-1])) <= 0.005
     assert metrics.max_deviation_m <= 0.015
     # at rest at the end: the last step down to zero is within the acceleration limit
@@ -100,7 +102,7 @@ def test_tracking_the_optimal_motion_is_faster_than_tracking_direct():
     assert optimal.stats["mpc"]["reference"] == "optimal"
     assert optimal.stats["mpc"]["reference_solve"]["fallback"] is False
     assert optimal.schedule.duration < direct.schedule.duration
-    metrics = schedule.measure(optimal.schedule, ROBOT, path, world)
+    metrics = measure(optimal.schedule, ROBOT, path, world)
     assert np.linalg.norm(np.subtract(metrics.end_point, path.points[-1])) <= 0.005
 
 

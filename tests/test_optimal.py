@@ -4,14 +4,16 @@ import numpy as np
 import pytest
 import shapely
 
-from planners import kinematics, schedule
-from planners.direct import DirectController
-from planners.footprint import Footprint
-from planners.kinematics import Robot
-from planners.motion_profile import rest_to_rest_time
-from planners.optimal import OptimalController, _leg_rows, corridor
-from planners.polyline import Polyline
-from planners.world import Circle, Rectangle, World
+from planners.control import base as schedule
+from planners.control.direct import DirectController
+from planners.control.metrics import measure
+from planners.control.optimal import OptimalController, _leg_rows, corridor
+from planners.geometry.footprint import Footprint
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Circle, Rectangle, World
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from planners.robot.motion_profile import rest_to_rest_time
 
 ROBOT = Robot()
 CORNER = Polyline(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
@@ -40,7 +42,7 @@ def test_optimal_blends_a_corner_faster_than_direct_and_keeps_the_body_clear():
     direct = DirectController().schedule(CORNER, ROBOT, 0.0)
     assert not stats.fallback and stats.reason is None
     assert sched.duration <= direct.duration and sched.duration < 0.95 * direct.duration
-    metrics = schedule.measure(sched, ROBOT, CORNER, WORLD)
+    metrics = measure(sched, ROBOT, CORNER, WORLD)
     assert np.allclose(metrics.end_point, CORNER.points[-1], atol=1e-5)
     assert metrics.keeps_clearance
     assert swept_clearance(sched, WORLD) >= WORLD.clearance - ARC_ERROR
@@ -55,7 +57,7 @@ def test_a_box_nearer_the_corner_costs_time_and_the_clearance_still_holds():
     tight, stats = OptimalController().run(CORNER, ROBOT, 0.0, tight_world)
     assert not stats.fallback
     assert tight.duration > loose.duration
-    assert schedule.measure(tight, ROBOT, CORNER, tight_world).keeps_clearance
+    assert measure(tight, ROBOT, CORNER, tight_world).keeps_clearance
 
 
 def test_free_heading_turns_on_a_diagonal_leg_and_beats_held():
@@ -146,6 +148,6 @@ def test_a_leg_that_crosses_between_two_obstacles_is_split_and_still_blended():
     sched, stats = OptimalController().run(path, robot, 0.0, world)
     assert not stats.fallback, stats.reason
     assert sched.duration < 0.95 * stats.direct_duration_s
-    metrics = schedule.measure(sched, robot, path, world)
+    metrics = measure(sched, robot, path, world)
     assert metrics.keeps_clearance
     assert np.allclose(metrics.end_point, path.points[-1], atol=1e-5)

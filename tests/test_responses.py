@@ -22,13 +22,13 @@ from jsonschema import Draft202012Validator
 from referencing import Registry
 from referencing.jsonschema import DRAFT202012
 
-from planners.kinematics import Robot
-from planners.schedule import WheelSchedule, rollout
-from service.app import STATUS, TITLES
-from service.compact import INCLUDES
-from service.fleet_cli import FleetSettings
-from service.responses import CompactPlan, Health, Plan, Problem, Ready
-from service.schemas import PLAN_EXAMPLE
+from planners.control.base import WheelSchedule, rollout
+from planners.robot.body import Robot
+from service.contract.answers import CompactPlan, Health, Plan, Problem, Ready
+from service.contract.plan_request import PLAN_EXAMPLE
+from service.contract.problems import STATUS, TITLES
+from service.fleet.settings import FleetSettings
+from service.planning.render import INCLUDES
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENAPI = json.loads((ROOT / "openapi" / "openapi.json").read_text())

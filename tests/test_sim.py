@@ -6,13 +6,13 @@ import pytest
 import shapely
 
 from planners import paper
-from planners.decomposition import DecompositionController
-from planners.direct import DirectController
-from planners.footprint import ROLLERS
-from planners.kinematics import WHEEL_ORDER, Robot, inverse
-from planners.polyline import Polyline
-from planners.schedule import WheelSchedule, rollout
-from planners.world import Circle, PolygonObstacle, Rectangle, World
+from planners.control.base import WheelSchedule, rollout
+from planners.control.decomposition import DecompositionController
+from planners.control.direct import DirectController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
+from planners.robot.body import ROLLERS, Robot
+from planners.robot.kinematics import WHEEL_ORDER, inverse
 from sim import clearance, neighbourhood
 from sim.calibration import Calibration
 from sim.closed_loop import validate_motion

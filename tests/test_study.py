@@ -19,8 +19,8 @@ import httpx
 import pytest
 from conftest import serve
 
-from service.schemas import CONTROLLERS
-from study import run, suites
+from service.contract.plan_request import CONTROLLERS
+from service.study import run, suites
 
 MACHINE_DEPENDENT = {"compute_time_s", "wall_time_s", "planning_time_s", "solve_time_ms"}
 CRASHING = "paper-B2.direct"
@@ -54,7 +54,7 @@ def test_study_numbers_equal_the_service_and_the_report_is_written(client, tmp_p
     todo = run.cases(three_worlds(), ["decomposition", "direct", "mpc"])
     summary = run.run_study(client, todo, tmp_path)
     assert (summary.total, summary.ran, summary.failed) == (9, 9, 0)
-    from study import report
+    from service.study import report
 
     figures = report.write(tmp_path)
     assert {p.name for p in figures} == {"distributions.png", "scatter.png", "worst.png"}

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from planners.vertex_merge import LENGTH_SLACK, merge_vertices
-from planners.world import Circle, World
+from planners.geometry.world import Circle, World
+from planners.paths.vertex_merge import LENGTH_SLACK, merge_vertices
 
 
 def test_kinks_around_a_round_obstacle_become_few_tangent_legs():

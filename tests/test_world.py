@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from planners.errors import InvalidParameter
-from planners.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
 
 
 def world(*obstacles, footprint=0.0, clearance=0.25):
@@ -72,7 +72,7 @@ def test_default_bounds_enclose_everything():
 
 
 def test_obstacles_added_to_a_world_measure_as_one_world_of_all_of_them():
-    from planners.footprint import Footprint
+    from planners.geometry.footprint import Footprint
 
     body = Footprint.polygon([(-0.3, -0.2), (0.3, -0.2), (0.3, 0.2), (-0.3, 0.2)])
     base = (Rectangle((1.0, 1.0), (2.0, 1.5)), Circle((4.0, 0.0), 0.4),

@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from planners.errors import MecaplanError
-from planners.footprint import Footprint
-from planners.kinematics import Robot
+from planners.geometry.footprint import Footprint
+from planners.robot.body import Robot, body_outline
 from service.formats.vda5050_schema import VERSION, check
 
 WHEELS = "factsheet.agvGeometry.wheelDefinitions"
@@ -104,7 +104,7 @@ def robot_from_factsheet(factsheet: dict, check_limits=None) -> dict:
         check_limits(robot)
     length = _positive(physical, "length", PHYSICAL)
     width = _positive(physical, "width", PHYSICAL)
-    body_length, body_width = body_extent(Footprint.body(Robot(**robot)))
+    body_length, body_width = body_extent(body_outline(Robot(**robot)))
     for name, declared, body in (("length", length, body_length), ("width", width, body_width)):
         if declared < body - SAME_EXTENT_M:
             raise _invalid(f"{name} {declared} m is smaller than the body the wheels imply "

@@ -14,7 +14,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from planners.errors import MecaplanError
-from planners.world import Obstacle, PolygonObstacle
+from planners.geometry.world import Obstacle, PolygonObstacle
 
 MAX_DEPTH = 3  # FeatureCollection > Feature > GeometryCollection
 

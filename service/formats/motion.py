@@ -20,11 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from planners import kinematics
+from planners.control.base import Rollout, WheelSchedule, rollout
 from planners.errors import MecaplanError
-from planners.kinematics import Robot
-from planners.polyline import frozen_array
-from planners.schedule import Rollout, WheelSchedule, rollout
+from planners.geometry.polyline import frozen_array
+from planners.robot import kinematics
+from planners.robot.body import Robot
 
 PATH = "path"  # the planned polyline itself, no schedule
 SAME_POINT_M = 1e-9  # consecutive points closer than this are one node

@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
+from planners.control.base import WheelSchedule, rollout
 from planners.errors import MecaplanError
-from planners.kinematics import Robot
-from planners.schedule import WheelSchedule, rollout
+from planners.robot.body import Robot
 from service.formats.motion import PATH, SAME_POINT_M, Motion, motion_of, wrap_angle
 
 MIN_RATE_HZ = 0.1

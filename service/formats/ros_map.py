@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planners.errors import MecaplanError
-from planners.polyline import frozen_array
-from planners.world import Obstacle, PolygonObstacle, Rectangle
+from planners.geometry.polyline import frozen_array
+from planners.geometry.world import Obstacle, PolygonObstacle, Rectangle
 
 MAX_YAML_BYTES = 16 * 1024
 MAX_IMAGE_BYTES = 12 * 1024 * 1024  # 2000 x 1200 (100 m x 60 m at 5 cm): P5 2.4 MB, P2 ~9.6 MB

@@ -40,8 +40,8 @@ import shapely
 from scipy.interpolate import BSpline, make_lsq_spline
 
 from planners.errors import MecaplanError
-from planners.kinematics import Robot
-from planners.world import CLEAR_TOLERANCE, World
+from planners.geometry.world import CLEAR_TOLERANCE, World
+from planners.robot.body import Robot
 from service.formats.motion import PATH, Motion, motion_of
 from service.formats.vda5050_schema import VERSION, check
 

@@ -1,0 +1,124 @@
+"""The metrics every controller shares, measured from its schedule alone.
+
+Metrics come from integrating the schedule through the forward kinematics, so one piece of code
+measures the decomposition, direct, MPC and optimal alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planners.control.base import WheelSchedule, rollout
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import Robot
+
+DIRECTION_CHANGE_DEG = 5.0  # a turn of the travel direction larger than this counts as a change
+SAMPLE_SPACING_M = 0.005  # spacing of the points at which deviation from the polyline is measured
+
+
+@dataclass(frozen=True)
+class ScheduleMetrics:
+    duration_s: float
+    distance_m: float
+    end_point: tuple[float, float]
+    max_deviation_m: float
+    wheel_rotation_rad: float
+    direction_changes: int
+    peak_wheel_speed: float  # rad/s, the largest |speed| of any wheel
+    peak_wheel_accel: float  # rad/s^2, see wheel_accelerations
+    wheel_reversals: int  # sign changes of the wheels' speeds, summed over the four wheels
+    min_clearance_m: float | None = None  # body to obstacles along the motion; None: no world
+    keeps_clearance: bool | None = None  # min_clearance_m >= the world's clearance
+    time_ratio: float | None = None  # duration / least time to follow the path exactly
+
+    def payload(self) -> dict:
+        clearance = self.min_clearance_m
+        return {
+            "duration_s": self.duration_s,
+            "distance_m": self.distance_m,
+            "end_point": list(self.end_point),
+            "max_deviation_m": self.max_deviation_m,
+            "wheel_rotation_rad": self.wheel_rotation_rad,
+            "direction_changes": self.direction_changes,
+            "peak_wheel_speed": self.peak_wheel_speed,
+            "peak_wheel_accel": self.peak_wheel_accel,
+            "wheel_reversals": self.wheel_reversals,
+            "min_clearance_m": None if clearance is None or not np.isfinite(clearance)
+            else clearance,  # None also when there are no obstacles
+            "keeps_clearance": self.keeps_clearance,
+            "time_ratio": self.time_ratio,
+        }
+
+
+def densify(positions: np.ndarray, spacing: float = SAMPLE_SPACING_M) -> np.ndarray:
+    """Points along a piecewise-straight trajectory no further apart than spacing."""
+    out = [positions[:1]]
+    for a, b in zip(positions[:-1], positions[1:], strict=True):
+        count = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out.append(a + np.linspace(0.0, 1.0, count + 1)[1:, None] * (b - a))
+    return np.concatenate(out)
+
+
+def count_direction_changes(velocities: np.ndarray) -> int:
+    """How often the travel direction turns by more than DIRECTION_CHANGE_DEG between moves."""
+    speed = np.linalg.norm(velocities, axis=1)
+    moving = velocities[speed > 1e-9]
+    if len(moving) < 2:
+        return 0
+    angles = np.arctan2(moving[:, 1], moving[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(angles))))
+    return int(np.sum(turn > np.radians(DIRECTION_CHANGE_DEG)))
+
+
+def wheel_accelerations(schedule: WheelSchedule) -> np.ndarray:
+    """(M + 1, 4) wheel accelerations at the interval boundaries, from rest and back to rest:
+    each speed change over the mean of the two intervals' lengths. For a ramp cut into pieces at
+    their midpoint speeds this is the ramp's own slope; an instant switch shows as a large one."""
+    speeds = np.vstack([np.zeros(4), schedule.speeds, np.zeros(4)])
+    durations = np.concatenate([[0.0], schedule.durations, [0.0]])
+    return np.diff(speeds, axis=0) / (0.5 * (durations[:-1] + durations[1:]))[:, None]
+
+
+def wheel_reversals(speeds: np.ndarray) -> int:
+    """How often a wheel's speed changes sign (stops in between do not count as a sign)."""
+    count = 0
+    for wheel in np.asarray(speeds).T:
+        signs = np.sign(wheel[np.abs(wheel) > 1e-9])
+        count += int(np.sum(signs[1:] != signs[:-1]))
+    return count
+
+
+def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World | None = None,
+            least_time_s: float | None = None) -> ScheduleMetrics:
+    """The metrics every controller is compared on, from the schedule alone.
+
+    With the heading held every interval is a straight move of the body, so the clearance along
+    the motion is exact: the world's configuration-space distance of each move between
+    consecutive interval boundaries.
+    """
+    roll = rollout(schedule, robot)
+    steps = np.linalg.norm(np.diff(roll.positions, axis=0), axis=1)
+    clearance = keeps = None
+    # The world's pieces are for the held heading: a turning motion's clearance is its
+    # controller's to state (planners/optimal.py bounds it), not measured here.
+    if world is not None and np.max(np.abs(roll.headings - world.heading)) <= 1e-9:
+        clearance = float(np.min(world.segments_clearance(roll.positions[:-1],
+                                                          roll.positions[1:])))
+        keeps = bool(clearance >= world.clearance - 1e-9)
+    return ScheduleMetrics(
+        duration_s=schedule.duration,
+        distance_m=float(np.sum(steps)),
+        end_point=(float(roll.positions[-1, 0]), float(roll.positions[-1, 1])),
+        max_deviation_m=float(np.max(path.distance(densify(roll.positions)))),
+        wheel_rotation_rad=float(np.sum(np.abs(schedule.speeds) * schedule.durations[:, None])),
+        direction_changes=count_direction_changes(roll.world_velocities),
+        peak_wheel_speed=float(np.max(np.abs(schedule.speeds))),
+        peak_wheel_accel=float(np.max(np.abs(wheel_accelerations(schedule)))),
+        wheel_reversals=wheel_reversals(schedule.speeds),
+        min_clearance_m=clearance,
+        keeps_clearance=keeps,
+        time_ratio=None if least_time_s is None else float(schedule.duration / least_time_s),
+    )

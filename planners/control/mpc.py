@@ -1,0 +1,375 @@
+"""A CasADi MPC tracker at a stated fraction of the wheel limits, heading included, that can run
+in closed loop on a measured state.
+
+At every step the QP is posed in the body frame at the measured heading theta0: the state is
+the position (x, y) relative to the body and the heading error psi = theta - heading, the input
+the body acceleration (ax, ay, az) with the yaw rate a state, so a disturbance that turns the
+body is corrected. The wheels are w = M (vx, vy, wz), M the inverse kinematics; positions and
+velocities are linear in the accelerations over the horizon (the body's turn within the horizon
+is neglected: it is the error being driven to zero), so each step is a small dense QP
+
+    min  sum_k q |p_k - r_k|^2 + q_h psi_k^2 + q_v (|v_k - rv_k|^2 + k^2 wz_k^2) + r_a |a_k|^2
+    s.t. |M v_k| <= max_wheel_speed,   |M a_k| <= max_wheel_accel        (wheelwise)
+
+with k the wheels' lever arm (a yaw rate weighs as the wheel speed it takes).
+In this frame the QP's matrices are constant: built once per robot and settings and solved by
+CasADi's conic interface (daqp by default, chosen by measurement in bench/mpc.py), warm-started
+from the shifted last solution. The reference is another controller's motion (`direct`, the
+default, or `optimal`'s with its heading held), slowed in time by `speed_fraction`: its speeds
+at that fraction of the limits, its accelerations at its square, leaving the rest for feedback.
+Planning runs the loop on the model itself to give the schedule; `policy` gives the same loop
+for the simulator to run on the measured chassis (sim/closed_loop.py). There the first step's
+wheel acceleration is bounded from the last command rather than the measured wheel speed: the
+servos lag their command while accelerating, and bounding from the lagging speed made the loop
+accelerate less than the reference (16 cm behind on a 10 m path, against 12 mm this way).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planners.control.base import Motion, WheelSchedule, downsample, rollout, twist_displacement
+from planners.control.direct import DirectController
+from planners.control.optimal import OptimalController
+from planners.errors import InvalidParameter
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot import kinematics
+from planners.robot.body import Robot
+
+GOAL_TOLERANCE_M = 5e-4
+REST_WHEEL_SPEED = 0.02  # rad/s: below this on every wheel the robot counts as stopped
+SETTLE_STEPS = 400  # steps allowed after the reference has arrived
+ACTIVE = 1e-3  # a wheel within this share of its limit counts as at the limit
+REFERENCES = ("direct", "optimal")
+SPEED_FRACTION_RANGE = (0.5, 1.0)
+DEFAULT_SPEED_FRACTION = 0.95
+DIMS = 3  # x, y, heading
+# In closed loop the measured state never settles to the model's 0.5 mm: done within 2 mm with
+# every wheel under 0.2 rad/s (1 cm/s), or after 3 s past the reference's end.
+CLOSED_LOOP = {"goal_tolerance": 2e-3, "rest_speed": 0.2, "settle_steps": 60}
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """The QP's shape and weights (what its cached solver depends on)."""
+
+    horizon: int = 15
+    dt: float = 0.05
+    position_weight: float = 200.0
+    heading_weight: float = 1000.0  # per rad^2, against position_weight's per m^2
+    velocity_weight: float = 2.0
+    accel_weight: float = 0.01
+    solver: str = "daqp"
+    max_iter: int = 1000  # iteration cap for qrqp and osqp (daqp has its own)
+
+
+@dataclass(frozen=True)
+class SolveStats:
+    solve_times_ms: tuple[float, ...]
+    iterations: tuple[int, ...]  # empty when the solver does not count them (daqp)
+    failures: int
+    speed_active: int = 0  # steps on which some wheel ran at its speed limit
+    accel_active: int = 0  # steps on which some wheel accelerated at its limit
+    any_active: int = 0
+
+    def payload(self) -> dict:
+        times = np.array(self.solve_times_ms) if self.solve_times_ms else np.zeros(1)
+        iterations = None
+        if self.iterations:
+            iterations = {"median": float(np.median(self.iterations)),
+                          "max": int(max(self.iterations))}
+        return {
+            "solve_time_ms": {"median": float(np.median(times)),
+                              "p95": float(np.percentile(times, 95))},
+            "iterations": iterations,
+            "steps": len(self.solve_times_ms),
+            "failed_solves": self.failures,
+            "wheel_limit_active_steps": {"speed": self.speed_active,
+                                         "acceleration": self.accel_active,
+                                         "any": self.any_active},
+        }
+
+
+def wheel_map(robot: Robot) -> np.ndarray:
+    """M (4 x 3): wheel speeds per unit body twist (vx, vy, wz)."""
+    return kinematics.inverse(robot, np.eye(DIMS)).T
+
+
+@dataclass(frozen=True)
+class Condensed:
+    """The horizon's linear maps: v_{1..N} = Vv v0 + Sv a, p_{1..N} = p0 + Tp v0 + Sp a."""
+
+    Sv: np.ndarray
+    Vv: np.ndarray
+    Sp: np.ndarray
+    Tp: np.ndarray
+    Qp: np.ndarray  # per-coordinate weights over the horizon (diagonal)
+    Qv: np.ndarray
+    H_dm: ca.DM
+    A_dm: ca.DM  # constraint rows: wheel speeds at interval ends, then wheel accelerations
+    solver: ca.Function
+
+
+@functools.lru_cache(maxsize=16)
+def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
+    """Build the QP's constant parts and its solver once per robot and settings."""
+    n, dt = settings.horizon, settings.dt
+    eye = np.eye(DIMS)
+    lower = np.tril(np.ones((n, n)))  # v_{k+1} = v0 + dt sum_{j<=k} a_j
+    sv = dt * np.kron(lower, eye)
+    vv = np.kron(np.ones((n, 1)), eye)
+    # p_{k+1} = p0 + dt sum_{j<=k} (v_j + dt a_j / 2), v_j = v0 + dt sum_{i<j} a_i
+    strict = np.tril(np.ones((n, n)), -1)
+    sp = dt * np.kron(lower, eye) @ (dt * np.kron(strict, eye)) + 0.5 * dt * dt * np.kron(
+        lower, eye)
+    tp = dt * np.kron(np.arange(1, n + 1)[:, None], eye)
+    qp_w = np.tile([settings.position_weight] * 2 + [settings.heading_weight], n)
+    qv_w = np.tile(settings.velocity_weight * np.array([1.0, 1.0, robot.k ** 2]), n)
+    m = np.kron(np.eye(n), wheel_map(robot))
+    a = np.vstack([m @ sv, m])
+    h = 2.0 * (sp.T @ (qp_w[:, None] * sp) + sv.T @ (qv_w[:, None] * sv)
+               + settings.accel_weight * np.eye(DIMS * n))
+    options = {"error_on_fail": False}
+    if settings.solver == "qrqp":
+        options.update(print_iter=False, print_header=False, print_info=False,
+                       max_iter=settings.max_iter)
+    elif settings.solver == "osqp":
+        options["osqp"] = {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7,
+                           "max_iter": settings.max_iter}
+        options["warm_start_primal"] = True
+    h_dm, a_dm = ca.DM(h), ca.DM(a)  # converted once, passed as they are at every step
+    solver = ca.conic("mpc", settings.solver, {"h": h_dm.sparsity(), "a": a_dm.sparsity()},
+                      options)
+    return Condensed(sv, vv, sp, tp, qp_w, qv_w, h_dm, a_dm, solver)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Position and velocity along the reference motion as functions of time (world frame)."""
+
+    times: np.ndarray  # (K + 1,) piece boundaries
+    starts: np.ndarray  # (K, 2) position at each piece start
+    velocities: np.ndarray  # (K, 2) constant velocity of each piece
+    source: str = "direct"
+    note: dict | None = None  # what the reference's own controller reported (optimal's solve)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.starts[-1] + (self.times[-1] - self.times[-2]) * self.velocities[-1]
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
+        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.starts) - 1)
+        offset = (t - self.times[i])[:, None]
+        moving = (t < self.duration)[:, None]
+        return self.starts[i] + offset * self.velocities[i], self.velocities[i] * moving
+
+
+def slowed(schedule: WheelSchedule, robot: Robot, fraction: float, source: str,
+           note: dict | None = None) -> Reference:
+    """A held-heading schedule's motion run `fraction` as fast: each piece is a straight move at
+    constant velocity, so its positions are exact between the boundaries."""
+    roll = rollout(schedule, robot)
+    return Reference(schedule.times / fraction, roll.positions[:-1],
+                     roll.world_velocities * fraction, source, note)
+
+
+class ConicStep:
+    """One warm-started solve of the step QP with the cached CasADi conic solver.
+
+    Called as step(g, lba, uba, guess) -> (x or None on failure, iterations or None).
+    """
+
+    def __init__(self, qp: Condensed):
+        self.qp = qp
+        self.lam_x = np.zeros(qp.H_dm.size1())
+        self.lam_a = np.zeros(qp.A_dm.size1())
+
+    def __call__(self, g, lba, uba, guess):
+        qp = self.qp
+        sol = qp.solver(h=qp.H_dm, a=qp.A_dm, g=g, lba=lba, uba=uba, x0=guess,
+                        lam_x0=self.lam_x, lam_a0=self.lam_a)
+        stats = qp.solver.stats()
+        iterations = stats["iter_count"] if stats.get("iter_count", -1) >= 0 else None
+        x = np.array(sol["x"]).ravel()
+        if not (stats.get("success", True) and np.all(np.isfinite(x))):
+            return None, iterations
+        self.lam_x, self.lam_a = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_a"]).ravel()
+        return x, iterations
+
+
+class Tracker:
+    """The MPC loop's state between steps: one QP per call, from the measured pose and velocity,
+    and the solve statistics. Also the FeedbackPolicy the simulator runs (period_s = dt)."""
+
+    def __init__(self, robot: Robot, settings: MpcSettings, ref: Reference, heading: float,
+                 step_solver=None, goal_tolerance: float = GOAL_TOLERANCE_M,
+                 rest_speed: float = REST_WHEEL_SPEED, settle_steps: int = SETTLE_STEPS):
+        self.robot, self.settings, self.ref, self.heading = robot, settings, ref, heading
+        self.qp = condensed(robot, settings)
+        self.solve = (step_solver or ConicStep)(self.qp)
+        self.m = wheel_map(robot)
+        self.period_s = settings.dt
+        self.goal_tolerance, self.rest_speed = goal_tolerance, rest_speed
+        self.steps_max = int(math.ceil(ref.duration / settings.dt)) + settle_steps
+        self.guess = np.zeros(DIMS * settings.horizon)
+        self.last_end = None  # (world vx, vy, wz) the last step ended on, as commanded
+        self.times, self.iters = [], []
+        self.failures = self.speed_active = self.accel_active = self.any_active = 0
+
+    def done(self, t: float, pose: np.ndarray, body_velocity: np.ndarray) -> bool:
+        if len(self.times) >= self.steps_max:
+            return True
+        return bool(t >= self.ref.duration
+                    and np.linalg.norm(pose[:2] - self.ref.goal) <= self.goal_tolerance
+                    and np.max(np.abs(self.m @ body_velocity)) <= self.rest_speed)
+
+    def step(self, t: float, pose: np.ndarray, velocity: np.ndarray):
+        """(body twist to hold over the next dt, body twist at its end), both in the body frame
+        at the measured heading; None when done."""
+        cfg, qp, m = self.settings, self.qp, self.m
+        n, dt = cfg.horizon, cfg.dt
+        to_body = kinematics.rotation(-float(pose[2]))
+        v = np.concatenate([to_body @ velocity[:2], [velocity[2]]])
+        if self.done(t, pose, v):
+            return None
+        # A measured velocity past the wheel cap (wheels spun by a push) cannot be constrained
+        # back in one step: start from its largest multiple the wheels can run.
+        over = np.max(np.abs(self.m @ v)) / self.robot.max_wheel_speed
+        if over > 1.0:
+            v = v / over
+        r, rv = self.ref.at(t + dt * np.arange(1, n + 1))
+        target = np.zeros((n, DIMS))
+        target[:, :2] = (r - pose[:2]) @ to_body.T
+        target_v = np.zeros((n, DIMS))
+        target_v[:, :2] = rv @ to_body.T
+        psi = math.remainder(float(pose[2]) - self.heading, 2 * math.pi)
+        start = np.array([0.0, 0.0, psi])
+        free_p = np.tile(start, n) + qp.Tp @ v - target.ravel()
+        free_v = qp.Vv @ v - target_v.ravel()
+        g = 2.0 * (qp.Sp.T @ (qp.Qp * free_p) + qp.Sv.T @ (qp.Qv * free_v))
+        alpha, w_max = self.robot.max_wheel_accel, self.robot.max_wheel_speed
+        speed_now = np.tile(m @ v, n)
+        lba = np.concatenate([-w_max - speed_now, np.full(4 * n, -alpha)])
+        uba = np.concatenate([w_max - speed_now, np.full(4 * n, alpha)])
+        if self.last_end is not None:
+            # The first step's wheel acceleration counts from the command the wheels were last
+            # given, not from the measured speed: servo lag is not a reason to accelerate less.
+            last = np.concatenate([to_body @ self.last_end[:2], [self.last_end[2]]])
+            lag = m @ (last - v) / dt
+            lba[4 * n:4 * n + 4] += lag
+            uba[4 * n:4 * n + 4] += lag
+        began = time.perf_counter()
+        x, iterations = self.solve(g, lba, uba, self.guess)
+        self.times.append(1000.0 * (time.perf_counter() - began))
+        if iterations is not None:
+            self.iters.append(int(iterations))
+        if x is None:  # keep driving the last good plan, shifted by one step
+            self.failures += 1
+            x = self.guess
+        accel = x[:DIMS]
+        end = v + dt * accel
+        speed_hit = bool(np.max(np.abs(m @ end)) >= w_max * (1 - ACTIVE))
+        accel_hit = bool(np.max(np.abs(m @ accel)) >= alpha * (1 - ACTIVE))
+        self.speed_active += speed_hit
+        self.accel_active += accel_hit
+        self.any_active += speed_hit or accel_hit
+        self.guess = np.concatenate([x[DIMS:], np.zeros(DIMS)])
+        turn = kinematics.rotation(float(pose[2]))
+        self.last_end = np.concatenate([turn @ end[:2], [end[2]]])
+        return v + 0.5 * dt * accel, end
+
+    def __call__(self, t: float, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray | None:
+        """The FeedbackPolicy: wheel speeds for the next dt, from the measured state."""
+        twists = self.step(t, np.asarray(pose, dtype=float), np.asarray(velocity, dtype=float))
+        return None if twists is None else self.m @ twists[0]
+
+    def stats(self) -> SolveStats:
+        return SolveStats(tuple(self.times), tuple(self.iters), self.failures,
+                          self.speed_active, self.accel_active, self.any_active)
+
+
+@dataclass(frozen=True)
+class MpcController:
+    """Tracks `reference`'s motion at `speed_fraction` of the limits; see the module docstring."""
+
+    settings: MpcSettings = MpcSettings()
+    reference: str = "direct"
+    speed_fraction: float = DEFAULT_SPEED_FRACTION
+    name = "mpc"
+
+    def __post_init__(self) -> None:
+        if self.reference not in REFERENCES:
+            raise InvalidParameter(f"mpc.reference must be one of {list(REFERENCES)}",
+                                   "mpc.reference")
+        low, high = SPEED_FRACTION_RANGE
+        if not (isinstance(self.speed_fraction, int | float)
+                and low <= self.speed_fraction <= high):
+            raise InvalidParameter(f"mpc.speed_fraction must be in [{low}, {high}]",
+                                   "mpc.speed_fraction")
+
+    def tracked(self, path: Polyline, robot: Robot, heading: float,
+                world: World | None = None) -> Reference:
+        """The reference motion: direct's, or optimal's (held heading; its fallback to direct
+        is reported in the note), slowed by speed_fraction."""
+        if self.reference == "optimal":
+            motion, stats = OptimalController().run(path, robot, heading, world)
+            note = {"fallback": stats.fallback, "reason": stats.reason,
+                    "duration_s": stats.duration_s}
+            return slowed(motion, robot, self.speed_fraction, "optimal", note)
+        motion = DirectController().schedule(path, robot, heading)
+        return slowed(motion, robot, self.speed_fraction, "direct")
+
+    def run(self, path: Polyline, robot: Robot, heading: float = 0.0, step_solver=None,
+            world: World | None = None, ref: Reference | None = None):
+        """(WheelSchedule, SolveStats) from running the loop on the model itself.
+        `step_solver(qp)` builds another solver for the same QP (bench/mpc.py times Opti +
+        IPOPT this way); default: ConicStep."""
+        ref = self.tracked(path, robot, heading, world) if ref is None else ref
+        tracker = Tracker(robot, self.settings, ref, heading, step_solver)
+        dt = self.settings.dt
+        pose = np.array([*path.points[0], heading], dtype=float)
+        velocity = np.zeros(3)
+        wheels = []
+        while (twists := tracker.step(len(wheels) * dt, pose, velocity)) is not None:
+            mid, end = twists
+            wheels.append(tracker.m @ mid)
+            rot = kinematics.rotation(float(pose[2]))
+            pose = pose + np.concatenate([rot @ twist_displacement(mid, dt), [dt * mid[2]]])
+            velocity = np.concatenate([rot @ end[:2], [end[2]]])
+        schedule = WheelSchedule(
+            times=dt * np.arange(len(wheels) + 1), speeds=np.array(wheels).reshape(-1, 4),
+            start=path.points[0], heading=heading,
+        )
+        return schedule, tracker.stats()
+
+    def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0) -> WheelSchedule:
+        return self.run(path, robot, heading)[0]
+
+    def policy(self, robot: Robot, ref: Reference, heading: float, **limits) -> Tracker:
+        """A fresh closed-loop run of the same loop, for the simulator."""
+        return Tracker(robot, self.settings, ref, heading, **limits)
+
+    def motion(self, path: Polyline, robot: Robot, world: World) -> Motion:
+        """The controller protocol: the schedule from the loop on the model, its rollout, the
+        solve statistics with the reference and fraction tracked, and the feedback policy."""
+        ref = self.tracked(path, robot, world.heading, world)
+        schedule, stats = self.run(path, robot, world.heading, world=world, ref=ref)
+        extra = stats.payload() | {"mpc": {
+            "reference": self.reference, "speed_fraction": self.speed_fraction,
+            "reference_duration_s": ref.duration, "horizon": self.settings.horizon,
+            "dt_s": self.settings.dt, "reference_solve": ref.note}}
+        feedback = functools.partial(self.policy, robot, ref, world.heading, **CLOSED_LOOP)
+        return Motion(schedule, downsample(rollout(schedule, robot).positions), extra,
+                      feedback=feedback)

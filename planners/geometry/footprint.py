@@ -1,0 +1,111 @@
+"""The robot's outline in its own frame, as a union of convex parts, and the configuration space.
+
+A part is a convex core (a point, a segment or a convex polygon) grown by a radius, so discs,
+stadiums and rounded polygons are all exact and a distance to a part is a GEOS distance to its
+core minus the radius. The robot's own body is one such union
+(planners/robot/body.py builds it as sim/model.py does).
+
+With the heading held, the body only translates: it keeps distance C from an obstacle O exactly
+when the reference point keeps distance C from O + (-A) for every part A turned to the heading
+(the Minkowski sum with the reflected part). For a convex O that sum is again a core grown by a
+radius: a disc O gives (centre - core, R + radius), a convex polygon O gives
+(hull of O's vertices minus the core's, radius).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from planners.errors import InvalidParameter
+
+
+@dataclass(frozen=True)
+class Part:
+    """A convex core (1 point, 2 segment ends, or >= 3 convex polygon vertices) grown by radius."""
+
+    core: tuple[tuple[float, float], ...]
+    radius: float = 0.0
+
+    def turned(self, heading: float) -> np.ndarray:
+        """The core's points turned from the robot frame by `heading` (radians)."""
+        c, s = math.cos(heading), math.sin(heading)
+        return np.asarray(self.core, dtype=float) @ np.array([[c, s], [-s, c]])
+
+
+def core_geometry(points: np.ndarray) -> BaseGeometry:
+    """A point, a segment or a convex polygon (the hull of the points), as GEOS geometry."""
+    points = np.asarray(points, dtype=float)
+    if len(points) == 1:
+        return shapely.points(points[0])
+    return shapely.MultiPoint(points).convex_hull
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The robot's outline in its frame (x forward, y left, metres): a union of convex parts."""
+
+    kind: str  # "body", "circle" or "polygon", as the request named it
+    parts: tuple[Part, ...]
+
+    @staticmethod
+    def circle(radius: float) -> Footprint:
+        if not math.isfinite(radius) or radius < 0:
+            raise InvalidParameter("footprint radius must be finite and >= 0", "footprint")
+        return Footprint("circle", (Part(((0.0, 0.0),), float(radius)),))
+
+    @staticmethod
+    def polygon(points) -> Footprint:
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 2 or len(points) < 3 or not np.all(
+                np.isfinite(points)):
+            raise InvalidParameter("a footprint polygon needs >= 3 finite 2-D points",
+                                   "footprint.points")
+        hull = shapely.MultiPoint(points).convex_hull
+        if hull.geom_type != "Polygon" or hull.area <= 1e-12:
+            raise InvalidParameter("the footprint polygon has no area", "footprint.points")
+        if abs(hull.area - shapely.Polygon(points).area) > 1e-9 * hull.area or not shapely.Polygon(
+                points).is_valid:
+            raise InvalidParameter("the footprint polygon must be convex and simple",
+                                   "footprint.points")
+        core = tuple(map(tuple, np.asarray(hull.exterior.coords[:-1]).tolist()))
+        return Footprint("polygon", (Part(core),))
+
+    @property
+    def reach(self) -> float:
+        """The largest distance of any point of the outline from the reference point."""
+        return max(float(np.max(np.linalg.norm(np.asarray(p.core), axis=1))) + p.radius
+                   for p in self.parts)
+
+    def shape(self, pose=(0.0, 0.0, 0.0), quad_segs: int = 16) -> BaseGeometry:
+        """The outline at pose (x, y, heading) as one GEOS geometry (arcs as fine chords, so
+        for drawing and for independent checks, never for the planner's exact tests)."""
+        x, y, heading = pose
+        shapes = [core_geometry(p.turned(heading) + (x, y)).buffer(p.radius, quad_segs)
+                  if p.radius > 0 else core_geometry(p.turned(heading) + (x, y))
+                  for p in self.parts]
+        return shapely.union_all(shapes)
+
+    def payload(self) -> dict:
+        outline = self.shape()
+        ring = [] if outline.geom_type != "Polygon" else np.asarray(
+            outline.exterior.coords[:-1]).round(6).tolist()
+        return {"type": self.kind, "reach_m": self.reach, "outline": ring,
+                "parts": [{"core": [list(c) for c in p.core], "radius": p.radius}
+                          for p in self.parts]}
+
+
+POINT = Footprint.circle(0.0)
+
+
+def grown(obstacle_core: np.ndarray, obstacle_radius: float, part: Part,
+          heading: float) -> tuple[BaseGeometry, float]:
+    """O + (-A) for a convex obstacle piece O (core points, radius) and a part A of the body
+    turned to `heading`: its core (the hull of all vertex differences) and its radius."""
+    diffs = (np.asarray(obstacle_core, dtype=float)[:, None, :]
+             - part.turned(heading)[None, :, :]).reshape(-1, 2)
+    return core_geometry(diffs), obstacle_radius + part.radius

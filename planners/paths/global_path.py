@@ -1,0 +1,286 @@
+"""World, start, goal -> Polyline, with OMPL; every returned leg is exactly clear.
+
+OMPL facts this module is built around (see DESIGN.md): solve() holds the GIL, so the service
+runs it in worker processes; states read from a path are views, so floats are copied out at
+once; callbacks capture only the World (capturing `si` or `ss` leaks them); `bool(status)` is
+true for approximate solutions, so we ask for an exact one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from planners.errors import InvalidParameter, MecaplanError, PlanningError
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.paths.grid_route import cell_size, grid_routes
+from planners.paths.roadmap import obstacle_boxes, roadmap_path
+from planners.paths.tightening import shortcut, tighten
+from planners.paths.vertex_merge import merge_vertices
+
+ou.setLogLevel(ou.LOG_NONE)
+
+ALGORITHMS = {
+    "rrtconnect": og.RRTConnect,
+    "rrtstar": og.RRTstar,
+    "informedrrtstar": og.InformedRRTstar,
+    "bitstar": og.BITstar,
+    "aorrtc": og.AORRTC,
+    "prmstar": og.PRMstar,
+    "fmt": og.FMT,
+}
+OPTIMIZING = {"rrtstar", "informedrrtstar", "bitstar", "aorrtc", "prmstar", "fmt"}
+# Planners stop after an iteration budget only (one termination check is about one sampling
+# iteration), so a seed gives one path on any machine under any load. Defaults: at most about
+# 0.3 s on the test maze on this machine kind; FMT* stops at its own sample count first; for
+# auto the budget is the random samples added to its corner roadmap (planners/roadmap.py).
+DEFAULT_ITERATIONS = {"auto": 50, "rrtconnect": 5000, "rrtstar": 2500,
+                      "informedrrtstar": 2000, "bitstar": 15000, "aorrtc": 5000,
+                      "fmt": 100000, "prmstar": 0}
+# PRM* checks motions in a second thread that needs the GIL solve() holds: a Python termination
+# callback would deadlock it, so it gets OMPL's own timer for this long (capped by the deadline)
+# and is the one planner whose path depends on machine speed.
+TIMED_IN_CPP = {"prmstar": 0.5}
+SIMPLIFY_CHECKS = 2000  # termination checks OMPL's path simplifier may spend (a count, not a clock)
+DEFAULT_TIME_LIMIT_S = 10.0  # the deadline: passing it is a TIMEOUT, never a different answer
+# auto searches the box around start, goal and the obstacles near the straight line, grown by
+# this share of the start-goal distance (at least FOCUS_MIN_MARGIN_M); if no path is found there,
+# it searches the whole world (so at most AUTO_LEVELS searches, which the work estimate counts).
+FOCUS_MARGIN_SHARE, FOCUS_MIN_MARGIN_M, AUTO_LEVELS = 0.25, 0.5, 2
+# Above this many obstacle pieces auto picks the route on a grid of the free space
+# (planners/grid_route.py) instead of the corner roadmap, whose edge checks grow with the
+# square of the corners (2 s at 300 racks; past the 10 s deadline on bench/warehouse.py's 3695
+# pieces). The grid may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
+GRID_ABOVE_PIECES = 500
+ROUTE_PULLED_SLACK = 1.02
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    polyline: Polyline
+    min_clearance: float
+    planner: str
+    planning_time_s: float
+
+    @property
+    def length(self) -> float:
+        return self.polyline.length
+
+
+class ExactMotionValidator(ob.MotionValidator):
+    """One exact segment test per edge, against the inflated obstacles (no discretisation)."""
+
+    def __init__(self, si, world: World):
+        super().__init__(si)
+        self._world = world
+
+    def checkMotion(self, s1, s2, *last_valid):  # noqa: N802 (OMPL's name)
+        a, b = (s1[0], s1[1]), (s2[0], s2[1])
+        return self._world.segment_clear(a, b)
+
+
+def _state_checker(world: World):
+    def valid(state) -> bool:
+        point = (state[0], state[1])
+        return world.segment_clear(point, point)
+
+    return valid
+
+
+def check_endpoints(world: World, start, goal) -> None:
+    """The errors that are known before planning, in Nav2's vocabulary."""
+    for name, point in (("start", start), ("goal", goal)):
+        if not world.in_bounds(point):
+            raise PlanningError(f"{name} ({point[0]:g}, {point[1]:g}) is outside the bounds "
+                                f"{world.bounds_min} - {world.bounds_max}", name,
+                                f"{name.upper()}_OUTSIDE_BOUNDS")
+        if not world.segment_clear(point, point):
+            raise PlanningError(
+                f"{name} ({point[0]:g}, {point[1]:g}): the robot's {world.footprint.kind} "
+                f"footprint there is closer than the clearance ({world.clearance:g} m) to an "
+                "obstacle", name, f"{name.upper()}_OCCUPIED")
+
+
+class Deadline:
+    """The request's last guard: a wall-clock instant that, once passed, ends the request with
+    TIMEOUT. It never shortens a search, so it cannot change an answer, only refuse one."""
+
+    def __init__(self, seconds: float):
+        self.seconds = seconds
+        self.at = time.perf_counter() + seconds
+
+    def passed(self) -> bool:
+        return time.perf_counter() > self.at
+
+    def check(self) -> None:
+        if self.passed():
+            raise self.error()
+
+    def error(self) -> MecaplanError:
+        return MecaplanError(f"planning did not finish within planner.time_limit "
+                             f"{self.seconds:g} s", "planner.time_limit", "TIMEOUT")
+
+
+def _termination(iterations: int, deadline: Deadline) -> tuple[ob.PlannerTerminationCondition,
+                                                                list[bool]]:
+    """Stop after `iterations` checks; the flag records whether the deadline stopped it."""
+    count, late = [0], [False]
+
+    def done() -> bool:
+        count[0] += 1
+        if deadline.passed():
+            late[0] = True
+        return late[0] or count[0] > iterations
+
+    return ob.PlannerTerminationCondition(done), late
+
+
+def ompl_path(world: World, start, goal, algorithm: str, iterations: int, seed: int,
+              deadline: Deadline, simplify: bool = True) -> np.ndarray | None:
+    """One OMPL solve; the exact solution's waypoints as a copied array, or None.
+
+    The planner stops after `iterations` termination checks (about one per sampling
+    iteration), so the same seed gives the same path whatever the machine's speed or load;
+    raises TIMEOUT if the deadline passes first.
+    """
+    ou.RNG.setSeed(int(seed))
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    for axis in range(2):
+        bounds.setLow(axis, float(world.bounds_min[axis]))
+        bounds.setHigh(axis, float(world.bounds_max[axis]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(_state_checker(world))
+    si.setMotionValidator(ExactMotionValidator(si, world))
+    si.setup()
+    setup = og.SimpleSetup(si)
+    start_state, goal_state = space.allocState(), space.allocState()
+    for state, point in ((start_state, start), (goal_state, goal)):
+        state[0], state[1] = float(point[0]), float(point[1])
+    setup.setStartAndGoalStates(start_state, goal_state)
+    if algorithm in OPTIMIZING:
+        setup.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    setup.setPlanner(ALGORITHMS[algorithm](si))
+    if algorithm in TIMED_IN_CPP:
+        status = setup.solve(min(TIMED_IN_CPP[algorithm], deadline.seconds))
+    else:
+        condition, late = _termination(iterations, deadline)
+        status = setup.solve(condition)
+        if late[0]:
+            raise deadline.error()
+    if status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION or not setup.haveExactSolutionPath():
+        return None
+    if simplify:
+        condition, late = _termination(SIMPLIFY_CHECKS, deadline)
+        setup.simplifySolution(condition)
+        if late[0]:
+            raise deadline.error()
+    path = setup.getSolutionPath()
+    return np.array([(path.getState(i)[0], path.getState(i)[1])
+                     for i in range(path.getStateCount())], dtype=float)
+
+
+def plan(world: World, start, goal, algorithm: str = "auto",
+         time_limit: float = DEFAULT_TIME_LIMIT_S, seed: int = 1,
+         iterations: int | None = None) -> PlannedPath:
+    """Plan a path on which the body keeps world.clearance from every obstacle, exactly.
+
+    `iterations` (default per algorithm, DEFAULT_ITERATIONS) is what stops the planner;
+    `time_limit` is only a deadline, past which the request fails with TIMEOUT.
+    """
+    if algorithm != "auto" and algorithm not in ALGORITHMS:
+        raise InvalidParameter(f"unknown algorithm {algorithm!r}", "algorithm")
+    start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    check_endpoints(world, start, goal)
+    if np.allclose(start, goal):
+        raise InvalidParameter("start and goal are the same point", "goal")
+    budget = DEFAULT_ITERATIONS[algorithm] if iterations is None else int(iterations)
+    deadline = Deadline(time_limit)
+    began = time.perf_counter()
+    if algorithm == "auto":
+        points, used = _auto(world, start, goal, budget, seed, deadline)
+    else:
+        points = ompl_path(world, start, goal, algorithm, budget, seed, deadline)
+        used = algorithm
+    if points is None:
+        raise PlanningError(f"no exact path found within {budget} iterations", "goal",
+                            "NO_VALID_PATH")
+    points = _drop_repeats(points)
+    clearance = world.polyline_clearance(points)
+    if clearance < world.clearance - 1e-6:  # the motion validator is exact; this is a guard
+        raise PlanningError("planner returned a path that breaks the clearance", "goal",
+                            "NO_VALID_PATH")
+    return PlannedPath(Polyline(points), clearance, used, time.perf_counter() - began)
+
+
+def focus_worlds(world: World, start, goal):
+    """The world around start, goal and the obstacles near the straight line, then `world`
+    itself (if larger). Obstacles that cannot come within the influence of the box are left
+    out, so the answer depends on the obstacles that matter, not on how large the bounds are."""
+    lo_world, hi_world = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+    boxes = obstacle_boxes(world.obstacles)
+    margin = max(FOCUS_MARGIN_SHARE * float(np.linalg.norm(goal - start)), FOCUS_MIN_MARGIN_M,
+                 2 * world.influence)
+    line_lo, line_hi = np.minimum(start, goal), np.maximum(start, goal)
+    near = _overlapping(boxes, line_lo - margin, line_hi + margin)
+    lo = np.minimum(line_lo, boxes[near, :2].min(axis=0, initial=np.inf)) - margin
+    hi = np.maximum(line_hi, boxes[near, 2:].max(axis=0, initial=-np.inf)) + margin
+    lo, hi = np.maximum(lo, lo_world), np.minimum(hi, hi_world)
+    if np.any(lo > lo_world) or np.any(hi < hi_world):
+        keep = _overlapping(boxes, lo - world.influence, hi + world.influence)
+        yield World(tuple(lo), tuple(hi), tuple(o for o, k in zip(world.obstacles, keep,
+                                                                  strict=True) if k),
+                    world.footprint, world.clearance, world.heading)
+    yield world
+
+
+def _overlapping(boxes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.all(boxes[:, :2] <= hi, axis=1) & np.all(boxes[:, 2:] >= lo, axis=1)
+
+
+def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline):
+    """Straight line if clear; else, in the smallest focus world that has a path, a seeded
+    roadmap picks the homotopy and tightening makes it taut (RRT-Connect when the roadmap
+    misses a narrow passage). Measured on bench/planning.py: see docs/benchmarks.md."""
+    if world.segment_clear(start, goal):
+        return np.array([start, goal]), "straight"
+    if len(world.pieces) > GRID_ABOVE_PIECES:
+        routes = grid_routes(world, start, goal)
+        if not routes:
+            raise PlanningError(f"no route on the free-space grid of {len(world.pieces)} pieces "
+                                f"(cells of {cell_size(world):.3g} m may close a narrower "
+                                "passage; planner.algorithm rrtconnect searches it)", "goal",
+                                "NO_VALID_PATH")
+        # Tightening is the costly part: only routes whose string-pulled length is near the
+        # shortest one's are tightened (a taut path is rarely 2 % shorter than its shortcut).
+        pulled = [shortcut(world, route) for route in routes]
+        short = [_length(p) for p in pulled]
+        taut = [merge_vertices(world, tighten(world, p, deadline.check))
+                for p, length in zip(pulled, short, strict=True)
+                if length <= ROUTE_PULLED_SLACK * min(short)]
+        return min(taut, key=_length), "auto:grid+tighten"
+    for focus in focus_worlds(world, start, goal):
+        search, used = roadmap_path(focus, start, goal, samples, seed, deadline.check), "roadmap"
+        if search is None:
+            search, used = ompl_path(focus, start, goal, "rrtconnect",
+                                     DEFAULT_ITERATIONS["rrtconnect"], seed, deadline), "rrtconnect"
+        if search is not None:
+            taut = merge_vertices(focus, tighten(focus, search, deadline.check))
+            return taut, f"auto:{used}+tighten"
+    return None, "auto"
+
+
+def _length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def _drop_repeats(points: np.ndarray) -> np.ndarray:
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-12])
+    return points[keep]

@@ -1,0 +1,92 @@
+"""What the routes share: the request's owner, the answer's form, strict JSON bodies.
+
+`owner` is the API key id a request runs as (service/http/auth.py leaves it in the request's
+state); `Answer` reads ?format and ?include into an AnswerForm, which shapes a plan the way
+service/planning/render.py renders the compact form; `StrictJsonRoute` checks a body is strict
+JSON (service/http/strictjson.py) before pydantic sees it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+from fastapi import Depends, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
+from starlette.responses import Response
+
+from service.contract.answers import CompactPlan, Plan
+from service.http import strictjson
+from service.http.problems import problem
+from service.planning.render import INCLUDES, compact
+
+
+def owner(http: Request) -> str:
+    """The API key id, or "" when the service runs without keys (everything is shared)."""
+    return getattr(http.state, "key_id", "")
+
+
+class StrictJsonRoute(APIRoute):
+    """A route whose body must be strict JSON (service/http/strictjson.py) before it is
+    validated."""
+
+    def get_route_handler(self):
+        handler = super().get_route_handler()
+        if self.body_field is None:  # GET, DELETE: no body to check
+            return handler
+
+        async def checked(request: Request) -> Response:
+            encoding = request.headers.get("content-encoding", "identity").strip().lower()
+            if encoding != "identity":  # a compressed body is not read as if it were JSON
+                detail = (f"Content-Encoding {encoding!r} is not accepted: send the JSON body "
+                          "uncompressed (answers are gzip-compressed on Accept-Encoding)")
+                return problem("UNSUPPORTED_MEDIA_TYPE", detail,
+                               [{"field": "Content-Encoding", "message": detail}])
+            error = strictjson.check(await request.body())
+            if error is not None:
+                return problem("INVALID_REQUEST", error.message,
+                               [{"field": error.field, "message": error.message}])
+            return await handler(request)
+
+        return checked
+
+
+@dataclass(frozen=True)
+class AnswerForm:
+    """How a plan is answered (?format, ?include): v1, or compact (service/planning/render.py)."""
+
+    compact: bool = False
+    include: tuple[str, ...] = ()
+
+    def body(self, plan: dict) -> dict:
+        return compact(plan, self.include) if self.compact else plan
+
+    async def answer(self, plan: dict) -> JSONResponse:
+        """The plan as JSON, shaped and encoded off the event loop (a 3 MB plan takes about
+        80 ms to encode). Not validated against the model on the way out (it would add 40 %,
+        docs/benchmarks.md): tests/test_responses.py validates real answers."""
+        return await asyncio.to_thread(lambda: JSONResponse(self.body(plan)))
+
+
+def answer_form(
+        include: Annotated[list[Literal[tuple(INCLUDES)]], Query(
+            default_factory=list, description="with format=compact: arrays to include "
+                                              "(repeat the parameter for several)")],
+        form: Annotated[Literal["v1", "compact"], Query(alias="format", description=(
+            "v1 (the default): the answer as API.md states it. compact: each wheel schedule "
+            "as parallel arrays (times, and per wheel its speeds, rounded to 1e-6), and the "
+            "MuJoCo trajectories only when `include` names them"))] = "v1") -> AnswerForm:
+    if include and form != "compact":
+        raise RequestValidationError([{
+            "type": "value_error", "loc": ("query", "include"), "input": include,
+            "msg": "include needs format=compact: the v1 form has every array"}])
+    return AnswerForm(form == "compact", tuple(include))
+
+
+Answer = Annotated[AnswerForm, Depends(answer_form)]
+PLAN_200 = {200: {"model": Plan | CompactPlan, "description": (
+    "The plan: Plan, or CompactPlan with format=compact; gzip-encoded when the request "
+    "accepts it (Accept-Encoding: gzip)")}}

@@ -1,0 +1,87 @@
+"""Errors as HTTP answers: the one builder of problem+json responses, and their OpenAPI text.
+
+Every error of every layer, from the protocol (service/http/guard.py) to the domain, is
+answered by `problem`; the codes, titles and statuses are the contract's
+(service/contract/problems.py). `pool_problem` turns the worker pool's failures into codes once,
+for the plan routes and the job runner alike.
+"""
+
+from __future__ import annotations
+
+from fastapi.responses import JSONResponse
+from starlette.routing import Match
+
+from service.contract.answers import Problem
+from service.contract.problems import problem_body
+from service.http.guard import MAX_BODY_BYTES
+
+PROBLEM_JSON = "application/problem+json"
+RETRY_AFTER_S = 2
+HTTP_CODES = {400: "BAD_REQUEST", 404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED"}
+
+
+def problem(code: str, detail: str, errors: list[dict] | None = None,
+            headers: dict[str, str] | None = None) -> JSONResponse:
+    """The one builder of error answers: RFC 9457 problem+json with a stable code."""
+    body = problem_body(code, detail, errors)
+    headers = dict(headers or {})
+    if body.status == 503:
+        headers["Retry-After"] = str(RETRY_AFTER_S)
+    return JSONResponse(body.model_dump(), status_code=body.status, media_type=PROBLEM_JSON,
+                        headers=headers)
+
+
+def field_of(error: dict) -> str:
+    """A pydantic error location as a dotted request field ("obstacles.3.radius"). The tags
+    pydantic adds for the members of a plain union ("constrained-int", "literal['auto']") are
+    not fields and are left out; a discriminated union's tag ("circle") is kept, and a tag
+    that names no member is blamed on the tag's own field ("validation.disturbance.kind")."""
+    if error["type"] == "json_invalid":
+        return "body"
+    parts = [str(p) for p in error["loc"] if p != "body"]
+    if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        parts.append(str(error.get("ctx", {}).get("discriminator", "")).strip("'\""))
+    return ".".join(p for p in parts if p and not any(c in p for c in "-[(")) or "body"
+
+
+def methods(app, path: str) -> list[str]:
+    """The methods some route of `app` serves at `path` (for a 405's Allow header)."""
+    return [method for method in ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+            if any(route.matches({"type": "http", "path": path, "method": method,
+                                  "root_path": ""})[0] == Match.FULL
+                   for route in app.router.routes)]
+
+
+def declared(*pairs: tuple[int, str]) -> dict:
+    """OpenAPI responses: each status with its codes' description and the Problem body."""
+    return {status: {"model": Problem, "description": description,
+                     "content": {PROBLEM_JSON: {"schema": {"$ref":
+                                                           "#/components/schemas/Problem"}}}}
+            for status, description in pairs}
+
+
+RETRY = {"Retry-After": {"description": "seconds to wait before retrying",
+                         "schema": {"type": "integer"}}}
+ANY_ROUTE = declared(
+    (400, "BAD_REQUEST: not valid HTTP (e.g. a Content-Length that is not a number)"),
+    (404, "NOT_FOUND"),
+    (405, "METHOD_NOT_ALLOWED"),
+    (408, "REQUEST_TIMEOUT: headers and body did not arrive within the read timeout"),
+    (413, f"PAYLOAD_TOO_LARGE: body over {MAX_BODY_BYTES} bytes"),
+    (500, "INTERNAL_ERROR: a bug; it is logged with the request id"),
+    (503, "OVERLOADED: too many open connections"),
+)
+ANY_ROUTE[503]["headers"] = RETRY
+# The fleet layer's answers, on every /v1 route it guards.
+AUTH_ERRORS = ((401, "UNAUTHORIZED: no API key, or an unknown one (when keys are configured)"),
+               (429, "TOO_MANY_REQUESTS: over the key's concurrency or rate (Retry-After)"))
+IDEMPOTENCY_ERRORS = ((409, "IDEMPOTENCY_KEY_REUSED: the key was used with another body; "
+                            "IDEMPOTENCY_KEY_IN_USE: the first request with it is still "
+                            "being served"),)
+NOT_FOUND = ((404, "NOT_FOUND: no such resource for this API key (or it expired)"),)
+
+
+def documented(*pairs: tuple[int, str]) -> dict:
+    """What any route can answer (400, 404, 405, 408, 413, 500, 503), a malformed id or body
+    (422), and these."""
+    return ANY_ROUTE | declared((422, "INVALID_REQUEST: a malformed id or body"), *pairs)

@@ -1,0 +1,196 @@
+"""How many worker-seconds a request will take, estimated before each stage, and the refusal.
+
+Work is estimated, not discovered (issue 9): from what is known before planning (straight-line
+distance, wheel limits, obstacle pieces, the planner's iteration budget) and again after each
+stage (the path's length and legs, each schedule's duration and interval count). The estimate
+is a deterministic function of the request, never of the clock, so the same request is refused
+or served whatever the load. Past the budget the request fails with WORK_TOO_LARGE, naming the
+field whose change would cut the estimate most.
+
+Constants were measured on this project's machine kind (2 cores) and are stated where defined;
+they aim at "no schema-valid request occupies an idle worker for more than the budget".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from planners.control.mpc import CLOSED_LOOP, DEFAULT_SPEED_FRACTION, SETTLE_STEPS, MpcSettings
+from planners.errors import MecaplanError
+from planners.paths.global_path import (
+    AUTO_LEVELS,
+    DEFAULT_ITERATIONS,
+    GRID_ABOVE_PIECES,
+    TIMED_IN_CPP,
+)
+from planners.robot.motion_profile import RAMP_STEP_S, rest_to_rest_time
+from sim.model import TIMESTEP
+
+DEFAULT_WORK_BUDGET_S = 15.0
+SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
+# MuJoCo steps (sim/model.py's TIMESTEP) per second of wall time: bench/sim.py gave 18000 at
+# 2 ms steps (36x real time) on an idle machine, 16000-17000 at 4 ms (64-69x, CPU time); 6500-8700
+# were measured through pipeline.run while other sessions loaded both cores.
+SIM_STEPS_PER_S = 10000.0
+# One MPC step (QP by daqp plus the Python around it): 0.87 ms measured through pipeline.run on
+# 190- and 495-step runs; settling may add MpcController's 400 steps. Validated, it runs again
+# in closed loop (counted whatever validation.mode: an upper bound), settling up to 60 steps.
+MPC_STEP_S = 1.2e-3
+MPC_SETTLE_STEPS = SETTLE_STEPS
+# Building, measuring and serialising one schedule interval (rollout, metrics, JSON).
+INTERVAL_S = 3e-5
+# Planner seconds per iteration: A + B x obstacle pieces, the larger of two measurements of
+# each coefficient: every algorithm's default budget on random worlds of 10 and 200 pieces
+# (20 m x 20 m, circles and squares), and a walled-in goal with 1 and 101 pieces (no path, so
+# the whole budget runs). auto's cost is per piece squared (its corner roadmap has nodes ~
+# pieces): 1.0 s at 200 pieces, 2.0 s on a 300-rack warehouse, 1.2-1.8 s on 200 dense circles
+# with 2000 samples; it may search twice (AUTO_LEVELS), so the estimate counts both.
+PLANNER_S_PER_ITERATION = {  # (A, B)
+    "rrtconnect": (3.2e-5, 1.3e-6), "rrtstar": (1e-4, 8e-6), "informedrrtstar": (8e-5, 9e-6),
+    "bitstar": (8e-6, 3e-7), "aorrtc": (2.6e-5, 8e-7), "fmt": (3e-5, 5e-7),
+}
+# Beyond this many iterations the cost of one grows (larger trees, more rewiring): BIT* took
+# 17.8 us per iteration at 200000 on the test maze against 7.6 at 5000, AORRTC passed the
+# 10 s deadline at 100000; the estimate scales by sqrt(iterations / GROWTH_FROM) beyond it.
+GROWTH_FROM = 5000
+AUTO_S_PER_PIECE_SQUARED = 2.5e-5
+# Above GRID_ABOVE_PIECES auto routes on a grid (planners/grid_route.py): building the World's
+# grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint.
+AUTO_GRID_S_PER_PIECE = 1e-3
+# Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000
+# samples), 164 us on the 4-obstacle test maze (20000).
+AUTO_S_PER_SAMPLE, AUTO_S_PER_SAMPLE_PIECE = 1.2e-4, 1e-5
+# The optimal controller's NLP (planners/optimal.py, bench/optimal.py): IPOPT took 0.7-1.5 s on
+# 8-leg paths and up to 2.5 s at its 300-iteration cap, so about 0.3 s per leg at worst.
+OPTIMAL_S_PER_LEG = 0.3
+WORLD_S_PER_VERTEX = 2e-5  # merging, triangulating and indexing the obstacles
+
+
+@dataclass(frozen=True)
+class Work:
+    """What the estimate depends on; one value per request field that can drive it."""
+
+    distance: float  # straight line before planning, the path's length after
+    legs: int
+    pieces: int  # convex obstacle pieces (before the World exists: vertices as an upper bound)
+    vertices: int
+    algorithm: str
+    iterations: int | None
+    wheel_radius: float
+    max_wheel_speed: float
+    max_wheel_accel: float
+    wheel_speed: float
+    segments: int
+    ramped: bool
+    controllers: tuple[str, ...]
+    validate: bool
+    planned: bool = False  # planning is done: its cost is spent, not estimated
+    mpc_reference: str = "direct"
+    mpc_speed_fraction: float = DEFAULT_SPEED_FRACTION
+    obstacles_field: str = "obstacles"  # where the pieces come from: "map" when it names one
+
+
+# The request field each parameter of Work comes from (the distance and the obstacles are the
+# task itself, named when no parameter is to blame).
+PARAMETERS = {"iterations": "planner.iterations", "wheel_radius": "robot.wheel_radius",
+              "max_wheel_speed": "robot.max_wheel_speed",
+              "max_wheel_accel": "robot.max_wheel_accel",
+              "wheel_speed": "decomposition.wheel_speed", "segments": "decomposition.segments"}
+
+
+def schedule_s(work: Work, controller: str) -> float:
+    """A lower bound on the controller's schedule duration (fastest direction on every leg)."""
+    leg = work.distance / max(work.legs, 1)
+    accel = work.wheel_radius * work.max_wheel_accel
+    if controller == "decomposition":
+        step = leg / work.segments  # 2n moves per leg whose lengths sum to >= the leg
+        speed = work.wheel_radius * work.wheel_speed
+        if not work.ramped:
+            return work.distance / speed
+        return work.legs * work.segments * rest_to_rest_time(step, speed, accel)
+    speed = work.wheel_radius * work.max_wheel_speed
+    if controller == "mpc":  # the reference slowed in time by the fraction
+        fraction = work.mpc_speed_fraction
+        speed, accel = speed * fraction, accel * fraction ** 2
+    return work.legs * rest_to_rest_time(leg, speed, accel)
+
+
+def intervals(work: Work, controller: str, duration: float) -> float:
+    """Schedule intervals: ramps cut into RAMP_STEP_S pieces, MPC one per step."""
+    if controller == "mpc":
+        return duration / MpcSettings().dt + MPC_SETTLE_STEPS
+    moves = 2 * work.segments * work.legs if controller == "decomposition" else work.legs
+    return duration / RAMP_STEP_S + 3 * moves
+
+
+def planning_s(work: Work) -> float:
+    if work.planned:
+        return 0.0
+    world = WORLD_S_PER_VERTEX * work.vertices
+    if work.algorithm in TIMED_IN_CPP:
+        return world + TIMED_IN_CPP[work.algorithm]
+    iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
+    if work.algorithm == "auto" and work.pieces > GRID_ABOVE_PIECES:
+        return world + AUTO_GRID_S_PER_PIECE * work.pieces
+    if work.algorithm == "auto":  # a focus world, then the whole one if that has no path
+        rrtconnect = PLANNER_S_PER_ITERATION["rrtconnect"]
+        level = AUTO_S_PER_PIECE_SQUARED * work.pieces ** 2 + iterations * (
+            AUTO_S_PER_SAMPLE + AUTO_S_PER_SAMPLE_PIECE * work.pieces) + DEFAULT_ITERATIONS[
+            "rrtconnect"] * (rrtconnect[0] + rrtconnect[1] * work.pieces)
+        return world + AUTO_LEVELS * level
+    a, b = PLANNER_S_PER_ITERATION[work.algorithm]
+    growth = math.sqrt(max(1.0, iterations / GROWTH_FROM))
+    return world + iterations * (a + b * work.pieces) * growth
+
+
+def controller_s(work: Work, controller: str, duration: float | None = None) -> float:
+    """Worker seconds for one controller: build its schedule, and simulate it if asked."""
+    if duration is None:
+        duration = schedule_s(work, controller)
+    seconds = intervals(work, controller, duration) * INTERVAL_S
+    if controller == "mpc":
+        seconds += (duration / MpcSettings().dt + MPC_SETTLE_STEPS) * MPC_STEP_S
+        if work.validate:
+            seconds += (duration / MpcSettings().dt + CLOSED_LOOP["settle_steps"]) * MPC_STEP_S
+    if controller == "optimal" or (controller == "mpc" and work.mpc_reference == "optimal"):
+        seconds += OPTIMAL_S_PER_LEG * work.legs  # never slower than direct: same bound
+    if work.validate:
+        seconds += (duration + SIM_EXTRA_S) / TIMESTEP / SIM_STEPS_PER_S
+    return seconds
+
+
+def total_s(work: Work, durations: dict[str, float] | None = None) -> float:
+    """The whole request's estimate; `durations` holds the schedules already built."""
+    durations = durations or {}
+    return planning_s(work) + sum(controller_s(work, c, durations.get(c))
+                                  for c in work.controllers)
+
+
+def check(work: Work, budget_s: float, stage: str, defaults: Work,
+          durations: dict[str, float] | None = None) -> None:
+    """Raise WORK_TOO_LARGE if the estimate exceeds the budget, naming the driving field."""
+    seconds = total_s(work, durations)
+    if seconds <= budget_s:
+        return
+    field = driver(work, durations, defaults)
+    raise MecaplanError(
+        f"the request would take about {seconds:.3g} s of work ({stage}), over the budget of "
+        f"{budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")
+
+
+def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> str:
+    """The parameter whose default value cuts the estimate most, if that cut is at least
+    twofold; else the obstacles (`obstacles`, or `map`) if planning dominates the estimate,
+    `goal` (the distance) if the schedules do."""
+    base = total_s(work, durations)
+    best, field = base / 2, None
+    for name, request_field in PARAMETERS.items():
+        if getattr(work, name) == getattr(defaults, name):
+            continue
+        seconds = total_s(replace(work, **{name: getattr(defaults, name)}))
+        if seconds < best:
+            best, field = seconds, request_field
+    if field is not None:
+        return field
+    return work.obstacles_field if planning_s(work) > base / 2 else "goal"

@@ -1,0 +1,36 @@
+"""A stored plan in the formats fleets speak, from its payload and its request.
+
+The payload carries neither the robot nor the obstacles, so the plan's stored request is read
+beside it and the Robot and World rebuilt from it (service/planning/convert.py): the export
+measures corridors against the very World that was planned in. The writers themselves are the
+pure functions of service/formats/.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from service.contract.plan_request import PlanRequest
+from service.formats.nav_path import nav_msgs_path, trajectory
+from service.formats.vda5050 import order_from_plan
+from service.planning.convert import build_robot, build_world
+
+
+def vda5050_order(plan: dict, request: PlanRequest, controller: str, *, manufacturer: str,
+                  serial_number: str, order_id: str, order_update_id: int, map_id: str,
+                  timestamp: dt.datetime) -> dict:
+    """The plan as a VDA 5050 2.1 order for one controller's motion."""
+    robot = build_robot(request)
+    return order_from_plan(plan, controller, robot=robot, world=build_world(request, robot),
+                           manufacturer=manufacturer, serial_number=serial_number,
+                           order_id=order_id, order_update_id=order_update_id, map_id=map_id,
+                           timestamp=timestamp)
+
+
+def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
+             rate_hz: float) -> dict:
+    """nav_msgs/Path of the motion's corners, or its Trajectory sampled at `rate_hz`."""
+    robot = build_robot(request)
+    if form == "trajectory":
+        return trajectory(plan, controller, rate_hz, robot=robot, heading=request.start.theta)
+    return nav_msgs_path(plan, controller, robot=robot, heading=request.start.theta)

@@ -1,0 +1,286 @@
+"""A pool of worker processes for the planning pipeline.
+
+OMPL's solve() holds the GIL and a native crash (OMPL, MuJoCo) kills its process, so every
+request runs in a worker process of its own, never in the server. The pool is bounded: beyond
+`workers + queue_size` requests in flight the caller is told at once (Overloaded). A request
+past its deadline has its worker killed and replaced (Timeout); a worker that dies while
+serving is replaced and its request fails with WorkerCrashed. A worker that dies while idle
+is found before it is given work (checked when taken, and by a reaper every REAP_INTERVAL_S)
+and replaced, so no request is sent to a dead process.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import os
+import signal
+import traceback
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+from planners.errors import MecaplanError
+
+REAP_INTERVAL_S = 0.5
+# Numerical libraries read these once, at load: one thread each, so a worker is one core and
+# the same request does the same arithmetic under any load.
+SINGLE_THREADED = {name: "1" for name in (
+    "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")}
+
+
+class Overloaded(Exception):
+    pass
+
+
+class Timeout(Exception):
+    pass
+
+
+class WorkerCrashed(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class DomainFailure:
+    """A MecaplanError raised in a worker, carried back as plain values."""
+
+    code: str
+    detail: str
+    field: str | None
+
+
+def pool_failure(error: Exception, deadline_s: float, subject: str = "request"
+                 ) -> tuple[str, str] | None:
+    """The problem code and detail of a pool failure raised by `WorkerPool.run` (None for
+    Overloaded, which a caller may answer or wait out), for the plan routes and the job
+    runner alike; `subject` names what was served ("request", "item")."""
+    if isinstance(error, Timeout):
+        return "TIMEOUT", f"not done within {deadline_s:g} s"
+    if isinstance(error, WorkerCrashed):
+        return "WORKER_CRASHED", (f"the worker process died while serving this {subject}; "
+                                  "it has been replaced")
+    if isinstance(error, RuntimeError):
+        return "INTERNAL_ERROR", "the pipeline failed; the error is logged"
+    return None
+
+
+@dataclass(frozen=True)
+class Health:
+    size: int
+    alive: int
+    busy: int
+    queued: int
+    restarts: int
+
+
+def _serve(conn: Connection, work_budget_s: float) -> None:
+    """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    from service.planning import pipeline
+
+    pipeline.warm_up()
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            request, map_data = conn.recv()
+        except EOFError:
+            return
+        try:
+            conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
+        except MecaplanError as error:
+            conn.send(("domain", DomainFailure(error.code, error.detail, error.field)))
+        except Exception:  # a bug, not bad input: reported as such, the worker lives on
+            conn.send(("error", traceback.format_exc(limit=5)))
+
+
+@contextmanager
+def _environment(values: dict[str, str]):
+    """os.environ with `values` set, for a child spawned inside; restored afterwards."""
+    saved = {name: os.environ.get(name) for name in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+class Worker:
+    def __init__(self, context, work_budget_s: float):
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_serve, args=(child, work_budget_s), daemon=True)
+        with _environment(SINGLE_THREADED):
+            self.process.start()
+        child.close()
+
+    def wait_ready(self) -> None:
+        tag, _ = self.conn.recv()
+        assert tag == "ready"
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def alive(self) -> bool:
+        """Running, and its pipe not at end of file (an idle worker never has data to read)."""
+        return self.process.is_alive() and not self.conn.poll()
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.collect()
+
+    def collect(self) -> None:
+        """Collect a killed or dead process (blocks for at most 5 s)."""
+        self.process.join(timeout=5)
+        self.conn.close()
+
+
+class WorkerPool:
+    def __init__(self, workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
+                 work_budget_s: float = 15.0):
+        self.size, self.queue_size, self.deadline_s = workers, queue_size, deadline_s
+        self.work_budget_s = work_budget_s
+        self.on_restart: Callable[[str], None] = lambda reason: None
+        self._context = multiprocessing.get_context("spawn")
+        self._idle: asyncio.Queue[Worker] | None = None
+        self._in_flight = 0
+        self._busy = 0
+        self._restarts = 0
+        self._background: set[asyncio.Task] = set()
+        self.workers: list[Worker] = []
+        self.ready = False
+
+    async def start(self) -> None:
+        self._idle = asyncio.Queue()
+        started = [Worker(self._context, self.work_budget_s) for _ in range(self.size)]
+        await asyncio.gather(*(asyncio.to_thread(w.wait_ready) for w in started))
+        for worker in started:
+            self.workers.append(worker)
+            self._idle.put_nowait(worker)
+        self.ready = True
+        self._spawn(self._reap_forever())
+
+    async def stop(self) -> None:
+        self.ready = False
+        for task in list(self._background):
+            task.cancel()
+        for worker in self.workers:
+            worker.kill()
+        self.workers.clear()
+
+    def _spawn(self, coroutine) -> None:
+        task = asyncio.ensure_future(coroutine)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    def _retire(self, worker: Worker, reason: str) -> None:
+        """Take `worker` out of service now; a fresh one joins the idle queue when warm."""
+        worker.process.kill()  # at once, so a stop() before the replacement leaves no orphan
+        self.workers.remove(worker)
+        self._restarts += 1
+        self.on_restart(reason)
+        self._spawn(self._replace(worker))
+
+    async def _replace(self, worker: Worker) -> None:
+        await asyncio.to_thread(worker.collect)
+        fresh = Worker(self._context, self.work_budget_s)
+        try:
+            await asyncio.to_thread(fresh.wait_ready)
+        except asyncio.CancelledError:
+            fresh.kill()
+            raise
+        self.workers.append(fresh)
+        self._idle.put_nowait(fresh)
+
+    def reap(self) -> None:
+        """Retire every idle worker that has died."""
+        idle = [self._idle.get_nowait() for _ in range(self._idle.qsize())]
+        for worker in idle:
+            if worker.alive():
+                self._idle.put_nowait(worker)
+            else:
+                self._retire(worker, "died_idle")
+
+    async def _reap_forever(self) -> None:
+        while True:
+            await asyncio.sleep(REAP_INTERVAL_S)
+            self.reap()
+
+    async def _take(self) -> Worker:
+        """The next idle worker that is alive."""
+        while True:
+            worker = await self._idle.get()
+            if worker.alive():
+                return worker
+            self._retire(worker, "died_idle")
+
+    def pids(self) -> list[int]:
+        return [w.pid for w in self.workers]
+
+    @property
+    def busy(self) -> int:
+        return self._busy
+
+    @property
+    def queued(self) -> int:
+        return self._in_flight - self._busy
+
+    @property
+    def accepting(self) -> bool:
+        """Whether a request sent now would be taken (not refused as Overloaded)."""
+        return self.ready and self._in_flight < self.size + self.queue_size
+
+    def health(self) -> Health:
+        self.reap()
+        alive = sum(w.process.is_alive() for w in self.workers)
+        return Health(self.size, alive, self._busy, self.queued, self._restarts)
+
+    async def run(self, request, deadline_s: float | None = None, map_data=None):
+        """The pipeline's payload for `request` (on `map_data`, the stored map it names), or
+        DomainFailure; raises Overloaded, Timeout, WorkerCrashed."""
+        if not self.accepting:
+            raise Overloaded()
+        self._in_flight += 1
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + (deadline_s or self.deadline_s)
+        try:
+            try:
+                worker = await asyncio.wait_for(self._take(), deadline - loop.time())
+            except TimeoutError:
+                raise Timeout() from None
+            self._busy += 1
+            try:
+                return await self._on(worker, (request, map_data), deadline - loop.time())
+            finally:
+                self._busy -= 1
+        finally:
+            self._in_flight -= 1
+
+    async def _on(self, worker: Worker, request, remaining: float):
+        def exchange():
+            worker.conn.send(request)
+            return worker.conn.recv()
+
+        job = asyncio.ensure_future(asyncio.to_thread(exchange))
+        job.add_done_callback(lambda done: done.cancelled() or done.exception())
+        try:
+            tag, value = await asyncio.wait_for(asyncio.shield(job), max(remaining, 0.0))
+        except TimeoutError:
+            self._retire(worker, "deadline")  # the only way to stop native code mid-solve
+            raise Timeout() from None
+        except (EOFError, OSError, BrokenPipeError):
+            self._retire(worker, "crashed")
+            raise WorkerCrashed() from None
+        except asyncio.CancelledError:
+            self._retire(worker, "cancelled")  # its answer would go to the next request
+            raise
+        self._idle.put_nowait(worker)
+        if tag == "error":
+            raise RuntimeError(value)
+        return value
