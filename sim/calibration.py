@@ -60,9 +60,6 @@ class Calibration:
         return inverse(robot, np.array([twist[0] * travel, twist[1] * travel,
                                         twist[2] / self.gain]))
 
-    def payload(self) -> dict:
-        return {"gain": self.gain, "loss_m_s": self.loss}
-
 
 def _travel_ratio(robot: Robot, speed: float) -> float:
     """Distance travelled straight ahead at body speed `speed` over what the commands say."""

@@ -65,10 +65,6 @@ class Tolerances:
     def final_error_m(self, path_length: float) -> float:
         return min(self.final_share * path_length, self.final_cap_m)
 
-    def payload(self) -> dict:
-        return {"clearance_m": self.clearance_m, "yaw_drift_rad": self.yaw_drift_rad,
-                "final_error_share": self.final_share, "final_error_cap_m": self.final_cap_m}
-
 
 TOLERANCES = Tolerances()
 
@@ -83,10 +79,6 @@ class Failure:
     threshold: float | None
     unit: str | None
     text: str
-
-    def payload(self) -> dict:
-        return {"criterion": self.criterion, "measured": self.measured,
-                "threshold": self.threshold, "unit": self.unit, "text": self.text}
 
 
 @dataclass(frozen=True)
@@ -110,32 +102,6 @@ class SimResult:
     mode: str = "open_loop"  # "open_loop": the schedule replayed; "closed_loop": its feedback
     disturbance: dict | None = None  # as requested; None: undisturbed
     applied: WheelSchedule | None = None  # closed loop: the wheel commands it actually sent
-
-    def payload(self) -> dict:
-        return {
-            "simulator": "mujoco",
-            "passed": self.passed,
-            "reason": self.reason,
-            "failures": [f.payload() for f in self.failures],
-            "final_position_error_m": self.final_position_error_m,
-            "max_deviation_m": self.max_deviation_m,
-            "yaw_drift_rad": self.yaw_drift_rad,
-            "min_clearance_m": self.min_clearance_m if math.isfinite(self.min_clearance_m)
-            else None,  # no obstacles
-            "requested_clearance_m": self.requested_clearance_m,
-            "collisions": self.collisions,
-            "achieved_beta_deg": list(self.achieved_beta_deg),
-            "energy_j": self.energy_j,
-            "trajectory": self.trajectory.round(5).tolist(),
-            "sim_time_s": self.sim_time_s,
-            "wall_time_s": self.wall_time_s,
-            "drive_calibration": self.drive.payload(),
-            "tolerances": self.tolerances.payload(),
-            "mode": self.mode,
-            "disturbance": self.disturbance,
-            "applied_commands": None if self.applied is None else {
-                "wheel_order": list(WHEEL_ORDER), "intervals": self.applied.intervals()},
-        }
 
 
 def _yaw(quat: np.ndarray) -> float:

@@ -9,12 +9,13 @@ shares are planners/control/metrics.py's.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from planners.geometry.polyline import frozen_array
+from planners.geometry.polyline import Polyline, frozen_array
+from planners.geometry.world import World
 from planners.robot import kinematics
 from planners.robot.body import Robot
 from planners.robot.kinematics import WHEEL_ORDER
@@ -64,13 +65,6 @@ class WheelSchedule:
             heading=parts[0].heading,
         )
 
-    def intervals(self) -> list[dict]:
-        """The payload form: one dict per interval."""
-        return [
-            {"t_start": float(a), "t_end": float(b), "wheel_speeds": [float(w) for w in s]}
-            for a, b, s in zip(self.times[:-1], self.times[1:], self.speeds, strict=True)
-        ]
-
 
 class FeedbackPolicy(Protocol):
     """A controller run in closed loop (sim/closed_loop.py): every `period_s` it is given the
@@ -85,17 +79,54 @@ class FeedbackPolicy(Protocol):
 
 
 @dataclass(frozen=True)
+class Goal:
+    """Where a motion ends: the position, and the heading when one is asked for (None: the
+    controller's own rule, the start heading for every controller today)."""
+
+    x: float
+    y: float
+    theta: float | None = None
+
+
+@dataclass(frozen=True)
+class SolveNote:
+    """What a controller's solve reports when another controller tracks its motion (the MPC
+    tracking optimal's): whether it fell back, why, and the duration it reached."""
+
+    fallback: bool
+    reason: str | None
+    duration_s: float
+
+
+@dataclass(frozen=True)
 class Motion:
     """What a controller hands the pipeline: its schedule, the waypoints that show its motion,
-    its own statistics (merged into its metrics), for the staircase the legs' payload and, for
-    a controller with feedback, a factory of fresh FeedbackPolicy runs (None: open loop only,
-    the schedule is all there is to drive)."""
+    its own statistics (a value its service plugin renders), the staircases for the
+    decomposition and, for a controller with feedback, a factory of fresh FeedbackPolicy runs
+    (None: open loop only, the schedule is all there is to drive). A controller whose motion
+    turns states its clearance (`stated_clearance`: a lower bound in m, and whether it keeps
+    the clearance of the World it was given): the metrics measure it exactly only at a held
+    heading. `note` is what it tells a controller that tracks it."""
 
     schedule: WheelSchedule
     waypoints: np.ndarray
-    stats: dict = field(default_factory=dict)
-    legs: tuple[dict, ...] | None = None
+    stats: object | None = None
+    legs: tuple | None = None
     feedback: Callable[[], FeedbackPolicy] | None = None
+    stated_clearance: tuple[float, bool] | None = None
+    note: SolveNote | None = None
+
+
+class Controller(Protocol):
+    """A controller, in the manner of nav2_core::Controller: a small interface, built by name
+    (service/controllers/registry.py). From the planned polyline, the robot, the World (which
+    answers for any heading: World.at_heading) and the goal, it makes a Motion."""
+
+    name: str
+
+    def motion(self, path: Polyline, robot: Robot, world: World,
+               goal: Goal | None = None) -> Motion:
+        """The controller's motion along `path`, starting at world.heading."""
 
 
 def downsample(rows: np.ndarray, count: int = MAX_ROWS) -> np.ndarray:

@@ -31,7 +31,7 @@ from typing import Literal
 
 import numpy as np
 
-from planners.control.base import Motion, WheelSchedule
+from planners.control.base import Goal, Motion, WheelSchedule
 from planners.errors import InvalidParameter, MecaplanError, require_finite_positive
 from planners.geometry.polyline import Polyline, frozen_array
 from planners.geometry.world import World
@@ -330,12 +330,12 @@ class DecompositionController:
     def schedule_of(self, stairs: tuple[Staircase, ...], robot: Robot) -> WheelSchedule:
         return WheelSchedule.concatenate([stair.schedule(robot, self.ramped) for stair in stairs])
 
-    def motion(self, path: Polyline, robot: Robot, world: World) -> Motion:
+    def motion(self, path: Polyline, robot: Robot, world: World,
+               goal: Goal | None = None) -> Motion:
         """The controller protocol: the staircases chosen once give the schedule, the corners
-        and the legs' payload."""
+        and the legs (the Staircases themselves)."""
         stairs = self.staircases(path, world.heading, world)
-        return Motion(self.schedule_of(stairs, robot), corners_of(stairs),
-                      legs=tuple(leg_payload(stair) for stair in stairs))
+        return Motion(self.schedule_of(stairs, robot), corners_of(stairs), legs=tuple(stairs))
 
     def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0,
                  world: World | None = None) -> WheelSchedule:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners.control.base import Motion, WheelSchedule
+from planners.control.base import Goal, Motion, WheelSchedule
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot import kinematics
@@ -46,8 +46,10 @@ class DirectController:
     ramp_step: float = RAMP_STEP_S
     name = "direct"
 
-    def motion(self, path: Polyline, robot: Robot, world: World) -> Motion:
-        """The controller protocol (planners/schedule.Motion): the legs as driven, heading held."""
+    def motion(self, path: Polyline, robot: Robot, world: World,
+               goal: Goal | None = None) -> Motion:
+        """The controller protocol (planners/control/base.py): the legs as driven, heading
+        held."""
         return Motion(self.schedule(path, robot, world.heading), path.points)
 
     def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0) -> WheelSchedule:

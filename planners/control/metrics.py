@@ -34,24 +34,6 @@ class ScheduleMetrics:
     keeps_clearance: bool | None = None  # min_clearance_m >= the world's clearance
     time_ratio: float | None = None  # duration / least time to follow the path exactly
 
-    def payload(self) -> dict:
-        clearance = self.min_clearance_m
-        return {
-            "duration_s": self.duration_s,
-            "distance_m": self.distance_m,
-            "end_point": list(self.end_point),
-            "max_deviation_m": self.max_deviation_m,
-            "wheel_rotation_rad": self.wheel_rotation_rad,
-            "direction_changes": self.direction_changes,
-            "peak_wheel_speed": self.peak_wheel_speed,
-            "peak_wheel_accel": self.peak_wheel_accel,
-            "wheel_reversals": self.wheel_reversals,
-            "min_clearance_m": None if clearance is None or not np.isfinite(clearance)
-            else clearance,  # None also when there are no obstacles
-            "keeps_clearance": self.keeps_clearance,
-            "time_ratio": self.time_ratio,
-        }
-
 
 def densify(positions: np.ndarray, spacing: float = SAMPLE_SPACING_M) -> np.ndarray:
     """Points along a piecewise-straight trajectory no further apart than spacing."""
@@ -92,22 +74,26 @@ def wheel_reversals(speeds: np.ndarray) -> int:
 
 
 def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World | None = None,
-            least_time_s: float | None = None) -> ScheduleMetrics:
+            least_time_s: float | None = None,
+            stated_clearance: tuple[float, bool] | None = None) -> ScheduleMetrics:
     """The metrics every controller is compared on, from the schedule alone.
 
     With the heading held every interval is a straight move of the body, so the clearance along
     the motion is exact: the world's configuration-space distance of each move between
-    consecutive interval boundaries.
+    consecutive interval boundaries. A controller that states its clearance (a turning motion's
+    lower bound, Motion.stated_clearance) is reported with what it states.
     """
     roll = rollout(schedule, robot)
     steps = np.linalg.norm(np.diff(roll.positions, axis=0), axis=1)
     clearance = keeps = None
     # The world's pieces are for the held heading: a turning motion's clearance is its
-    # controller's to state (planners/optimal.py bounds it), not measured here.
+    # controller's to state (planners/control/optimal.py bounds it), not measured here.
     if world is not None and np.max(np.abs(roll.headings - world.heading)) <= 1e-9:
         clearance = float(np.min(world.segments_clearance(roll.positions[:-1],
                                                           roll.positions[1:])))
         keeps = bool(clearance >= world.clearance - 1e-9)
+    if stated_clearance is not None:
+        clearance, keeps = stated_clearance
     return ScheduleMetrics(
         duration_s=schedule.duration,
         distance_m=float(np.sum(steps)),

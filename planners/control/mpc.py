@@ -34,12 +34,21 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from planners.control.base import Motion, WheelSchedule, downsample, rollout, twist_displacement
+from planners.control.base import (
+    Controller,
+    Goal,
+    Motion,
+    SolveNote,
+    WheelSchedule,
+    downsample,
+    rollout,
+    twist_displacement,
+)
 from planners.control.direct import DirectController
 from planners.control.optimal import OptimalController
 from planners.errors import InvalidParameter
 from planners.geometry.polyline import Polyline
-from planners.geometry.world import World
+from planners.geometry.world import World, bounding_box
 from planners.robot import kinematics
 from planners.robot.body import Robot
 
@@ -47,7 +56,6 @@ GOAL_TOLERANCE_M = 5e-4
 REST_WHEEL_SPEED = 0.02  # rad/s: below this on every wheel the robot counts as stopped
 SETTLE_STEPS = 400  # steps allowed after the reference has arrived
 ACTIVE = 1e-3  # a wheel within this share of its limit counts as at the limit
-REFERENCES = ("direct", "optimal")
 SPEED_FRACTION_RANGE = (0.5, 1.0)
 DEFAULT_SPEED_FRACTION = 0.95
 DIMS = 3  # x, y, heading
@@ -78,23 +86,6 @@ class SolveStats:
     speed_active: int = 0  # steps on which some wheel ran at its speed limit
     accel_active: int = 0  # steps on which some wheel accelerated at its limit
     any_active: int = 0
-
-    def payload(self) -> dict:
-        times = np.array(self.solve_times_ms) if self.solve_times_ms else np.zeros(1)
-        iterations = None
-        if self.iterations:
-            iterations = {"median": float(np.median(self.iterations)),
-                          "max": int(max(self.iterations))}
-        return {
-            "solve_time_ms": {"median": float(np.median(times)),
-                              "p95": float(np.percentile(times, 95))},
-            "iterations": iterations,
-            "steps": len(self.solve_times_ms),
-            "failed_solves": self.failures,
-            "wheel_limit_active_steps": {"speed": self.speed_active,
-                                         "acceleration": self.accel_active,
-                                         "any": self.any_active},
-        }
 
 
 def wheel_map(robot: Robot) -> np.ndarray:
@@ -157,8 +148,8 @@ class Reference:
     times: np.ndarray  # (K + 1,) piece boundaries
     starts: np.ndarray  # (K, 2) position at each piece start
     velocities: np.ndarray  # (K, 2) constant velocity of each piece
-    source: str = "direct"
-    note: dict | None = None  # what the reference's own controller reported (optimal's solve)
+    source: str = DirectController.name
+    note: SolveNote | None = None  # what the reference's own controller reported
 
     @property
     def duration(self) -> float:
@@ -177,7 +168,7 @@ class Reference:
 
 
 def slowed(schedule: WheelSchedule, robot: Robot, fraction: float, source: str,
-           note: dict | None = None) -> Reference:
+           note: SolveNote | None = None) -> Reference:
     """A held-heading schedule's motion run `fraction` as fast: each piece is a straight move at
     constant velocity, so its positions are exact between the boundaries."""
     roll = rollout(schedule, robot)
@@ -300,19 +291,28 @@ class Tracker:
                           self.speed_active, self.accel_active, self.any_active)
 
 
+# The controllers whose motion the MPC can track when named (the service passes the
+# controller itself, from its registry).
+TRACKABLE = {c.name: c for c in (DirectController(), OptimalController())}
+OPEN_WORLD_MARGIN_M = 10.0  # around the path, for a reference planned without a World
+
+
 @dataclass(frozen=True)
 class MpcController:
-    """Tracks `reference`'s motion at `speed_fraction` of the limits; see the module docstring."""
+    """Tracks `reference`'s motion at `speed_fraction` of the limits; see the module docstring.
+    `reference` is a Controller, or the name of one in TRACKABLE."""
 
     settings: MpcSettings = MpcSettings()
-    reference: str = "direct"
+    reference: str | Controller = DirectController.name
     speed_fraction: float = DEFAULT_SPEED_FRACTION
     name = "mpc"
 
     def __post_init__(self) -> None:
-        if self.reference not in REFERENCES:
-            raise InvalidParameter(f"mpc.reference must be one of {list(REFERENCES)}",
-                                   "mpc.reference")
+        if isinstance(self.reference, str):
+            if self.reference not in TRACKABLE:
+                raise InvalidParameter(f"mpc.reference must be one of {list(TRACKABLE)}",
+                                       "mpc.reference")
+            object.__setattr__(self, "reference", TRACKABLE[self.reference])
         low, high = SPEED_FRACTION_RANGE
         if not (isinstance(self.speed_fraction, int | float)
                 and low <= self.speed_fraction <= high):
@@ -321,15 +321,14 @@ class MpcController:
 
     def tracked(self, path: Polyline, robot: Robot, heading: float,
                 world: World | None = None) -> Reference:
-        """The reference motion: direct's, or optimal's (held heading; its fallback to direct
-        is reported in the note), slowed by speed_fraction."""
-        if self.reference == "optimal":
-            motion, stats = OptimalController().run(path, robot, heading, world)
-            note = {"fallback": stats.fallback, "reason": stats.reason,
-                    "duration_s": stats.duration_s}
-            return slowed(motion, robot, self.speed_fraction, "optimal", note)
-        motion = DirectController().schedule(path, robot, heading)
-        return slowed(motion, robot, self.speed_fraction, "direct")
+        """The reference controller's motion (with what its solve notes, such as optimal's
+        fallback to direct), slowed by speed_fraction."""
+        if world is None:
+            world = World(*bounding_box(list(path.points), (), OPEN_WORLD_MARGIN_M),
+                          heading=heading)
+        motion = self.reference.motion(path, robot, world)
+        return slowed(motion.schedule, robot, self.speed_fraction, self.reference.name,
+                      motion.note)
 
     def run(self, path: Polyline, robot: Robot, heading: float = 0.0, step_solver=None,
             world: World | None = None, ref: Reference | None = None):
@@ -361,15 +360,37 @@ class MpcController:
         """A fresh closed-loop run of the same loop, for the simulator."""
         return Tracker(robot, self.settings, ref, heading, **limits)
 
-    def motion(self, path: Polyline, robot: Robot, world: World) -> Motion:
+    def motion(self, path: Polyline, robot: Robot, world: World,
+               goal: Goal | None = None) -> Motion:
         """The controller protocol: the schedule from the loop on the model, its rollout, the
         solve statistics with the reference and fraction tracked, and the feedback policy."""
         ref = self.tracked(path, robot, world.heading, world)
         schedule, stats = self.run(path, robot, world.heading, world=world, ref=ref)
-        extra = stats.payload() | {"mpc": {
-            "reference": self.reference, "speed_fraction": self.speed_fraction,
-            "reference_duration_s": ref.duration, "horizon": self.settings.horizon,
-            "dt_s": self.settings.dt, "reference_solve": ref.note}}
         feedback = functools.partial(self.policy, robot, ref, world.heading, **CLOSED_LOOP)
-        return Motion(schedule, downsample(rollout(schedule, robot).positions), extra,
+        return Motion(schedule, downsample(rollout(schedule, robot).positions),
+                      MpcStats(stats, ref.source, self.speed_fraction, ref.duration,
+                               self.settings.horizon, self.settings.dt, ref.note),
                       feedback=feedback)
+
+
+@dataclass(frozen=True)
+class MpcStats:
+    """What the MPC did (its solves) and what it tracked, how: never hidden, so two answers
+    compare."""
+
+    solves: SolveStats
+    reference: str
+    speed_fraction: float
+    reference_duration_s: float
+    horizon: int
+    dt_s: float
+    reference_solve: SolveNote | None
+
+
+def tracking_policy(motion: Motion, robot: Robot, settings: MpcSettings = MpcSettings(),
+                    **limits) -> Tracker:
+    """A feedback policy from a Motion alone (no request, no reference controller): the MPC
+    tracking the motion's own schedule at its own pace, as a process that only holds an order
+    runs it."""
+    ref = slowed(motion.schedule, robot, 1.0, "motion")
+    return Tracker(robot, settings, ref, motion.schedule.heading, **limits)

@@ -45,7 +45,15 @@ import casadi as ca
 import numpy as np
 import shapely
 
-from planners.control.base import Motion, WheelSchedule, downsample, rollout, twist_displacement
+from planners.control.base import (
+    Goal,
+    Motion,
+    SolveNote,
+    WheelSchedule,
+    downsample,
+    rollout,
+    twist_displacement,
+)
 from planners.control.direct import DirectController, diamond_limits, least_time
 from planners.errors import InvalidParameter
 from planners.geometry.footprint import Footprint, core_geometry
@@ -97,12 +105,6 @@ class OptimalStats:
     duration_s: float  # of the returned motion
     direct_duration_s: float
     min_clearance_m: float | None  # of the returned motion (a lower bound when it turns)
-
-    def payload(self) -> dict:
-        """As JSON: an unbounded clearance (no obstacles) is null, as in the metrics."""
-        values = {name: getattr(self, name) for name in self.__dataclass_fields__}
-        return {name: None if isinstance(value, float) and not math.isfinite(value) else value
-                for name, value in values.items()}
 
 
 @dataclass(frozen=True)
@@ -491,16 +493,21 @@ class OptimalController:
     def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0) -> WheelSchedule:
         return self.run(path, robot, heading)[0]
 
-    def motion(self, path: Polyline, robot: Robot, world: World) -> Motion:
-        """The controller protocol. A turning motion's clearance is the solve's lower bound
-        (exact distances at poses 2 mm apart, less the most that can hide between them)."""
-        schedule, stats = self.run(path, robot, world.heading, world)
-        extra = {"optimal": stats.payload()}
+    def motion(self, path: Polyline, robot: Robot, world: World,
+               goal: Goal | None = None) -> Motion:
+        """The controller protocol, ending at `goal.theta` when given (else goal_heading). A
+        turning motion's clearance is the solve's lower bound (exact distances at poses 2 mm
+        apart, less the most that can hide between them), stated with the motion."""
+        controller = self if goal is None or goal.theta is None else replace(
+            self, goal_heading=goal.theta)
+        schedule, stats = controller.run(path, robot, world.heading, world)
+        stated = None
         if stats.heading == "free" and stats.min_clearance_m is not None and math.isfinite(
                 stats.min_clearance_m):
-            extra |= {"min_clearance_m": stats.min_clearance_m,
-                      "keeps_clearance": stats.min_clearance_m >= world.clearance - 1e-9}
-        return Motion(schedule, downsample(rollout(schedule, robot).positions), extra)
+            stated = (stats.min_clearance_m, stats.min_clearance_m >= world.clearance - 1e-9)
+        return Motion(schedule, downsample(rollout(schedule, robot).positions), stats,
+                      stated_clearance=stated,
+                      note=SolveNote(stats.fallback, stats.reason, stats.duration_s))
 
     def run(self, path: Polyline, robot: Robot, heading: float = 0.0,
             world: World | None = None) -> tuple[WheelSchedule, OptimalStats]:

@@ -90,14 +90,6 @@ class Footprint:
                   for p in self.parts]
         return shapely.union_all(shapes)
 
-    def payload(self) -> dict:
-        outline = self.shape()
-        ring = [] if outline.geom_type != "Polygon" else np.asarray(
-            outline.exterior.coords[:-1]).round(6).tolist()
-        return {"type": self.kind, "reach_m": self.reach, "outline": ring,
-                "parts": [{"core": [list(c) for c in p.core], "radius": p.radius}
-                          for p in self.parts]}
-
 
 POINT = Footprint.circle(0.0)
 

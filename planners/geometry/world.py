@@ -208,6 +208,18 @@ class World:
         object.__setattr__(other, "clearance", float(clearance))
         return other
 
+    def at_heading(self, heading: float) -> World:
+        """The same obstacles, bounds, body and clearance with the body turned to `heading`
+        (the configuration-space pieces depend on it, so they are grown again, once per
+        heading: kept in this world's memo)."""
+        if heading == self.heading:
+            return self
+        key = ("at_heading", float(heading))
+        if key not in self.memo:
+            self.memo[key] = World(self.bounds_min, self.bounds_max, self.obstacles,
+                                   self.footprint, self.clearance, float(heading))
+        return self.memo[key].with_clearance(self.clearance)
+
     def in_bounds(self, point) -> bool:
         p = np.asarray(point, dtype=float)
         return bool(np.all(p >= self.bounds_min) and np.all(p <= self.bounds_max))

@@ -18,28 +18,15 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import create_model
 
-from service.contract.plan_request import CONTROLLERS, DisturbanceIn, Obstacle
+from service.contract.plan_request import DisturbanceIn, Obstacle
+from service.controllers.registry import REGISTRY
+from service.controllers.wire import AnswerPoint, Body, described
 
-
-def _open(schema: dict, _: type) -> None:
-    """Clients must accept fields added later (API.md): no additionalProperties: false."""
-    schema.pop("additionalProperties", None)
-
-
-class Body(BaseModel):
-    """A response value: frozen, and no field the model does not name (tests catch drift)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra=_open)
-
-
-def _f(description: str, **kwargs):
-    return Field(description=description, **kwargs)
-
-
-Point = Annotated[tuple[float, float], _f("[x, y], m")]
-ControllerName = Literal[CONTROLLERS]
+_f = described
+Point = AnswerPoint
+ControllerName = Literal[REGISTRY.names()]
 WheelName = Literal["front_left", "front_right", "rear_left", "rear_right"]
 
 
@@ -148,60 +135,7 @@ class WheelSchedule(Body):
                                         "the first and after the last")
 
 
-class SolveTime(Body):
-    median: float = _f("ms")
-    p95: float = _f("ms")
-
-
-class IterationStats(Body):
-    median: float
-    max: int
-
-
-class OptimalStats(Body):
-    """What the optimal controller's solve did, and whether direct's motion is returned."""
-
-    solver: str = _f("the solver whose answer this is (or the last one tried)")
-    heading: Literal["held", "free"] = _f("what made the returned motion")
-    intervals: int = _f("time intervals of the discretisation")
-    regions: int = _f("convex regions of the corridor")
-    iterations: int | None
-    solve_time_ms: float = _f("ms")
-    build_time_ms: float = _f("ms; 0 when the solver came from the cache")
-    status: str = _f("the solver's return status")
-    fallback: bool = _f("true: the returned motion is direct's (see reason)")
-    reason: str | None = _f("why it fell back")
-    duration_s: float = _f("s: of the returned motion")
-    direct_duration_s: float = _f("s: direct's, for comparison")
-    min_clearance_m: float | None = _f("m: of the returned motion (a lower bound when it "
-                                       "turns); null without obstacles")
-
-
-class LimitActiveSteps(Body):
-    speed: int = _f("steps with a wheel at its speed limit")
-    acceleration: int = _f("steps with a wheel at its acceleration limit")
-    any: int = _f("steps with either")
-
-
-class ReferenceSolve(Body):
-    fallback: bool = _f("true: optimal fell back, so direct's motion is tracked")
-    reason: str | None = _f("why it fell back")
-    duration_s: float = _f("s: the optimal motion's duration before slowing")
-
-
-class MpcSettingsOut(Body):
-    """What the MPC tracked and how; never hidden, so two answers compare."""
-
-    reference: Literal["direct", "optimal"] = _f("the motion tracked")
-    speed_fraction: float = _f("of the wheel limits the reference is slowed to (time scaled: "
-                               "speeds x f, accelerations x f^2)")
-    reference_duration_s: float = _f("s: the reference before slowing")
-    horizon: int = _f("steps of the prediction horizon")
-    dt_s: float = _f("s: the control period")
-    reference_solve: ReferenceSolve | None = _f("the optimal reference's solve; null for direct")
-
-
-class Metrics(Body):
+class MetricsBase(Body):
     """Measured from the schedule alone (integrated through the forward kinematics), the same
     code for every controller; the controller-specific statistics at the end are absent for
     the other controllers."""
@@ -223,17 +157,12 @@ class Metrics(Body):
     time_ratio: float | None = _f("duration over the least time to follow the path exactly "
                                   "(direct's)")
     compute_time_s: float = _f("s of wall time the controller took")
-    # mpc
-    solve_time_ms: SolveTime | None = _f("mpc: per QP solve", default=None)
-    iterations: IterationStats | None = _f("mpc: solver iterations per step; null for solvers "
-                                           "that do not count them (daqp)", default=None)
-    steps: int | None = _f("mpc: control steps", default=None)
-    failed_solves: int | None = _f("mpc: steps whose QP failed", default=None)
-    wheel_limit_active_steps: LimitActiveSteps | None = _f(
-        "mpc: steps of its model run with a wheel constraint active", default=None)
-    mpc: MpcSettingsOut | None = _f("mpc: what it tracked, at what fraction", default=None)
-    # optimal
-    optimal: OptimalStats | None = _f("optimal: the solve", default=None)
+
+
+# Each controller's own fields follow the shared ones, from its plugin (registry order).
+Metrics = create_model(
+    "Metrics", __base__=MetricsBase, __module__=__name__, __doc__=MetricsBase.__doc__,
+    **{name: spec for plugin in REGISTRY for name, spec in plugin.metrics_fields(REGISTRY).items()})
 
 
 class ValidationFailure(Body):

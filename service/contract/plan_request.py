@@ -1,4 +1,6 @@
-"""Request bodies of POST /v1/plans (contract: ../shared/API.md; answers: service/responses.py).
+"""Request bodies of POST /v1/plans (contract: ../shared/API.md; answers: answers.py).
+
+The controllers' names and sections come from service/controllers/registry.py.
 
 Every limit that protects the service lives here, so a request the service cannot serve is
 refused before any work starts, naming the offending field.
@@ -8,35 +10,32 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    model_validator,
+)
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from planners.control.mpc import DEFAULT_SPEED_FRACTION, REFERENCES, SPEED_FRACTION_RANGE
 from planners.errors import MecaplanError
 from planners.paths import global_path
 from planners.paths.global_path import ALGORITHMS, DEFAULT_ITERATIONS, TIMED_IN_CPP
+from service.controllers.registry import REGISTRY
+from service.controllers.wire import COORDINATE_LIMIT_M, STRICT, Strict
 from service.formats.factsheet import robot_from_factsheet, source_field
 
-COORDINATE_LIMIT_M = 1e4
 MAX_OBSTACLES = 1000
 MAX_POLYGON_POINTS = 1000
 MAX_ITERATIONS = 1_000_000
-CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
-DEFAULT_CONTROLLERS = ("decomposition", "direct", "mpc")  # v1's three; optimal on request
 
 Coordinate = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-COORDINATE_LIMIT_M,
                                     le=COORDINATE_LIMIT_M)]
 Length = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=COORDINATE_LIMIT_M)]
 # JSON has no tuples: a point is an array of two numbers, each still strict.
 Point = Annotated[tuple[Coordinate, Coordinate], Field(strict=False)]
-STRICT = ConfigDict(extra="forbid", frozen=True, strict=True)
-"""No coercion: "0" is not a number, 0 is not a bool, true is not an int (ints are floats)."""
-
-
-class Strict(BaseModel):
-    model_config = STRICT
-
-
 class Pose(Strict):
     x: Coordinate
     y: Coordinate
@@ -49,24 +48,6 @@ class Position(Strict):
     theta: Annotated[float | None, Field(allow_inf_nan=False, ge=-10.0, le=10.0, description=(
         "rad: the final heading of a free-heading optimal motion; default the start heading"
     ))] = None
-
-
-class OptimalIn(Strict):
-    heading: Literal["held", "free"] = Field("held", description=(
-        "held: the body keeps the start heading; free: it may turn when that is faster (ending "
-        "at goal.theta, else the start heading), its clearance then a stated lower bound"))
-
-
-class MpcIn(Strict):
-    reference: Literal[REFERENCES] = Field("direct", description=(
-        "the motion the MPC tracks: direct's (legs rest to rest at the diamond limit) or "
-        "optimal's minimum-time motion with the heading held (its fallback to direct reported "
-        "under metrics.mpc.reference_solve)"))
-    speed_fraction: Annotated[float, Field(allow_inf_nan=False, ge=SPEED_FRACTION_RANGE[0],
-                                           le=SPEED_FRACTION_RANGE[1], description=(
-        "0.5-1: the reference is slowed in time by this, so it runs at this share of the wheel "
-        "speed limit and its square of the acceleration limit, the rest left for feedback; "
-        "reported in metrics.mpc"))] = DEFAULT_SPEED_FRACTION
 
 
 class SlipIn(Strict):
@@ -248,24 +229,6 @@ class PlannerIn(Strict):
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 1
 
 
-class DecompositionIn(Strict):
-    segments: Annotated[int, Field(ge=1, le=1000)] | Literal["auto"] = Field("auto", description=(
-        "the paper's n on every leg, each step x first as in the paper (it may break the "
-        "clearance: metrics.keeps_clearance says), or \"auto\": per leg the fewest steps, each "
-        "x or y first, that keep the clearance exactly (422 STAIRCASE_BLOCKED naming the leg "
-        "when none within the work budget does)"))
-    max_step_m: Annotated[float | None, Field(allow_inf_nan=False, ge=0.01, le=COORDINATE_LIMIT_M,
-                                              description=(
-        "m, 0.01-1e4: the paper's other entry, a step length: caps each step, "
-        "n >= ceil(d / max_step_m)"))] = None
-    wheel_speed: Annotated[float | None, Field(allow_inf_nan=False, ge=0.1, le=200.0, description=(
-        "rad/s, 0.1-200 and at most robot.max_wheel_speed: the staircase's one wheel speed; "
-        "default robot.max_wheel_speed, the cap every controller runs at, so durations compare "
-        "fairly"))] = None
-    ramped: bool = Field(True, description="rest-to-rest moves within max_wheel_accel; false: "
-                                           "the paper's instant speed switches")
-
-
 MAP_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 MapId = Annotated[str, Field(pattern=MAP_ID_PATTERN, description=(
     "1-128 characters: letters, digits, '.', '_', '-', not starting with a punctuation mark"))]
@@ -283,10 +246,8 @@ def _unique(names: list[str]) -> list[str]:
     return names
 
 
-class PlanRequest(Strict):
-    """A plan request. Beyond each field's own limits: decomposition.wheel_speed may not exceed
-    robot.max_wheel_speed, bounds.min is below bounds.max on both axes, and a JSON object
-    may not repeat a key."""
+class PlanRequestBase(Strict):
+    """The fields of a plan request that no controller owns."""
 
     start: Pose
     goal: Position
@@ -302,15 +263,6 @@ class PlanRequest(Strict):
         "15 m); metrics and validation still check the clearance itself"))] = 0.02
     robot: RobotIn = RobotIn()
     planner: PlannerIn = PlannerIn()
-    decomposition: DecompositionIn = DecompositionIn()
-    controllers: Annotated[
-        list[Literal[CONTROLLERS]], Field(min_length=1, max_length=len(CONTROLLERS),
-                                          json_schema_extra={"uniqueItems": True},
-                                          description="each controller at most once; default "
-                                                      "the three of v1, optimal on request"),
-        AfterValidator(_unique)] = list(DEFAULT_CONTROLLERS)
-    optimal: OptimalIn = OptimalIn()
-    mpc: MpcIn = MpcIn()
     validate_: bool = Field(True, alias="validate")
     validation: ValidationIn = Field(ValidationIn(), description=(
         "how the MuJoCo validation runs; ignored when validate is false"))
@@ -318,13 +270,38 @@ class PlanRequest(Strict):
     model_config = STRICT | ConfigDict(populate_by_name=True)
 
 
+PLAN_REQUEST_DOC = (  # its line breaks are the published schema's description
+    "A plan request. Beyond each field's own limits: decomposition.wheel_speed may not exceed\n"
+    "robot.max_wheel_speed, bounds.min is below bounds.max on both axes, and a JSON object\n"
+    "may not repeat a key.")
+
+
+def _plan_request() -> type[PlanRequestBase]:
+    """PlanRequest: the fields above, `controllers` naming the registry's, and each
+    registered controller's own section under its key."""
+    names = REGISTRY.names()
+    sections = {}
+    for plugin in REGISTRY:
+        options = plugin.options(REGISTRY)
+        if options is not None:
+            sections[plugin.section] = (options, options())
+    controllers = Annotated[
+        list[Literal[names]], Field(min_length=1, max_length=len(names),
+                                    json_schema_extra={"uniqueItems": True},
+                                    description="each controller at most once; default "
+                                                "the three of v1, optimal on request"),
+        AfterValidator(_unique)]
+    return create_model(
+        "PlanRequest", __base__=PlanRequestBase, __module__=__name__,
+        __doc__=PLAN_REQUEST_DOC, controllers=(controllers, list(REGISTRY.defaults())), **sections)
+
+
+PlanRequest = _plan_request()
+
+
 def cross_field_errors(request: PlanRequest) -> list[dict]:
     """Limits that tie two fields together, in the shape of the per-field errors."""
-    errors = []
-    if (request.decomposition.wheel_speed or 0.0) > request.robot.max_wheel_speed:
-        errors.append({"field": "decomposition.wheel_speed",
-                       "message": f"{request.decomposition.wheel_speed} exceeds "
-                                  f"robot.max_wheel_speed {request.robot.max_wheel_speed}"})
+    errors = [error for plugin in REGISTRY for error in plugin.cross_field_errors(request)]
     if request.robot.footprint is not None and request.robot.footprint_radius is not None:
         errors.append({"field": "robot.footprint_radius",
                        "message": "give footprint or footprint_radius, not both"})

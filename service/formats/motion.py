@@ -1,8 +1,9 @@
 """One controller's motion read back from a plan payload, for the format writers.
 
-The payload carries the points a robot should pass (the path's vertices, or the staircase
-corners of the decomposition) and the wheel schedule, but not the robot or the held heading:
-the caller passes those from the plan's request, and the schedule is integrated here once
+The payload carries the points a robot should pass (the path's vertices, or a controller's own
+waypoints, as the staircase corners of the decomposition) and the wheel schedule, but not the
+robot, the held heading or which points those are: the caller passes them (from the plan's
+request and the controller's plugin), and the schedule is integrated here once
 (planners.schedule.rollout, i.e. kinematics.forward) so every format sees the same motion.
 
 With the heading held and the wheel speeds piecewise constant, the motion is exactly the
@@ -78,15 +79,18 @@ def schedule_of(plan: dict, controller: str, heading: float) -> WheelSchedule:
                          heading)
 
 
-def motion_of(plan: dict, controller: str, robot: Robot, heading: float) -> Motion:
-    """The controller's motion; PATH is the planned polyline. Refuses a controller the plan
-    did not run and a schedule that turns (every format here states one held heading)."""
+def motion_of(plan: dict, controller: str, robot: Robot, heading: float,
+              nodes_at_waypoints: bool) -> Motion:
+    """The controller's motion; PATH is the planned polyline. The points to pass are the
+    path's vertices, or the controller's own waypoints when `nodes_at_waypoints` (its plugin
+    says so: the staircase corners, the paper's method node by node). Refuses a controller the
+    plan did not run and a schedule that turns (every format here states one held heading)."""
     if controller != PATH and controller not in plan.get("controllers", {}):
         ran = ", ".join([PATH, *plan.get("controllers", {})])
         raise MecaplanError(f"controller {controller!r} is not in this plan (it has: {ran})",
                             "controller", code="UNKNOWN_CONTROLLER")
-    if controller == "decomposition":  # the staircase corners: the paper's method node by node
-        points = plan["controllers"]["decomposition"]["waypoints"]
+    if nodes_at_waypoints and controller != PATH:
+        points = plan["controllers"][controller]["waypoints"]
     else:
         points = plan["path"]["waypoints"]
     points = frozen_array(_distinct(np.asarray(points, dtype=float)))

@@ -63,9 +63,9 @@ def corners(points: np.ndarray) -> np.ndarray:
 
 
 def nav_msgs_path(plan: dict, controller: str, *, robot: Robot, heading: float,
-                  frame_id: str = "map") -> dict:
+                  nodes_at_waypoints: bool, frame_id: str = "map") -> dict:
     """nav_msgs/Path of the controller's motion (or of the planned polyline for "path")."""
-    motion = motion_of(plan, controller, robot, heading)
+    motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
     points = motion.points if motion.roll is None else corners(motion.roll.positions)
     header = _header(frame_id)
     return {"header": header,
@@ -99,12 +99,12 @@ def _ramp_slopes(motion: Motion, times: np.ndarray) -> np.ndarray:
 
 
 def trajectory(plan: dict, controller: str, rate_hz: float, *, robot: Robot, heading: float,
-               frame_id: str = "map") -> dict:
+               nodes_at_waypoints: bool, frame_id: str = "map") -> dict:
     """The controller's motion sampled at rate_hz from its wheel schedule."""
     if controller == PATH:
         raise MecaplanError("the planned path has no timing: name a controller",
                             "controller", code="NO_SCHEDULE")
-    motion = motion_of(plan, controller, robot, heading)
+    motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
     schedule = motion.schedule
     times = sample_times(schedule.duration, rate_hz)
     # Integrate exactly to every sample: the schedule cut at the sample times, same speeds.

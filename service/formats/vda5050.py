@@ -61,8 +61,10 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
                     world: World | None = None, manufacturer: str = "mecaplan",
                     serial_number: str = "0", order_id: str, order_update_id: int = 0,
                     map_id: str = "map", header_id: int = 0,
-                    timestamp: dt.datetime | None = None) -> dict:
-    """The order for `controller` ("decomposition", "direct", "mpc", "optimal" or "path").
+                    timestamp: dt.datetime | None = None,
+                    nodes_at_waypoints: bool) -> dict:
+    """The order for `controller` (one the plan ran, or "path"); its nodes at the controller's
+    own waypoints when `nodes_at_waypoints` (formats/motion.py `motion_of`).
 
     `robot` and the held `heading` are the plan request's (the payload carries neither);
     `heading` defaults to world.heading. With `world`, corridors and node margins are
@@ -72,7 +74,7 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
         if world is None:
             raise MecaplanError("the held heading is needed: give heading or world", "heading")
         heading = world.heading
-    motion = motion_of(plan, controller, robot, heading)
+    motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
     points = motion.points
     if len(points) > MAX_NODES:
         raise MecaplanError(f"{len(points)} nodes exceed the order limit of {MAX_NODES}",

@@ -18,10 +18,11 @@ from fastapi.staticfiles import StaticFiles
 
 from planners import paper
 from service.contract.plan_request import PLAN_EXAMPLE
+from service.controllers.decomposition import table3_options
+from service.controllers.registry import REGISTRY
 
 STATIC = Path(__file__).parent / "static"
 SWAGGER = "/static/vendor/swagger-ui"
-TABLE3_WHEEL_SPEED = 10.0  # rad/s, as in planners.paper.table3
 log = logging.getLogger("mecaplan")
 
 
@@ -31,8 +32,7 @@ def presets() -> dict:
         f"Table 3 {name}: (0, 0) to ({x:g}, {y:g})": {
             "start": {"x": 0.0, "y": 0.0, "theta": 0.0},
             "goal": {"x": x, "y": y},
-            "decomposition": {"segments": paper.TABLE3_SEGMENTS,
-                              "wheel_speed": TABLE3_WHEEL_SPEED},
+            **table3_options(),
         }
         for name, (x, y) in paper.TABLE3_DESTINATIONS.items()
     }
@@ -56,6 +56,12 @@ def mount_viewer(app: FastAPI) -> None:
     @app.get("/viewer/presets.json", include_in_schema=False)
     async def viewer_presets() -> dict:
         return ready
+
+    @app.get("/viewer/controllers.json", include_in_schema=False)
+    async def viewer_controllers() -> dict:
+        """The registry as the page draws it: each controller's colour, and the name of its
+        corners when its waypoints are drawn (the staircase)."""
+        return {p.name: {"color": p.color, "corners": p.corners} for p in REGISTRY}
 
     @app.get("/docs", include_in_schema=False)
     async def docs(request: Request) -> HTMLResponse:

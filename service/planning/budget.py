@@ -14,9 +14,8 @@ they aim at "no schema-valid request occupies an idle worker for more than the b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-from planners.control.mpc import CLOSED_LOOP, DEFAULT_SPEED_FRACTION, SETTLE_STEPS, MpcSettings
 from planners.errors import MecaplanError
 from planners.paths.global_path import (
     AUTO_LEVELS,
@@ -24,7 +23,8 @@ from planners.paths.global_path import (
     GRID_ABOVE_PIECES,
     TIMED_IN_CPP,
 )
-from planners.robot.motion_profile import RAMP_STEP_S, rest_to_rest_time
+from service.controllers.base import Work
+from service.controllers.registry import REGISTRY
 from sim.model import TIMESTEP
 
 DEFAULT_WORK_BUDGET_S = 15.0
@@ -33,11 +33,6 @@ SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
 # 2 ms steps (36x real time) on an idle machine, 16000-17000 at 4 ms (64-69x, CPU time); 6500-8700
 # were measured through pipeline.run while other sessions loaded both cores.
 SIM_STEPS_PER_S = 10000.0
-# One MPC step (QP by daqp plus the Python around it): 0.87 ms measured through pipeline.run on
-# 190- and 495-step runs; settling may add MpcController's 400 steps. Validated, it runs again
-# in closed loop (counted whatever validation.mode: an upper bound), settling up to 60 steps.
-MPC_STEP_S = 1.2e-3
-MPC_SETTLE_STEPS = SETTLE_STEPS
 # Building, measuring and serialising one schedule interval (rollout, metrics, JSON).
 INTERVAL_S = 3e-5
 # Planner seconds per iteration: A + B x obstacle pieces, the larger of two measurements of
@@ -61,67 +56,15 @@ AUTO_GRID_S_PER_PIECE = 1e-3
 # Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000
 # samples), 164 us on the 4-obstacle test maze (20000).
 AUTO_S_PER_SAMPLE, AUTO_S_PER_SAMPLE_PIECE = 1.2e-4, 1e-5
-# The optimal controller's NLP (planners/optimal.py, bench/optimal.py): IPOPT took 0.7-1.5 s on
-# 8-leg paths and up to 2.5 s at its 300-iteration cap, so about 0.3 s per leg at worst.
-OPTIMAL_S_PER_LEG = 0.3
 WORLD_S_PER_VERTEX = 2e-5  # merging, triangulating and indexing the obstacles
 
 
-@dataclass(frozen=True)
-class Work:
-    """What the estimate depends on; one value per request field that can drive it."""
-
-    distance: float  # straight line before planning, the path's length after
-    legs: int
-    pieces: int  # convex obstacle pieces (before the World exists: vertices as an upper bound)
-    vertices: int
-    algorithm: str
-    iterations: int | None
-    wheel_radius: float
-    max_wheel_speed: float
-    max_wheel_accel: float
-    wheel_speed: float
-    segments: int
-    ramped: bool
-    controllers: tuple[str, ...]
-    validate: bool
-    planned: bool = False  # planning is done: its cost is spent, not estimated
-    mpc_reference: str = "direct"
-    mpc_speed_fraction: float = DEFAULT_SPEED_FRACTION
-    obstacles_field: str = "obstacles"  # where the pieces come from: "map" when it names one
-
-
-# The request field each parameter of Work comes from (the distance and the obstacles are the
-# task itself, named when no parameter is to blame).
+# The request field each generic parameter of Work comes from; each controller names its own
+# (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
+# when no parameter is to blame.
 PARAMETERS = {"iterations": "planner.iterations", "wheel_radius": "robot.wheel_radius",
               "max_wheel_speed": "robot.max_wheel_speed",
-              "max_wheel_accel": "robot.max_wheel_accel",
-              "wheel_speed": "decomposition.wheel_speed", "segments": "decomposition.segments"}
-
-
-def schedule_s(work: Work, controller: str) -> float:
-    """A lower bound on the controller's schedule duration (fastest direction on every leg)."""
-    leg = work.distance / max(work.legs, 1)
-    accel = work.wheel_radius * work.max_wheel_accel
-    if controller == "decomposition":
-        step = leg / work.segments  # 2n moves per leg whose lengths sum to >= the leg
-        speed = work.wheel_radius * work.wheel_speed
-        if not work.ramped:
-            return work.distance / speed
-        return work.legs * work.segments * rest_to_rest_time(step, speed, accel)
-    speed = work.wheel_radius * work.max_wheel_speed
-    if controller == "mpc":  # the reference slowed in time by the fraction
-        fraction = work.mpc_speed_fraction
-        speed, accel = speed * fraction, accel * fraction ** 2
-    return work.legs * rest_to_rest_time(leg, speed, accel)
-
-
-def intervals(work: Work, controller: str, duration: float) -> float:
-    """Schedule intervals: ramps cut into RAMP_STEP_S pieces, MPC one per step."""
-    if controller == "mpc":
-        return duration / MpcSettings().dt + MPC_SETTLE_STEPS
-    moves = 2 * work.segments * work.legs if controller == "decomposition" else work.legs
-    return duration / RAMP_STEP_S + 3 * moves
+              "max_wheel_accel": "robot.max_wheel_accel"}
 
 
 def planning_s(work: Work) -> float:
@@ -146,15 +89,11 @@ def planning_s(work: Work) -> float:
 
 def controller_s(work: Work, controller: str, duration: float | None = None) -> float:
     """Worker seconds for one controller: build its schedule, and simulate it if asked."""
+    plugin, own = REGISTRY.get(controller), work.of(controller)
     if duration is None:
-        duration = schedule_s(work, controller)
-    seconds = intervals(work, controller, duration) * INTERVAL_S
-    if controller == "mpc":
-        seconds += (duration / MpcSettings().dt + MPC_SETTLE_STEPS) * MPC_STEP_S
-        if work.validate:
-            seconds += (duration / MpcSettings().dt + CLOSED_LOOP["settle_steps"]) * MPC_STEP_S
-    if controller == "optimal" or (controller == "mpc" and work.mpc_reference == "optimal"):
-        seconds += OPTIMAL_S_PER_LEG * work.legs  # never slower than direct: same bound
+        duration = plugin.least_duration(work, own)
+    seconds = plugin.intervals(work, own, duration) * INTERVAL_S
+    seconds += plugin.compute_s(work, own, duration, REGISTRY)
     if work.validate:
         seconds += (duration + SIM_EXTRA_S) / TIMESTEP / SIM_STEPS_PER_S
     return seconds
@@ -179,16 +118,30 @@ def check(work: Work, budget_s: float, stage: str, defaults: Work,
         f"{budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")
 
 
+def _with_default(work: Work, defaults: Work) -> list[tuple[Work, str]]:
+    """`work` with one parameter at its default, for each parameter that differs, and the
+    request field it comes from: the generic ones, then each controller's own."""
+    out = [(replace(work, **{name: getattr(defaults, name)}), field)
+           for name, field in PARAMETERS.items()
+           if getattr(work, name) != getattr(defaults, name)]
+    for controller, own in work.own:
+        default = defaults.of(controller)
+        for name, field in REGISTRY.get(controller).budget_fields.items():
+            if getattr(own, name) != getattr(default, name):
+                changed = replace(own, **{name: getattr(default, name)})
+                out.append((replace(work, own=tuple(
+                    (c, changed if c == controller else o) for c, o in work.own)), field))
+    return out
+
+
 def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> str:
     """The parameter whose default value cuts the estimate most, if that cut is at least
     twofold; else the obstacles (`obstacles`, or `map`) if planning dominates the estimate,
     `goal` (the distance) if the schedules do."""
     base = total_s(work, durations)
     best, field = base / 2, None
-    for name, request_field in PARAMETERS.items():
-        if getattr(work, name) == getattr(defaults, name):
-            continue
-        seconds = total_s(replace(work, **{name: getattr(defaults, name)}))
+    for changed, request_field in _with_default(work, defaults):
+        seconds = total_s(changed)
         if seconds < best:
             best, field = seconds, request_field
     if field is not None:

@@ -11,9 +11,18 @@ from __future__ import annotations
 import datetime as dt
 
 from service.contract.plan_request import PlanRequest
+from service.controllers.registry import REGISTRY
+from service.formats.motion import PATH
 from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import order_from_plan
 from service.planning.convert import build_robot, build_world
+
+
+def nodes_at_waypoints(controller: str) -> bool:
+    """Whether the controller's own waypoints are the points its exports pass (its plugin
+    says); the path's vertices otherwise, and for the path itself."""
+    return controller != PATH and controller in REGISTRY.names() and REGISTRY.get(
+        controller).nodes_are_waypoints
 
 
 def vda5050_order(plan: dict, request: PlanRequest, controller: str, *, manufacturer: str,
@@ -24,7 +33,7 @@ def vda5050_order(plan: dict, request: PlanRequest, controller: str, *, manufact
     return order_from_plan(plan, controller, robot=robot, world=build_world(request, robot),
                            manufacturer=manufacturer, serial_number=serial_number,
                            order_id=order_id, order_update_id=order_update_id, map_id=map_id,
-                           timestamp=timestamp)
+                           timestamp=timestamp, nodes_at_waypoints=nodes_at_waypoints(controller))
 
 
 def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
@@ -32,5 +41,7 @@ def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
     """nav_msgs/Path of the motion's corners, or its Trajectory sampled at `rate_hz`."""
     robot = build_robot(request)
     if form == "trajectory":
-        return trajectory(plan, controller, rate_hz, robot=robot, heading=request.start.theta)
-    return nav_msgs_path(plan, controller, robot=robot, heading=request.start.theta)
+        return trajectory(plan, controller, rate_hz, robot=robot, heading=request.start.theta,
+                          nodes_at_waypoints=nodes_at_waypoints(controller))
+    return nav_msgs_path(plan, controller, robot=robot, heading=request.start.theta,
+                         nodes_at_waypoints=nodes_at_waypoints(controller))

@@ -79,16 +79,18 @@ class Health:
 def _serve(conn: Connection, work_budget_s: float) -> None:
     """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    from service.contract.plan_request import PlanRequest
     from service.planning import pipeline
 
     pipeline.warm_up()
     conn.send(("ready", os.getpid()))
     while True:
         try:
-            request, map_data = conn.recv()
+            text, map_data = conn.recv()
         except EOFError:
             return
         try:
+            request = PlanRequest.model_validate_json(text)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
         except MecaplanError as error:
             conn.send(("domain", DomainFailure(error.code, error.detail, error.field)))
@@ -256,7 +258,10 @@ class WorkerPool:
                 raise Timeout() from None
             self._busy += 1
             try:
-                return await self._on(worker, (request, map_data), deadline - loop.time())
+                # As JSON, as it is stored: the request's models are built from the controller
+                # registry in each process, so they are not pickled.
+                return await self._on(worker, (request.model_dump_json(by_alias=True), map_data),
+                                      deadline - loop.time())
             finally:
                 self._busy -= 1
         finally:

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from service.contract.plan_request import CONTROLLERS
+from service.controllers.registry import REGISTRY
 
 HELP = ("run every (world, controller) case of a suite through the service pipeline, MuJoCo "
         "included, on Dask; write DIR/results.jsonl (resumable: rerun the same command to "
@@ -25,8 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "request; each case sends it with its one controller)"))
     parser.add_argument("--out", required=True, type=Path, metavar="DIR",
                         help="the study's directory")
-    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS),
-                        help="default: all")
+    parser.add_argument("--controllers", nargs="+", choices=REGISTRY.names(),
+                        default=list(REGISTRY.names()), help="default: all")
     parser.add_argument("--seed", type=int, default=1, help=(
         "seeds the generated worlds and every request's planner.seed (a file's request keeps "
         "its own); the same seed gives the same numbers"))

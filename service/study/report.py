@@ -19,11 +19,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import patches  # noqa: E402
 
-from service.contract.plan_request import CONTROLLERS  # noqa: E402
+from service.controllers.registry import REGISTRY  # noqa: E402
 from service.study.run import RESULTS, TRAJECTORIES  # noqa: E402
 
 WORST = 3  # worlds drawn
-REFERENCE = "decomposition"  # the paper's controller, compared with every other
+REFERENCE = REGISTRY.study_reference()  # the paper's controller, compared with every other
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def load(out: Path) -> list[dict]:
 
 def controllers_of(rows: list[dict]) -> list[str]:
     """In the schema's order (rows come in the order cases finished)."""
-    order = {name: i for i, name in enumerate(CONTROLLERS)}
+    order = {name: i for i, name in enumerate(REGISTRY.names())}
     return sorted({r["controller"] for r in rows}, key=lambda n: (order.get(n, len(order)), n))
 
 

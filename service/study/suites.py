@@ -15,6 +15,7 @@ import numpy as np
 from planners import paper
 from planners.robot.body import Robot
 from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest, cross_field_errors
+from service.controllers.decomposition import table3_options
 from service.formats.obstacles import obstacle_json
 from service.study import worlds
 
@@ -44,8 +45,8 @@ def paper_suite(seed: int) -> list[World]:
     study (PLAN_EXAMPLE: the obstacle O, C = 0.25 m)."""
     out = [World(f"paper-{name}", {
         "start": {"x": 0.0, "y": 0.0}, "goal": {"x": goal[0], "y": goal[1]},
-        "decomposition": {"segments": paper.TABLE3_SEGMENTS, "wheel_speed": 10.0},
-        "planner": {"seed": seed}}) for name, goal in paper.TABLE3_DESTINATIONS.items()]
+        **table3_options(), "planner": {"seed": seed}})
+        for name, goal in paper.TABLE3_DESTINATIONS.items()]
     return [*out, World("paper-case-study", PLAN_EXAMPLE | {"planner": {"seed": seed}})]
 
 

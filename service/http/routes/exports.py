@@ -17,9 +17,10 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import CONTROLLERS, PlanRequest
+from service.contract.plan_request import PlanRequest
 from service.contract.problems import TITLES
 from service.contract.ros import NavPath, Trajectory
+from service.controllers.registry import REGISTRY
 from service.fleet.store import Store
 from service.formats import nav_path
 from service.formats.motion import PATH
@@ -31,7 +32,8 @@ from service.planning import exports
 log = logging.getLogger("mecaplan.exports")
 router = APIRouter()
 
-Controller = Literal[PATH, *CONTROLLERS]
+Controller = Literal[PATH, *REGISTRY.names()]
+DEFAULT_CONTROLLER = REGISTRY.names()[0]
 Name = Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$")]
 EXPORT_ERRORS = (
     (404, "NOT_FOUND: no such plan for this API key; UNKNOWN_CONTROLLER: the plan did not "
@@ -41,8 +43,8 @@ EXPORT_ERRORS = (
           "TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz)"),
 )
 RESPONSES = documented(*EXPORT_ERRORS, *AUTH_ERRORS)
-CONTROLLER_HELP = ("whose motion: decomposition (the staircase corners), direct, mpc, optimal "
-                   "(held heading), or path (the planned polyline, no timing)")
+CONTROLLER_HELP = ("whose motion: " + ", ".join(p.export_help for p in REGISTRY)
+                   + ", or path (the planned polyline, no timing)")
 
 
 def _stored(store: Store, plan_id: str, owner: str) -> tuple[PlanRequest, dict] | None:
@@ -84,7 +86,7 @@ async def _export(http: Request, plan_id: str, write) -> Response:
     "content": {"application/json": {"schema": openapi_schema("order")}}}})
 async def vda5050_order(
         plan_id: str, http: Request,
-        controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = "decomposition",
+        controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = DEFAULT_CONTROLLER,
         manufacturer: Name = "mecaplan", serial_number: Name = "0",
         order_id: Annotated[str | None, Query(min_length=1, max_length=100,
                                               pattern=r"^[\x21-\x7e]+$", description=(
@@ -106,7 +108,7 @@ async def vda5050_order(
             responses=RESPONSES)
 async def ros_path(
         plan_id: str, http: Request,
-        controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = "decomposition",
+        controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = DEFAULT_CONTROLLER,
         format: Annotated[Literal["nav_msgs_path", "trajectory"], Query(description=(  # noqa: A002
             "nav_msgs_path: the motion's corners as poses in frame map; trajectory: the "
             "motion sampled at rate_hz from its wheel schedule"))] = "nav_msgs_path",

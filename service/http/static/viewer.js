@@ -4,7 +4,6 @@
 
 const $ = (id) => document.getElementById(id);
 const SVG = "http://www.w3.org/2000/svg";
-const COLORS = { decomposition: "#d95f02", direct: "#1b9e77", mpc: "#7570b3", optimal: "#e7298a" };
 const WHEEL_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728"];
 const DEFAULT_CLEARANCE = 0.25; // the API's default for `clearance` (API.md)
 const KEY_STORE = "mecaplan.apiKey";
@@ -13,11 +12,12 @@ const PASTED = "Pasted JSON";
 const OUTLINE_INSTANTS = 5;
 
 let presets = {};
+let controllers = {}; // name -> {color, corners}: the service's registry (viewer/controllers.json)
 let shown = null; // {request, plan} last drawn
 let charts = [];
 let animation = null;
 
-const color = (name) => COLORS[name] || "#555";
+const color = (name) => controllers[name]?.color || "#555";
 
 function el(tag, attrs = {}, parent = null, ns = null) {
   const node = ns ? document.createElementNS(ns, tag) : document.createElement(tag);
@@ -232,8 +232,12 @@ function drawWorld(request, plan) {
   }
 
   const names = Object.keys(plan.controllers || {});
-  const stair = plan.controllers?.decomposition?.waypoints;
-  if (stair) svg("polyline", { id: "staircase", class: "staircase", points: pts(stair) }, world);
+  // A controller whose waypoints are its corners (the staircase) has them drawn, dashed.
+  for (const [name, about] of Object.entries(controllers)) {
+    const corners = about.corners && plan.controllers?.[name]?.waypoints;
+    if (corners) svg("polyline", { id: about.corners, class: "corners", stroke: color(name),
+      points: pts(corners) }, world);
+  }
   svg("polyline", { id: "planned-path", class: "path", points: pts(plan.path.waypoints) }, world);
   const motions = svg("g", { id: "motions" }, world);
   for (const name of names) {
@@ -306,7 +310,8 @@ function drawOutlines() {
 function drawLegend(plan, clearance, names) {
   const items = [
     ["#1565c0", "planned path"],
-    ["#d95f02", "decomposition staircase (dashed)"],
+    ...Object.entries(controllers).filter(([, about]) => about.corners)
+      .map(([name, about]) => [color(name), `${name} ${about.corners} (dashed)`]),
     ["#ffcc80", `clearance band C = ${fmt(clearance)} m`],
     ["#37474f", "obstacles"],
   ];
@@ -481,8 +486,10 @@ async function init() {
   });
   try {
     presets = await (await fetch("viewer/presets.json")).json();
+    controllers = await (await fetch("viewer/controllers.json")).json();
   } catch (e) {
-    return showError({ title: "The ready requests could not be loaded", detail: String(e) });
+    return showError({ title: "The ready requests or the controllers could not be loaded",
+      detail: String(e) });
   }
   const names = Object.keys(presets).concat(RANDOM, PASTED);
   $("preset").replaceChildren(...names.map((n) => el("option", { value: n, text: n })));
