@@ -4,7 +4,7 @@ bisected, curved edges fitted) and its 50 Hz trajectory, per controller.
     .venv/bin/python bench/exports.py
 
 Worlds: the paper's case study, and a 30 m run past 40 random discs (seed 1). Each export is
-timed as the route runs it (service/exports.py: build_robot, build_world, the writer), median
+timed as the route runs it (service/planning/exports.py: build_robot, build_world, the writer), median
 of 3.
 """
 
@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from service.contract.plan_request import PlanRequest  # noqa: E402
 from service.formats.nav_path import trajectory  # noqa: E402
 from service.formats.vda5050 import order_from_plan  # noqa: E402
-from service.planning import pipeline  # noqa: E402
+from service.planning import convert, pipeline  # noqa: E402
+from service.planning.exports import nodes_at_waypoints  # noqa: E402
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 
@@ -53,17 +54,19 @@ def timed(run) -> tuple[float, object]:
 def exports_of(name: str, request: PlanRequest) -> None:
     """One line per controller: the order's time and size, the trajectory's time."""
     plan = pipeline.run(request, work_budget_s=1e9)
-    robot = pipeline.build_robot(request)
+    robot = convert.build_robot(request)
     for controller in ("path", *CONTROLLERS):
         seconds, written = timed(lambda c=controller: order_from_plan(
-            plan, c, robot=pipeline.build_robot(request), order_id="bench",
-            world=pipeline.build_world(request, robot)))
+            plan, c, robot=convert.build_robot(request), order_id="bench",
+            nodes_at_waypoints=nodes_at_waypoints(c),
+            world=convert.build_world(request, robot)))
         points = sum(len(e["trajectory"]["controlPoints"]) for e in written["edges"])
         line = (f"{name:16} {controller:14} {seconds:8.3f} {len(written['nodes']):6d} "
                 f"{points:8d} {len(json.dumps(written)) / 1000:8.1f}")
         if controller != "path":
             seconds, samples = timed(lambda c=controller: trajectory(
-                plan, c, 50.0, robot=robot, heading=request.start.theta))
+                plan, c, 50.0, robot=robot, nodes_at_waypoints=nodes_at_waypoints(c),
+                heading=request.start.theta))
             line += f" {seconds:12.3f} {len(samples['points']):8d}"
         print(line)
 

@@ -14,7 +14,7 @@ x-project: &project
   environment: &environment
     # One retry of a case whose worker died, then the case is recorded as failed.
     DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES: "1"
-    # One thread per worker for the numerical libraries, as service/workers.py.
+    # One thread per worker for the numerical libraries, as service/planning/pool.py.
     OMP_NUM_THREADS: "1"
     OPENBLAS_NUM_THREADS: "1"
     MKL_NUM_THREADS: "1"

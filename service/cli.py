@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     serve.add_argument("--log-format", choices=("text", "json"), default="text")
     fleet_cli.add_arguments(serve)
     fleet_cli.add_keys_command(sub)
-    # `mecaplan study` (study/command.py): many worlds on Dask, and their report.
+    # `mecaplan study` (service/study/command.py): many worlds on Dask, and their report.
     from service.study import command as study
 
     study.add_arguments(sub.add_parser("study", help=study.HELP, description=study.HELP))

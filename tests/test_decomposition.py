@@ -9,7 +9,6 @@ from planners.control.decomposition import (
     AkansieParameters,
     DecompositionController,
     Staircase,
-    leg_payload,
 )
 from planners.control.metrics import measure
 from planners.errors import InvalidParameter, MecaplanError
@@ -18,6 +17,7 @@ from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.paths.global_path import plan
 from planners.robot.body import Robot
+from service.controllers.decomposition import leg_payload
 
 ROBOT = Robot()
 

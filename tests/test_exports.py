@@ -27,7 +27,7 @@ from service.contract.plan_request import PlanRequest
 from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
 from service.formats.motion import schedule_of
-from service.planning import pipeline
+from service.planning import convert
 
 SHARED = Path("/work/shared/vda5050/2.1.0")
 VENDORED = Path(__file__).resolve().parents[1] / "service/formats/vda5050_2_1_0"
@@ -75,9 +75,9 @@ def planned(client):
     out = {}
     for name, body in WORLDS.items():
         request = PlanRequest.model_validate(BASE | body)
-        robot = pipeline.build_robot(request)
+        robot = convert.build_robot(request)
         out[name] = (post_plan(client, body), request, robot,
-                     pipeline.build_world(request, robot))
+                     convert.build_world(request, robot))
     return out
 
 
@@ -383,7 +383,7 @@ def test_a_factsheet_gives_the_robot_it_describes(client):
             "controllers": ["decomposition", "direct", "mpc"]}
     explicit, from_sheet = (PlanRequest.model_validate(BASE | body | {"robot": robot})
                             for robot in (EXPLICIT, {"factsheet": factsheet()}))
-    assert pipeline.build_robot(from_sheet) == pipeline.build_robot(explicit)
+    assert convert.build_robot(from_sheet) == convert.build_robot(explicit)
     answers = [post_plan(client, body | {"robot": robot})
                for robot in (EXPLICIT, {"factsheet": factsheet()})]
 

@@ -32,7 +32,8 @@ from service.formats.motion import schedule_of
 from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
-from service.planning import pipeline
+from service.planning import convert, pipeline
+from service.planning.exports import nodes_at_waypoints
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners
@@ -67,8 +68,8 @@ def planned():
     out = {}
     for name, body in WORLDS.items():
         request = request_of(body)
-        robot = pipeline.build_robot(request)
-        out[name] = (pipeline.run(request), robot, pipeline.build_world(request, robot))
+        robot = convert.build_robot(request)
+        out[name] = (pipeline.run(request), robot, convert.build_world(request, robot))
     return out
 
 
@@ -104,7 +105,9 @@ def curve_points(curve: dict, count: int = 2001) -> np.ndarray:
 @pytest.mark.parametrize("controller", [*CONTROLLERS, "path"])
 def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, controller):
     plan, robot, world = planned[world_name]
-    order = order_from_plan(plan, controller, robot=robot, world=world, order_id="o-7",
+    order = order_from_plan(plan, controller, robot=robot,
+                            nodes_at_waypoints=nodes_at_waypoints(controller),
+                            world=world, order_id="o-7",
                             map_id="hall", timestamp=WHEN)
     jsonschema.validate(order, ORDER_SCHEMA)
     nodes, edges = order["nodes"], order["edges"]
@@ -153,7 +156,9 @@ def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, co
 def test_curved_trajectory_is_within_its_tolerance_of_the_motion(planned, world_name,
                                                                  controller):
     plan, robot, world = planned[world_name]
-    order = order_from_plan(plan, controller, robot=robot, world=world, order_id="o")
+    order = order_from_plan(plan, controller, robot=robot,
+                            nodes_at_waypoints=nodes_at_waypoints(controller),
+                            world=world, order_id="o")
     motion = rolled(plan, controller, robot, world.heading)
     curve = np.vstack([curve_points(e["trajectory"]) for e in order["edges"]])
     track = shapely.LineString(motion)
@@ -170,7 +175,9 @@ def test_curved_trajectory_is_within_its_tolerance_of_the_motion(planned, world_
 def test_max_speed_is_the_schedules_fastest_body_speed_on_the_edge(planned, world_name,
                                                                    controller):
     plan, robot, world = planned[world_name]
-    order = order_from_plan(plan, controller, robot=robot, world=world, order_id="o")
+    order = order_from_plan(plan, controller, robot=robot,
+                            nodes_at_waypoints=nodes_at_waypoints(controller),
+                            world=world, order_id="o")
     schedule = schedule_of(plan, controller, world.heading)
     positions = rollout(schedule, robot).positions
     speeds = np.hypot(*kinematics.forward(robot, schedule.speeds)[:, :2].T)
@@ -198,7 +205,9 @@ def _offset_clearances(world: World, a, b, normal, width):
 @pytest.mark.parametrize("controller", ["decomposition", "direct"])
 def test_corridor_is_the_free_space_beside_the_edge(planned, world_name, controller):
     plan, robot, world = planned[world_name]
-    order = order_from_plan(plan, controller, robot=robot, world=world, order_id="o")
+    order = order_from_plan(plan, controller, robot=robot,
+                            nodes_at_waypoints=nodes_at_waypoints(controller),
+                            world=world, order_id="o")
     limit = world.clearance - 1e-9
     for edge in order["edges"]:
         a, b = (np.array([p["x"], p["y"]]) for p in edge["trajectory"]["controlPoints"])
@@ -230,7 +239,9 @@ def test_order_ids_are_stable_across_identical_plans(planned):
     plan, robot, world = planned["gap"]
     assert again["id"] != plan["id"]
     for controller in CONTROLLERS:
-        first, second = (order_from_plan(p, controller, robot=robot, world=world,
+        first, second = (order_from_plan(p, controller, robot=robot,
+                                         nodes_at_waypoints=nodes_at_waypoints(controller),
+                                         world=world,
                                          order_id="job-1", timestamp=WHEN)
                          for p in (plan, again))
         assert first == second
@@ -273,7 +284,7 @@ def test_a_schedule_that_turns_is_not_exported(planned):
 def robot_of(robot_in: dict) -> Robot:
     request = PlanRequest.model_validate({"start": {"x": 0, "y": 0}, "goal": {"x": 1, "y": 0},
                                           "robot": robot_in})
-    return pipeline.build_robot(request)
+    return convert.build_robot(request)
 
 
 @pytest.mark.parametrize("robot", [
@@ -437,9 +448,9 @@ def test_a_plan_on_a_map_keeps_the_exact_clearance_from_its_cells():
     walls = shapely.union_all(cells)
     path = shapely.LineString(plan["path"]["waypoints"])
     assert path.distance(walls) - 0.08 >= 0.05 - 1e-9
-    robot = pipeline.build_robot(request)
+    robot = convert.build_robot(request)
     order = order_from_plan(plan, "direct", robot=robot,
-                            world=pipeline.build_world(request, robot), order_id="m")
+                            world=convert.build_world(request, robot), order_id="m")
     jsonschema.validate(order, ORDER_SCHEMA)
     for edge in order["edges"]:  # the corridor is free of the grid's cells too
         a, b = (np.array([p["x"], p["y"]]) for p in edge["trajectory"]["controlPoints"])
@@ -493,7 +504,9 @@ def test_too_many_pieces_is_refused(monkeypatch):
 @pytest.mark.parametrize("controller", [*CONTROLLERS, "path"])
 def test_nav_msgs_path_follows_the_controllers_motion(planned, world_name, controller):
     plan, robot, world = planned[world_name]
-    path = nav_msgs_path(plan, controller, robot=robot, heading=world.heading)
+    path = nav_msgs_path(plan, controller, robot=robot,
+                         nodes_at_waypoints=nodes_at_waypoints(controller),
+                         heading=world.heading)
     assert path["header"]["frame_id"] == "map"
     xy = np.array([[p["pose"]["position"]["x"], p["pose"]["position"]["y"]]
                    for p in path["poses"]])
@@ -515,7 +528,9 @@ def test_nav_msgs_path_follows_the_controllers_motion(planned, world_name, contr
 def test_trajectory_samples_the_schedule_at_the_rate(planned, controller):
     plan, robot, world = planned["disc"]
     rate = 25.0
-    samples = trajectory(plan, controller, rate, robot=robot, heading=world.heading)["points"]
+    samples = trajectory(plan, controller, rate, robot=robot,
+                         nodes_at_waypoints=nodes_at_waypoints(controller),
+                         heading=world.heading)["points"]
     times = np.array([p["time_from_start"]["sec"] + p["time_from_start"]["nanosec"] * 1e-9
                       for p in samples])
     duration = plan["controllers"][controller]["metrics"]["duration_s"]

@@ -10,6 +10,7 @@ from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot import kinematics
 from planners.robot.body import Robot
+from service.controllers.mpc import solve_metrics
 
 ROBOT = Robot()
 OPEN = World((-1.0, -1.0), (3.0, 4.0))
@@ -50,7 +51,7 @@ def test_a_failing_solver_is_reported_not_raised():
     controller = MpcController(MpcSettings(solver="osqp", max_iter=1))
     sched, stats = controller.run(path, ROBOT)
     assert stats.failures > 0
-    assert stats.payload()["failed_solves"] == stats.failures
+    assert solve_metrics(stats)["failed_solves"] == stats.failures
     assert sched.speeds.shape[1] == 4
 
 
@@ -73,9 +74,9 @@ def test_at_the_full_limits_the_wheel_constraints_are_active_and_counted():
     path = ell(30.0)
     _, full = MpcController(speed_fraction=1.0).run(path, ROBOT)
     _, slowed = MpcController(speed_fraction=0.8).run(path, ROBOT)
-    active = full.payload()["wheel_limit_active_steps"]
+    active = solve_metrics(full)["wheel_limit_active_steps"]
     assert active["speed"] > 0 and active["any"] >= max(active["speed"], active["acceleration"])
-    assert slowed.payload()["wheel_limit_active_steps"]["speed"] == 0
+    assert solve_metrics(slowed)["wheel_limit_active_steps"]["speed"] == 0
 
 
 def test_a_turned_body_is_turned_back():

@@ -1,4 +1,4 @@
-"""Typed answers (service/responses.py), the compact form, gzip, and the integrator's guide.
+"""Typed answers (service/contract/answers.py), the compact form, gzip, and the integrator's guide.
 
 Real answers of a served app are checked twice: against the pydantic models (which forbid a
 field they do not name, so a field added to the pipeline without its line in the model fails
@@ -274,6 +274,6 @@ def test_every_error_code_of_the_code_base_is_in_the_integration_guide():
         c for c in documented if any(c.endswith(s) for s in suffixes)}
     assert not stale, f"docs/integration.md lists codes the code base has not: {sorted(stale)}"
     wrong = {c: s for c, s in documented.items() if s != STATUS.get(c, 422)}
-    assert not wrong, f"docs/integration.md states other statuses than service/app.py: {wrong}"
+    assert not wrong, f"docs/integration.md states other statuses than service/contract/problems.py: {wrong}"
     readme = (ROOT / "README.md").read_text()
     assert "docs/integration.md" in readme

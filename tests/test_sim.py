@@ -13,6 +13,7 @@ from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.robot.body import ROLLERS, Robot
 from planners.robot.kinematics import WHEEL_ORDER, inverse
+from service.planning import render
 from sim import clearance, neighbourhood
 from sim.calibration import Calibration
 from sim.closed_loop import validate_motion
@@ -91,7 +92,7 @@ def test_a_schedule_breaching_the_clearance_without_contact_fails_on_clearance()
     result = validate(DirectController().schedule(path, ROBOT), box, ROBOT, path)
     assert result.collisions == 0 and not result.passed
     assert [f.criterion for f in result.failures] == ["clearance"]
-    failure = result.payload()["failures"][0]
+    failure = render.validation(result)["failures"][0]
     assert failure["measured"] == pytest.approx(0.05, abs=0.002)
     assert failure["threshold"] == pytest.approx(0.25 - TOLERANCES.clearance_m)
     assert failure["unit"] == "m" and result.reason == failure["text"]
@@ -104,7 +105,7 @@ def test_a_clean_run_passes_with_no_failures_and_measures_the_body_not_the_centr
     path = Polyline(np.array([(0.0, 0.0), (1.5, 0.0)]))
     result = validate(DirectController().schedule(path, ROBOT), box, ROBOT, path)
     assert result.passed and result.failures == () and result.reason is None
-    payload = result.payload()
+    payload = render.validation(result)
     assert payload["failures"] == [] and payload["tolerances"]["clearance_m"] > 0
     # 0.225 m from the body's side; the centre passes 0.4 m from the box
     assert result.min_clearance_m == pytest.approx(0.225, abs=0.002)
@@ -164,7 +165,8 @@ def test_the_drive_calibration_removes_the_travel_shortfall():
 
 def test_the_payload_keeps_the_v1_keys():
     path = Polyline(np.array([(0.0, 0.0), (0.3, 0.0)]))
-    payload = validate(DirectController().schedule(path, ROBOT), OPEN, ROBOT, path).payload()
+    payload = render.validation(validate(DirectController().schedule(path, ROBOT), OPEN, ROBOT,
+                                         path))
     v1 = {"simulator", "passed", "reason", "final_position_error_m", "max_deviation_m",
           "yaw_drift_rad", "min_clearance_m", "collisions", "achieved_beta_deg", "energy_j",
           "trajectory", "sim_time_s", "wall_time_s"}

@@ -19,7 +19,7 @@ import httpx
 import pytest
 from conftest import serve
 
-from service.contract.plan_request import CONTROLLERS
+from service.controllers.registry import REGISTRY
 from service.study import run, suites
 
 MACHINE_DEPENDENT = {"compute_time_s", "wall_time_s", "planning_time_s", "solve_time_ms"}
@@ -101,12 +101,12 @@ def test_a_killed_study_rerun_finishes_every_case_exactly_once(tmp_path):
         os.killpg(first.pid, signal.SIGKILL)  # the study, its cluster and its worker
         first.wait()
     done = results.read_text().count("\n")  # complete rows; the kill may have cut one more
-    assert 3 <= done < 5 * len(CONTROLLERS)
+    assert 3 <= done < 5 * len(REGISTRY.names())
     with results.open("a") as f:
         f.write('{"case": "paper-B4.mp')  # a row cut by the kill
     subprocess.run(command, check=True, timeout=120, capture_output=True)
     cases = [r["case"] for r in rows(tmp_path)]
-    assert sorted(cases) == sorted(c.id for c in run.cases(suites.load("paper"), CONTROLLERS))
+    assert sorted(cases) == sorted(c.id for c in run.cases(suites.load("paper"), REGISTRY.names()))
     assert (tmp_path / "index.html").exists()
 
 

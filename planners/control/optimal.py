@@ -3,7 +3,7 @@ free space, under the speed and acceleration limits of all four wheels.
 
 Each leg of the planned path gets a convex region: the half-planes that separate it from every
 nearby configuration-space piece, pushed out by the piece's radius and the clearance (as
-planners/path_tightening.py builds them), cut to a box around the leg small enough that no
+planners/paths/tightening.py builds them), cut to a box around the leg small enough that no
 piece left out can be reached. A leg whose region has no width (it crosses from one piece to
 another, touching both) is cut in thirds first. A fixed number of shooting intervals is assigned
 to each region; the node shared by two consecutive regions must lie in both, so corners are

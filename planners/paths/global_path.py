@@ -39,7 +39,7 @@ OPTIMIZING = {"rrtstar", "informedrrtstar", "bitstar", "aorrtc", "prmstar", "fmt
 # Planners stop after an iteration budget only (one termination check is about one sampling
 # iteration), so a seed gives one path on any machine under any load. Defaults: at most about
 # 0.3 s on the test maze on this machine kind; FMT* stops at its own sample count first; for
-# auto the budget is the random samples added to its corner roadmap (planners/roadmap.py).
+# auto the budget is the random samples added to its corner roadmap (planners/paths/roadmap.py).
 DEFAULT_ITERATIONS = {"auto": 50, "rrtconnect": 5000, "rrtstar": 2500,
                       "informedrrtstar": 2000, "bitstar": 15000, "aorrtc": 5000,
                       "fmt": 100000, "prmstar": 0}
@@ -54,7 +54,7 @@ DEFAULT_TIME_LIMIT_S = 10.0  # the deadline: passing it is a TIMEOUT, never a di
 # it searches the whole world (so at most AUTO_LEVELS searches, which the work estimate counts).
 FOCUS_MARGIN_SHARE, FOCUS_MIN_MARGIN_M, AUTO_LEVELS = 0.25, 0.5, 2
 # Above this many obstacle pieces auto picks the route on a grid of the free space
-# (planners/grid_route.py) instead of the corner roadmap, whose edge checks grow with the
+# (planners/paths/grid_route.py) instead of the corner roadmap, whose edge checks grow with the
 # square of the corners (2 s at 300 racks; past the 10 s deadline on bench/warehouse.py's 3695
 # pieces). The grid may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
 GRID_ABOVE_PIECES = 500

@@ -1,12 +1,11 @@
 """Every response body as a pydantic model, so the OpenAPI document types each answer.
 
-The plan models describe exactly the dict service/pipeline.py `_run` builds (with the
-payload() of planners/schedule.py, planners/footprint.py, sim/validate.py and the
-controllers' stats); tests/test_responses.py validates real answers against them, so a field
-returned but not listed here fails a test. Adding a field is one line in its model. The
-service answers JSONResponse itself (the models are not run on the way out: a 3 MB plan
-would cost the event loop a validation, docs/benchmarks.md), except Problem, which
-service/app.py `problem` builds.
+The plan models describe exactly the dicts service/planning/render.py builds from the domain's
+values (each controller's own metrics fields come from its plugin, service/controllers/);
+tests/test_responses.py validates real answers against them, so a field returned but not
+listed here fails a test. Adding a field is one line in its model. The service answers
+JSONResponse itself (the models are not run on the way out: a 3 MB plan would cost the event
+loop a validation, docs/benchmarks.md), except Problem (service/contract/problems.py).
 
 Units: lengths in metres, angles in radians unless the name ends in `_deg`, times in
 seconds, wheel speeds in rad/s, wheel accelerations in rad/s^2. World frame: x, y in the
@@ -250,7 +249,7 @@ class Plan(Body):
                              "no map", default=None)
 
 
-# stored maps (service/maps.py) -------------------------------------------------------------
+# stored maps (service/fleet/maps.py) -------------------------------------------------------------
 
 class MapGrid(Body):
     width: int = _f("pixels")
@@ -289,7 +288,7 @@ class MapVersionObstacles(MapVersionInfo):
     obstacles: list[Obstacle] = _f("as a plan request's obstacles would give them; m")
 
 
-# the compact form (?format=compact, service/compact.py) --------------------------------------
+# the compact form (?format=compact, service/planning/render.py) --------------------------------------
 
 class WheelColumns(Body):
     front_left: list[float] = _f("rad/s, one per interval")

@@ -205,7 +205,7 @@ class RobotIn(Strict):
 
 def _robot_error(code: str, message: str, field: str, data: Any) -> ValidationError:
     """A validation error at `field` (dotted, within the robot) whose type is the problem
-    code, which the app's handler answers with (service/app.py)."""
+    code, which the app's handler answers with (service/app.py create_app)."""
     return ValidationError.from_exception_data("RobotIn", [InitErrorDetails(
         type=PydanticCustomError(code, "{message}", {"message": message}),
         loc=tuple(field.split(".")), input=data)])

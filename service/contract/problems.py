@@ -28,7 +28,7 @@ TITLES = {
     "TIMEOUT": "The request did not finish within its deadline",
     "WORKER_CRASHED": "The worker serving the request crashed",
     "INTERNAL_ERROR": "An internal error occurred",
-    # the fleet API (service/fleet.py): stored plans, jobs, idempotency, callbacks, API keys
+    # the fleet API (service/http/routes/, service/fleet/): stored plans, jobs, idempotency, callbacks, API keys
     "UNAUTHORIZED": "A valid API key is needed",
     "TOO_MANY_REQUESTS": "Over the API key's quota",
     "UNSUPPORTED_MEDIA_TYPE": "The request body's encoding is not accepted",
@@ -36,7 +36,7 @@ TITLES = {
     "IDEMPOTENCY_KEY_IN_USE": "A request with this Idempotency-Key is still being served",
     "CALLBACK_NOT_ALLOWED": "The callback URL is not on the allowlist",
     "JOB_NOT_CANCELLABLE": "The job has finished",
-    # fleet formats (service/exports.py, service/formats/): factsheets, orders, paths
+    # fleet formats (service/planning/exports.py, service/formats/): factsheets, orders, paths
     "INVALID_FACTSHEET": "The VDA 5050 factsheet cannot give the robot",
     "UNSUPPORTED_KINEMATICS": "The vehicle is not an OMNI base on four mecanum wheels",
     "UNKNOWN_CONTROLLER": "The plan has no such controller",
@@ -44,7 +44,7 @@ TITLES = {
     "NO_SCHEDULE": "The planned path has no timing",
     "ORDER_TOO_LARGE": "The order would have too many nodes",
     "TRAJECTORY_TOO_LONG": "The trajectory would have too many samples",
-    # stored maps (service/maps.py)
+    # stored maps (service/fleet/maps.py)
     "INVALID_MAP": "The map cannot be read",
     "MAP_TOO_LARGE": "The map is over its size limit",
     "MAP_TOO_COMPLEX": "The map makes too many obstacle pieces",

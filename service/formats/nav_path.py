@@ -63,7 +63,7 @@ def corners(points: np.ndarray) -> np.ndarray:
 
 
 def nav_msgs_path(plan: dict, controller: str, *, robot: Robot, heading: float,
-                  nodes_at_waypoints: bool, frame_id: str = "map") -> dict:
+                  nodes_at_waypoints: bool = False, frame_id: str = "map") -> dict:
     """nav_msgs/Path of the controller's motion (or of the planned polyline for "path")."""
     motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
     points = motion.points if motion.roll is None else corners(motion.roll.positions)
@@ -99,7 +99,7 @@ def _ramp_slopes(motion: Motion, times: np.ndarray) -> np.ndarray:
 
 
 def trajectory(plan: dict, controller: str, rate_hz: float, *, robot: Robot, heading: float,
-               nodes_at_waypoints: bool, frame_id: str = "map") -> dict:
+               nodes_at_waypoints: bool = False, frame_id: str = "map") -> dict:
     """The controller's motion sampled at rate_hz from its wheel schedule."""
     if controller == PATH:
         raise MecaplanError("the planned path has no timing: name a controller",

@@ -62,7 +62,7 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
                     serial_number: str = "0", order_id: str, order_update_id: int = 0,
                     map_id: str = "map", header_id: int = 0,
                     timestamp: dt.datetime | None = None,
-                    nodes_at_waypoints: bool) -> dict:
+                    nodes_at_waypoints: bool = False) -> dict:
     """The order for `controller` (one the plan ran, or "path"); its nodes at the controller's
     own waypoints when `nodes_at_waypoints` (formats/motion.py `motion_of`).
 

@@ -50,7 +50,7 @@ PLANNER_S_PER_ITERATION = {  # (A, B)
 # 10 s deadline at 100000; the estimate scales by sqrt(iterations / GROWTH_FROM) beyond it.
 GROWTH_FROM = 5000
 AUTO_S_PER_PIECE_SQUARED = 2.5e-5
-# Above GRID_ABOVE_PIECES auto routes on a grid (planners/grid_route.py): building the World's
+# Above GRID_ABOVE_PIECES auto routes on a grid (planners/paths/grid_route.py): building the World's
 # grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint.
 AUTO_GRID_S_PER_PIECE = 1e-3
 # Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000

@@ -3,7 +3,7 @@
 The API process reads a version from the database once (an LRU keyed by its uid) and sends it
 with every plan request that names it; numpy arrays pickle in microseconds, so this is cheaper
 than a worker reading the database (see docs/benchmarks.md). The worker keeps the World built
-from it (service/pipeline.py), so the obstacles are decomposed and grown once per worker,
+from it (service/planning/pipeline.py), so the obstacles are decomposed and grown once per worker,
 footprint and heading.
 """
 

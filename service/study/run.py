@@ -30,7 +30,7 @@ RESULTS = "results.jsonl"
 TRAJECTORIES = "trajectories"
 ALLOWED_FAILURES = 1  # a worker death is retried once: a native crash is rarely a coincidence
 # Dask's own settings for a study: one retry, and BLAS/OpenMP at one thread per worker process
-# (as service/workers.py), so a worker is one core and the arithmetic is the same under load.
+# (as service/planning/pool.py), so a worker is one core and the arithmetic is the same under load.
 DASK_CONFIG = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                "distributed.nanny.pre-spawn-environ": SINGLE_THREADED}
 

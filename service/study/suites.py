@@ -1,7 +1,7 @@
 """Suites: a name on the command line -> worlds, each a plan request in the API's own format.
 
 Every request carries its planner seed, and the pipeline stops on iteration budgets, so the same
-suite and seed give the same numbers. A world becomes one case per controller (study/run.py).
+suite and seed give the same numbers. A world becomes one case per controller (service/study/run.py).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def paper_suite(seed: int) -> list[World]:
 
 
 def random_suite(count: int, seed: int) -> list[World]:
-    """The bench worlds (study/worlds.py), the default body, clearance 0.1 m as bench/."""
+    """The bench worlds (service/study/worlds.py), the default body, clearance 0.1 m as bench/."""
     return [World(f"random-{case.seed:04d}", {
         "start": {"x": float(case.start[0]), "y": float(case.start[1])},
         "goal": {"x": float(case.goal[0]), "y": float(case.goal[1])},

@@ -133,7 +133,7 @@ def shortest_path_length(world: World, start, goal) -> float:
 
 def suite(count: int = 50, first_seed: int = 0, footprint=FOOTPRINT) -> list[Case]:
     """`count` solvable worlds with free start and goal in opposite corners, for a disc robot
-    of radius `footprint` or any Footprint (planners/footprint.py), heading 0."""
+    of radius `footprint` or any Footprint (planners/geometry/footprint.py), heading 0."""
     cases, seed = [], first_seed
     while len(cases) < count:
         rng = np.random.default_rng(seed)
