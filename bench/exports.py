@@ -4,8 +4,8 @@ bisected, curved edges fitted) and its 50 Hz trajectory, per controller.
     .venv/bin/python bench/exports.py
 
 Worlds: the paper's case study, and a 30 m run past 40 random discs (seed 1). Each export is
-timed as the route runs it (service/planning/exports.py: build_robot, build_world, the writer), median
-of 3.
+timed as the route runs it (service/planning/exports.py: build_robot, build_world, the writer),
+median of 3.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""The generated benchmark suite, now in service/study/worlds.py so the installed `mecaplan study` can
-import it; re-exported here for the bench scripts."""
+"""The generated benchmark suite, now in service/study/worlds.py so the installed `mecaplan study`
+can import it; re-exported here for the bench scripts."""
 
 from service.study.worlds import (  # noqa: F401
     CLEARANCE,

@@ -10,7 +10,7 @@ from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot import kinematics
 from planners.robot.body import Robot
-from service.controllers.mpc import solve_metrics
+from service.controllers.mpc import MpcPlugin, solve_metrics
 
 ROBOT = Robot()
 OPEN = World((-1.0, -1.0), (3.0, 4.0))
@@ -60,7 +60,7 @@ def test_the_speed_fraction_slows_the_reference_and_is_reported():
     direct = DirectController().schedule(path, ROBOT).duration
     for fraction in (0.6, 0.95):
         motion = MpcController(speed_fraction=fraction).motion(path, ROBOT, OPEN)
-        reported = motion.stats["mpc"]
+        reported = MpcPlugin().metrics(motion)["mpc"]
         assert reported["speed_fraction"] == fraction and reported["reference"] == "direct"
         assert reported["reference_duration_s"] == pytest.approx(direct / fraction)
         assert motion.schedule.duration >= direct / fraction
@@ -100,8 +100,9 @@ def test_tracking_the_optimal_motion_is_faster_than_tracking_direct():
     path = ell(30.0)
     direct = MpcController().motion(path, ROBOT, world)
     optimal = MpcController(reference="optimal").motion(path, ROBOT, world)
-    assert optimal.stats["mpc"]["reference"] == "optimal"
-    assert optimal.stats["mpc"]["reference_solve"]["fallback"] is False
+    reported = MpcPlugin().metrics(optimal)["mpc"]
+    assert reported["reference"] == "optimal"
+    assert reported["reference_solve"]["fallback"] is False
     assert optimal.schedule.duration < direct.schedule.duration
     metrics = measure(optimal.schedule, ROBOT, path, world)
     assert np.linalg.norm(np.subtract(metrics.end_point, path.points[-1])) <= 0.005

@@ -27,8 +27,8 @@ from service.formats.vda5050_schema import validator
 
 ROOT = Path(__file__).resolve().parents[1]
 FIFTH = "creep"  # tests/plugins/creep.py, registered only in the services started here
-SMALL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 0.6, "y": 0.3},
-         "obstacles": [{"type": "circle", "center": [0.3, 0.3], "radius": 0.05}],
+SMALL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 0.8, "y": 0.2},
+         "obstacles": [{"type": "circle", "center": [0.4, 0.7], "radius": 0.05}],
          "clearance": 0.05}
 
 

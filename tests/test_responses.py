@@ -274,6 +274,7 @@ def test_every_error_code_of_the_code_base_is_in_the_integration_guide():
         c for c in documented if any(c.endswith(s) for s in suffixes)}
     assert not stale, f"docs/integration.md lists codes the code base has not: {sorted(stale)}"
     wrong = {c: s for c, s in documented.items() if s != STATUS.get(c, 422)}
-    assert not wrong, f"docs/integration.md states other statuses than service/contract/problems.py: {wrong}"
+    assert not wrong, ("docs/integration.md states other statuses than "
+                       f"service/contract/problems.py: {wrong}")
     readme = (ROOT / "README.md").read_text()
     assert "docs/integration.md" in readme

@@ -39,7 +39,7 @@ class Polyline:
 
     @property
     def length(self) -> float:
-        return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
+        return path_length(self.points)
 
     def distance(self, query: np.ndarray) -> np.ndarray:
         """Least distance of each query point (M x 2) to the polyline."""
@@ -49,3 +49,9 @@ class Polyline:
         t = np.einsum("mkd,kd->mk", query[:, None, :] - a[None], ab) / np.einsum("kd,kd->k", ab, ab)
         foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
         return np.min(np.linalg.norm(query[:, None, :] - foot, axis=2), axis=1)
+
+
+def path_length(points: np.ndarray) -> float:
+    """The length of the polyline through `points` (N x 2), repeated points allowed: what
+    planning, tightening and merging compare candidate paths by."""
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))

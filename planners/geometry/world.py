@@ -2,9 +2,9 @@
 
 Every query is exact. With the heading held the body only translates, so the world is kept as
 configuration-space pieces: each convex part of each obstacle grown by each convex part of the
-reflected body turned to the heading (planners/geometry/footprint.py), a GEOS core plus a radius. The
-clearance of the body at a reference point, or along a straight move of it, is the least GEOS
-distance to a core minus its radius: discs stay discs, nothing is polygonised.
+reflected body turned to the heading (planners/geometry/footprint.py), a GEOS core plus a
+radius. The clearance of the body at a reference point, or along a straight move of it, is the
+least GEOS distance to a core minus its radius: discs stay discs, nothing is polygonised.
 """
 
 from __future__ import annotations

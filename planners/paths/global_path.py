@@ -17,7 +17,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from planners.errors import InvalidParameter, MecaplanError, PlanningError
-from planners.geometry.polyline import Polyline
+from planners.geometry.polyline import Polyline, path_length
 from planners.geometry.world import World
 from planners.paths.grid_route import cell_size, grid_routes
 from planners.paths.roadmap import obstacle_boxes, roadmap_path
@@ -261,11 +261,11 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
         # Tightening is the costly part: only routes whose string-pulled length is near the
         # shortest one's are tightened (a taut path is rarely 2 % shorter than its shortcut).
         pulled = [shortcut(world, route) for route in routes]
-        short = [_length(p) for p in pulled]
+        short = [path_length(p) for p in pulled]
         taut = [merge_vertices(world, tighten(world, p, deadline.check))
                 for p, length in zip(pulled, short, strict=True)
                 if length <= ROUTE_PULLED_SLACK * min(short)]
-        return min(taut, key=_length), "auto:grid+tighten"
+        return min(taut, key=path_length), "auto:grid+tighten"
     for focus in focus_worlds(world, start, goal):
         search, used = roadmap_path(focus, start, goal, samples, seed, deadline.check), "roadmap"
         if search is None:
@@ -275,10 +275,6 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
             taut = merge_vertices(focus, tighten(focus, search, deadline.check))
             return taut, f"auto:{used}+tighten"
     return None, "auto"
-
-
-def _length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def _drop_repeats(points: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 import shapely
 
+from planners.geometry.polyline import path_length
 from planners.geometry.world import World
 
 SPACING_M = 0.25  # legs are cut into pieces no longer than this before tightening
@@ -139,15 +140,14 @@ def tighten(world: World, points: np.ndarray,
             world.segments_clear(candidate[:-1], candidate[1:])
         ):
             break
-        gain = _length(current) - _length(candidate)
+        gain = path_length(current) - path_length(candidate)
         current = candidate
-        if gain < CONVERGED * _length(current):
+        if gain < CONVERGED * path_length(current):
             break
     result = shortcut(world, current)
-    if _length(result) < _length(points) and np.all(world.segments_clear(result[:-1], result[1:])):
+    if path_length(result) < path_length(points) and np.all(world.segments_clear(result[:-1],
+                                                                                  result[1:])):
         return result
     return points
 
 
-def _length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))

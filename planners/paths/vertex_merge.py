@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planners.geometry.polyline import path_length
 from planners.geometry.world import World
 
 LENGTH_SLACK = 1e-3  # the path may grow by this share of its length to lose vertices
@@ -32,15 +33,11 @@ def _meet(p0, p1, p2, p3):
     return p0 + s * d1
 
 
-def _length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-
-
 def merge_vertices(world: World, points: np.ndarray, slack: float = LENGTH_SLACK) -> np.ndarray:
     """`points` with pairs of neighbouring interior vertices merged while the path stays clear
     and grows by at most `slack` of its length in all."""
     points = np.asarray(points, dtype=float)
-    allowance = slack * _length(points)
+    allowance = slack * path_length(points)
     while len(points) > 3:
         best, best_cost = None, allowance
         for i in range(1, len(points) - 2):
@@ -48,7 +45,7 @@ def merge_vertices(world: World, points: np.ndarray, slack: float = LENGTH_SLACK
             if meet is None or not world.in_bounds(meet):
                 continue
             cost = (np.linalg.norm(meet - points[i - 1]) + np.linalg.norm(points[i + 2] - meet)
-                    - _length(points[i - 1:i + 3]))
+                    - path_length(points[i - 1:i + 3]))
             if cost <= best_cost and np.all(world.segments_clear(
                     np.array([points[i - 1], meet]), np.array([meet, points[i + 2]]))):
                 best, best_cost = (i, meet), cost

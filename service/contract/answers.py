@@ -288,7 +288,7 @@ class MapVersionObstacles(MapVersionInfo):
     obstacles: list[Obstacle] = _f("as a plan request's obstacles would give them; m")
 
 
-# the compact form (?format=compact, service/planning/render.py) --------------------------------------
+# the compact form (?format=compact, service/planning/render.py) -----------------------------
 
 class WheelColumns(Body):
     front_left: list[float] = _f("rad/s, one per interval")

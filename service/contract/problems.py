@@ -28,7 +28,8 @@ TITLES = {
     "TIMEOUT": "The request did not finish within its deadline",
     "WORKER_CRASHED": "The worker serving the request crashed",
     "INTERNAL_ERROR": "An internal error occurred",
-    # the fleet API (service/http/routes/, service/fleet/): stored plans, jobs, idempotency, callbacks, API keys
+    # the fleet API (service/http/routes/, service/fleet/): stored plans, jobs, idempotency,
+    # callbacks, API keys
     "UNAUTHORIZED": "A valid API key is needed",
     "TOO_MANY_REQUESTS": "Over the API key's quota",
     "UNSUPPORTED_MEDIA_TYPE": "The request body's encoding is not accepted",

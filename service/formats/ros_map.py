@@ -9,8 +9,8 @@ The occupied cells (and the unknown ones unless asked otherwise) become axis-ali
 rectangles: runs of cells along each row, merged with the identical runs of the rows above.
 That is the grid exactly, with no simplification (so no occupied cell is ever left out and no
 free cell is taken), holes are kept by construction, and every piece is convex, which is what
-planners/geometry/world.py handles best. The origin is the map frame pose of the lower-left corner of
-the lower-left pixel; a non-zero yaw turns the grid about it (the rectangles become turned
+planners/geometry/world.py handles best. The origin is the map frame pose of the lower-left corner
+of the lower-left pixel; a non-zero yaw turns the grid about it (the rectangles become turned
 PolygonObstacles). Ragged diagonal edges cost one rectangle per row; MAX_OBSTACLES bounds that.
 """
 

@@ -49,8 +49,8 @@ def obstacles_of(items: list[Obstacle]) -> tuple[PlanarObstacle, ...]:
 
 def build_world(request: PlanRequest, robot: Robot, map_data: MapData | None = None) -> World:
     """The World of the request for the robot's outline at the held heading, its obstacles
-    merged first (planners/geometry/obstacles.py) and laid over the map's, if it names one; a malformed
-    obstacle is named by its index in the request."""
+    merged first (planners/geometry/obstacles.py) and laid over the map's, if it names one; a
+    malformed obstacle is named by its index in the request."""
     obstacles = obstacles_of(request.obstacles)
     merged = merge(obstacles)
     start, goal = (request.start.x, request.start.y), (request.goal.x, request.goal.y)

@@ -1,7 +1,8 @@
 """Suites: a name on the command line -> worlds, each a plan request in the API's own format.
 
 Every request carries its planner seed, and the pipeline stops on iteration budgets, so the same
-suite and seed give the same numbers. A world becomes one case per controller (service/study/run.py).
+suite and seed give the same numbers. A world becomes one case per controller
+(service/study/run.py).
 """
 
 from __future__ import annotations
