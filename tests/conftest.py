@@ -1,59 +1,10 @@
-"""A real uvicorn serving the app on a free loopback port, for the HTTP tests."""
+"""The session's running service, for the HTTP tests that share one."""
 
 from __future__ import annotations
 
-import socket
-import threading
-import time
-from contextlib import contextmanager
-from dataclasses import replace
-
-import httpx
-import numpy as np
 import pytest
 
-from service import server as service_server
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def wait_healthy(url: str, process=None, seconds: float = 60.0) -> None:
-    """Until /healthz says 200; fails if `process` (a served subprocess) exits first."""
-    for _ in range(int(seconds * 10)):
-        assert process is None or process.poll() is None, "mecaplan serve exited"
-        try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise RuntimeError("service did not start")
-
-
-@contextmanager
-def serve(settings: service_server.ServerSettings | None = None, **app_settings):
-    """The service as `mecaplan serve` runs it, in a thread: yields (url, app).
-
-    A short grace period by default, so work left in flight ends with its test and does not
-    load the machine under the next one.
-    """
-    port = free_port()
-    settings = replace(settings or service_server.ServerSettings(grace_period_s=1.0), port=port)
-    server = service_server.build(settings, **app_settings)
-    app = server.config.app
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{port}"
-    wait_healthy(url)
-    try:
-        yield url, app
-    finally:
-        server.should_exit = True
-        thread.join(timeout=30)
+from tests.support.server import serve
 
 
 @pytest.fixture(scope="session")
@@ -65,16 +16,3 @@ def service():
 @pytest.fixture(scope="session")
 def url(service):
     return service[0]
-
-
-def without_straight_runs(points: np.ndarray) -> np.ndarray:
-    """The points less those in the middle of a straight run (two moves in one direction, as
-    a staircase gives when a y-first step follows an x-first one); the waypoints are rounded to
-    1 um, so a run bends by up to about 1e-5 rad."""
-    keep = [0]
-    for i in range(1, len(points) - 1):
-        into, out = points[i] - points[keep[-1]], points[i + 1] - points[i]
-        cross = into[0] * out[1] - into[1] * out[0]
-        if abs(cross) > 1e-5 * np.linalg.norm(into) * np.linalg.norm(out) or into @ out < 0:
-            keep.append(i)
-    return points[keep + [len(points) - 1]]

@@ -12,7 +12,7 @@ CPython 3.11's "AST constructor recursion depth mismatch".
 import subprocess
 from pathlib import Path
 
-from conftest import serve
+from tests.support.server import serve
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_WORK_BUDGET_S = 2.0

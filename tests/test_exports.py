@@ -16,7 +16,6 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from conftest import without_straight_runs
 from fastapi.testclient import TestClient
 from scipy.interpolate import BSpline
 
@@ -28,6 +27,7 @@ from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
 from service.formats.motion import schedule_of
 from service.planning import pipeline
+from tests.support.geometry import without_straight_runs
 
 SHARED = Path("/work/shared/vda5050/2.1.0")
 VENDORED = Path(__file__).resolve().parents[1] / "service/formats/vda5050_2_1_0"

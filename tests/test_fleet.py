@@ -25,11 +25,11 @@ from pathlib import Path
 import httpx
 import pytest
 import sqlalchemy as sa
-from conftest import serve, wait_healthy
 
 from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
 from service.fleet.store import SCHEMA_VERSION, Store
+from tests.support.server import serve, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 MECAPLAN = str(Path(sys.executable).parent / "mecaplan")

@@ -16,7 +16,6 @@ import jsonschema
 import numpy as np
 import pytest
 import shapely
-from conftest import without_straight_runs
 from scipy.interpolate import BSpline
 
 from planners.control.base import rollout
@@ -33,6 +32,7 @@ from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
 from service.planning import pipeline
+from tests.support.geometry import without_straight_runs
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners

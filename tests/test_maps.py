@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import shapely
 import sqlalchemy as sa
-from conftest import serve
 
 from planners.errors import MecaplanError
 from service.contract.answers import MapVersionInfo, MapVersionObstacles, MapVersions
@@ -24,6 +23,7 @@ from service.formats import ros_map
 from service.http.guard import MAX_MAP_BODY_BYTES
 from service.planning import pipeline
 from service.planning.map_data import map_data
+from tests.support.server import serve
 
 RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
 FAST = {"controllers": ["direct"], "validate": False, "clearance": 0.1,

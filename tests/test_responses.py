@@ -17,7 +17,6 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from conftest import serve
 from jsonschema import Draft202012Validator
 from referencing import Registry
 from referencing.jsonschema import DRAFT202012
@@ -29,6 +28,7 @@ from service.contract.plan_request import PLAN_EXAMPLE
 from service.contract.problems import STATUS, TITLES
 from service.fleet.settings import FleetSettings
 from service.planning.render import INCLUDES
+from tests.support.server import serve
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENAPI = json.loads((ROOT / "openapi" / "openapi.json").read_text())

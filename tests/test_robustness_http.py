@@ -14,9 +14,9 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import free_port, serve, wait_healthy
 
 from service.server import ServerSettings
+from tests.support.server import free_port, serve, wait_healthy
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = {"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5},

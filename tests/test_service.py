@@ -9,10 +9,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import serve
 
 from planners import paper
 from service.app import create_app
+from tests.support.server import serve
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = {  # the README's worked example: the paper's case study with the default robot

@@ -17,10 +17,10 @@ from pathlib import Path
 import cloudpickle
 import httpx
 import pytest
-from conftest import serve
 
 from service.contract.plan_request import CONTROLLERS
 from service.study import run, suites
+from tests.support.server import serve
 
 MACHINE_DEPENDENT = {"compute_time_s", "wall_time_s", "planning_time_s", "solve_time_ms"}
 CRASHING = "paper-B2.direct"

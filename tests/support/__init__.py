@@ -1,0 +1,1 @@
+"""Helpers the tests share, imported by name (conftest.py holds only fixtures)."""
