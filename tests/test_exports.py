@@ -27,7 +27,7 @@ from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
 from service.formats.motion import schedule_of
 from service.planning import pipeline
-from tests.support.geometry import without_straight_runs
+from tests.support.geometry import without_straight_runs, wrapped
 
 SHARED = Path("/work/shared/vda5050/2.1.0")
 VENDORED = Path(__file__).resolve().parents[1] / "service/formats/vda5050_2_1_0"
@@ -85,10 +85,6 @@ def order_of(client, plan_id: str, **query) -> dict:
     answer = client.get(f"/v1/plans/{plan_id}/vda5050/order", params=query)
     assert answer.status_code == 200, answer.text
     return answer.json()
-
-
-def wrapped(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def curve_points(curve: dict, count: int = 400) -> np.ndarray:

@@ -11,7 +11,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -29,7 +28,7 @@ import sqlalchemy as sa
 from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
 from service.fleet.store import SCHEMA_VERSION, Store
-from tests.support.server import serve, wait_healthy
+from tests.support.server import free_port, serve, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 MECAPLAN = str(Path(sys.executable).parent / "mecaplan")
@@ -43,12 +42,6 @@ def slow(seconds: float) -> dict:
     is simulated (measured 50-60 m of travel per second of wall time here with 4 ms MuJoCo
     steps, less on a slower machine)."""
     return FAST | {"goal": {"x": 40.0 * seconds, "y": 0.0}, "validate": True}
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def poll(url: str, job_id: str, until, timeout: float = 30.0, headers=None) -> dict:

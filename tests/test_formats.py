@@ -32,7 +32,7 @@ from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
 from service.planning import pipeline
-from tests.support.geometry import without_straight_runs
+from tests.support.geometry import without_straight_runs, wrapped
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners
@@ -70,12 +70,6 @@ def planned():
         robot = pipeline.build_robot(request)
         out[name] = (pipeline.run(request), robot, pipeline.build_world(request, robot))
     return out
-
-
-
-
-def wrapped(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def expected_nodes(plan: dict, controller: str) -> np.ndarray:

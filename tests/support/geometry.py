@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+def wrapped(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def without_straight_runs(points: np.ndarray) -> np.ndarray:
