@@ -23,11 +23,11 @@ run: install
 	.venv/bin/mecaplan serve --host 127.0.0.1 --port 8000
 
 bench: install
-	$(PY) bench/planning.py && $(PY) bench/mpc.py && $(PY) bench/sim.py && $(PY) bench/paper_fig11.py
+	$(PY) -m bench.planning && $(PY) -m bench.mpc && $(PY) -m bench.sim && $(PY) -m bench.paper_fig11
 
 # Load at and beyond capacity, with an abusive client (loopback only; about 5 minutes).
 load: install
-	$(PY) bench/load.py
+	$(PY) -m bench.load
 
 openapi: install
 	.venv/bin/mecaplan openapi > openapi/openapi.json

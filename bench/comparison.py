@@ -1,6 +1,6 @@
 """Every controller on the benchmark worlds, through the service's own pipeline, MuJoCo included.
 
-    .venv/bin/python bench/comparison.py [--worlds 50] [--clearance 0.1]
+    .venv/bin/python -m bench.comparison [--worlds 50] [--clearance 0.1]
 
 The worlds of bench/worlds.py (10 m x 10 m, 5-20 obstacles), with the default robot (its real
 body as footprint) and its defaults for everything else. Prints per controller: the MuJoCo
@@ -11,43 +11,26 @@ minus C and the least simulated clearance minus C, and the refusals (e.g. STAIRC
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from worlds import suite  # noqa: E402
-
-from planners.errors import MecaplanError  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from service.contract.plan_request import PlanRequest  # noqa: E402
-from service.formats.obstacles import obstacle_json  # noqa: E402
-from service.planning import pipeline  # noqa: E402
-
-CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
+from bench.common import case_request, parser
+from bench.worlds import suite
+from planners.errors import MecaplanError
+from planners.robot.body import Robot
+from service.contract.plan_request import CONTROLLERS, PlanRequest
+from service.planning import pipeline
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--worlds", type=int, default=50)
-    parser.add_argument("--clearance", type=float, default=0.1)
-    args = parser.parse_args()
+    args = parser(__doc__, worlds=50, clearance=0.1).parse_args()
     cases = suite(args.worlds, footprint=Robot().outline)
     rows = {name: [] for name in CONTROLLERS}
     refusals = Counter()
     for case in cases:
-        request = PlanRequest.model_validate({
-            "start": {"x": case.start[0], "y": case.start[1]},
-            "goal": {"x": case.goal[0], "y": case.goal[1]},
-            "obstacles": [obstacle_json(o) for o in case.world.obstacles],
-            "bounds": {"min": list(case.world.bounds_min), "max": list(case.world.bounds_max)},
-            "clearance": args.clearance, "controllers": list(CONTROLLERS),
-        })
+        request = PlanRequest.model_validate(case_request(
+            case, clearance=args.clearance, controllers=list(CONTROLLERS)))
         try:
             answer = pipeline.run(request)
         except MecaplanError as error:

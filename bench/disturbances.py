@@ -1,7 +1,7 @@
 """Decomposition, direct and optimal replayed open loop and mpc in closed loop, on the same
 worlds, undisturbed and under each disturbance, through the service's own pipeline.
 
-    .venv/bin/python bench/disturbances.py [--worlds 5] [--clearance 0.1]
+    .venv/bin/python -m bench.disturbances [--worlds 5] [--clearance 0.1]
 
 The worlds of bench/worlds.py with the default robot (its real body as footprint). Each world
 is planned once per disturbance (the same request but for validation.disturbance, so the same
@@ -13,24 +13,17 @@ the failures by criterion.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from worlds import suite  # noqa: E402
-
-from planners.errors import MecaplanError  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from service.contract.plan_request import PlanRequest  # noqa: E402
-from service.formats.obstacles import obstacle_json  # noqa: E402
-from service.planning import pipeline  # noqa: E402
+from bench.common import case_request, parser
+from bench.worlds import suite
+from planners.errors import MecaplanError
+from planners.robot.body import Robot
+from service.contract.plan_request import PlanRequest
+from service.planning import pipeline
 
 CONTROLLERS = ("decomposition", "direct", "optimal", "mpc")
 DISTURBANCES = {
@@ -45,10 +38,7 @@ DISTURBANCES = {
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--worlds", type=int, default=5)
-    parser.add_argument("--clearance", type=float, default=0.1)
-    args = parser.parse_args()
+    args = parser(__doc__, worlds=5, clearance=0.1).parse_args()
     cases = suite(args.worlds, footprint=Robot().outline)
     began = time.perf_counter()
     print(f"{len(cases)} worlds (bench/worlds.py seeds {[c.seed for c in cases]}), the default "
@@ -60,15 +50,9 @@ def main() -> None:
         rows = {name: [] for name in CONTROLLERS}
         modes, failures, refusals = {}, {name: Counter() for name in CONTROLLERS}, Counter()
         for case in cases:
-            request = PlanRequest.model_validate({
-                "start": {"x": case.start[0], "y": case.start[1]},
-                "goal": {"x": case.goal[0], "y": case.goal[1]},
-                "obstacles": [obstacle_json(o) for o in case.world.obstacles],
-                "bounds": {"min": list(case.world.bounds_min),
-                           "max": list(case.world.bounds_max)},
-                "clearance": args.clearance, "controllers": list(CONTROLLERS),
-                "validation": {"disturbance": disturbance},
-            })
+            request = PlanRequest.model_validate(case_request(
+                case, clearance=args.clearance, controllers=list(CONTROLLERS),
+                validation={"disturbance": disturbance}))
             try:
                 answer = pipeline.run(request)
             except MecaplanError as error:

@@ -1,7 +1,7 @@
 """What an export costs: a plan's VDA 5050 order (World rebuilt from the request, corridors
 bisected, curved edges fitted) and its 50 Hz trajectory, per controller.
 
-    .venv/bin/python bench/exports.py
+    .venv/bin/python -m bench.exports
 
 Worlds: the paper's case study, and a 30 m run past 40 random discs (seed 1). Each export is
 timed as the route runs it (service/exports.py: build_robot, build_world, the writer), median
@@ -11,21 +11,14 @@ of 3.
 from __future__ import annotations
 
 import json
-import statistics
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from service.contract.plan_request import PlanRequest  # noqa: E402
-from service.formats.nav_path import trajectory  # noqa: E402
-from service.formats.vda5050 import order_from_plan  # noqa: E402
-from service.planning import pipeline  # noqa: E402
-
-CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
+from bench.common import parser, timed
+from service.contract.plan_request import CONTROLLERS, PlanRequest
+from service.formats.nav_path import trajectory
+from service.formats.vda5050 import order_from_plan
+from service.planning import pipeline
 
 
 def worlds() -> dict[str, dict]:
@@ -41,15 +34,6 @@ def worlds() -> dict[str, dict]:
     }
 
 
-def timed(run) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(3):
-        began = time.perf_counter()
-        out = run()
-        times.append(time.perf_counter() - began)
-    return statistics.median(times), out
-
-
 def exports_of(name: str, request: PlanRequest) -> None:
     """One line per controller: the order's time and size, the trajectory's time."""
     plan = pipeline.run(request, work_budget_s=1e9)
@@ -57,18 +41,19 @@ def exports_of(name: str, request: PlanRequest) -> None:
     for controller in ("path", *CONTROLLERS):
         seconds, written = timed(lambda c=controller: order_from_plan(
             plan, c, robot=pipeline.build_robot(request), order_id="bench",
-            world=pipeline.build_world(request, robot)))
+            world=pipeline.build_world(request, robot)), 3)
         points = sum(len(e["trajectory"]["controlPoints"]) for e in written["edges"])
         line = (f"{name:16} {controller:14} {seconds:8.3f} {len(written['nodes']):6d} "
                 f"{points:8d} {len(json.dumps(written)) / 1000:8.1f}")
         if controller != "path":
             seconds, samples = timed(lambda c=controller: trajectory(
-                plan, c, 50.0, robot=robot, heading=request.start.theta))
+                plan, c, 50.0, robot=robot, heading=request.start.theta), 3)
             line += f" {seconds:12.3f} {len(samples['points']):8d}"
         print(line)
 
 
 def main() -> None:
+    parser(__doc__).parse_args()
     print(f"{'world':16} {'controller':14} {'order s':>8} {'nodes':>6} {'ctrl pts':>8} "
           f"{'order kB':>8} {'traj 50 Hz s':>12} {'samples':>8}")
     for name, body in worlds().items():

@@ -1,7 +1,7 @@
 """Load, measured: the service at and beyond capacity, and next to an abusive client.
 
-    .venv/bin/python bench/load.py            # about 2000 requests
-    .venv/bin/python bench/load.py --short    # a quick look, about 400
+    .venv/bin/python -m bench.load            # about 2000 requests
+    .venv/bin/python -m bench.load --short    # a quick look, about 400
 
 Starts `mecaplan serve` on a free loopback port (its own subprocess, stopped at the end), and
 sends only to 127.0.0.1, a bounded number of requests per phase:
@@ -18,28 +18,19 @@ the server and its workers at start and end (target: growth < 50 MB over 2000 re
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import socket
-import subprocess
 import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import httpx
 import numpy as np
 import psutil
 
-ROOT = Path(__file__).resolve().parent.parent
+from bench.common import FULL, MECAPLAN, PLAN_ONLY, parser, serve
+
 WORKERS, QUEUE = 2, 8
-PLAN_ONLY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
-             "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
-             "clearance": 0.25, "controllers": ["decomposition"], "validate": False}
-FULL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.9, "y": 0.6},
-        "obstacles": [{"type": "rectangle", "min": [1.2, -0.4], "max": [1.6, 0.5]}],
-        "robot": {"footprint_radius": 0.34}, "clearance": 0.05}
 # The schema's far corners: the longest move there is, with every controller, validated.
 ABUSIVE = {"start": {"x": -1e4, "y": -1e4}, "goal": {"x": 1e4, "y": 1e4},
            "controllers": ["decomposition", "direct", "mpc"], "validate": True,
@@ -149,28 +140,14 @@ async def run(url: str, scale: int, abuse_s: float) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--short", action="store_true", help="a fifth of the requests")
-    parser.add_argument("--deadline", type=float, default=20.0, help="the server's --deadline")
-    args = parser.parse_args()
+    options = parser(__doc__)
+    options.add_argument("--short", action="store_true", help="a fifth of the requests")
+    options.add_argument("--deadline", type=float, default=20.0, help="the server's --deadline")
+    args = options.parse_args()
     scale = 10 if not args.short else 2
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    server = subprocess.Popen(
-        [str(ROOT / ".venv/bin/mecaplan"), "serve", "--port", str(port), "--workers",
-         str(WORKERS), "--queue-size", str(QUEUE), "--deadline", str(args.deadline)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
+    server, url = serve([MECAPLAN, "serve", "--workers", str(WORKERS), "--queue-size",
+                         str(QUEUE), "--deadline", str(args.deadline)])
     try:
-        for _ in range(600):
-            try:
-                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
-        else:
-            raise RuntimeError("service did not start")
         start_mb = resident_mb(server.pid)
         began = time.perf_counter()
         lines = asyncio.run(run(url, scale, abuse_s=args.deadline + 2))

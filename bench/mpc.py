@@ -2,7 +2,7 @@
 two references at several fractions of the limits (how many steps a wheel limit is active on),
 and the controllers side by side, all in one run on the same problems.
 
-    .venv/bin/python bench/mpc.py
+    .venv/bin/python -m bench.mpc
 
 Problems: an L of 2 m + 2 m at 0, 30 and 45 degrees, and the paper's Table 3 legs.
 """
@@ -10,24 +10,21 @@ Problems: an L of 2 m + 2 m at 0, 30 and 45 degrees, and the paper's Table 3 leg
 from __future__ import annotations
 
 import math
-import sys
 import time
 import warnings
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from planners import paper  # noqa: E402
-from planners.control.decomposition import DecompositionController  # noqa: E402
-from planners.control.direct import DirectController  # noqa: E402
-from planners.control.metrics import measure  # noqa: E402
-from planners.control.mpc import DIMS, MpcController, MpcSettings, wheel_map  # noqa: E402
-from planners.geometry.polyline import Polyline  # noqa: E402
-from planners.geometry.world import World  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
+from bench.common import parser
+from planners import paper
+from planners.control.decomposition import DecompositionController
+from planners.control.direct import DirectController
+from planners.control.metrics import measure
+from planners.control.mpc import DIMS, MpcController, MpcSettings, wheel_map
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import Robot
 
 
 def ell(degrees: float) -> Polyline:
@@ -151,6 +148,7 @@ def references(robot: Robot) -> None:
 
 
 def main() -> None:
+    parser(__doc__).parse_args()
     warnings.filterwarnings("ignore")
     robot, settings = Robot(), MpcSettings()
     print(f"horizon N = {settings.horizon}, dt = {settings.dt} s; "

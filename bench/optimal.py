@@ -1,7 +1,7 @@
 """The optimal controller against direct on the benchmark worlds, per solver, and the compute
 time on a 10-leg slalom.
 
-    .venv/bin/python bench/optimal.py [cases]
+    .venv/bin/python -m bench.optimal [cases]
 
 Worlds: bench/worlds.py's suite (default 20 cases) with the robot's body as footprint and the
 suite's clearance, paths by planners.global_path.plan(..., "auto"). Every returned motion is
@@ -21,25 +21,20 @@ held, obstacles ignored: along c = the signs of the body-frame displacement d, |
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from worlds import CLEARANCE, suite  # noqa: E402
-
-from planners.control.metrics import measure  # noqa: E402
-from planners.control.optimal import SOLVER_CHAINS, OptimalController  # noqa: E402
-from planners.geometry.polyline import Polyline  # noqa: E402
-from planners.geometry.world import Circle, World  # noqa: E402
-from planners.paths.global_path import plan  # noqa: E402
-from planners.robot import kinematics  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from planners.robot.motion_profile import rest_to_rest_time  # noqa: E402
+from bench.common import parser
+from bench.worlds import CLEARANCE, suite
+from planners.control.metrics import measure
+from planners.control.optimal import SOLVER_CHAINS, OptimalController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Circle, World
+from planners.paths.global_path import plan
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from planners.robot.motion_profile import rest_to_rest_time
 
 INSIDE_M = 0.85
 
@@ -69,7 +64,9 @@ def run(controller: OptimalController, path: Polyline, robot: Robot, world: Worl
 
 
 def main() -> None:
-    count = int(sys.argv[1]) if len(sys.argv) > 1 else 20
+    options = parser(__doc__)
+    options.add_argument("cases", nargs="?", type=int, default=20)
+    count = options.parse_args().cases
     robot = Robot()
     began = time.perf_counter()
     cases = suite(count, footprint=robot.outline)

@@ -1,6 +1,6 @@
 """The paper's Figure 11 in our simulator: theoretical against achieved direction, Table 3.
 
-    .venv/bin/python bench/paper_fig11.py
+    .venv/bin/python -m bench.paper_fig11
 
 Runs the four Table 3 destinations with the decomposition (n = 5) and with direct inverse
 kinematics, prints the angles and writes docs/paper_fig11.png (a polar plot).
@@ -9,29 +9,24 @@ kinematics, prints the angles and writes docs/paper_fig11.png (a polar plot).
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from planners import paper  # noqa: E402
-from planners.control.decomposition import DecompositionController  # noqa: E402
-from planners.control.direct import DirectController  # noqa: E402
-from planners.geometry.polyline import Polyline  # noqa: E402
-from planners.geometry.world import World  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from sim.validate import validate  # noqa: E402
+from bench.common import ROOT, parser
+from planners import paper
+from planners.control.decomposition import DecompositionController
+from planners.control.direct import DirectController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.robot.body import Robot
+from sim.validate import validate
 
 
 def main() -> None:
+    parser(__doc__).parse_args()
+    matplotlib.use("Agg")  # a file, not a window: before the first figure
     robot, world = Robot(), World((-1.0, -1.0), (2.0, 2.0))
     controllers = {"decomposition": DecompositionController(paper.TABLE3_SEGMENTS, 10.0),
                    "direct": DirectController()}

@@ -1,6 +1,6 @@
 """Path quality and planning time of every OMPL algorithm and of `auto`, against the exact optimum.
 
-    .venv/bin/python bench/planning.py [--worlds 50] [--iterations N] [--dense]
+    .venv/bin/python -m bench.planning [--worlds 50] [--iterations N] [--dense]
 
 Planners stop on their iteration budget (each algorithm's default unless --iterations), so the
 figures do not depend on the machine's load; only the times do. --dense adds a 10 m x 10 m
@@ -13,23 +13,17 @@ time, and the least clearance margin seen (clearance - footprint - C; never belo
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from worlds import FOOTPRINT, suite  # noqa: E402
-
-from planners.errors import PlanningError  # noqa: E402
-from planners.geometry.world import Circle, World  # noqa: E402
-from planners.paths.global_path import ALGORITHMS, plan  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
+from bench.common import parser
+from bench.worlds import FOOTPRINT, suite
+from planners.errors import PlanningError
+from planners.geometry.world import Circle, World
+from planners.paths.global_path import ALGORITHMS, plan
+from planners.robot.body import Robot
 
 
 def dense_world(seed: int, count: int = 200) -> World:
@@ -80,15 +74,14 @@ def dense(args) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--worlds", type=int, default=50)
-    parser.add_argument("--iterations", type=int, default=None,
-                        help="one budget for every planner (default: each one's own)")
-    parser.add_argument("--dense", type=int, default=0, help="dense worlds to compare on")
-    parser.add_argument("--algorithms", nargs="*", default=["auto", *ALGORITHMS])
-    parser.add_argument("--footprint", choices=("disc", "body"), default="disc",
-                        help="a 0.2 m disc, or the default robot's body (0.57 m x 0.35 m)")
-    args = parser.parse_args()
+    options = parser(__doc__, worlds=50)
+    options.add_argument("--iterations", type=int, default=None,
+                         help="one budget for every planner (default: each one's own)")
+    options.add_argument("--dense", type=int, default=0, help="dense worlds to compare on")
+    options.add_argument("--algorithms", nargs="*", default=["auto", *ALGORITHMS])
+    options.add_argument("--footprint", choices=("disc", "body"), default="disc",
+                         help="a 0.2 m disc, or the default robot's body (0.57 m x 0.35 m)")
+    args = options.parse_args()
     if args.dense:
         dense(args)
         return

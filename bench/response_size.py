@@ -1,6 +1,6 @@
 """Answer sizes (v1, compact, gzip) and what typing and compressing them costs.
 
-    .venv/bin/python bench/response_size.py
+    .venv/bin/python -m bench.response_size
 
 Starts `mecaplan serve` on a free loopback port (its own temporary data directory, a work
 budget of 60 s so that `segments: 1000` is served) and asks for the README example and for
@@ -15,57 +15,23 @@ of 5 runs.
 from __future__ import annotations
 
 import gzip
-import socket
-import subprocess
 import sys
 import tempfile
-import time
-from pathlib import Path
 
 import httpx
-import numpy as np
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from starlette.responses import JSONResponse
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # the project's service package, not bench/service.py
-
-from service.contract.answers import Plan  # noqa: E402
-from service.contract.plan_request import PLAN_EXAMPLE  # noqa: E402
-from service.planning.render import compact  # noqa: E402
+from bench.common import MECAPLAN, parser, serve, timed
+from service.contract.answers import Plan
+from service.contract.plan_request import PLAN_EXAMPLE
+from service.planning.render import compact
 
 REQUESTS = {"README example": PLAN_EXAMPLE,
             "segments 1000": PLAN_EXAMPLE | {"decomposition": {"segments": 1000}}}
 FORMS = {"v1": "", "compact": "?format=compact",
          "compact+trajectory": "?format=compact&include=trajectory"}
-
-
-def start(data_dir: str):
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    process = subprocess.Popen(
-        [str(ROOT / ".venv/bin/mecaplan"), "serve", "--port", str(port), "--work-budget", "60",
-         "--data-dir", data_dir], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(600):
-        try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                return process, url
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError("service did not start")
-
-
-def median_ms(work, runs: int = 5) -> float:
-    times = []
-    for _ in range(runs):
-        began = time.perf_counter()
-        work()
-        times.append(time.perf_counter() - began)
-    return 1000 * float(np.median(times))
 
 
 def sizes(url: str) -> dict[str, dict]:
@@ -95,7 +61,7 @@ def costs(plan: dict) -> None:
     typed.get("/typed", response_model=Plan)(lambda: plan)
     typed.get("/plain")(lambda: JSONResponse(plan))
     client = TestClient(typed)
-    timed = {
+    runs = {
         "encode (JSONResponse)": lambda: JSONResponse(plan),
         "model validate + dump": lambda: Plan.model_validate(plan).model_dump(mode="json"),
         "FastAPI route with response_model": lambda: client.get("/typed"),
@@ -103,16 +69,17 @@ def costs(plan: dict) -> None:
         "compact transform": lambda: compact(plan),
     }
     for level in (1, 6, 9):
-        timed[f"gzip level {level} ({len(gzip.compress(body, level)) / 1000:.0f} kB)"] = (
+        runs[f"gzip level {level} ({len(gzip.compress(body, level)) / 1000:.0f} kB)"] = (
             lambda level=level: gzip.compress(body, level))
     print(f"on the {len(body) / 1e6:.2f} MB answer (median of 5, ms): "
-          + "; ".join(f"{name} {median_ms(work):.1f}" for name, work in timed.items()),
+          + "; ".join(f"{name} {1000 * timed(work, 5)[0]:.1f}" for name, work in runs.items()),
           flush=True)
 
 
 def main() -> None:
+    parser(__doc__).parse_args()
     with tempfile.TemporaryDirectory() as data_dir:
-        process, url = start(data_dir)
+        process, url = serve([MECAPLAN, "serve", "--work-budget", "60", "--data-dir", data_dir])
         try:
             plans = sizes(url)
         finally:

@@ -1,6 +1,6 @@
 """Latency and throughput of the running service, with a real HTTP client over loopback.
 
-    .venv/bin/python bench/service.py [--against REV]
+    .venv/bin/python -m bench.service [--against REV]
 
 Starts `mecaplan serve` on a free loopback port, once with 1 worker and once with 2, and
 measures: plan-only requests (the paper's case study, validate false, decomposition only), full
@@ -13,13 +13,9 @@ alternating between the two, so their ratio holds too.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import os
-import socket
-import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -27,34 +23,14 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-CASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
-        "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
-        "clearance": 0.25, "controllers": ["decomposition"], "validate": False}
-FULL = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.9, "y": 0.6},
-        "obstacles": [{"type": "rectangle", "min": [1.2, -0.4], "max": [1.6, 0.5]}],
-        "robot": {"footprint_radius": 0.34}, "clearance": 0.05}
+from bench.common import FULL, PLAN_ONLY, ROOT, parser, serve, unpacked
 
 
 def start(workers: int, tree: Path = ROOT):
     """`mecaplan serve` of `tree` (its packages first on the path) on a free loopback port."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    process = subprocess.Popen(
-        [sys.executable, "-c", "from service.cli import main; main()", "serve", "--port",
-         str(port), "--workers", str(workers)], cwd=tree,
-        env={**os.environ, "PYTHONPATH": str(tree)}, stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(600):
-        try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                return process, url
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    process.kill()
-    raise RuntimeError("service did not start")
+    return serve([sys.executable, "-c", "from service.cli import main; main()", "serve",
+                  "--workers", str(workers)], cwd=tree,
+                 env={**os.environ, "PYTHONPATH": str(tree)})
 
 
 def latencies(url: str, body: dict, count: int) -> np.ndarray:
@@ -85,18 +61,13 @@ def throughput(url: str, body: dict, total: int, concurrency: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--against", help="a git revision to measure side by side")
-    args = parser.parse_args()
+    options = parser(__doc__)
+    options.add_argument("--against", help="a git revision to measure side by side")
+    args = options.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         trees = {"this tree": ROOT}
         if args.against:
-            archive = Path(scratch) / "tree.tar"
-            subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(archive),
-                            args.against], check=True)
-            with tarfile.open(archive) as tar:
-                tar.extractall(Path(scratch) / "tree", filter="data")
-            trees = {args.against: Path(scratch) / "tree", **trees}
+            trees = {args.against: unpacked(args.against, scratch), **trees}
         measure(trees)
 
 
@@ -109,7 +80,7 @@ def measure(trees: dict[str, Path]) -> None:
             full = {name: [] for name in trees}
             for _, url in servers.values():
                 latencies(url, FULL, 2)  # warm-up
-            for rounds, body, out in ((40, CASE, plan_only), (8, FULL, full)):
+            for rounds, body, out in ((40, PLAN_ONLY, plan_only), (8, FULL, full)):
                 for _ in range(rounds):  # taking turns, so both see the same load
                     for name, (_, url) in servers.items():
                         out[name].extend(latencies(url, body, 1))

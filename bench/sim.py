@@ -1,6 +1,6 @@
 """Speed, direction accuracy and drive calibration of the MuJoCo roller model.
 
-    .venv/bin/python bench/sim.py [--against REV] [--speed-only]
+    .venv/bin/python -m bench.sim [--against REV] [--speed-only]
 
 Prints simulated seconds per wall second for a 10 s schedule, in the open and past obstacles
 (where the body clearance is measured with MuJoCo's distance query); with --against, the same
@@ -16,88 +16,45 @@ MPC keep.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
+import os
 import subprocess
 import sys
-import tarfile
 import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-# A speed worker imports the simulator of the tree it is given (another revision's, unpacked).
-TREE = Path(sys.argv[sys.argv.index("--tree") + 1]) if "--tree" in sys.argv else ROOT
-sys.path.insert(0, str(TREE))
-
-from bench.worlds import random_world  # noqa: E402
-from planners.control.direct import DirectController  # noqa: E402
-from planners.control.mpc import MpcController  # noqa: E402
-from planners.geometry.polyline import Polyline  # noqa: E402
-from planners.geometry.world import Circle, Rectangle, World  # noqa: E402
-from planners.paths.global_path import plan  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from sim.calibration import Calibration, calibration  # noqa: E402
-from sim.model import ROLLERS  # noqa: E402
-from sim.validate import validate  # noqa: E402
+from bench import sim_speed
+from bench.common import ROOT, parser, unpacked
+from bench.worlds import random_world
+from planners.control.direct import DirectController
+from planners.control.mpc import MpcController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import World
+from planners.paths.global_path import plan
+from planners.robot.body import Robot
+from sim.calibration import Calibration, calibration
+from sim.model import ROLLERS
+from sim.validate import validate
 
 PHASES = 4
 WORLDS = 12  # seeds 0.. of bench/worlds.py, start (0.5, 0.5), goal (9.5, 9.5)
 HUG_CLEARANCE_M = 0.1
 DISTANCE_M = 1.0
 REPEATS = 7  # speed: the least CPU and wall time of this many runs (the machine is shared)
-# Obstacles beside the 10 s leg, the nearest 0.16 m from the body (0.1 m requested).
-BESIDE = (Rectangle((1.0, 1.1), (2.0, 1.5)), Rectangle((3.0, -0.6), (3.6, 0.4)),
-          Circle((4.5, 2.4), 0.3), Circle((2.0, 0.0), 0.0), Rectangle((5.0, 0.6), (5.5, 1.0)),
-          Circle((0.5, -0.5), 0.15))
 
 
-SPEED_PATH = ((0.0, 0.0), (6.0, 2.0))
-SPEED_WORLDS = (("open", ()), ("past 6 obstacles", BESIDE))
-
-
-def _speed_cases(robot: Robot):
-    path = Polyline(np.array(SPEED_PATH))
-    schedule = DirectController().schedule(path, robot)
-    for label, obstacles in SPEED_WORLDS:
-        yield label, schedule, World((-3.0, -3.0), (8.0, 8.0), obstacles, robot.outline, 0.1), path
-
-
-def _timed(schedule, world, robot, path) -> dict:
-    began = time.process_time()
-    result = validate(schedule, world, robot, path)
-    return {"cpu": time.process_time() - began, "wall": result.wall_time_s,
-            "sim": result.sim_time_s, "clearance": result.payload()["min_clearance_m"]}
-
-
-def speed_worker() -> None:
-    """One run of each speed case per line read, answered as a JSON line."""
-    robot = Robot()
-    cases = list(_speed_cases(robot))
-    for _, schedule, world, path in cases:
-        validate(schedule, world, robot, path)  # compile, calibrate and warm up
-    print("ready", flush=True)
-    for _ in sys.stdin:
-        print(json.dumps({label: _timed(schedule, world, robot, path)
-                          for label, schedule, world, path in cases}), flush=True)
-
-
-def speed(robot: Robot, against: str | None) -> None:
+def speed(against: str | None) -> None:
     trees = {"this tree": ROOT}
     with tempfile.TemporaryDirectory() as scratch:
         if against:
-            archive = Path(scratch) / "tree.tar"
-            subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(archive), against],
-                           check=True)
-            with tarfile.open(archive) as tar:
-                tar.extractall(Path(scratch) / "tree", filter="data")
-            trees = {against: Path(scratch) / "tree", **trees}
+            trees = {against: unpacked(against, scratch), **trees}
+        # The tree's planners and sim first on the path; -P keeps bench/ (and its sim.py) off.
         workers = {name: subprocess.Popen(
-            [sys.executable, __file__, "--speed-worker", "--tree", str(tree)], text=True,
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE) for name, tree in trees.items()}
+            [sys.executable, "-P", sim_speed.__file__], text=True, stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(tree)})
+            for name, tree in trees.items()}
         try:
             for worker in workers.values():
                 assert worker.stdout.readline().strip() == "ready"
@@ -112,7 +69,7 @@ def speed(robot: Robot, against: str | None) -> None:
                 worker.stdin.close()
                 worker.wait(timeout=60)
     least = {}
-    for label, _ in SPEED_WORLDS:
+    for label, _ in sim_speed.SPEED_WORLDS:
         for name, rows in runs.items():
             cpu, wall = (min(r[label][key] for r in rows) for key in ("cpu", "wall"))
             simulated, clearance = rows[0][label]["sim"], rows[0][label]["clearance"]
@@ -190,15 +147,13 @@ def hugging(robot: Robot) -> None:
 
 
 def main() -> None:
-    if "--speed-worker" in sys.argv:
-        return speed_worker()
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--against", help="a git revision to measure the speed against")
-    parser.add_argument("--speed-only", action="store_true")
-    args = parser.parse_args()
+    options = parser(__doc__)
+    options.add_argument("--against", help="a git revision to measure the speed against")
+    options.add_argument("--speed-only", action="store_true")
+    args = options.parse_args()
     robot = Robot()
     world = World((-3.0, -3.0), (12.0, 12.0))
-    speed(robot, args.against)
+    speed(args.against)
     if args.speed_only:
         return
     directions(robot, world)

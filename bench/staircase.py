@@ -1,6 +1,6 @@
 """How often the paper's staircase breaks the body clearance, and what segments="auto" picks.
 
-    .venv/bin/python bench/staircase.py [--worlds 50] [--heading 0.0]
+    .venv/bin/python -m bench.staircase [--worlds 50] [--heading 0.0]
 
 Worlds as bench/worlds.py (10 m x 10 m, 5-20 mixed obstacles) with the robot's real body
 (chassis and wheels) and clearance 0.1 m; paths by `auto`. Per leg: whether n = 5 x first (the
@@ -10,26 +10,20 @@ clearance margin of both, and the time "auto" takes per path.
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from worlds import CLEARANCE, random_world  # noqa: E402
-
-from planners import paper  # noqa: E402
-from planners.control.decomposition import Y_FIRST, DecompositionController  # noqa: E402
-from planners.errors import MecaplanError  # noqa: E402
-from planners.geometry.world import Circle, World, bounding_box  # noqa: E402
-from planners.paths.global_path import plan  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
+from bench.common import parser
+from bench.worlds import CLEARANCE, random_world
+from planners import paper
+from planners.control.decomposition import Y_FIRST, DecompositionController
+from planners.errors import MecaplanError
+from planners.geometry.world import Circle, World, bounding_box
+from planners.paths.global_path import plan
+from planners.robot.body import Robot
 
 
 def body_world(seed: int, heading: float) -> World:
@@ -56,11 +50,10 @@ def case_study() -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--worlds", type=int, default=50)
-    parser.add_argument("--heading", type=float, default=0.0)
-    parser.add_argument("--max-step", type=float, default=None)
-    args = parser.parse_args()
+    options = parser(__doc__, worlds=50)
+    options.add_argument("--heading", type=float, default=0.0)
+    options.add_argument("--max-step", type=float, default=None)
+    args = options.parse_args()
     case_study()
     robot = Robot()
     fixed_n = DecompositionController(5)

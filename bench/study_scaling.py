@@ -1,6 +1,6 @@
 """How a study scales: the same cases on 1 local Dask worker, then on 2, in one run.
 
-    .venv/bin/python bench/study_scaling.py [--suite random:20] [--controllers decomposition direct]
+    .venv/bin/python -m bench.study_scaling [--suite random:20] [--controllers decomposition direct]
 
 Each cluster is started and warmed up (imports, drive calibration) before its clock starts; the
 clock stops when the last row is on disk. Prints both wall times, the speed-up (target: 2
@@ -10,21 +10,15 @@ workers at least 1.8x faster on a 40-case study) and whether both runs wrote the
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # not bench/service.py
-
-from service.contract.plan_request import CONTROLLERS  # noqa: E402
-from service.study import (
-    run,  # noqa: E402
-    suites,  # noqa: E402
-)
+from bench.common import parser
+from service.contract.plan_request import CONTROLLERS
+from service.study import run, suites
 
 TIMINGS = {"compute_time_s", "wall_time_s", "solve_time_ms", "wall_s"}
 
@@ -55,11 +49,11 @@ def timed(todo: list[run.Case], workers: int, out: Path) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--suite", default="random:20")
-    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
-                        default=["decomposition", "direct"])
-    args = parser.parse_args()
+    options = parser(__doc__)
+    options.add_argument("--suite", default="random:20")
+    options.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
+                         default=["decomposition", "direct"])
+    args = options.parse_args()
     todo = run.cases(suites.load(args.suite), args.controllers)
     with tempfile.TemporaryDirectory() as tmp:
         one, two = Path(tmp, "one"), Path(tmp, "two")

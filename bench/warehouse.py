@@ -1,6 +1,6 @@
 """Planning on a warehouse-size ROS map: upload and conversion, then plans across the map.
 
-    .venv/bin/python bench/warehouse.py [--plans 20] [--footprint body|disc] [--http]
+    .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--http]
 
 Generates a 100 m x 60 m occupancy grid at 5 cm (2000 x 1200 pixels): outer walls, rows of
 double racks with aisles and cross aisles, round columns, and clutter (turned pallets and
@@ -14,14 +14,11 @@ configuration-space obstacles drawn *inside* their true outline, so no path is s
 
 from __future__ import annotations
 
-import argparse
 import base64
 import math
 import statistics
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
@@ -30,16 +27,13 @@ import shapely.affinity
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from conftest import serve  # noqa: E402
-
-from planners.geometry.footprint import Footprint  # noqa: E402
-from planners.geometry.world import World  # noqa: E402
-from planners.robot.body import Robot  # noqa: E402
-from service.fleet.settings import FleetSettings  # noqa: E402
-from service.formats import ros_map  # noqa: E402
+from bench.common import parser
+from planners.geometry.footprint import Footprint
+from planners.geometry.world import World
+from planners.robot.body import Robot
+from service.fleet.settings import FleetSettings
+from service.formats import ros_map
+from tests.support.server import serve
 
 WIDTH_M, HEIGHT_M, RESOLUTION = 100.0, 60.0, 0.05
 FREE_PX, OCCUPIED_PX = 254, 0  # map_server's own shades (negate 0: dark is occupied)
@@ -230,15 +224,15 @@ def validated(url: str, body: dict, k: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--plans", type=int, default=20)
-    parser.add_argument("--footprint", choices=("body", "disc"), default="disc")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-optimum", action="store_true")
-    parser.add_argument("--validated", type=int, default=0,
-                        help="then this many of the plans again, direct validated in MuJoCo "
-                             "(sim/neighbourhood.py at work)")
-    args = parser.parse_args()
+    options = parser(__doc__)
+    options.add_argument("--plans", type=int, default=20)
+    options.add_argument("--footprint", choices=("body", "disc"), default="disc")
+    options.add_argument("--seed", type=int, default=0)
+    options.add_argument("--no-optimum", action="store_true")
+    options.add_argument("--validated", type=int, default=0,
+                         help="then this many of the plans again, direct validated in MuJoCo "
+                              "(sim/neighbourhood.py at work)")
+    args = options.parse_args()
     grid = warehouse(args.seed)
     image = pgm(grid)
     began = time.perf_counter()

@@ -1,0 +1,57 @@
+"""The speed cases of bench/sim.py and the worker that times them. It imports planners and sim
+alone, so that bench/sim.py can run it as a file with the tree under measure (this one, or
+another revision's, unpacked) first on the path: `python -P bench/sim_speed.py`, PYTHONPATH
+that tree."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from planners.control.direct import DirectController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import Circle, Rectangle, World
+from planners.robot.body import Robot
+from sim.validate import validate
+
+# Obstacles beside the 10 s leg, the nearest 0.16 m from the body (0.1 m requested).
+BESIDE = (Rectangle((1.0, 1.1), (2.0, 1.5)), Rectangle((3.0, -0.6), (3.6, 0.4)),
+          Circle((4.5, 2.4), 0.3), Circle((2.0, 0.0), 0.0), Rectangle((5.0, 0.6), (5.5, 1.0)),
+          Circle((0.5, -0.5), 0.15))
+
+
+SPEED_PATH = ((0.0, 0.0), (6.0, 2.0))
+SPEED_WORLDS = (("open", ()), ("past 6 obstacles", BESIDE))
+
+
+def _speed_cases(robot: Robot):
+    path = Polyline(np.array(SPEED_PATH))
+    schedule = DirectController().schedule(path, robot)
+    for label, obstacles in SPEED_WORLDS:
+        yield label, schedule, World((-3.0, -3.0), (8.0, 8.0), obstacles, robot.outline, 0.1), path
+
+
+def _timed(schedule, world, robot, path) -> dict:
+    began = time.process_time()
+    result = validate(schedule, world, robot, path)
+    return {"cpu": time.process_time() - began, "wall": result.wall_time_s,
+            "sim": result.sim_time_s, "clearance": result.payload()["min_clearance_m"]}
+
+
+def main() -> None:
+    """One run of each speed case per line read, answered as a JSON line."""
+    robot = Robot()
+    cases = list(_speed_cases(robot))
+    for _, schedule, world, path in cases:
+        validate(schedule, world, robot, path)  # compile, calibrate and warm up
+    print("ready", flush=True)
+    for _ in sys.stdin:
+        print(json.dumps({label: _timed(schedule, world, robot, path)
+                          for label, schedule, world, path in cases}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
