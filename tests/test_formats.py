@@ -16,7 +16,6 @@ import jsonschema
 import numpy as np
 import pytest
 import shapely
-from conftest import without_straight_runs
 from scipy.interpolate import BSpline
 
 from planners.control.base import rollout
@@ -34,6 +33,7 @@ from service.formats.vda5050 import TRAJECTORY_TOLERANCE_M, order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
 from service.planning import convert, pipeline
 from service.planning.exports import nodes_at_waypoints
+from tests.support.geometry import without_straight_runs, wrapped
 
 CONTROLLERS = ("decomposition", "direct", "mpc", "optimal")
 ROUNDING = ("mpc", "optimal")  # controllers whose motion rounds the path's corners
@@ -71,12 +71,6 @@ def planned():
         robot = convert.build_robot(request)
         out[name] = (pipeline.run(request), robot, convert.build_world(request, robot))
     return out
-
-
-
-
-def wrapped(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def expected_nodes(plan: dict, controller: str) -> np.ndarray:
