@@ -19,18 +19,19 @@ from bench.common import case_request, parser
 from bench.worlds import suite
 from planners.errors import MecaplanError
 from planners.robot.body import Robot
-from service.contract.plan_request import CONTROLLERS, PlanRequest
+from service.contract.plan_request import PlanRequest
+from service.controllers.registry import REGISTRY
 from service.planning import pipeline
 
 
 def main() -> None:
     args = parser(__doc__, worlds=50, clearance=0.1).parse_args()
     cases = suite(args.worlds, footprint=Robot().outline)
-    rows = {name: [] for name in CONTROLLERS}
+    rows = {name: [] for name in REGISTRY.names()}
     refusals = Counter()
     for case in cases:
         request = PlanRequest.model_validate(case_request(
-            case, clearance=args.clearance, controllers=list(CONTROLLERS)))
+            case, clearance=args.clearance, controllers=list(REGISTRY.names())))
         try:
             answer = pipeline.run(request)
         except MecaplanError as error:

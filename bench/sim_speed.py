@@ -6,6 +6,7 @@ that tree."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 
@@ -38,7 +39,8 @@ def _timed(schedule, world, robot, path) -> dict:
     began = time.process_time()
     result = validate(schedule, world, robot, path)
     return {"cpu": time.process_time() - began, "wall": result.wall_time_s,
-            "sim": result.sim_time_s, "clearance": result.payload()["min_clearance_m"]}
+            "sim": result.sim_time_s,
+            "clearance": result.min_clearance_m if math.isfinite(result.min_clearance_m) else None}
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from bench.common import parser
-from service.contract.plan_request import CONTROLLERS
+from service.controllers.registry import REGISTRY
 from service.study import run, suites
 
 TIMINGS = {"compute_time_s", "wall_time_s", "solve_time_ms", "wall_s"}
@@ -51,7 +51,7 @@ def timed(todo: list[run.Case], workers: int, out: Path) -> float:
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--suite", default="random:20")
-    options.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
+    options.add_argument("--controllers", nargs="+", choices=REGISTRY.names(),
                          default=["decomposition", "direct"])
     args = options.parse_args()
     todo = run.cases(suites.load(args.suite), args.controllers)

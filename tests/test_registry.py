@@ -22,6 +22,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from selenium.webdriver.common.by import By
+from selenium.webdriver.support.ui import WebDriverWait
 
 from service.formats.vda5050_schema import validator
 
@@ -204,3 +206,22 @@ def test_no_controller_is_named_outside_its_own_modules():
                 if re.search(rf"(\b{name}\s*:|\.{name}\b|[\"'`]{name}[\"'`])", line):
                     found.append(f"{path.relative_to(ROOT)}:{number}: {name}")
     assert not found, "controller names outside their modules:\n" + "\n".join(found)
+
+
+def test_the_viewer_draws_a_fifth_controller(fifth):
+    browser_support = pytest.importorskip("tests.support.browser")
+    if browser_support.CHROMIUM is None or browser_support.CHROMEDRIVER is None:
+        pytest.skip(browser_support.NOT_RUN + "Debian's chromium and chromium-driver are not "
+                    "installed (run .ci/browser-deps)")
+    with browser_support.chromium() as browser:
+        browser.get(f"{fifth}/")
+        WebDriverWait(browser, browser_support.PLAN_WAIT_S).until(
+            lambda d: browser_support.state(d) in ("drawn", "error"))
+        body = SMALL | {"controllers": ["direct", FIFTH]}
+        assert browser_support.submit(browser, body) == "drawn", browser_support.error_text(
+            browser)
+        line = browser.find_element(By.CSS_SELECTOR, f'.trajectory[data-controller="{FIFTH}"]')
+        assert line.get_dom_attribute("stroke") == "#123456"  # its plugin's colour
+        assert f"{FIFTH} in MuJoCo (passed)" in browser.find_element(By.ID, "legend").text
+        assert browser.find_elements(By.CSS_SELECTOR, f"#chart-{FIFTH}")  # its wheel speeds
+        assert not browser_support.page_errors(browser)

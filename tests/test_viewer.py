@@ -1,8 +1,9 @@
 """The viewer at / and the self-hosted /docs, driven in headless Chromium against a real uvicorn.
 
 Needs Debian's `chromium` and `chromium-driver` (`.ci/browser-deps` installs them) and the pinned
-selenium; without them every test here is skipped with a reason that says it did not run.
-Chromium resolves no host but the loopback one, so a page that needs the internet fails here.
+selenium (tests/support/browser.py); without them every test here is skipped with a reason that
+says it did not run. Chromium resolves no host but the loopback one, so a page that needs the
+internet fails here.
 Set MECAPLAN_SCREENSHOT=docs/viewer.png to refresh the README's screenshot.
 """
 
@@ -10,105 +11,35 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import pytest
+from selenium.webdriver.common.by import By
+from selenium.webdriver.support.ui import Select, WebDriverWait
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-CHROMEDRIVER = shutil.which("chromedriver")
-NOT_RUN = "browser test did not run: "
-if CHROMIUM is None or CHROMEDRIVER is None:
-    pytest.skip(NOT_RUN + "Debian's chromium and chromium-driver are not installed "
-                "(run .ci/browser-deps)", allow_module_level=True)
-webdriver = pytest.importorskip("selenium.webdriver", reason=NOT_RUN + "selenium is not "
-                                "installed (make install pins it in requirements.lock)")
-from selenium.webdriver.common.by import By  # noqa: E402
-from selenium.webdriver.support.ui import Select, WebDriverWait  # noqa: E402
+from tests.support.browser import (
+    PLAN_WAIT_S,
+    chromium,
+    count,
+    error_text,
+    foreign,
+    page_errors,
+    points,
+    requested,
+    skip_without_browser,
+    state,
+    submit,
+    viewbox,
+)
 
-PLAN_WAIT_S = 180
+skip_without_browser()
 CASE_STUDY = "Case study (paper section 2.1)"
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--disable-dev-shm-usage", "--window-size=1400,2300",
-         # offline: every name but the loopback address fails to resolve
-         "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1")
 
 
 @pytest.fixture(scope="module")
 def browser():
-    profile = tempfile.mkdtemp(prefix="mecaplan-chromium-")
-    options = webdriver.ChromeOptions()
-    options.binary_location = CHROMIUM
-    for flag in FLAGS:
-        options.add_argument(flag)
-    options.add_argument(f"--user-data-dir={profile}")
-    options.set_capability("goog:loggingPrefs", {"performance": "ALL", "browser": "ALL"})
-    driver = webdriver.Chrome(options=options,
-                              service=webdriver.ChromeService(executable_path=CHROMEDRIVER))
-    driver.set_script_timeout(PLAN_WAIT_S)
-    try:
+    with chromium() as driver:
         yield driver
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
-
-
-def requested(driver) -> list[str]:
-    """Every URL asked for since the last call (Chromium's network log; chrome:// pages too)."""
-    urls = []
-    for entry in driver.get_log("performance"):
-        message = json.loads(entry["message"])["message"]
-        if message["method"] == "Network.requestWillBeSent":
-            urls.append(message["params"]["request"]["url"])
-    return urls
-
-
-def foreign(urls: list[str], url: str) -> list[str]:
-    own = urlsplit(url).netloc
-    return [u for u in urls if urlsplit(u).scheme in ("http", "https", "ws", "wss")
-            and urlsplit(u).netloc != own]
-
-
-def page_errors(driver) -> list[str]:
-    """JavaScript errors (a 4xx answer the page handles is logged too, as source network)."""
-    return [e["message"] for e in driver.get_log("browser")
-            if e["level"] == "SEVERE" and e.get("source") != "network"]
-
-
-def state(driver) -> str:
-    return driver.execute_script("return document.body.dataset.state")
-
-
-def submit(driver, request: dict | str | None = None) -> str:
-    """Puts a request in the editor (or keeps it), presses Plan, waits for drawing or error."""
-    if request is not None:
-        text = request if isinstance(request, str) else json.dumps(request)
-        driver.execute_script("document.getElementById('request').value = arguments[0]", text)
-    driver.execute_script("document.body.dataset.state = 'submitted'")
-    driver.find_element(By.ID, "send").click()
-    WebDriverWait(driver, PLAN_WAIT_S).until(lambda d: state(d) in ("drawn", "error"))
-    return state(driver)
-
-
-def count(driver, css: str) -> int:
-    return len(driver.find_elements(By.CSS_SELECTOR, css))
-
-
-def points(driver, css: str) -> int:
-    return driver.execute_script(
-        "return document.querySelector(arguments[0]).points.numberOfItems", css)
-
-
-def viewbox(driver) -> list[float]:
-    return [float(v) for v in driver.find_element(By.ID, "world")
-            .get_dom_attribute("viewBox").split()]
-
-
-def error_text(driver) -> str:
-    return driver.find_element(By.ID, "error").text
 
 
 def test_opening_plans_and_draws_the_case_study(browser, url, tmp_path):
