@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from planners.control.decomposition import DecompositionController
-from planners.control.mpc import MpcController
+from planners.control.direct import DirectController
+from planners.control.mpc import CLOSED_LOOP, MpcController, tracking_policy
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot.body import ROLLERS, Robot
@@ -127,3 +128,16 @@ def test_validation_mode_and_the_mpc_fraction_are_reported_per_controller(url):
     assert replay["controllers"]["mpc"]["validation"]["mode"] == "open_loop"
     assert replay["controllers"]["mpc"]["validation"]["applied_commands"] is None
     assert replay["controllers"]["mpc"]["metrics"]["mpc"]["speed_fraction"] == 0.95
+
+
+def test_a_feedback_policy_is_built_from_a_motion_alone():
+    """What a process that holds only an order (a Motion, no request) needs: the MPC tracking
+    that motion, here direct's, in MuJoCo. (At the motion's own pace it has no headroom
+    left for feedback: the service's MPC tracks a slowed reference.)"""
+    motion = DirectController().motion(PATH, ROBOT, OPEN)
+    assert motion.feedback is None  # direct has no feedback of its own
+    tracked = closed_loop(tracking_policy(motion, ROBOT, **CLOSED_LOOP), motion.schedule, OPEN,
+                          ROBOT, PATH)
+    assert tracked.mode == "closed_loop" and tracked.passed, tracked.failures
+    assert tracked.final_position_error_m < 0.005
+    assert tracked.applied is not None and tracked.applied.duration >= motion.schedule.duration

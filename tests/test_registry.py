@@ -13,10 +13,8 @@ import ast
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -26,6 +24,7 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import WebDriverWait
 
 from service.formats.vda5050_schema import validator
+from tests.support.server import free_port, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 FIFTH = "creep"  # tests/plugins/creep.py, registered only in the services started here
@@ -38,30 +37,17 @@ def _env(plugins: str) -> dict:
     return os.environ | {"MECAPLAN_PLUGINS": plugins, "PYTHONPATH": str(ROOT)}
 
 
-def _port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @contextmanager
 def served(plugins: str, data: Path):
     """`mecaplan serve` with these plugin modules, on a free loopback port: yields its URL."""
-    port = _port()
+    port = free_port()
     process = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
          str(port), "--workers", "1", "--data-dir", str(data)],
-        cwd=ROOT, env=_env(plugins), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        cwd=ROOT, env=_env(plugins), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(600):
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            try:
-                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
+        wait_healthy(url, process)
         yield url
     finally:
         process.terminate()

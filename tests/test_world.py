@@ -5,6 +5,7 @@ import pytest
 
 from planners.errors import InvalidParameter
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
+from planners.robot.body import Robot
 
 
 def world(*obstacles, footprint=0.0, clearance=0.25):
@@ -93,3 +94,19 @@ def test_obstacles_added_to_a_world_measure_as_one_world_of_all_of_them():
     with pytest.raises(InvalidParameter) as error:
         world.with_obstacles((Rectangle((1.0, 1.0), (0.0, 2.0)),))
     assert error.value.field == "obstacles.0"
+
+
+def test_a_world_answers_for_another_heading_as_one_built_at_it():
+    body = Robot().outline
+    obstacles = (Circle((1.0, 0.8), 0.2), Rectangle((2.0, -1.0), (2.5, 0.3)))
+    held = World((-1.0, -2.0), (4.0, 2.0), obstacles, body, 0.1, 0.0)
+    turned = held.at_heading(0.7)
+    built = World((-1.0, -2.0), (4.0, 2.0), obstacles, body, 0.1, 0.7)
+    starts, ends = np.array([[0.0, 0.0], [0.0, -1.0]]), np.array([[3.5, 1.5], [3.5, -1.5]])
+    assert turned.heading == 0.7 and turned.clearance == held.clearance
+    assert np.array_equal(turned.segments_clearance(starts, ends),
+                          built.segments_clearance(starts, ends))
+    assert not np.array_equal(turned.segments_clearance(starts, ends),
+                              held.segments_clearance(starts, ends))  # the body turned
+    assert held.at_heading(0.7).cores is turned.cores  # grown once per heading
+    assert held.at_heading(0.0) is held

@@ -360,17 +360,3 @@ def blocked(index: int, why: str) -> MecaplanError:
 def corners_of(stairs: tuple[Staircase, ...]) -> np.ndarray:
     """The staircase corners of the whole path, without repeated leg ends."""
     return np.concatenate([stairs[0].corners[:1]] + [s.corners[1:] for s in stairs])
-
-
-def leg_payload(stair: Staircase) -> dict:
-    """A leg as the response gives it: the v1 fields (start, end, length, beta_deg and the step
-    a, b, c in world axes; segments, now this leg's n), the move order of each step, and beta,
-    b and c in the robot frame the staircase runs in."""
-    world_step = step_of(stair.end - stair.start, stair.parameters.n)
-    return {"start": stair.start.tolist(), "end": stair.end.tolist(),
-            "length": stair.parameters.d, "beta_deg": beta_deg(stair.end - stair.start),
-            "segments": stair.parameters.n,
-            "a": world_step.a, "b": world_step.b, "c": world_step.c,
-            "move_orders": list(stair.orders),
-            "robot_frame": {"beta_deg": stair.parameters.beta_deg, "b": stair.step.b,
-                            "c": stair.step.c}}
