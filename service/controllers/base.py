@@ -13,7 +13,7 @@ task, the robot, and each controller's own resolved options (`own`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from planners.robot.motion_profile import RAMP_STEP_S, rest_to_rest_time
 
@@ -22,7 +22,15 @@ if TYPE_CHECKING:
 
     from planners.control.base import Controller, Motion
     from planners.robot.body import Robot
-    from service.controllers.registry import Registry
+
+
+class Registry(Protocol):
+    """What a plugin may ask of the registry (service/controllers/registry.py) about the
+    others: a plugin by name, and which ones another controller may track."""
+
+    def get(self, name: str) -> ControllerPlugin: ...
+
+    def trackable(self) -> tuple[str, ...]: ...
 
 
 @dataclass(frozen=True)
