@@ -1,8 +1,10 @@
+import math
+
 import numpy as np
 import pytest
 
 from planners.control.direct import DirectController, least_time
-from planners.control.metrics import measure
+from planners.control.metrics import measure, time_bounds
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import Rectangle, World
 from planners.robot import kinematics
@@ -65,3 +67,25 @@ def test_reversals_and_accelerations_count_what_the_wheels_do():
     metrics = measure(sched, ROBOT, PATH)
     assert metrics.wheel_reversals == 4  # forward, then back: every wheel changes sign once
     assert metrics.peak_wheel_accel == pytest.approx(ROBOT.max_wheel_accel, rel=1e-6)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, 45.0, 90.0])
+def test_time_bound_ratio_on_a_straight_leg_is_the_closed_form(angle_deg):
+    """direct on one straight leg is the held bound exactly (rest to rest at the diamond limit
+    over the leg is the 1-D profile over the L1 displacement); the free bound is the profile
+    over the leg's length, so its ratio is the closed form of the two."""
+    length, theta = 2.0, math.radians(angle_deg)
+    path = Polyline(np.array([(0.0, 0.0), (length * math.cos(theta), length * math.sin(theta))]))
+    schedule = DirectController().schedule(path, ROBOT)
+    bounds = time_bounds(ROBOT, path.points[0], path.points[-1], 0.0)
+    ratio = measure(schedule, ROBOT, path, bounds=bounds).time_bound_ratio
+    v, a = ROBOT.wheel_radius * ROBOT.max_wheel_speed, ROBOT.wheel_radius * ROBOT.max_wheel_accel
+    l1 = length * (abs(math.cos(theta)) + abs(math.sin(theta)))
+    held = l1 / v + v / a if l1 * a >= v * v else 2 * math.sqrt(l1 / a)
+    free = length / v + v / a if length * a >= v * v else 2 * math.sqrt(length / a)
+    assert bounds.held_s == pytest.approx(held) and bounds.free_s == pytest.approx(free)
+    assert ratio[0] == pytest.approx(1.0, abs=1e-9)
+    assert ratio[1] == pytest.approx(held / free)
+    turned = time_bounds(ROBOT, path.points[0], path.points[-1], 0.0, math.pi / 2)
+    along = length + ROBOT.k * math.pi / 2  # the turn costs k |dtheta| of travel
+    assert turned.free_s == pytest.approx(along / v + v / a)

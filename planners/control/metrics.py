@@ -6,6 +6,7 @@ measures the decomposition, direct, MPC and optimal alike.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +14,9 @@ import numpy as np
 from planners.control.base import WheelSchedule, rollout
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
+from planners.robot import kinematics
 from planners.robot.body import Robot
+from planners.robot.motion_profile import rest_to_rest_time
 
 DIRECTION_CHANGE_DEG = 5.0  # a turn of the travel direction larger than this counts as a change
 SAMPLE_SPACING_M = 0.005  # spacing of the points at which deviation from the polyline is measured
@@ -33,6 +36,37 @@ class ScheduleMetrics:
     min_clearance_m: float | None = None  # body to obstacles along the motion; None: no world
     keeps_clearance: bool | None = None  # min_clearance_m >= the world's clearance
     time_ratio: float | None = None  # duration / least time to follow the path exactly
+    time_bound_ratio: tuple[float | None, float | None] | None = None  # duration / (held, free)
+
+
+@dataclass(frozen=True)
+class TimeBounds:
+    """Lower bounds on the duration of any motion from the start to the goal, obstacles
+    ignored, at the robot's wheel limits (r w_max, r a_max).
+
+    held: with the heading held the wheels bound |vx| + |vy| and |ax| + |ay| in the body frame
+    (the diamond), so no motion beats one rest-to-rest profile over the body-frame L1
+    displacement |dx| + |dy|. free: turning, |vx| + |vy| + k |wz| <= r w_max, so no motion
+    beats one profile over |dp| + k |dtheta| (a relaxation, which may not be reachable;
+    dtheta = 0 when the final heading is the start's)."""
+
+    held_s: float
+    free_s: float
+
+
+def time_bounds(robot: Robot, start, goal, heading: float,
+                final_heading: float | None = None) -> TimeBounds:
+    """The two bounds for a motion from `start` to `goal` starting at `heading` and ending at
+    `final_heading` (None: the start heading)."""
+    displacement = np.asarray(goal, dtype=float) - np.asarray(start, dtype=float)
+    body = kinematics.rotation(-heading) @ displacement
+    speed = robot.wheel_radius * robot.max_wheel_speed
+    accel = robot.wheel_radius * robot.max_wheel_accel
+    turn = 0.0 if final_heading is None else abs(math.remainder(final_heading - heading,
+                                                                2 * math.pi))
+    return TimeBounds(
+        rest_to_rest_time(float(np.sum(np.abs(body))), speed, accel),
+        rest_to_rest_time(float(np.linalg.norm(displacement)) + robot.k * turn, speed, accel))
 
 
 def densify(positions: np.ndarray, spacing: float = SAMPLE_SPACING_M) -> np.ndarray:
@@ -75,7 +109,8 @@ def wheel_reversals(speeds: np.ndarray) -> int:
 
 def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World | None = None,
             least_time_s: float | None = None,
-            stated_clearance: tuple[float, bool] | None = None) -> ScheduleMetrics:
+            stated_clearance: tuple[float, bool] | None = None,
+            bounds: TimeBounds | None = None) -> ScheduleMetrics:
     """The metrics every controller is compared on, from the schedule alone.
 
     With the heading held every interval is a straight move of the body, so the clearance along
@@ -107,4 +142,7 @@ def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World 
         min_clearance_m=clearance,
         keeps_clearance=keeps,
         time_ratio=None if least_time_s is None else float(schedule.duration / least_time_s),
+        time_bound_ratio=None if bounds is None else tuple(
+            float(schedule.duration / b) if b > 0 else None for b in (bounds.held_s,
+                                                                     bounds.free_s)),
     )

@@ -134,6 +134,17 @@ class WheelSchedule(Body):
                                         "the first and after the last")
 
 
+class TimeBoundRatio(Body):
+    """The duration over obstacle-free lower bounds at the wheel limits (r w_max, r a_max): what
+    the robot can do at all, not only along the planned path (docs/integration.md)."""
+
+    held: float | None = _f("over the least rest-to-rest time across the body-frame L1 "
+                            "displacement |dx| + |dy| (heading held: the wheel diamond)")
+    free: float | None = _f("over the least rest-to-rest time across |dp| + k |dtheta| (a "
+                            "turning relaxation, maybe not reachable; k = half_length + "
+                            "half_width, dtheta = 0 when the goal names no heading)")
+
+
 class MetricsBase(Body):
     """Measured from the schedule alone (integrated through the forward kinematics), the same
     code for every controller; the controller-specific statistics at the end are absent for
@@ -155,6 +166,10 @@ class MetricsBase(Body):
     keeps_clearance: bool | None = _f("min_clearance_m >= the requested clearance")
     time_ratio: float | None = _f("duration over the least time to follow the path exactly "
                                   "(direct's)")
+    time_bound_ratio: TimeBoundRatio | None = _f(
+        "duration over the robot's physical lower bounds, held heading and turning (each null "
+        "when start and goal coincide); absent from plans stored before it existed",
+        default=None)
     compute_time_s: float = _f("s of wall time the controller took")
 
 

@@ -17,7 +17,7 @@ from dataclasses import replace
 
 from planners.control.base import Goal
 from planners.control.direct import least_time
-from planners.control.metrics import measure
+from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
 from planners.geometry.world import World
 from planners.paths.global_path import plan
@@ -103,6 +103,8 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     work = replace(work, distance=polyline.length, legs=len(polyline.legs), planned=True)
     budget.check(work, work_budget_s, "after planning", defaults)
     fastest = least_time(polyline, robot, world.heading)
+    bounds = time_bounds(robot, polyline.points[0], polyline.points[-1], world.heading,
+                         goal.theta)
     durations: dict[str, float] = {}
     legs = [render.path_leg(a, b) for a, b in polyline.legs]
     out = {}
@@ -116,7 +118,8 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
         budget.check(work, work_budget_s, f"after the {name} schedule", defaults, durations)
         own_legs = plugin.legs(motion)
         legs = legs if own_legs is None else own_legs
-        measured = measure(sched, robot, polyline, world, fastest, motion.stated_clearance)
+        measured = measure(sched, robot, polyline, world, fastest, motion.stated_clearance,
+                           bounds)
         check = request.validation
         result = None if not request.validate_ else validate_motion(
             motion, world, robot, polyline, check.mode,

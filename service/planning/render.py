@@ -97,6 +97,8 @@ def metrics(measured: ScheduleMetrics) -> dict:
         else clearance,
         "keeps_clearance": measured.keeps_clearance,
         "time_ratio": measured.time_ratio,
+        "time_bound_ratio": None if measured.time_bound_ratio is None else dict(
+            zip(("held", "free"), measured.time_bound_ratio, strict=True)),
     }
 
 

@@ -38,6 +38,8 @@ class Measure:
         metrics, validation = row["metrics"], row["validation"] or {}
         value = {
             "time_ratio": metrics["time_ratio"],
+            "held bound ratio": (metrics.get("time_bound_ratio") or {}).get("held"),
+            "free bound ratio": (metrics.get("time_bound_ratio") or {}).get("free"),
             "distance ratio": metrics["distance_m"] / row["path"]["length"]
             if row["path"]["length"] > 0 else None,
             "energy": validation.get("energy_j"),
@@ -52,6 +54,12 @@ MEASURES = (
     Measure("time_ratio", "", "the schedule's duration over the least time to follow the "
             "planned path exactly within the wheel speed and acceleration limits "
             "(metrics.time_ratio; 1 is the fastest possible)"),
+    Measure("held bound ratio", "", "the duration over the least rest-to-rest time across the "
+            "body-frame L1 displacement from start to goal at the wheel limits, obstacles "
+            "ignored (metrics.time_bound_ratio.held; no held-heading motion goes below 1)"),
+    Measure("free bound ratio", "", "the duration over the least rest-to-rest time across "
+            "|dp| + k |dtheta| (metrics.time_bound_ratio.free; a relaxation of the turning "
+            "robot, which may not be reachable)"),
     Measure("distance ratio", "", "the distance the planned motion travels over the path's "
             "length (metrics.distance_m / path.length; 1: it follows the path, a staircase is "
             "longer)"),
@@ -109,7 +117,7 @@ def table(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 def box_plots(rows: list[dict], path: Path) -> None:
     names = controllers_of(rows)
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7), constrained_layout=True)
     for ax, m in zip(axes.flat, MEASURES, strict=True):
         data = [values(rows, n, m) for n in names]
         ax.boxplot([d if len(d) else [np.nan] for d in data], tick_labels=names, showfliers=True)
