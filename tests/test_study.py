@@ -153,3 +153,28 @@ def test_suites_are_seeded_requests_the_api_accepts(tmp_path):
     requests.write_text('[{"start": {"x": 0, "y": 0}}]')
     with pytest.raises(suites.SuiteError, match="file-0000"):
         suites.load(str(requests))
+
+
+def test_a_study_under_two_disturbances_breaks_results_down_by_disturbance(tmp_path):
+    worlds = {f"small-{i}": {"start": {"x": 0.0, "y": 0.0},
+                             "goal": {"x": 1.2 + 0.2 * i, "y": 0.3 * i}} for i in range(3)}
+    (tmp_path / "worlds.json").write_text(json.dumps(worlds))
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "service.cli", "study", "--suite", str(tmp_path / "worlds.json"),
+         "--out", str(out), "--workers", "2", "--controllers", "direct", "mpc",
+         "--disturbance", "push:60@0.5", "--disturbance", "slip:0.3"],
+        capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / run.RESULTS).read_text().splitlines()]
+    assert len(rows) == 3 * 2 * 3  # worlds x controllers x (none, push, slip)
+    assert {r["disturbance"] for r in rows} == {"none", "push:60@0.5", "slip:0.3"}
+    summary = (out / "summary.md").read_text()
+    assert "disturbances do not exist yet" not in summary
+    table = [line for line in summary.splitlines() if line.startswith("| push:60@0.5 ")]
+    assert {line.split(" | ")[1] for line in table} == {"direct", "mpc"}
+    direct = next(line for line in table if line.split(" | ")[1] == "direct")
+    acted, total = direct.split(" | ")[5].split("/")
+    assert int(total) == 3 and int(acted) >= 1  # a 60 N s push moves an open-loop robot
+    assert (out / "disturbances.png").exists()
+    assert "Pass rate against disturbance size" in (out / "index.html").read_text()

@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the study's directory")
     parser.add_argument("--controllers", nargs="+", choices=REGISTRY.names(),
                         default=list(REGISTRY.names()), help="default: all")
+    parser.add_argument("--disturbance", action="append", metavar="SPEC", help=(
+        "run every case under this disturbance too (repeatable): none, push:IMPULSE@FRACTION "
+        "(N s, at that fraction of the case's duration), slip:FRICTION_SCALE, payload:KG, "
+        "wheel_noise:STD[:SEED]; default none alone"))
     parser.add_argument("--seed", type=int, default=1, help=(
         "seeds the generated worlds and every request's planner.seed (a file's request keeps "
         "its own); the same seed gives the same numbers"))
@@ -46,12 +50,14 @@ def main(args: argparse.Namespace) -> None:
         TimeRemainingColumn,
     )
 
-    from service.study import report, run, suites
+    from service.study import disturbances, report, run, suites
 
     try:
-        todo = run.cases(suites.load(args.suite, args.seed), args.controllers)
-    except suites.SuiteError as error:
-        sys.exit(f"mecaplan service.study: {error}")
+        chosen = tuple(dict.fromkeys(  # the undisturbed run first: what "acted" compares with
+            [disturbances.NONE, *(disturbances.parse(s) for s in args.disturbance or [])]))
+        todo = run.cases(suites.load(args.suite, args.seed), args.controllers, chosen)
+    except ValueError as error:  # suites.SuiteError too
+        sys.exit(f"mecaplan study: {error}")
     args.out.mkdir(parents=True, exist_ok=True)
     bar = Progress(TextColumn("study"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(),
@@ -67,9 +73,9 @@ def main(args: argparse.Namespace) -> None:
         with run.cluster(args.workers, args.scheduler) as client, bar:
             summary = run.run_study(client, todo, args.out, progress=progress)
     except ValueError as error:  # results.jsonl of another study
-        sys.exit(f"mecaplan service.study: {error}")
+        sys.exit(f"mecaplan study: {error}")
     except KeyboardInterrupt:
-        sys.exit(f"mecaplan service.study: interrupted; every finished case is in "
+        sys.exit(f"mecaplan study: interrupted; every finished case is in "
                  f"{args.out / run.RESULTS}: run the same command to do the rest")
     figures = report.write(args.out)
     print(f"{summary.total} cases: {summary.skipped} already done, {summary.ran} run, "

@@ -20,9 +20,11 @@ import numpy as np  # noqa: E402
 from matplotlib import patches  # noqa: E402
 
 from service.controllers.registry import REGISTRY  # noqa: E402
+from service.study.disturbances import NONE_LABEL, parse  # noqa: E402
 from service.study.run import RESULTS, TRAJECTORIES  # noqa: E402
 
 WORST = 3  # worlds drawn
+ACTED_M = 1e-3  # a disturbed run farther than this from the undisturbed one was acted on
 REFERENCE = REGISTRY.study_reference()  # the paper's controller, compared with every other
 
 
@@ -83,6 +85,106 @@ def controllers_of(rows: list[dict]) -> list[str]:
     """In the schema's order (rows come in the order cases finished)."""
     order = {name: i for i, name in enumerate(REGISTRY.names())}
     return sorted({r["controller"] for r in rows}, key=lambda n: (order.get(n, len(order)), n))
+
+
+def disturbance_of(row: dict) -> str:
+    """The row's disturbance label (rows of studies before disturbances: none)."""
+    return row.get("disturbance", NONE_LABEL)
+
+
+def validated(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if r["status"] == "ok" and r["validation"] is not None]
+
+
+def _trajectory(out: Path, row: dict) -> np.ndarray | None:
+    path = out / TRAJECTORIES / f"{row['case']}.npy"
+    return np.load(path) if path.exists() else None
+
+
+def acted(out: Path, row: dict, undisturbed: dict | None) -> bool | None:
+    """Whether the disturbed run left the undisturbed one by more than ACTED_M anywhere over
+    their common time (None: nothing to compare with)."""
+    if undisturbed is None:
+        return None
+    mine, theirs = _trajectory(out, row), _trajectory(out, undisturbed)
+    if mine is None or theirs is None:
+        return None
+    times = theirs[:, 0][theirs[:, 0] <= mine[-1, 0]]
+    moved = np.hypot(np.interp(times, mine[:, 0], mine[:, 1]) - np.interp(
+        times, theirs[:, 0], theirs[:, 1]), np.interp(times, mine[:, 0], mine[:, 2])
+        - np.interp(times, theirs[:, 0], theirs[:, 2]))
+    end = np.hypot(*(mine[-1, 1:3] - theirs[-1, 1:3]))
+    return bool(max(float(np.max(moved, initial=0.0)), float(end)) > ACTED_M)
+
+
+def disturbance_table(rows: list[dict], out: Path) -> tuple[list[str], list[list[str]]]:
+    """Per disturbance and controller: validated cases, pass rate, how many the disturbance
+    acted on (against the same world and controller undisturbed), final error, least
+    clearance."""
+    head = ["disturbance", "controller", "mode", "validated", "passed", "acted",
+            "final error median (m)", "final error max (m)", "least clearance median (m)",
+            "least clearance min (m)"]
+    base = {(r["world"], r["controller"]): r for r in validated(rows)
+            if disturbance_of(r) == NONE_LABEL}
+    body = []
+    for label in dict.fromkeys(disturbance_of(r) for r in rows):
+        for name in controllers_of(rows):
+            mine = validated([r for r in rows if disturbance_of(r) == label
+                              and r["controller"] == name])
+            if not mine:
+                continue
+            moved = [acted(out, r, base.get((r["world"], name))) for r in mine]
+            errors = np.array([r["validation"]["final_position_error_m"] for r in mine])
+            clear = np.array([r["validation"]["min_clearance_m"] for r in mine
+                              if r["validation"]["min_clearance_m"] is not None])
+            body.append([label, name, "/".join(sorted({r["validation"]["mode"] for r in mine})),
+                         str(len(mine)),
+                         f"{sum(r['validation']['passed'] for r in mine) / len(mine):.0%}",
+                         "-" if label == NONE_LABEL else
+                         f"{sum(m is True for m in moved)}/{len(mine)}",
+                         f"{np.median(errors):.4f}", f"{np.max(errors):.4f}",
+                         f"{np.median(clear):.4f}" if len(clear) else "-",
+                         f"{np.min(clear):.4f}" if len(clear) else "-"])
+    return head, body
+
+
+def pass_rates(rows: list[dict], path: Path) -> bool:
+    """Pass rate against disturbance size, one panel per kind, a line per controller (the
+    undisturbed runs at the size where the kind does nothing); False when no disturbance."""
+    kinds = {}
+    for label in dict.fromkeys(disturbance_of(r) for r in rows):
+        if label != NONE_LABEL:
+            spec = parse(label)
+            kinds.setdefault(spec.kind, []).append(spec)
+    if not kinds:
+        return False
+    names = controllers_of(rows)
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5 * len(kinds), 4), squeeze=False,
+                             constrained_layout=True)
+    for ax, (kind, specs) in zip(axes[0], kinds.items(), strict=True):
+        points = [(specs[0].undisturbed_size, NONE_LABEL)] + [(s.size, s.label) for s in specs]
+        points.sort()
+        for i, name in enumerate(names):
+            xs, ys = [], []
+            for size, label in points:
+                mine = validated([r for r in rows if r["controller"] == name
+                                  and disturbance_of(r) == label])
+                if mine:
+                    xs.append(size)
+                    ys.append(sum(r["validation"]["passed"] for r in mine) / len(mine))
+            modes = {r["validation"]["mode"] for r in validated(rows) if r["controller"] == name}
+            ax.plot(xs, ys, marker="o", color=f"C{i}", label=f"{name} ({'/'.join(modes)})")
+        ax.set_xlabel({"push": "impulse (N s)", "slip": "friction scale",
+                       "payload": "payload (kg)", "wheel_noise": "wheel noise (rad/s)"}[kind])
+        ax.set_ylabel("passed")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_title(kind)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Validation pass rate against disturbance size: open loop against closed loop")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def values(rows: list[dict], controller: str, measure: Measure) -> np.ndarray:
@@ -236,7 +338,8 @@ def html_table(head: list[str], body: list[list[str]]) -> str:
 
 def write(out: Path) -> list[Path]:
     """Write summary.md, index.html and their PNGs into `out`; returns the PNGs."""
-    rows = load(out)
+    everything = load(out)
+    rows = [r for r in everything if disturbance_of(r) == NONE_LABEL]  # the undisturbed runs
     head, body = table(rows)
     figures = [(out / "distributions.png", "Distributions per controller")]
     box_plots(rows, figures[0][0])
@@ -245,14 +348,24 @@ def write(out: Path) -> list[Path]:
     worst = draw_worst(rows, out, out / "worst.png")
     if worst:
         figures.append((out / "worst.png", "Worst worlds: " + ", ".join(worst)))
+    tables = [(head, body)]
+    labels = list(dict.fromkeys(disturbance_of(r) for r in everything))
+    if labels != [NONE_LABEL]:
+        tables.append(disturbance_table(everything, out))
+        if pass_rates(everything, out / "disturbances.png"):
+            figures.append((out / "disturbances.png", "Pass rate against disturbance size"))
     definitions = [f"- **{m.name}**" + (f" ({m.unit})" if m.unit else "") + f": {m.definition}"
                    for m in MEASURES]
-    intro = (f"{len({r['world'] for r in rows})} worlds, {len(rows)} cases (world x controller; "
-             "disturbances do not exist yet). passed: share of the validated cases whose MuJoCo "
-             "run passed every tolerance; refused: the pipeline's domain refusals by code; "
-             "failed: cases whose worker died twice or that raised.")
+    intro = (f"{len({r['world'] for r in rows})} worlds, {len(rows)} undisturbed cases (world x "
+             f"controller) in the first table; disturbances: {', '.join(labels)}. passed: share "
+             "of the validated cases whose MuJoCo run passed every tolerance; refused: the "
+             "pipeline's domain refusals by code; failed: cases whose worker died twice or that "
+             "raised. Under disturbances (second table, if any), acted counts the runs that "
+             f"left the undisturbed run of the same world and controller by more than "
+             f"{ACTED_M * 1000:g} mm.")
     (out / "summary.md").write_text("\n\n".join([
-        "# Study summary", intro, markdown(head, body), "## Definitions", "\n".join(definitions),
+        "# Study summary", intro, *(markdown(h, b) for h, b in tables), "## Definitions",
+        "\n".join(definitions),
         "## Figures", "\n".join(f"![{t}]({p.name})" for p, t in figures)]) + "\n")
     images = "".join(
         f"<h2>{html.escape(t)}</h2><img alt='{html.escape(t)}' src='data:image/png;base64,"
@@ -264,6 +377,7 @@ def write(out: Path) -> list[Path]:
         "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
         "td,th{border:1px solid #bbb;padding:3px 6px;font-size:13px}img{max-width:100%}"
         "</style></head><body><h1>mecaplan study</h1>"
-        f"<p>{html.escape(intro)}</p>{html_table(head, body)}<h2>Definitions</h2><ul>{items}"
+        f"<p>{html.escape(intro)}</p>{''.join(html_table(h, b) for h, b in tables)}"
+        f"<h2>Definitions</h2><ul>{items}"
         f"</ul>{images}</body></html>\n")
     return [p for p, _ in figures]

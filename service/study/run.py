@@ -24,6 +24,7 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.scheduler import KilledWorker
 
 from service.planning.pool import SINGLE_THREADED
+from service.study.disturbances import NONE, Disturbance
 from service.study.suites import World
 
 RESULTS = "results.jsonl"
@@ -37,12 +38,14 @@ DASK_CONFIG = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
 
 @dataclass(frozen=True)
 class Case:
-    """One world with one controller: the request sent is the world's, for that controller."""
+    """One world with one controller under one disturbance: the request sent is the world's,
+    for that controller, with the disturbance as its validation.disturbance."""
 
     id: str
     world: str
     controller: str
     request: dict
+    disturbance: Disturbance = NONE
 
 
 @dataclass(frozen=True)
@@ -54,13 +57,19 @@ class Outcome:
     trajectory: np.ndarray | None = None
 
 
-def cases(worlds: Iterable[World], controllers: Iterable[str]) -> list[Case]:
-    return [Case(f"{w.id}.{c}", w.id, c, w.request | {"controllers": [c]})
-            for w in worlds for c in controllers]
+def cases(worlds: Iterable[World], controllers: Iterable[str],
+          disturbances: Iterable[Disturbance] = (NONE,)) -> list[Case]:
+    """Every world with every controller under every disturbance; an undisturbed case keeps
+    the id it had before studies had disturbances."""
+    return [Case(f"{w.id}.{c}" + ("" if d is NONE else f".{d.label}"), w.id, c,
+                 w.request | {"controllers": [c]}, d)
+            for w in worlds for c in controllers for d in disturbances]
 
 
 def base_row(case: Case, status: str) -> dict:
     return {"case": case.id, "world": case.world, "controller": case.controller,
+            "disturbance": case.disturbance.label, "disturbance_kind": case.disturbance.kind,
+            "disturbance_size": case.disturbance.size,
             "request": case.request, "status": status, "path": None, "metrics": None,
             "validation": None, "refusal": None, "failure": None,
             "wall_s": None}  # the case's time in its worker: how busy the workers were
@@ -74,7 +83,16 @@ def run_case(case: Case) -> Outcome:
 
     began = time.perf_counter()
     try:
-        answer = pipeline.run(PlanRequest.model_validate(case.request))
+        request = case.request
+        if case.disturbance is not NONE:
+            duration = None
+            if case.disturbance.kind == "push":  # it acts at a fraction of the motion
+                dry = pipeline.run(PlanRequest.model_validate(request | {"validate": False}))
+                duration = dry["controllers"][case.controller]["metrics"]["duration_s"]
+            validation = request.get("validation", {}) | {
+                "disturbance": case.disturbance.request_part(duration)}
+            request = request | {"validation": validation}
+        answer = pipeline.run(PlanRequest.model_validate(request))
     except MecaplanError as error:
         return Outcome(base_row(case, "refused") | {"refusal": {
             "code": error.code, "field": error.field, "detail": error.detail},
