@@ -14,6 +14,7 @@ import math
 
 import mujoco
 import numpy as np
+import shapely
 
 from planners.geometry.world import World
 from planners.robot.body import ROLLERS, Robot, chassis_half_width, roller_radius, roller_ring
@@ -50,6 +51,12 @@ OBSTACLE_HEIGHT = 0.3
 # A radius-0 obstacle still needs a body to be touched: a 5 mm post (sim/clearance.py measures
 # to its axis, so the reported distance is to the point).
 POINT_OBSTACLE_RADIUS = 0.005
+# MuJoCo refuses a mesh whose vertices are (nearly) coplanar, as the prism of a piece with no
+# width is (a rectangle with a 1e-9 m side, a sliver triangle): a piece thinner than this is
+# simulated as a thin box instead, its minimum rotated rectangle widened to this about its
+# midline (and lengthened to it, if shorter). That adds at most half of it, 0.5 mm, to each
+# side: well inside validation's 5 mm measurement tolerance, and towards contact, never away.
+THIN_PIECE_M = 1e-3
 WHEELS = {  # name: (x sign, y sign, roller axis at the contact in the body frame)
     "front_left": (1, 1, (1.0, -1.0)),
     "front_right": (1, -1, (1.0, 1.0)),
@@ -118,12 +125,30 @@ def _obstacle_xml(world: World) -> tuple[str, str]:
                      f'</body>')
     pieces = [p for p in world.pieces if p.polygon is not None]
     for j, piece in enumerate(pieces):
-        xy = np.array(piece.polygon.exterior.coords[:-1])
+        xy = _prism_base(piece.polygon)
         verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))
         meshes.append(f'<mesh name="piece{j}" vertex="{verts}"/>')
         geoms.append(f'<body><geom name="obstacle{len(world.circles) + j}" type="mesh" '
                      f'mesh="piece{j}" {OBSTACLE_BITS}/></body>')
     return "".join(meshes), "".join(geoms)
+
+
+def _prism_base(polygon) -> np.ndarray:
+    """The corners of a piece's prism: its own, or a thin box's (see THIN_PIECE_M)."""
+    box = np.asarray(shapely.minimum_rotated_rectangle(polygon).exterior.coords)[:4]
+    if len(box) < 4:  # the rectangle of a segment is the segment itself
+        box = np.vstack([box, box[::-1]])[:4]
+    sides = np.roll(box, -1, axis=0) - box
+    lengths = np.linalg.norm(sides, axis=1)
+    if np.min(lengths) >= THIN_PIECE_M:
+        return np.array(polygon.exterior.coords[:-1])
+    long = int(np.argmax(lengths[:2]))
+    axis = sides[long] / lengths[long] if lengths[long] > 0 else np.array([1.0, 0.0])
+    across = np.array([-axis[1], axis[0]])
+    centre = box.mean(axis=0)
+    half_length, half_width = max(lengths[long], THIN_PIECE_M) / 2, THIN_PIECE_M / 2
+    return np.array([centre + sx * half_length * axis + sy * half_width * across
+                     for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
 
 
 def obstacle_geoms(model: mujoco.MjModel, world: World) -> tuple[np.ndarray, np.ndarray]:

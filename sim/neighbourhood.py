@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from planners.geometry.world import Circle, PolygonObstacle, World
+from planners.geometry.world import World
 
 NEAR_M = 2.0  # how far from the path the simulated robot may stray and still be judged
 SIMULATE_ALL_UP_TO = 64  # pieces: small worlds are simulated whole, as before
@@ -25,10 +25,4 @@ def near(world: World, path_points: np.ndarray) -> World:
     # within its radius plus the clearance of the centre's reach is one the body can meet.
     hits = world.tree.query(line, predicate="dwithin",
                             distance=NEAR_M + world.max_radius + world.clearance)
-    pieces = [world.pieces[i] for i in np.unique(hits // len(world.footprint.parts))]
-    obstacles = tuple(
-        Circle(tuple(p.center), p.radius) if p.polygon is None
-        else PolygonObstacle(tuple(map(tuple, p.polygon.exterior.coords[:-1])))
-        for p in pieces)
-    return World(world.bounds_min, world.bounds_max, obstacles, world.footprint, world.clearance,
-                 world.heading)
+    return world.only(np.unique(hits // len(world.footprint.parts)))

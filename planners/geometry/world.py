@@ -189,6 +189,31 @@ class World:
         object.__setattr__(joined, "base", self)
         return joined
 
+    def only(self, pieces) -> World:
+        """This world with only the pieces at the indices `pieces` (in order), each then an
+        obstacle of its own; nothing is decomposed, grown or checked again, so a piece too thin
+        to be given as an obstacle (an edge of a 1e-9 m rectangle) is kept as it is."""
+        chosen = [int(i) for i in pieces]
+        parts = len(self.footprint.parts)
+        rows = [i * parts + k for i in chosen for k in range(parts)]
+        kept = tuple(self.pieces[i] for i in chosen)
+        subset = copy.copy(self)
+        object.__setattr__(subset, "obstacles", tuple(
+            Circle(tuple(p.center.tolist()), p.radius) if p.polygon is None
+            else PolygonObstacle(tuple(map(tuple, p.polygon.exterior.coords[:-1])))
+            for p in kept))
+        object.__setattr__(subset, "circles", np.array(
+            [(*p.center, p.radius) for p in kept if p.polygon is None],
+            dtype=float).reshape(-1, 3))
+        object.__setattr__(subset, "polygons", tuple(p.polygon for p in kept
+                                                     if p.polygon is not None))
+        object.__setattr__(subset, "pieces", kept)
+        object.__setattr__(subset, "cores", self.cores[rows] if rows else np.array(
+            [], dtype=object))
+        object.__setattr__(subset, "radii", self.radii[rows])
+        subset._index()
+        return subset
+
     @property
     def influence(self) -> float:
         """How far beyond an obstacle the reference point can be held off by it: the body's
