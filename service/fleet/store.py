@@ -233,10 +233,11 @@ class Store:
         row = self._plan_row(plan_id, owner, plans.c.response)
         return None if row is None else json.loads(row.response)
 
-    def get_plan_and_request(self, plan_id: str, owner: str) -> tuple[str, dict] | None:
-        """The request (its JSON, as stored) and the payload: what an export rebuilds from."""
+    def get_plan_and_request(self, plan_id: str, owner: str) -> tuple[str, str] | None:
+        """The request and the payload, their JSON as stored: what an export rebuilds from (in
+        a worker; the API process does not parse the payload)."""
         row = self._plan_row(plan_id, owner, plans.c.request, plans.c.response)
-        return None if row is None else (row.request, json.loads(row.response))
+        return None if row is None else (row.request, row.response)
 
     def _plan_row(self, plan_id: str, owner: str, *columns):
         """The unexpired plan's `columns`, if `owner` stored it."""

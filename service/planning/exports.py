@@ -1,7 +1,10 @@
 """A stored plan in the formats fleets speak, from its payload and its request.
 
-The payload carries neither the robot nor the obstacles, so the plan's stored request is read
-beside it and the Robot and World rebuilt from it (service/planning/convert.py): the export
+Runs in a worker of the pool (service/planning/pool.py, `run_export`), as planning does: the
+API process reads the plan's texts from the store and hands them over with the plan's own map
+version; no geometry is done at the edge. The payload carries neither the robot nor the
+obstacles, so the plan's stored request is read beside it and the Robot and World rebuilt from
+it (service/planning/convert.py), over the map version the plan was made on: the export
 measures corridors against the very World that was planned in. The writers themselves are the
 pure functions of service/formats/.
 """
@@ -9,6 +12,7 @@ pure functions of service/formats/.
 from __future__ import annotations
 
 import datetime as dt
+import json
 
 from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
@@ -16,6 +20,7 @@ from service.formats.motion import PATH
 from service.formats.nav_path import nav_msgs_path, trajectory
 from service.formats.vda5050 import order_from_plan
 from service.planning.convert import build_robot, build_world
+from service.planning.map_data import MapData
 
 
 def nodes_at_waypoints(controller: str) -> bool:
@@ -27,10 +32,12 @@ def nodes_at_waypoints(controller: str) -> bool:
 
 def vda5050_order(plan: dict, request: PlanRequest, controller: str, *, manufacturer: str,
                   serial_number: str, order_id: str, order_update_id: int, map_id: str,
-                  timestamp: dt.datetime) -> dict:
-    """The plan as a VDA 5050 2.1 order for one controller's motion."""
+                  timestamp: dt.datetime, map_data: MapData | None = None) -> dict:
+    """The plan as a VDA 5050 2.1 order for one controller's motion, its corridors and node
+    margins measured in the plan's World (over `map_data`, the map version it was made on)."""
     robot = build_robot(request)
-    return order_from_plan(plan, controller, robot=robot, world=build_world(request, robot),
+    return order_from_plan(plan, controller, robot=robot,
+                           world=build_world(request, robot, map_data),
                            manufacturer=manufacturer, serial_number=serial_number,
                            order_id=order_id, order_update_id=order_update_id, map_id=map_id,
                            timestamp=timestamp, nodes_at_waypoints=nodes_at_waypoints(controller))
@@ -45,3 +52,21 @@ def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
                           nodes_at_waypoints=nodes_at_waypoints(controller))
     return nav_msgs_path(plan, controller, robot=robot, heading=request.start.theta,
                          nodes_at_waypoints=nodes_at_waypoints(controller))
+
+
+def run_export(job: dict, map_data: MapData | None = None) -> bytes:
+    """One export job as the pool sends it (`kind` "order" or "path", the plan's stored
+    request and payload as JSON text, the query's values): the answer's JSON, encoded as the
+    edge's JSONResponse would, so the API process only passes bytes on."""
+    request = PlanRequest.model_validate_json(job["request"])
+    plan = json.loads(job["plan"])
+    if job["kind"] == "order":
+        body = vda5050_order(
+            plan, request, job["controller"], manufacturer=job["manufacturer"],
+            serial_number=job["serial_number"], order_id=job["order_id"],
+            order_update_id=job["order_update_id"], map_id=job["map_id"],
+            timestamp=dt.datetime.fromisoformat(job["timestamp"]), map_data=map_data)
+    else:
+        body = ros_path(plan, request, job["controller"], job["format"], job["rate_hz"])
+    return json.dumps(body, ensure_ascii=False, allow_nan=False, indent=None,
+                      separators=(",", ":")).encode("utf-8")

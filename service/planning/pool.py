@@ -7,6 +7,11 @@ past its deadline has its worker killed and replaced (Timeout); a worker that di
 serving is replaced and its request fails with WorkerCrashed. A worker that dies while idle
 is found before it is given work (checked when taken, and by a reaper every REAP_INTERVAL_S)
 and replaced, so no request is sent to a dead process.
+
+A worker serves two kinds of job, both under the same bound and deadline: a plan (`run`: the
+request as JSON, with the stored map it names) and an export of a stored plan (`export`: a VDA
+5050 order or a nav_msgs path or trajectory, service/planning/exports.py, with the map version
+the plan was made on), answered as the JSON bytes the edge sends on.
 """
 
 from __future__ import annotations
@@ -80,17 +85,20 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
     """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     from service.contract.plan_request import PlanRequest
-    from service.planning import pipeline
+    from service.planning import exports, pipeline
 
     pipeline.warm_up()
     conn.send(("ready", os.getpid()))
     while True:
         try:
-            text, map_data = conn.recv()
+            kind, job, map_data = conn.recv()
         except EOFError:
             return
         try:
-            request = PlanRequest.model_validate_json(text)
+            if kind == "export":
+                conn.send(("ok", exports.run_export(job, map_data)))
+                continue
+            request = PlanRequest.model_validate_json(job)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
         except MecaplanError as error:
             conn.send(("domain", DomainFailure(error.code, error.detail, error.field)))
@@ -246,6 +254,18 @@ class WorkerPool:
     async def run(self, request, deadline_s: float | None = None, map_data=None):
         """The pipeline's payload for `request` (on `map_data`, the stored map it names), or
         DomainFailure; raises Overloaded, Timeout, WorkerCrashed."""
+        # As JSON, as it is stored: the request's models are built from the controller
+        # registry in each process, so they are not pickled.
+        return await self._submit(("plan", request.model_dump_json(by_alias=True), map_data),
+                                  deadline_s)
+
+    async def export(self, job: dict, deadline_s: float | None = None, map_data=None):
+        """The export's JSON bytes (service/planning/exports.py `run_export`: `job` holds the
+        plan's stored texts and the query), over `map_data`, the map version the plan was made
+        on; DomainFailure; raises Overloaded, Timeout, WorkerCrashed as `run` does."""
+        return await self._submit(("export", job, map_data), deadline_s)
+
+    async def _submit(self, message: tuple, deadline_s: float | None):
         if not self.accepting:
             raise Overloaded()
         self._in_flight += 1
@@ -258,10 +278,7 @@ class WorkerPool:
                 raise Timeout() from None
             self._busy += 1
             try:
-                # As JSON, as it is stored: the request's models are built from the controller
-                # registry in each process, so they are not pickled.
-                return await self._on(worker, (request.model_dump_json(by_alias=True), map_data),
-                                      deadline - loop.time())
+                return await self._on(worker, message, deadline - loop.time())
             finally:
                 self._busy -= 1
         finally:

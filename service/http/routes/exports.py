@@ -1,33 +1,35 @@
 """Stored plans in the formats fleets speak: VDA 5050 2.1 orders, nav_msgs Path, Trajectory.
 
 GET /v1/plans/{id}/vda5050/order and GET /v1/plans/{id}/path read a stored plan with the key
-that created it (as GET /v1/plans/{id}) and hand it, with its request, to
-service/planning/exports.py. The conversion runs in a thread, off the event loop (it rebuilds
-the World and bisects corridors).
+that created it (as GET /v1/plans/{id}) and send its stored texts, with the map version the
+plan was made on, to a worker of the pool (service/planning/pool.py `export`, which runs
+service/planning/exports.py): this process does no geometry, and an export is bounded by the
+pool and its deadline as a plan is. The worker answers the JSON bytes sent on.
 """
 
 from __future__ import annotations
 
 import asyncio
 import datetime as dt
+import json
 import logging
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import PlanRequest
+from service.contract.plan_request import MapRef
 from service.contract.problems import TITLES
 from service.contract.ros import NavPath, Trajectory
 from service.controllers.registry import REGISTRY
-from service.fleet.store import Store
+from service.fleet import maps
 from service.formats import nav_path
 from service.formats.motion import PATH
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
 from service.http.problems import AUTH_ERRORS, documented, problem
-from service.planning import exports
+from service.planning.pool import DomainFailure, Overloaded, pool_failure
 
 log = logging.getLogger("mecaplan.exports")
 router = APIRouter()
@@ -47,38 +49,55 @@ CONTROLLER_HELP = ("whose motion: " + ", ".join(p.export_help for p in REGISTRY)
                    + ", or path (the planned polyline, no timing)")
 
 
-def _stored(store: Store, plan_id: str, owner: str) -> tuple[PlanRequest, dict] | None:
-    """The plan's request and payload."""
-    found = store.get_plan_and_request(plan_id, owner)
-    if found is None:
+def _plan_map(request: str, plan: str) -> MapRef | None:
+    """The map version the plan was made on (its payload names it), if it names a map: the
+    payload is parsed only then."""
+    if json.loads(request).get("map") is None:
         return None
-    request, payload = found
-    return PlanRequest.model_validate_json(request), payload
+    ref = json.loads(plan).get("map")
+    return None if ref is None else MapRef(id=ref["id"], version=ref["version"])
 
 
-async def _export(http: Request, plan_id: str, write) -> Response:
-    """`write(plan, request)` on the stored plan, in a thread; problems as problems."""
+async def _export(http: Request, plan_id: str, job: dict, on_map: bool = False) -> Response:
+    """`job` (service/planning/exports.py `run_export`) on the stored plan, in a worker over
+    the plan's own map version when `on_map`; problems as problems. `job["map_id"]`, when
+    None, is the plan's map id ("map" for a plan without one)."""
     who = owner(http)
-
-    def run():
-        stored = _stored(http.app.state.fleet.store, plan_id, who)
-        if stored is None:
-            return None
-        request, plan = stored
-        return write(plan, request)
-
-    try:
-        body = await asyncio.to_thread(run)
-    except MecaplanError as error:
-        if error.code not in TITLES:  # e.g. INVALID_ORDER: the writer's bug, not the caller's
-            log.error("export of plan %s failed: %s %s", plan_id, error.code, error.detail)
-            return problem("INTERNAL_ERROR", "the export failed; the error is logged")
-        return problem(error.code, error.detail, [{"field": error.field or "query",
-                                                   "message": error.detail}])
-    if body is None:
+    fleet, pool = http.app.state.fleet, http.app.state.pool
+    found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
+    if found is None:
         return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
                                     f"the retention)")
-    return JSONResponse(body)
+    request, plan = found
+    map_data = None
+    if on_map:
+        ref = await asyncio.to_thread(_plan_map, request, plan)
+        try:
+            map_data = await maps.resolve(fleet.store, who, ref)
+        except MecaplanError as error:
+            return problem(error.code, error.detail, [{"field": error.field,
+                                                       "message": error.detail}])
+    if "map_id" in job and job["map_id"] is None:
+        job["map_id"] = "map" if map_data is None else map_data.id
+    try:
+        result = await pool.export(job | {"request": request, "plan": plan},
+                                   map_data=map_data)
+    except Overloaded:
+        return problem("OVERLOADED", "too many requests in flight; retry later")
+    except Exception as error:  # Timeout, WorkerCrashed, RuntimeError (a bug, logged)
+        failure = pool_failure(error, pool.deadline_s)
+        if failure is None:
+            raise
+        if isinstance(error, RuntimeError):
+            log.error("export of plan %s failed: %s", plan_id, error)
+        return problem(*failure)
+    if isinstance(result, DomainFailure):
+        if result.code not in TITLES:  # e.g. INVALID_ORDER: the writer's bug, not the caller's
+            log.error("export of plan %s failed: %s %s", plan_id, result.code, result.detail)
+            return problem("INTERNAL_ERROR", "the export failed; the error is logged")
+        return problem(result.code, result.detail, [{"field": result.field or "query",
+                                                     "message": result.detail}])
+    return Response(result, media_type="application/json")
 
 
 @router.get("/v1/plans/{plan_id}/vda5050/order", responses=RESPONSES | {200: {
@@ -98,10 +117,12 @@ async def vda5050_order(
     heading (GLOBAL, rotation not allowed), maxSpeed, the corridor of free space beside the
     motion and its NURBS trajectory (see README, Fleet formats)."""
     when = dt.datetime.now(dt.UTC)
-    return await _export(http, plan_id, lambda plan, request: exports.vda5050_order(
-        plan, request, controller, manufacturer=manufacturer, serial_number=serial_number,
-        order_id=order_id or plan_id, order_update_id=order_update_id, map_id=map_id,
-        timestamp=when))
+    given = "map_id" in http.query_params  # else the plan's map id, or "map" without one
+    return await _export(http, plan_id, {
+        "kind": "order", "controller": controller, "manufacturer": manufacturer,
+        "serial_number": serial_number, "order_id": order_id or plan_id,
+        "order_update_id": order_update_id, "map_id": map_id if given else None,
+        "timestamp": when.isoformat()}, on_map=True)
 
 
 @router.get("/v1/plans/{plan_id}/path", response_model=NavPath | Trajectory,
@@ -118,5 +139,5 @@ async def ros_path(
             "(rate_hz x duration), else 422 TRAJECTORY_TOO_LONG"))] = 10.0):
     """The plan's motion for one controller as ROS JSON: nav_msgs/Path, or the
     time-stamped pose, twist and acceleration of ROS 2 Rolling's nav_msgs/Trajectory."""
-    return await _export(http, plan_id, lambda plan, request: exports.ros_path(
-        plan, request, controller, format, rate_hz))
+    return await _export(http, plan_id, {"kind": "path", "controller": controller,
+                                         "format": format, "rate_hz": rate_hz})

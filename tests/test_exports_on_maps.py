@@ -1,0 +1,123 @@
+"""Exports run in the worker pool, over the plan's own map version (issue 20, items 1 and 4),
+through a real uvicorn: a VDA 5050 order of a plan on a stored map has the corridors and node
+margins of the same obstacles sent inline; `nodePosition.mapId` defaults to the plan's map id;
+the API process does no geometry for an export (its workers do)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from service.fleet.settings import FleetSettings
+from tests.support.server import serve
+
+WALLS = [{"type": "rectangle", "min": [0.5, 0.6], "max": [3.5, 1.0]},
+         {"type": "rectangle", "min": [0.5, -1.0], "max": [3.5, -0.6]},
+         {"type": "circle", "center": [2.0, 0.35], "radius": 0.05}]
+BOUNDS = {"min": [-1.0, -2.0], "max": [5.0, 2.0]}
+BASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 0.1}, "clearance": 0.1,
+        "bounds": BOUNDS, "validate": False, "controllers": ["decomposition", "direct"],
+        "robot": {"footprint": {"type": "circle", "radius": 0.15}},
+        "planner": {"algorithm": "rrtconnect", "seed": 2}}
+
+
+@pytest.fixture(scope="module")
+def running(tmp_path_factory):
+    settings = FleetSettings(data_dir=str(tmp_path_factory.mktemp("exports")))
+    with serve(workers=1, queue_size=4, fleet_settings=settings) as (url, app):
+        yield url, app
+
+
+def plan(url: str, body: dict) -> dict:
+    answer = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
+    assert answer.status_code == 200, answer.text
+    return answer.json()
+
+
+def order(url: str, plan_id: str, controller: str, **params) -> dict:
+    answer = httpx.get(f"{url}/v1/plans/{plan_id}/vda5050/order", timeout=120,
+                       params={"controller": controller} | params)
+    assert answer.status_code == 200, answer.text
+    return answer.json()
+
+
+def measures(document: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per node allowedDeviationXY; per edge left and right corridor widths."""
+    return (np.array([n["nodePosition"]["allowedDeviationXY"] for n in document["nodes"]]),
+            np.array([[e["corridor"]["leftWidth"], e["corridor"]["rightWidth"]]
+                      for e in document["edges"]]))
+
+
+def test_an_order_on_a_stored_map_measures_the_map_as_the_same_obstacles_inline(running):
+    url, _ = running
+    stored = httpx.put(f"{url}/v1/maps/aisle", json={"format": "obstacles",
+                                                     "obstacles": WALLS}, timeout=30)
+    assert stored.status_code == 201, stored.text
+    converted = httpx.get(f"{url}/v1/maps/aisle/versions/1", timeout=30).json()["obstacles"]
+    on_map = plan(url, BASE | {"map": {"id": "aisle"}})
+    inline = plan(url, BASE | {"obstacles": converted})
+    assert on_map["map"] == {"id": "aisle", "version": 1}
+    np.testing.assert_allclose(on_map["path"]["waypoints"], inline["path"]["waypoints"],
+                               atol=1e-9)
+    empty = plan(url, BASE)
+    for controller in ("path", "decomposition", "direct"):
+        mapped = order(url, on_map["id"], controller)
+        sent = order(url, inline["id"], controller)
+        nodes, corridors = measures(mapped)
+        inline_nodes, inline_corridors = measures(sent)
+        assert nodes.shape == inline_nodes.shape and corridors.shape == inline_corridors.shape
+        np.testing.assert_allclose(nodes, inline_nodes, atol=1e-3)
+        np.testing.assert_allclose(corridors, inline_corridors, atol=1e-3)
+        # and not the empty world's: the walls narrow the corridors by decimetres
+        _, open_corridors = measures(order(url, empty["id"], controller))
+        assert corridors.min() < 0.4 and open_corridors.min() > 0.9
+        assert {n["nodePosition"]["mapId"] for n in mapped["nodes"]} == {"aisle"}
+        assert {n["nodePosition"]["mapId"] for n in sent["nodes"]} == {"map"}
+    named = order(url, on_map["id"], "direct", map_id="hall-3")
+    assert {n["nodePosition"]["mapId"] for n in named["nodes"]} == {"hall-3"}
+
+
+def test_an_order_keeps_the_map_version_it_was_planned_on(running):
+    url, _ = running
+    httpx.put(f"{url}/v1/maps/moving", json={"format": "obstacles", "obstacles": WALLS},
+              timeout=30)
+    first = plan(url, BASE | {"map": {"id": "moving"}})
+    before = measures(order(url, first["id"], "direct"))
+    moved = [{"type": "rectangle", "min": [0.5, 0.3], "max": [3.5, 1.0]}, *WALLS[1:2]]
+    assert httpx.put(f"{url}/v1/maps/moving", json={"format": "obstacles",
+                                                    "obstacles": moved},
+                     timeout=30).json()["version"] == 2
+    after = measures(order(url, first["id"], "direct"))
+    for a, b in zip(before, after, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time of a process, from /proc."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
+    """Structure, not timing: the orders' geometry costs the worker's CPU, while this process
+    (the API's: uvicorn runs in a thread here) stays nearly idle."""
+    url, app = running
+    long_run = BASE | {"goal": {"x": 4.0, "y": 1.6}, "bounds": {"min": [-1.0, -2.0],
+                                                                 "max": [5.0, 3.0]},
+                       "obstacles": WALLS, "decomposition": {"segments": 200}}
+    made = plan(url, long_run)
+    workers = app.state.pool.pids()
+    worker_before = sum(cpu_seconds(pid) for pid in workers)
+    api_before, began = time.process_time(), time.monotonic()
+    for _ in range(3):
+        document = order(url, made["id"], "decomposition")
+        assert len(document["nodes"]) > 200
+    worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
+    api = time.process_time() - api_before
+    assert app.state.pool.pids() == workers  # the same workers served them
+    assert worker > 0.3, (worker, time.monotonic() - began)
+    assert api < worker / 4, (api, worker)
