@@ -1,7 +1,8 @@
 """What one replica's fleet side holds: the store, the webhooks and the job runner.
 
 Opened in the app's lifespan after the worker pool has started and closed before it stops, so
-running items are handed back first. `job_resource` is the job as its routes and its callback
+running items are handed back first; at SIGTERM the runner hands them back at once, while
+the server drains its requests. `job_resource` is the job as its routes and its callback
 show it (one rendering for both).
 """
 
@@ -45,6 +46,7 @@ async def open_fleet(settings: FleetSettings, pool: WorkerPool) -> Fleet:
                                                          capacity=pool.size),
                              None if webhooks is None else fleet.deliver)
     await fleet.runner.start()
+    fleet.runner.stop_on_sigterm()  # hand back at once, not after the server's drain
     return fleet
 
 

@@ -4,7 +4,12 @@ the worker pool.
 An item is held with a lease renewed every `lease_s / 3`; a renewal that fails means the item
 was cancelled (or, after a stall, re-queued for another replica), and the runner cancels its
 pool call, which kills the worker serving it. Expired leases (a replica that died) are
-re-queued at start and on every poll. On stop the runner hands back what it holds.
+re-queued at start and on every poll. An item whose worker died (WorkerCrashed) is handed back
+to the queue once, to be run again; a second crash fails it. An item naming a map (pinned to a
+version at submission, service/http/routes/jobs.py) is run on that version, resolved for the
+job's owner. On stop the runner hands back what it holds, and it stops at SIGTERM itself
+(`stop_on_sigterm`), at once, not after the server's drain: queued items are left to other
+replicas, held ones handed back and their workers stopped.
 
 The runner also sends the callbacks of ended jobs, whichever replica ended them: the store
 keeps them due until one is sent, so a replica that dies mid-delivery leaves it to another.
@@ -15,11 +20,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
+from planners.errors import MecaplanError
 from service.contract.plan_request import PlanRequest
+from service.fleet import maps
 from service.fleet.store import Claim, Job, Store
 from service.planning.pool import (
     DomainFailure,
@@ -32,6 +41,7 @@ from service.planning.pool import (
 
 log = logging.getLogger("mecaplan.jobs")
 PURGE_EVERY_S = 600.0
+RUNS_AFTER_A_CRASH = 1  # an item whose worker died is run again this many times
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,7 @@ class JobRunner:
         self._running: set[asyncio.Task] = set()
         self._deliveries: set[asyncio.Task] = set()
         self._loop_task: asyncio.Task | None = None
+        self._stop_task: asyncio.Task | None = None
         self._stopping = False
 
     async def start(self) -> None:
@@ -64,7 +75,36 @@ class JobRunner:
         """A job was just committed or cancelled here: act now rather than at the next poll."""
         self._wake.set()
 
+    def stop_on_sigterm(self) -> None:
+        """Stop (hand back) as soon as SIGTERM arrives, before the server's drain, the
+        server's own handler still called: only where the server has one (uvicorn's, in the
+        main thread), never in place of the default action."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        previous = signal.getsignal(signal.SIGTERM)
+        if not callable(previous):
+            return
+        loop = asyncio.get_running_loop()
+
+        def handler(signum, frame) -> None:
+            loop.call_soon_threadsafe(self._begin_stop)
+            previous(signum, frame)
+
+        signal.signal(signal.SIGTERM, handler)
+
+    def _begin_stop(self) -> None:
+        if self._stop_task is None:
+            log.info("SIGTERM: handing back job items")
+            self._stop_task = asyncio.ensure_future(self._stop())
+
     async def stop(self) -> None:
+        """Hand back what this replica holds and end its deliveries (once, however often
+        called: SIGTERM may have begun it)."""
+        if self._stop_task is None:
+            self._stop_task = asyncio.ensure_future(self._stop())
+        await asyncio.shield(self._stop_task)
+
+    async def _stop(self) -> None:
         self._stopping = True  # the loop ends after its current poll: a claim is not cut off
         self._wake.set()
         if self._loop_task is not None:
@@ -111,7 +151,14 @@ class JobRunner:
 
     async def _execute(self, claim: Claim) -> None:
         replica, lease_s = self.settings.replica, self.settings.lease_s
-        run = asyncio.ensure_future(self.pool.run(PlanRequest.model_validate_json(claim.request)))
+        request = PlanRequest.model_validate_json(claim.request)
+        try:
+            map_data = await maps.resolve(self.store, claim.owner, request.map)
+        except MecaplanError as error:
+            await asyncio.to_thread(self.store.finish, claim, replica, claim.request, None,
+                                    _problem(error.code, error.detail, error.field))
+            return
+        run = asyncio.ensure_future(self.pool.run(request, map_data=map_data))
         try:
             while not (await asyncio.wait({run}, timeout=lease_s / 3))[0]:
                 if not await asyncio.to_thread(self.store.heartbeat, claim, replica, lease_s):
@@ -131,6 +178,11 @@ class JobRunner:
             await asyncio.to_thread(self.store.release, replica, claim)
             return
         except (Timeout, WorkerCrashed, RuntimeError) as error:
+            if isinstance(error, WorkerCrashed) and claim.attempts <= RUNS_AFTER_A_CRASH:
+                log.warning("job %s item %d: its worker died (attempt %d); queued again",
+                            claim.job_id, claim.index, claim.attempts)
+                await asyncio.to_thread(self.store.release, replica, claim)
+                return
             if isinstance(error, RuntimeError):
                 log.error("pipeline failed: %s", error)
             problem = _problem(*pool_failure(error, self.pool.deadline_s, "item"))

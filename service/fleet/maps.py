@@ -76,11 +76,9 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
 
 
 
-async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | None:
-    """The stored map a plan request names (None if none); MecaplanError MAP_NOT_FOUND naming
-    map.id or map.version otherwise."""
-    if ref is None:
-        return None
+async def _head(store: Store, owner: str, ref: MapRef):
+    """The version `ref` names (the latest without a version), without its obstacles;
+    MecaplanError MAP_NOT_FOUND naming map.id or map.version otherwise."""
     head = await asyncio.to_thread(store.get_map, owner, ref.id, ref.version, False)
     if head is None:
         field = "map.id" if ref.version is None or not await asyncio.to_thread(
@@ -88,6 +86,22 @@ async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | Non
         detail = (f"no map {ref.id} for this API key" if field == "map.id"
                   else f"map {ref.id} has no version {ref.version}")
         raise MecaplanError(detail, field, code="MAP_NOT_FOUND")
+    return head
+
+
+async def pin(store: Store, owner: str, ref: MapRef) -> MapRef:
+    """`ref` with its version: the one it names (which must exist) or the latest now (a job's
+    item is run on the map as it was when the job was sent); MAP_NOT_FOUND as `resolve`."""
+    head = await _head(store, owner, ref)
+    return MapRef(id=ref.id, version=head.version)
+
+
+async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | None:
+    """The stored map a plan request names (None if none); MecaplanError MAP_NOT_FOUND naming
+    map.id or map.version otherwise."""
+    if ref is None:
+        return None
+    head = await _head(store, owner, ref)
     if head.uid in _cache:
         _cache.move_to_end(head.uid)
         return _cache[head.uid]

@@ -171,6 +171,8 @@ class Claim:
     job_id: str
     index: int
     request: str
+    owner: str = ""  # the job's: a map the item names is resolved for this key
+    attempts: int = 1  # this claim counted
 
 
 @dataclass(frozen=True)
@@ -323,7 +325,8 @@ class Store:
         now = time.time()
         with self.engine.begin() as conn:
             rows = conn.execute(
-                select(job_items.c.job_id, job_items.c.idx, job_items.c.request)
+                select(job_items.c.job_id, job_items.c.idx, job_items.c.request,
+                       job_items.c.attempts)
                 .where(job_items.c.status == "queued")
                 .order_by(job_items.c.created, job_items.c.job_id, job_items.c.idx)
                 .limit(limit).with_for_update(skip_locked=True)).all()
@@ -335,7 +338,9 @@ class Store:
                     status="running", lease_owner=replica, lease_until=now + lease_s,
                     attempts=job_items.c.attempts + 1)).rowcount
                 if taken:
-                    claimed.append(Claim(row.job_id, row.idx, row.request))
+                    owner = conn.scalar(select(jobs.c.owner).where(jobs.c.id == row.job_id))
+                    claimed.append(Claim(row.job_id, row.idx, row.request, owner,
+                                         row.attempts + 1))
                     _settle(conn, row.job_id, now)
             return claimed
 

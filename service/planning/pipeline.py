@@ -76,8 +76,8 @@ def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
     service: `map_data`); raises MecaplanError on bad input and WORK_TOO_LARGE when the
     estimated work (service/planning/budget.py) exceeds `work_budget_s`."""
     if request.map is not None and map_data is None:
-        raise MecaplanError("the map is not available to this request (plans in jobs cannot "
-                            "name a map yet)", "map", code="MAP_NOT_FOUND")
+        raise MecaplanError("the map is not available to this request (the service resolves "
+                            "it: POST /v1/plans, POST /v1/jobs)", "map", code="MAP_NOT_FOUND")
     try:
         return _run(request, work_budget_s, map_data)
     except MecaplanError as error:

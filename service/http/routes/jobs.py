@@ -1,7 +1,9 @@
 """POST /v1/jobs, GET and DELETE /v1/jobs/{id}: durable jobs of plan requests.
 
 A job is committed to the store before it is answered, so it runs even if this replica dies;
-the job runner (service/fleet/jobs.py) runs its items on the worker pool.
+the job runner (service/fleet/jobs.py) runs its items on the worker pool. An item naming a map
+is pinned to a version at submission (the latest, unless it names one): a map the key does not
+have is 422 MAP_NOT_FOUND naming the item's map.id or map.version.
 """
 
 from __future__ import annotations
@@ -12,8 +14,10 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Request
 from fastapi.responses import JSONResponse, Response
 
+from planners.errors import MecaplanError
 from service.contract.fleet import BatchRequest, JobRequest, JobResource
 from service.contract.plan_request import PLAN_EXAMPLE, cross_field_errors
+from service.fleet import maps
 from service.fleet.callbacks import NotAllowed
 from service.fleet.context import Fleet, job_resource
 from service.fleet.store import Job
@@ -41,14 +45,22 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
     fleet: Fleet = http.app.state.fleet
     who = owner(http)
     batch = isinstance(body, BatchRequest)
-    items = body.items if batch else [body]
+    items = list(body.items) if batch else [body]
     errors = [{"field": f"items.{i}.{e['field']}" if batch else e["field"],
                "message": e["message"]}
-              for i, item in enumerate(items) for e in cross_field_errors(item) + (
-                  [] if item.map is None else [{"field": "map", "message": "a job cannot name "
-                                                "a map yet; POST /v1/plans can"}])]
+              for i, item in enumerate(items) for e in cross_field_errors(item)]
     if errors:
         return problem("INVALID_REQUEST", errors[0]["message"], errors)
+    for i, item in enumerate(items):  # a map named is pinned now: the latest, if no version
+        if item.map is None:
+            continue
+        try:
+            items[i] = item.model_copy(update={"map": await maps.pin(fleet.store, who,
+                                                                     item.map)})
+        except MecaplanError as error:
+            field = f"items.{i}.{error.field}" if batch else error.field
+            return problem(error.code, error.detail, [{"field": field,
+                                                       "message": error.detail}])
     callback_url = body.callback_url if batch else None
 
     async def run():
