@@ -4,14 +4,18 @@ map by id, refusals that write nothing."""
 from __future__ import annotations
 
 import base64
+import io
 import json
 import math
+import re
+import zlib
 
 import httpx
 import numpy as np
 import pytest
 import shapely
 import sqlalchemy as sa
+from PIL import Image
 
 from planners.errors import MecaplanError
 from service.contract.answers import MapVersionInfo, MapVersionObstacles, MapVersions
@@ -203,6 +207,39 @@ def test_unknown_maps_and_versions_are_named(url):
 GOOD = pgm(hall(255, 0, 128))
 
 
+def png_chunk(kind: bytes, data: bytes) -> bytes:
+    return (len(data).to_bytes(4, "big") + kind + data
+            + zlib.crc32(kind + data).to_bytes(4, "big"))
+
+
+def png_declaring(width: int, height: int) -> bytes:
+    """A PNG that declares width x height 8-bit grey pixels and holds almost no data."""
+    header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 0, 0, 0, 0])
+    return (ros_map.PNG_MAGIC + png_chunk(b"IHDR", header)
+            + png_chunk(b"IDAT", zlib.compress(b"\0" * 64)) + png_chunk(b"IEND", b""))
+
+
+def png_with_a_bad_crc() -> bytes:
+    out = io.BytesIO()
+    Image.fromarray(hall(255, 0, 128)).save(out, format="PNG")
+    data = bytearray(out.getvalue())
+    data[29] ^= 0xFF  # the IHDR chunk's CRC
+    return bytes(data)
+
+
+def far_origin(x: str, y: str = "0.0", yaw: str = "0.0", resolution: float = RESOLUTION,
+               image: bytes = GOOD) -> dict:
+    upload = ros_upload(image, 1)
+    yaml = upload["yaml"].replace(f"origin: [{ORIGIN[0]}, {ORIGIN[1]}, 0.0]",
+                                  f"origin: [{x}, {y}, {yaw}]")
+    return upload | {"yaml": yaml.replace(f"resolution: {RESOLUTION}",
+                                          f"resolution: {resolution}")}
+
+
+def square(corner: float) -> dict:
+    return {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, corner], [0, 1], [0, 0]]]}
+
+
 @pytest.mark.parametrize(("upload", "status", "code", "field"), [
     (ros_upload(b"P7\n4 4\n255\n" + bytes(16), 1), 422, "INVALID_MAP", "image_base64"),
     (ros_upload(b"P5\n4 4\n" + bytes(16), 1), 422, "INVALID_MAP", "image_base64"),
@@ -221,6 +258,23 @@ GOOD = pgm(hall(255, 0, 128))
     ({"format": "obstacles", "obstacles": [{"type": "rectangle", "min": [1, 1], "max": [0, 2]}]},
      422, "INVALID_MAP", "obstacles.0"),
     ({"format": "svg", "data": "<svg/>"}, 422, "INVALID_REQUEST", "format"),
+    # values a plan cannot be made on, refused at upload naming their field (issue 20)
+    (far_origin("1e300"), 422, "INVALID_MAP", "yaml.origin"),
+    (far_origin("0.0", "-1e300"), 422, "INVALID_MAP", "yaml.origin"),
+    (far_origin("0.0", "0.0", "1e300"), 422, "INVALID_MAP", "yaml.origin"),
+    (far_origin("9999.0"), 422, "INVALID_MAP", "yaml.resolution"),  # the grid reaches past
+    (far_origin("6000.0", resolution=99.0), 422, "INVALID_MAP", "yaml.resolution"),
+    ({"format": "geojson", "geojson": square(1e300)}, 422, "INVALID_MAP",
+     "geojson.coordinates.0.2"),
+    ({"format": "geojson", "geojson": {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": square(1.0)},
+        {"type": "Feature", "geometry": {"type": "MultiPolygon", "coordinates": [
+            square(1.0)["coordinates"], [[[0, 0], [-1e300, 0], [0, 1], [0, 0]]]]}}]}},
+     422, "INVALID_MAP", "geojson.features.1.geometry.coordinates.1.0.1"),
+    (ros_upload(png_declaring(100_000, 100_000), 1), 413, "MAP_TOO_LARGE", "image_base64"),
+    (ros_upload(png_declaring(30_000, 10), 1), 413, "MAP_TOO_LARGE", "image_base64"),
+    (ros_upload(png_with_a_bad_crc(), 1), 422, "INVALID_MAP", "image_base64"),
+    (ros_upload(ros_map.PNG_MAGIC + b"\0" * 40, 1), 422, "INVALID_MAP", "image_base64"),
 ])
 def test_bad_maps_are_refused_and_nothing_is_written(url, upload, status, code, field):
     answer = httpx.put(f"{url}/v1/maps/refused", json=upload, timeout=30)
@@ -228,6 +282,7 @@ def test_bad_maps_are_refused_and_nothing_is_written(url, upload, status, code, 
     assert answer.headers["content-type"] == "application/problem+json"
     assert answer.json()["code"] == code
     assert answer.json()["errors"][0]["field"] == field
+    assert not re.search(r"<[^>]* at 0x[0-9a-fA-F]+>", answer.text), answer.text  # no reprs
     assert httpx.get(f"{url}/v1/maps/refused", timeout=10).status_code == 404
 
 

@@ -21,6 +21,7 @@ from planners.geometry.obstacles import merge
 from planners.geometry.world import World, bounding_box
 from service.contract.maps import MAX_MAP_OBSTACLES, GeoJsonMapIn, ObstaclesMapIn, RosMapIn
 from service.contract.plan_request import MapRef
+from service.controllers.wire import COORDINATE_LIMIT_M
 from service.fleet.store import Store
 from service.formats import geojson, ros_map
 from service.planning.convert import obstacles_of
@@ -40,7 +41,7 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
             raise MecaplanError(f"image_base64 is not base64: {error}", "image_base64",
                                 code="INVALID_MAP") from error
         try:
-            grid = ros_map.occupancy_map(upload.yaml, image)
+            grid = ros_map.occupancy_map(upload.yaml, image, COORDINATE_LIMIT_M)
             obstacles = ros_map.obstacles_from_grid(grid, upload.unknown_is_occupied)
         except MecaplanError as error:
             error.field = "image_base64" if error.field == "image" else error.field
@@ -53,7 +54,8 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
                             "unknown_is_occupied": upload.unknown_is_occupied}}
     else:
         if isinstance(upload, GeoJsonMapIn):
-            given = geojson.obstacles_from_geojson(upload.geojson, MAX_MAP_OBSTACLES)
+            given = geojson.obstacles_from_geojson(upload.geojson, MAX_MAP_OBSTACLES,
+                                                   coordinate_limit_m=COORDINATE_LIMIT_M)
         else:
             given = obstacles_of(upload.obstacles)
         merged = merge(given)

@@ -33,6 +33,7 @@ MAX_IMAGE_BYTES = 12 * 1024 * 1024  # 2000 x 1200 (100 m x 60 m at 5 cm): P5 2.4
 MAX_PIXELS = 4_000_000
 MAX_SIDE_PX = 20_000
 MAX_OBSTACLES = 50_000
+MAX_YAW_RAD = 10.0  # as a plan's heading
 MODES = ("trinary", "scale", "raw")
 FREE, OCCUPIED, UNKNOWN = 0, 100, -1
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -160,8 +161,10 @@ def _number(values: dict, key: str, default=None) -> float:
     return float(value)
 
 
-def map_meta(yaml_text: str) -> MapMeta:
-    """The YAML's fields, checked; `image` must name the uploaded file, not a path."""
+def map_meta(yaml_text: str, coordinate_limit_m: float = math.inf) -> MapMeta:
+    """The YAML's fields, checked; `image` must name the uploaded file, not a path, and the
+    origin's x and y lie within `coordinate_limit_m` (what a plan request may name), its yaw
+    within MAX_YAW_RAD."""
     values = parse_yaml(yaml_text)
     image = values.get("image")
     if not isinstance(image, str) or not image:
@@ -178,6 +181,9 @@ def map_meta(yaml_text: str) -> MapMeta:
     if not isinstance(origin, list) or len(origin) != 3:
         raise _invalid("origin must be [x, y, yaw]", "yaml.origin")
     origin = tuple(_number({"origin": v}, "origin") for v in origin)
+    if max(abs(origin[0]), abs(origin[1])) > coordinate_limit_m or abs(origin[2]) > MAX_YAW_RAD:
+        raise _invalid(f"origin [x, y, yaw] must lie within {coordinate_limit_m:g} m (x, y) and "
+                       f"{MAX_YAW_RAD:g} rad (yaw), got {list(origin)}", "yaml.origin")
     negate = values.get("negate", 0)
     if negate not in (0, 1):  # True == 1, False == 0
         raise _invalid(f"negate must be 0 or 1, got {negate!r}", "yaml.negate")
@@ -244,18 +250,37 @@ def read_pgm(data: bytes) -> tuple[np.ndarray, int]:
     return pixels.reshape(height, width), maxval
 
 
+_REPR = re.compile(r"<[^<>]* at 0x[0-9A-Fa-f]+>")
+
+
+def _reason(error: Exception) -> str:
+    """A library's error message without the reprs of its objects (an in-memory file's
+    `<_io.BytesIO object at 0x...>`, which says nothing to the caller)."""
+    text = " ".join(_REPR.sub("", str(error)).split())
+    return text or type(error).__name__
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    """Width and height from the PNG's IHDR, the first chunk (read here, before any decoder
+    sees the file: Pillow refuses a huge declared size as a decompression bomb)."""
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        raise _invalid("not a readable PNG: its first chunk is not IHDR", "image")
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
 def read_png(data: bytes) -> tuple[np.ndarray, np.ndarray | None]:
     """Shade (height, width) in [0, 1], top row first, and the alpha in [0, 1] if any."""
     from PIL import Image  # pinned; only PNG uploads need it
 
+    _check_size(*png_size(data))  # before decoding: a small file may claim a huge image
     try:
         image = Image.open(io.BytesIO(data), formats=["PNG"])
-        _check_size(*image.size)  # before decoding: a small file may claim a huge image
+        _check_size(*image.size)
         image.load()
     except MecaplanError:
         raise
     except Exception as error:  # Pillow raises many types for broken files
-        raise _invalid(f"not a readable PNG: {error}", "image") from error
+        raise _invalid(f"not a readable PNG: {_reason(error)}", "image") from error
     alpha = None
     if image.mode in ("LA", "RGBA", "PA") or "transparency" in image.info:
         alpha = np.asarray(image.convert("RGBA"), dtype=float)[..., 3] / 255.0
@@ -266,9 +291,12 @@ def read_png(data: bytes) -> tuple[np.ndarray, np.ndarray | None]:
     return shade, alpha
 
 
-def occupancy_map(yaml_text: str, image_bytes: bytes) -> OccupancyMap:
-    """The grid a map_server would publish for this YAML and image."""
-    meta = map_meta(yaml_text)
+def occupancy_map(yaml_text: str, image_bytes: bytes,
+                  coordinate_limit_m: float = math.inf) -> OccupancyMap:
+    """The grid a map_server would publish for this YAML and image; its corners within
+    `coordinate_limit_m` (else INVALID_MAP naming yaml.origin or, when the origin is within
+    but the grid reaches past, yaml.resolution)."""
+    meta = map_meta(yaml_text, coordinate_limit_m)
     if len(image_bytes) > MAX_IMAGE_BYTES:
         raise _too_large(f"the map image is over {MAX_IMAGE_BYTES} bytes", "image")
     alpha = None
@@ -294,7 +322,13 @@ def occupancy_map(yaml_text: str, image_bytes: bytes) -> OccupancyMap:
             cells[between] = np.clip(np.round(scaled[between]), 1, 99)
             if alpha is not None:
                 cells[alpha < 1.0] = UNKNOWN
-    return OccupancyMap(meta, np.flipud(cells))  # images start at the top row
+    grid = OccupancyMap(meta, np.flipud(cells))  # images start at the top row
+    reach = float(np.max(np.abs(grid.corners)))
+    if not reach <= coordinate_limit_m:
+        raise _invalid(f"the grid reaches {reach:g} m from the map frame's origin, past the "
+                       f"limit of {coordinate_limit_m:g} m (resolution x image size, from the "
+                       "origin)", "yaml.resolution")
+    return grid
 
 
 # --- cells to obstacles ----------------------------------------------------------------------
