@@ -21,6 +21,7 @@ from planners.geometry.obstacles import merge
 from planners.geometry.world import World, bounding_box
 from service.contract.maps import MAX_MAP_OBSTACLES, GeoJsonMapIn, ObstaclesMapIn, RosMapIn
 from service.contract.plan_request import MapRef
+from service.controllers.wire import COORDINATE_LIMIT_M
 from service.fleet.store import Store
 from service.formats import geojson, ros_map
 from service.planning.convert import obstacles_of
@@ -40,7 +41,7 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
             raise MecaplanError(f"image_base64 is not base64: {error}", "image_base64",
                                 code="INVALID_MAP") from error
         try:
-            grid = ros_map.occupancy_map(upload.yaml, image)
+            grid = ros_map.occupancy_map(upload.yaml, image, COORDINATE_LIMIT_M)
             obstacles = ros_map.obstacles_from_grid(grid, upload.unknown_is_occupied)
         except MecaplanError as error:
             error.field = "image_base64" if error.field == "image" else error.field
@@ -53,7 +54,8 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
                             "unknown_is_occupied": upload.unknown_is_occupied}}
     else:
         if isinstance(upload, GeoJsonMapIn):
-            given = geojson.obstacles_from_geojson(upload.geojson, MAX_MAP_OBSTACLES)
+            given = geojson.obstacles_from_geojson(upload.geojson, MAX_MAP_OBSTACLES,
+                                                   coordinate_limit_m=COORDINATE_LIMIT_M)
         else:
             given = obstacles_of(upload.obstacles)
         merged = merge(given)
@@ -76,11 +78,9 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
 
 
 
-async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | None:
-    """The stored map a plan request names (None if none); MecaplanError MAP_NOT_FOUND naming
-    map.id or map.version otherwise."""
-    if ref is None:
-        return None
+async def _head(store: Store, owner: str, ref: MapRef):
+    """The version `ref` names (the latest without a version), without its obstacles;
+    MecaplanError MAP_NOT_FOUND naming map.id or map.version otherwise."""
     head = await asyncio.to_thread(store.get_map, owner, ref.id, ref.version, False)
     if head is None:
         field = "map.id" if ref.version is None or not await asyncio.to_thread(
@@ -88,6 +88,22 @@ async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | Non
         detail = (f"no map {ref.id} for this API key" if field == "map.id"
                   else f"map {ref.id} has no version {ref.version}")
         raise MecaplanError(detail, field, code="MAP_NOT_FOUND")
+    return head
+
+
+async def pin(store: Store, owner: str, ref: MapRef) -> MapRef:
+    """`ref` with its version: the one it names (which must exist) or the latest now (a job's
+    item is run on the map as it was when the job was sent); MAP_NOT_FOUND as `resolve`."""
+    head = await _head(store, owner, ref)
+    return MapRef(id=ref.id, version=head.version)
+
+
+async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | None:
+    """The stored map a plan request names (None if none); MecaplanError MAP_NOT_FOUND naming
+    map.id or map.version otherwise."""
+    if ref is None:
+        return None
+    head = await _head(store, owner, ref)
     if head.uid in _cache:
         _cache.move_to_end(head.uid)
         return _cache[head.uid]

@@ -171,6 +171,8 @@ class Claim:
     job_id: str
     index: int
     request: str
+    owner: str = ""  # the job's: a map the item names is resolved for this key
+    attempts: int = 1  # this claim counted
 
 
 @dataclass(frozen=True)
@@ -233,10 +235,11 @@ class Store:
         row = self._plan_row(plan_id, owner, plans.c.response)
         return None if row is None else json.loads(row.response)
 
-    def get_plan_and_request(self, plan_id: str, owner: str) -> tuple[str, dict] | None:
-        """The request (its JSON, as stored) and the payload: what an export rebuilds from."""
+    def get_plan_and_request(self, plan_id: str, owner: str) -> tuple[str, str] | None:
+        """The request and the payload, their JSON as stored: what an export rebuilds from (in
+        a worker; the API process does not parse the payload)."""
         row = self._plan_row(plan_id, owner, plans.c.request, plans.c.response)
-        return None if row is None else (row.request, json.loads(row.response))
+        return None if row is None else (row.request, row.response)
 
     def _plan_row(self, plan_id: str, owner: str, *columns):
         """The unexpired plan's `columns`, if `owner` stored it."""
@@ -322,7 +325,8 @@ class Store:
         now = time.time()
         with self.engine.begin() as conn:
             rows = conn.execute(
-                select(job_items.c.job_id, job_items.c.idx, job_items.c.request)
+                select(job_items.c.job_id, job_items.c.idx, job_items.c.request,
+                       job_items.c.attempts)
                 .where(job_items.c.status == "queued")
                 .order_by(job_items.c.created, job_items.c.job_id, job_items.c.idx)
                 .limit(limit).with_for_update(skip_locked=True)).all()
@@ -334,7 +338,9 @@ class Store:
                     status="running", lease_owner=replica, lease_until=now + lease_s,
                     attempts=job_items.c.attempts + 1)).rowcount
                 if taken:
-                    claimed.append(Claim(row.job_id, row.idx, row.request))
+                    owner = conn.scalar(select(jobs.c.owner).where(jobs.c.id == row.job_id))
+                    claimed.append(Claim(row.job_id, row.idx, row.request, owner,
+                                         row.attempts + 1))
                     _settle(conn, row.job_id, now)
             return claimed
 
