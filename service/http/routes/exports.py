@@ -28,7 +28,7 @@ from service.formats import nav_path
 from service.formats.motion import PATH
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
-from service.http.problems import AUTH_ERRORS, documented, problem
+from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
 from service.planning.pool import DomainFailure, Overloaded, pool_failure
 
 log = logging.getLogger("mecaplan.exports")
@@ -43,8 +43,14 @@ EXPORT_ERRORS = (
     (422, "INVALID_REQUEST: a malformed query; HEADING_NOT_HELD: the motion turns (optimal "
           "with a free heading); NO_SCHEDULE: a trajectory of the bare path; ORDER_TOO_LARGE, "
           "TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz)"),
+    (500, "WORKER_CRASHED: the worker writing the export died (native crash); the next "
+          "request is served. INTERNAL_ERROR: a bug; it is logged with the request id"),
+    (503, "OVERLOADED: every worker is busy and the queue is full (the export runs in the "
+          "worker pool), or too many open connections"),
+    (504, "TIMEOUT: the export passed its deadline"),
 )
 RESPONSES = documented(*EXPORT_ERRORS, *AUTH_ERRORS)
+RESPONSES[503]["headers"] = RETRY
 CONTROLLER_HELP = ("whose motion: " + ", ".join(p.export_help for p in REGISTRY)
                    + ", or path (the planned polyline, no timing)")
 
@@ -111,7 +117,10 @@ async def vda5050_order(
                                               pattern=r"^[\x21-\x7e]+$", description=(
             "default the plan id; node and edge ids are ORDER_ID-nI and ORDER_ID-eI"))] = None,
         order_update_id: Annotated[int, Query(ge=0, le=2**32 - 1)] = 0,
-        map_id: Name = "map"):
+        map_id: Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$",
+                                     description=(
+            "nodePosition.mapId; default the id of the stored map the plan was made on, else "
+            "\"map\""))] = "map"):
     """The plan as a VDA 5050 2.1 order for one controller: nodes where its motion passes the
     path's vertices (the staircase corners for the decomposition), edges with the held
     heading (GLOBAL, rotation not allowed), maxSpeed, the corridor of free space beside the

@@ -34,7 +34,8 @@ def _job_response(job: Job, status_code: int = 200) -> JSONResponse:
 
 
 @router.post("/v1/jobs", status_code=202, response_model=JobResource,
-             responses=documented((422, "INVALID_REQUEST, CALLBACK_NOT_ALLOWED"),
+             responses=documented((422, "INVALID_REQUEST, CALLBACK_NOT_ALLOWED, MAP_NOT_FOUND "
+                                         "(an item's map.id or map.version)"),
                                   *IDEMPOTENCY_ERRORS, *AUTH_ERRORS))
 async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_examples={
         "one plan": {"summary": "One plan request", "value": PLAN_EXAMPLE},
