@@ -5,7 +5,6 @@ the API process does no geometry for an export (its workers do)."""
 
 from __future__ import annotations
 
-import os
 import time
 
 import httpx
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 
 from service.fleet.settings import FleetSettings
-from tests.support.server import serve
+from tests.support.server import cpu_seconds, serve
 
 WALLS = [{"type": "rectangle", "min": [0.5, 0.6], "max": [3.5, 1.0]},
          {"type": "rectangle", "min": [0.5, -1.0], "max": [3.5, -0.6]},
@@ -96,12 +95,6 @@ def test_an_order_keeps_the_map_version_it_was_planned_on(running):
         np.testing.assert_array_equal(a, b)
 
 
-def cpu_seconds(pid: int) -> float:
-    """User and system CPU time of a process, from /proc."""
-    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     """Structure, not timing: the orders' geometry costs the worker's CPU, while this process
     (the API's: uvicorn runs in a thread here) stays nearly idle."""
@@ -121,3 +114,27 @@ def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     assert app.state.pool.pids() == workers  # the same workers served them
     assert worker > 0.3, (worker, time.monotonic() - began)
     assert api < worker / 4, (api, worker)
+
+
+def test_a_map_upload_is_converted_in_a_worker_not_in_the_api_process(running):
+    """Structure, not timing: converting many overlapping polygons (merged by exact union)
+    costs a worker's CPU; this process (the API's) only reads and stores the body."""
+    url, app = running
+    rng = np.random.default_rng(7)
+    polygons = []
+    for centre in rng.uniform(0.0, 40.0, (3000, 2)):
+        angles = np.sort(rng.uniform(0.0, 2 * np.pi, 6))
+        radius = rng.uniform(0.2, 0.6)
+        polygons.append({"type": "polygon", "points": [
+            [float(centre[0] + radius * np.cos(a)), float(centre[1] + radius * np.sin(a))]
+            for a in angles]})
+    body = {"format": "obstacles", "obstacles": polygons}
+    workers = app.state.pool.pids()
+    worker_before = sum(cpu_seconds(pid) for pid in workers)
+    api_before = time.process_time()
+    stored = httpx.put(f"{url}/v1/maps/many-polygons", json=body, timeout=120)
+    worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
+    api = time.process_time() - api_before
+    assert stored.status_code == 201, stored.text
+    assert app.state.pool.pids() == workers
+    assert worker > api, (api, worker)

@@ -8,10 +8,11 @@ serving is replaced and its request fails with WorkerCrashed. A worker that dies
 is found before it is given work (checked when taken, and by a reaper every REAP_INTERVAL_S)
 and replaced, so no request is sent to a dead process.
 
-A worker serves two kinds of job, both under the same bound and deadline: a plan (`run`: the
-request as JSON, with the stored map it names) and an export of a stored plan (`export`: a VDA
+A worker serves three kinds of job, all under the same bound and deadline: a plan (`run`: the
+request as JSON, with the stored map it names), an export of a stored plan (`export`: a VDA
 5050 order or a nav_msgs path or trajectory, service/planning/exports.py, with the map version
-the plan was made on), answered as the JSON bytes the edge sends on.
+the plan was made on), answered as the JSON bytes the edge sends on, and a map upload's
+conversion (`convert_map`, service/planning/map_upload.py).
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
     """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     from service.contract.plan_request import PlanRequest
-    from service.planning import exports, pipeline
+    from service.planning import exports, map_upload, pipeline
 
     pipeline.warm_up()
     conn.send(("ready", os.getpid()))
@@ -97,6 +98,9 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
         try:
             if kind == "export":
                 conn.send(("ok", exports.run_export(job, map_data)))
+                continue
+            if kind == "map":
+                conn.send(("ok", map_upload.convert_upload(job)))
                 continue
             request = PlanRequest.model_validate_json(job)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
@@ -264,6 +268,11 @@ class WorkerPool:
         plan's stored texts and the query), over `map_data`, the map version the plan was made
         on; DomainFailure; raises Overloaded, Timeout, WorkerCrashed as `run` does."""
         return await self._submit(("export", job, map_data), deadline_s)
+
+    async def convert_map(self, upload: str, deadline_s: float | None = None):
+        """A map upload (its validated JSON) converted in a worker (service/planning/
+        map_upload.py): (obstacles JSON text, summary), or DomainFailure; raises as `run`."""
+        return await self._submit(("map", upload, None), deadline_s)
 
     async def _submit(self, message: tuple, deadline_s: float | None):
         if not self.accepting:

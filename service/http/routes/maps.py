@@ -1,30 +1,37 @@
 """PUT /v1/maps/{id} adds a version of a map; GET lists its versions and reads one.
 
-The conversion is service/fleet/maps.py's; a refused upload writes nothing.
+The conversion runs in a worker of the pool (service/planning/map_upload.py); a refused upload
+writes nothing.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
 from datetime import UTC, datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Body, Path, Request
 from fastapi.responses import JSONResponse, Response
 
-from planners.errors import MecaplanError
 from service.contract.answers import MapVersionInfo, MapVersionObstacles, MapVersions
 from service.contract.maps import MAX_MAP_OBSTACLES, MapUpload
 from service.contract.plan_request import MAP_ID_PATTERN
-from service.fleet.maps import convert
 from service.fleet.store import MapVersion
 from service.formats import ros_map
-from service.formats.obstacles import obstacle_json
 from service.http.deps import StrictJsonRoute, owner
 from service.http.guard import MAX_MAP_BODY_BYTES
 from service.http.problems import ANY_ROUTE, declared, problem
+from service.planning.pool import (
+    DomainFailure,
+    Overloaded,
+    Timeout,
+    WorkerCrashed,
+    pool_failure,
+)
 
+log = logging.getLogger("mecaplan")
 router = APIRouter(route_class=StrictJsonRoute)
 
 UPLOAD_RESPONSES = ANY_ROUTE | declared(
@@ -55,14 +62,21 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
     map_server grid's occupied (and, by default, unknown) cells merged into rectangles, with
     the origin at the lower-left pixel and its yaw applied; GeoJSON polygons (holes kept); or
     mecaplan obstacles (overlaps merged). Answers the version, 201, with its `Location`."""
-    try:
-        obstacles, summary = await asyncio.to_thread(convert, upload)
-    except MecaplanError as error:
-        return problem(error.code, error.detail, [{"field": error.field or "body",
-                                                   "message": error.detail}])
+    pool = http.app.state.pool
+    try:  # in a worker: a large or hostile upload costs a worker, never this process
+        converted = await pool.convert_map(upload.model_dump_json())
+    except Overloaded:
+        return problem("OVERLOADED", "too many requests in flight; retry later")
+    except (Timeout, WorkerCrashed, RuntimeError) as error:
+        if isinstance(error, RuntimeError):
+            log.error("map conversion failed: %s", error)
+        return problem(*pool_failure(error, pool.deadline_s))
+    if isinstance(converted, DomainFailure):
+        return problem(converted.code, converted.detail, [{"field": converted.field or "body",
+                                                           "message": converted.detail}])
+    obstacles, summary = converted
     stored = await asyncio.to_thread(http.app.state.fleet.store.put_map, owner(http), map_id,
-                                     upload.format, summary,
-                                     json.dumps([obstacle_json(o) for o in obstacles]))
+                                     upload.format, summary, obstacles)
     return JSONResponse(_version(stored), status_code=201,
                         headers={"Location": f"/v1/maps/{map_id}/versions/{stored.version}"})
 
