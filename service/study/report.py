@@ -92,6 +92,15 @@ def disturbance_of(row: dict) -> str:
     return row.get("disturbance", NONE_LABEL)
 
 
+def disturbance_labels(rows: list[dict]) -> list[str]:
+    """The study's disturbances: none first, then by kind and size."""
+    def order(label: str) -> tuple:
+        spec = parse(label)
+        return (spec.kind != "none", spec.kind, spec.size, label)
+
+    return sorted({disturbance_of(r) for r in rows}, key=order)
+
+
 def validated(rows: list[dict]) -> list[dict]:
     return [r for r in rows if r["status"] == "ok" and r["validation"] is not None]
 
@@ -127,7 +136,7 @@ def disturbance_table(rows: list[dict], out: Path) -> tuple[list[str], list[list
     base = {(r["world"], r["controller"]): r for r in validated(rows)
             if disturbance_of(r) == NONE_LABEL}
     body = []
-    for label in dict.fromkeys(disturbance_of(r) for r in rows):
+    for label in disturbance_labels(rows):
         for name in controllers_of(rows):
             mine = validated([r for r in rows if disturbance_of(r) == label
                               and r["controller"] == name])
@@ -152,7 +161,7 @@ def pass_rates(rows: list[dict], path: Path) -> bool:
     """Pass rate against disturbance size, one panel per kind, a line per controller (the
     undisturbed runs at the size where the kind does nothing); False when no disturbance."""
     kinds = {}
-    for label in dict.fromkeys(disturbance_of(r) for r in rows):
+    for label in disturbance_labels(rows):
         if label != NONE_LABEL:
             spec = parse(label)
             kinds.setdefault(spec.kind, []).append(spec)
@@ -349,7 +358,7 @@ def write(out: Path) -> list[Path]:
     if worst:
         figures.append((out / "worst.png", "Worst worlds: " + ", ".join(worst)))
     tables = [(head, body)]
-    labels = list(dict.fromkeys(disturbance_of(r) for r in everything))
+    labels = disturbance_labels(everything)
     if labels != [NONE_LABEL]:
         tables.append(disturbance_table(everything, out))
         if pass_rates(everything, out / "disturbances.png"):
