@@ -56,19 +56,21 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     app.state.pool = pool
     app.state.metrics = metrics
     app.state.fleet_settings = settings
+    # Each layer added wraps those added before it.
     app.add_middleware(BodyLimit, refuse=problem)
-    app.add_middleware(Observe, metrics=metrics, refuse=problem)
-    mount_viewer(app)
-    if settings.api_keys_file:  # outermost of the guards: 401 before any body is read
+    if settings.api_keys_file:  # outside the body limit: 401 before any body is read
         keys = load_keys(settings.api_keys_file)
         if not keys:
             raise ValueError(f"{settings.api_keys_file} holds no API key: add one with "
                              f"`mecaplan keys add NAME --file {settings.api_keys_file}`")
         app.add_middleware(ApiKeyGuard, keys=keys, problem=problem)
+    # Outside the key guard, so 401 and 429 have a request id, a log line and their counts.
+    app.add_middleware(Observe, metrics=metrics, refuse=problem)
+    mount_viewer(app)
     for routes in (jobs, maps, exports, health, plans):
         app.include_router(routes.router)
-    # Outermost, so every layer's answer may be compressed and Observe reads problem bodies
-    # (their codes) uncompressed.
+    # Outside Observe, so every layer's answer may be compressed and Observe reads problem
+    # bodies (their codes) uncompressed.
     app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=GZIP_LEVEL)
 
     @app.exception_handler(RequestValidationError)

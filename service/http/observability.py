@@ -1,8 +1,11 @@
 """What an operator sees: Prometheus metrics, a request id on every answer, one log line each.
 
 `Metrics` owns a registry per app (tests run several apps in one process). `Observe` is the
-outermost ASGI layer: it gives each request its id, times it, counts it by route and status,
-counts refusals by their problem code and writes the request's log line.
+outermost ASGI layer but compression (service/app.py): it gives each request its id, times it,
+counts it by route and status, counts refusals by their problem code and writes the request's
+log line; the API key guard sits inside it, so 401 and 429 are seen like any answer. Log lines
+are text (`TextLines`, control characters escaped so that no client-sent text starts a line)
+or JSON lines (`JsonLines`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,9 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 REQUEST_ID = re.compile(r"[A-Za-z0-9._:-]{1,64}")
+# C0 and C1 controls, DEL, and Unicode's line and paragraph separators: any may end a line.
+CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+ESCAPES = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
 BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
 log = logging.getLogger("mecaplan")
 
@@ -27,6 +33,13 @@ def request_id(given: bytes | None) -> str:
     """The client's X-Request-Id when it is a short token, else a fresh one."""
     text = given.decode("latin-1") if given else ""
     return text if REQUEST_ID.fullmatch(text) else uuid.uuid4().hex
+
+
+def escaped(text: str) -> str:
+    """`text` on one line: CR, LF and tab as \\r, \\n, \\t, every other control character as
+    \\xNN or \\uNNNN (a request path may hold any of them, percent-encoded)."""
+    return CONTROL.sub(lambda m: ESCAPES.get(m[0]) or (
+        f"\\x{ord(m[0]):02x}" if ord(m[0]) < 0x100 else f"\\u{ord(m[0]):04x}"), text)
 
 
 class Metrics:
@@ -74,7 +87,9 @@ class Observe:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         rid = request_id(dict(scope["headers"]).get(b"x-request-id"))
-        scope.setdefault("state", {})["request_id"] = rid
+        state = scope.setdefault("state", {})
+        state["request_id"] = rid
+        method = scope["method"]
         began = time.perf_counter()
         status, problem_body = None, []  # None: the client left before an answer
 
@@ -103,14 +118,14 @@ class Observe:
             elapsed = time.perf_counter() - began
             route = getattr(scope.get("route"), "path", "unmatched")
             label = "disconnected" if status is None else str(status)
-            self.metrics.requests.labels(route, scope["method"], label).inc()
-            self.metrics.latency.labels(route, scope["method"]).observe(elapsed)
+            self.metrics.requests.labels(route, method, label).inc()
+            self.metrics.latency.labels(route, method).observe(elapsed)
             code = _code(b"".join(problem_body)) if problem_body else None
             if code:
                 self.metrics.refusals.labels(code).inc()
-            log.info("%s %s %s %.1f ms", scope["method"], scope["path"], label,
+            log.info("%s %s %s %.1f ms", method, scope["path"], label,
                      1000 * elapsed, extra={"request_id": rid, "status": status,
-                                            "method": scope["method"], "path": scope["path"],
+                                            "method": method, "path": scope["path"],
                                             "duration_ms": round(1000 * elapsed, 2),
                                             "code": code})
 
@@ -139,12 +154,24 @@ class JsonLines(logging.Formatter):
 
 
 class TextLines(logging.Formatter):
-    """The message, then the request id when there is one."""
+    """One line per record: the format's fields with the message's control characters escaped,
+    then the request id when there is one; a traceback follows on lines of its own, each
+    indented by four spaces (and escaped), so only a record starts a line at its first column."""
 
     def format(self, record: logging.LogRecord) -> str:
-        text = super().format(record)
+        record.message = escaped(record.getMessage())
+        if self.usesTime():
+            record.asctime = self.formatTime(record, self.datefmt)
+        line = self.formatMessage(record)
         rid = getattr(record, "request_id", None)
-        return f"{text} request_id={rid}" if rid else text
+        if rid:
+            line += f" request_id={escaped(str(rid))}"
+        if record.exc_info and not record.exc_text:
+            record.exc_text = self.formatException(record.exc_info)
+        for block in (record.exc_text, record.stack_info and self.formatStack(record.stack_info)):
+            for text in (block or "").splitlines():
+                line += "\n    " + escaped(text)
+        return line
 
 
 def configure_logging(fmt: str) -> None:

@@ -93,8 +93,9 @@ async def compute(http: Request, request: PlanRequest, map_data=None) -> dict | 
     except Overloaded:
         return problem("OVERLOADED", "too many requests in flight; retry later")
     except (Timeout, WorkerCrashed, RuntimeError) as error:
-        if isinstance(error, RuntimeError):
-            log.error("pipeline failed: %s", error)
+        if isinstance(error, RuntimeError):  # a bug: its text is the worker's traceback
+            log.error("pipeline failed in a worker", exc_info=(RuntimeError, error, None),
+                      extra={"request_id": getattr(http.state, "request_id", None)})
         return problem(*pool_failure(error, pool.deadline_s))
     if isinstance(result, DomainFailure):
         return problem(result.code, result.detail, [{"field": result.field or "body",

@@ -1,0 +1,188 @@
+"""The HTTP edge's defects of issue 20 (item 6), each over HTTP against the real server: 401 and
+429 seen by operators, tracebacks with the request id, log lines that cannot be forged, malformed
+callback URLs, the idempotency fingerprint over the JSON value, HEAD, WebSocket upgrades and
+requests with both Content-Length and Transfer-Encoding."""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service.fleet import keys as auth
+from service.fleet.settings import FleetSettings
+from tests.support.server import free_port, serve, wait_healthy
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEM_JSON = "application/problem+json"
+FAST = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
+        "controllers": ["direct"], "validate": False}
+
+
+def assert_problem(reply: httpx.Response, status: int, code: str, field: str | None = None):
+    assert reply.status_code == status, reply.text
+    assert reply.headers["content-type"] == PROBLEM_JSON
+    assert reply.json()["code"] == code
+    if field is not None:
+        assert field in [e["field"] for e in reply.json()["errors"]], reply.json()
+
+
+def exchange(port: int, data: bytes, wait_s: float = 10.0) -> tuple[bytes, float]:
+    """`data` sent on a fresh connection; all that is read until the server closes, and when
+    it closed (seconds after sending)."""
+    with socket.create_connection(("127.0.0.1", port)) as sock:
+        sock.settimeout(wait_s)
+        sock.sendall(data)
+        began, received = time.perf_counter(), b""
+        while chunk := sock.recv(65536):
+            received += chunk
+        return received, time.perf_counter() - began
+
+
+def answers(received: bytes) -> list[tuple[int, dict[str, str], bytes]]:
+    """The HTTP/1.1 answers in `received`, each with its headers and body (by Content-Length)."""
+    found = []
+    while received:
+        head, _, rest = received.partition(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        headers = dict(line.lower().split(": ", 1) for line in lines[1:])
+        length = int(headers.get("content-length", 0))
+        found.append((int(lines[0].split()[1]), headers, rest[:length]))
+        received = rest[length:]
+    return found
+
+
+def port_of(url: str) -> int:
+    return int(url.rsplit(":", 1)[1])
+
+
+def metric(url: str, line_start: str) -> float:
+    """The value of the Prometheus sample whose line starts with `line_start` (0 if none)."""
+    for line in httpx.get(f"{url}/metrics").text.splitlines():
+        if line.startswith(line_start + " "):
+            return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
+# --- 1. 401 and 429 seen by operators; tracebacks with the request id; escaped log lines -----
+
+
+@pytest.fixture(scope="module")
+def keyed(tmp_path_factory):
+    """A server with one key that may have one request in flight and three a minute."""
+    directory = tmp_path_factory.mktemp("keyed")
+    keys = directory / "api-keys"
+    key = auth.add_key(keys, "carol", concurrency=1, rate_per_min=3)
+    settings = FleetSettings(data_dir=str(directory), api_keys_file=str(keys))
+    with serve(workers=1, fleet_settings=settings) as (url, _):
+        yield url, {"Authorization": f"Bearer {key}"}
+
+
+def test_401_and_429_have_a_request_id_a_log_line_and_a_count(keyed, caplog):
+    url, carol = keyed
+    with caplog.at_level(logging.INFO, logger="mecaplan"):
+        unknown = httpx.get(f"{url}/v1/plans/nothing", headers={"x-request-id": "no-key-1"})
+        limited = [httpx.get(f"{url}/v1/plans/nothing", headers=carol | {
+            "x-request-id": f"carol-{i}"}) for i in range(4)]  # the fourth is over 3 a minute
+        time.sleep(0.2)
+    assert_problem(unknown, 401, "UNAUTHORIZED")
+    assert unknown.headers["x-request-id"] == "no-key-1"
+    assert [r.status_code for r in limited] == [404, 404, 404, 429]
+    assert_problem(limited[3], 429, "TOO_MANY_REQUESTS")
+    assert limited[3].headers["x-request-id"] == "carol-3"
+    lines = {r.request_id: r for r in caplog.records
+             if getattr(r, "request_id", None) and getattr(r, "method", None)}
+    assert (lines["no-key-1"].status, lines["no-key-1"].code) == (401, "UNAUTHORIZED")
+    assert (lines["carol-3"].status, lines["carol-3"].code) == (429, "TOO_MANY_REQUESTS")
+    assert sum(r.request_id == "carol-3" for r in caplog.records) == 1  # one line each
+    assert metric(url, 'mecaplan_refusals_total{code="UNAUTHORIZED"}') == 1
+    assert metric(url, 'mecaplan_refusals_total{code="TOO_MANY_REQUESTS"}') == 1
+    for status in (401, 429):  # refused before routing: no route
+        assert metric(url, f'mecaplan_requests_total{{method="GET",route="unmatched",'
+                           f'status="{status}"}}') == 1
+
+
+@contextmanager
+def served_process(tmp_path: Path, *options: str, plugins: str = ""):
+    """`python -m service.cli serve` with its stderr (the log) in a file: yields (url, log)."""
+    port, log = free_port(), tmp_path / "stderr.log"
+    env = os.environ | {"PYTHONPATH": str(ROOT)} | (
+        {"MECAPLAN_PLUGINS": plugins} if plugins else {})
+    with log.open("wb") as stderr:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--workers",
+             "1", "--data-dir", str(tmp_path), *options],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_healthy(url, process)
+        yield url, log
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def text_logged(tmp_path_factory):
+    """A served process logging text lines, with a controller whose every motion is a bug."""
+    with served_process(tmp_path_factory.mktemp("text"), "--log-format", "text",
+                        plugins="tests.plugins.faulty") as running:
+        yield running
+
+
+def log_lines(log: Path, marker: str, timeout: float = 5.0) -> list[str]:
+    """The log's lines, once one contains `marker`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        lines = log.read_text(encoding="utf-8", errors="replace").splitlines()
+        if any(marker in line for line in lines) or time.monotonic() > deadline:
+            return lines
+        time.sleep(0.05)
+
+
+def test_a_workers_internal_error_is_logged_with_its_traceback_and_request_id(text_logged):
+    url, log = text_logged
+    rid = f"bug-{uuid.uuid4().hex[:8]}"
+    reply = httpx.post(f"{url}/v1/plans", json=FAST | {"controllers": ["faulty"]},
+                       headers={"x-request-id": rid}, timeout=60)
+    assert_problem(reply, 500, "INTERNAL_ERROR")
+    assert reply.headers["x-request-id"] == rid
+    lines = log_lines(log, "POST /v1/plans 500")
+    first = next(i for i, line in enumerate(lines) if "pipeline failed" in line)
+    assert lines[first].endswith(f"request_id={rid}")
+    traceback = []
+    for line in lines[first + 1:]:  # the traceback: indented lines under the record's line
+        if not line.startswith("    "):
+            break
+        traceback.append(line)
+    assert any("KeyError" in line for line in traceback), lines[first:first + 12]
+    assert any("the key a faulty controller looks up" in line for line in traceback)
+    assert any("POST /v1/plans 500" in line and line.endswith(f"request_id={rid}")
+               for line in lines)  # the request's own line, with the same id
+
+
+@pytest.mark.parametrize("encoded,escape", [
+    ("%0a", "\\n"), ("%0d", "\\r"), ("%0d%0a", "\\r\\n"), ("%00", "\\x00"), ("%1b", "\\x1b"),
+    ("%7f", "\\x7f"), ("%c2%85", "\\x85"), ("%e2%80%a8", "\\u2028"), ("%09", "\\t")])
+def test_control_characters_in_a_path_cannot_forge_a_text_log_line(text_logged, encoded, escape):
+    url, log = text_logged
+    forged = f"2026-01-01 00:00:00,000 INFO mecaplan forged-{uuid.uuid4().hex[:8]}"
+    rid = f"forge-{uuid.uuid4().hex[:8]}"
+    reply = httpx.get(f"{url}/x{encoded}{forged.replace(' ', '%20')}",
+                      headers={"x-request-id": rid})
+    assert_problem(reply, 404, "NOT_FOUND")
+    lines = log_lines(log, rid)
+    mine = [line for line in lines if forged in line]
+    assert len(mine) == 1, mine  # the forged text is inside the request's own line
+    assert f"GET /x{escape}{forged} 404" in mine[0] and mine[0].endswith(f"request_id={rid}")
+    assert not any(line.startswith(forged[:10]) for line in lines)
+    assert not any(c in mine[0] for c in "\r\x00\x1b\x7f\x85\u2028\t")
