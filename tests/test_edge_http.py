@@ -186,3 +186,48 @@ def test_control_characters_in_a_path_cannot_forge_a_text_log_line(text_logged, 
     assert f"GET /x{escape}{forged} 404" in mine[0] and mine[0].endswith(f"request_id={rid}")
     assert not any(line.startswith(forged[:10]) for line in lines)
     assert not any(c in mine[0] for c in "\r\x00\x1b\x7f\x85\u2028\t")
+
+
+# --- 2. malformed callback URLs ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def callbacks(tmp_path_factory):
+    """A server that may call back a loopback receiver only; yields (url, receiver)."""
+    from tests.test_fleet import SECRET, Receiver
+
+    receiver = Receiver([])
+    settings = FleetSettings(data_dir=str(tmp_path_factory.mktemp("callbacks")),
+                             webhook_secret=SECRET,
+                             callback_allow=(f"127.0.0.1:{receiver.port}",))
+    with serve(workers=1, fleet_settings=settings) as (url, _):
+        yield url, receiver
+    receiver.server.shutdown()
+
+
+@pytest.mark.parametrize("template", [
+    "http://127.0.0.1:99999/done", "http://127.0.0.1:-1/done", "http://127.0.0.1:0/done",
+    "http://127.0.0.1:8o/done", "http://[127.0.0.1]/done", "http://[127.0.0.1]:{port}/done",
+    "http://[::1/done", "http://user:pw@127.0.0.1:{port}/done", "http://user@127.0.0.1:{port}/",
+    "http://127.0.0.1:{port}/do ne", "http://127.0.0.1:{port}/\r\nx-injected: 1",
+])
+def test_a_malformed_callback_url_or_one_with_userinfo_is_422_naming_it(callbacks, template):
+    url, receiver = callbacks
+    callback = template.format(port=receiver.port)
+    reply = httpx.post(f"{url}/v1/jobs", json={"items": [FAST], "callback_url": callback})
+    assert_problem(reply, 422, "INVALID_REQUEST", "batch.callback_url")
+    assert "pw" not in reply.text
+
+
+def test_a_callback_names_only_host_and_port_in_its_host_header(callbacks):
+    url, receiver = callbacks
+    reply = httpx.post(f"{url}/v1/jobs", json={
+        "items": [FAST], "callback_url": f"http://127.0.0.1:{receiver.port}/done"})
+    assert reply.status_code == 202, reply.text
+    deadline, sent = time.monotonic() + 30, []
+    while not sent:
+        assert time.monotonic() < deadline, "no callback"
+        time.sleep(0.05)
+        sent = [{k.lower(): v for k, v in headers.items()} for headers, _ in receiver.calls]
+        sent = [headers for headers in sent if headers["webhook-id"] == f"job_{reply.json()['id']}"]
+    assert sent[0]["host"] == f"127.0.0.1:{receiver.port}"

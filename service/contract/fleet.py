@@ -4,14 +4,41 @@ from __future__ import annotations
 
 from datetime import datetime
 from typing import Annotated, Literal
+from urllib.parse import SplitResult, urlsplit
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from service.contract.answers import Problem
 from service.contract.plan_request import PlanRequest
 
 MAX_BATCH_ITEMS = 100
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+def callback_parts(url: str) -> SplitResult:
+    """`url` split, or ValueError saying why it cannot be called back: a control character
+    or a space, a malformed host (`[127.0.0.1]`), a port outside 1-65535, or userinfo
+    (`user:pw@`), which a callback never sends. Whether the scheme and host are allowed is
+    the operator's allowlist's to say (service/fleet/callbacks.py)."""
+    if any(ord(c) <= 0x20 or 0x7F <= ord(c) <= 0x9F for c in url):
+        raise ValueError("a URL has no spaces or control characters (percent-encode them)")
+    try:
+        parts = urlsplit(url)
+        port = parts.port  # parsed on access: "99999", "-1" and "x" raise here
+    except ValueError as error:
+        raise ValueError(f"not a valid URL: {error}") from None
+    if "@" in parts.netloc:
+        raise ValueError("a callback URL has no userinfo (user:password@); authenticate "
+                         "the callback by its webhook-signature")
+    if port == 0:
+        raise ValueError("port 0 cannot be connected to: use 1 to 65535")
+    return parts
+
+
+def _callable(url: str | None) -> str | None:
+    if url is not None:
+        callback_parts(url)
+    return url
 
 
 class BatchRequest(BaseModel):
@@ -22,7 +49,8 @@ class BatchRequest(BaseModel):
                                                           "requests, run independently")]
     callback_url: Annotated[str | None, Field(max_length=2048, description=(
         "POSTed the job resource when the job finishes, signed as Standard Webhooks do; "
-        "its host must be on the operator's allowlist (422 CALLBACK_NOT_ALLOWED)"))] = None
+        "its host must be on the operator's allowlist (422 CALLBACK_NOT_ALLOWED)")),
+        AfterValidator(_callable)] = None
 
 
 def _shape(body) -> str:

@@ -21,6 +21,8 @@ from urllib.parse import urlsplit, urlunsplit
 
 import httpx
 
+from service.contract.fleet import callback_parts
+
 log = logging.getLogger("mecaplan.callbacks")
 DEFAULT_PORTS = {"http": 80, "https": 443}
 
@@ -60,7 +62,10 @@ class Allowlist:
 
     async def resolve(self, url: str) -> tuple[str, int]:
         """The address to connect to for `url`, or NotAllowed saying why."""
-        parts = urlsplit(url)
+        try:  # a URL stored before its checks existed may be malformed
+            parts = callback_parts(url)
+        except ValueError as error:
+            raise NotAllowed(str(error)) from None
         if parts.scheme not in DEFAULT_PORTS or not parts.hostname:
             raise NotAllowed("a callback_url is an http or https URL with a host")
         port = parts.port or DEFAULT_PORTS[parts.scheme]
@@ -99,12 +104,15 @@ class Webhooks:
         async with httpx.AsyncClient(follow_redirects=False, timeout=self.timeout_s) as client:
             while True:
                 try:
-                    address, port = await self.allowlist.resolve(url)
+                    address, port = await self.allowlist.resolve(url)  # url checked here
+                    # the Host header names the host and its port, never userinfo
+                    host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname
+                    host_header = f"{host}:{parts.port}" if parts.port else host
                     netloc = f"[{address}]:{port}" if ":" in address else f"{address}:{port}"
                     timestamp = int(time.time())
                     response = await client.post(
                         urlunsplit(parts._replace(netloc=netloc)), content=body,
-                        headers={"host": parts.netloc, "content-type": "application/json",
+                        headers={"host": host_header, "content-type": "application/json",
                                  "webhook-id": msg_id, "webhook-timestamp": str(timestamp),
                                  "webhook-signature": sign(self.secret, msg_id, timestamp,
                                                            body)},
