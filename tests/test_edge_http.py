@@ -231,3 +231,27 @@ def test_a_callback_names_only_host_and_port_in_its_host_header(callbacks):
         sent = [{k.lower(): v for k, v in headers.items()} for headers, _ in receiver.calls]
         sent = [headers for headers in sent if headers["webhook-id"] == f"job_{reply.json()['id']}"]
     assert sent[0]["host"] == f"127.0.0.1:{receiver.port}"
+
+
+# --- 3. the idempotency fingerprint is over the JSON value ----------------------------------
+
+
+def test_an_idempotency_key_sees_the_json_value_not_its_spelling(url):
+    key = {"Idempotency-Key": f"value-{uuid.uuid4().hex}", "content-type": "application/json"}
+    first = httpx.post(f"{url}/v1/plans", headers=key, timeout=60, content=(
+        b'{"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5}, "clearance": 0,'
+        b' "controllers": ["direct"], "validate": false}'))
+    assert first.status_code == 200, first.text
+    for same in (  # 0.0 for 0, keys reordered, no whitespace, 1.5 as 15e-1, an escaped letter
+            b'{"validate":false,"controllers":["direct"],"clearance":0.0,'
+            b'"goal":{"y":-0.5,"x":15e-1},"start":{"y":0.0,"x":-0}}',
+            b'{"start":{"x":0e3,"y":0},"goal":{"x":1.50,"y":-5E-1},"clearance":0.000,'
+            b'"controllers":["\\u0064irect"],"validate":false}'):
+        replayed = httpx.post(f"{url}/v1/plans", headers=key, content=same, timeout=60)
+        assert replayed.status_code == 200, replayed.text
+        assert replayed.headers["idempotent-replayed"] == "true"
+        assert replayed.json()["id"] == first.json()["id"]
+    other = httpx.post(f"{url}/v1/plans", headers=key, timeout=60, content=(
+        b'{"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5}, "clearance": 0.001,'
+        b' "controllers": ["direct"], "validate": false}'))
+    assert_problem(other, 409, "IDEMPOTENCY_KEY_REUSED")

@@ -1,9 +1,11 @@
 """Idempotency-Key on POST /v1/plans and POST /v1/jobs.
 
-The same key (per API key) with the same body, compared as canonical JSON, replays the first
-answer; another body is 409 IDEMPOTENCY_KEY_REUSED; a request whose key is held by one still
-being served is 409 IDEMPOTENCY_KEY_IN_USE (it does not wait). A request that failed releases
-its key. The keys live in the store (service/fleet/store.py), so replicas share them.
+The same key (per API key) with the same body, compared as the JSON value it parses to (key
+order, whitespace, escapes and the spelling of numbers do not count: 0, 0.0 and 0e5 are one
+number), replays the first answer; another body is 409 IDEMPOTENCY_KEY_REUSED; a request
+whose key is held by one still being served is 409 IDEMPOTENCY_KEY_IN_USE (it does not wait).
+A request that failed releases its key. The keys live in the store (service/fleet/store.py),
+so replicas share them.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import asyncio
 import hashlib
 import json
 from collections.abc import Awaitable, Callable
+from decimal import Decimal
 
 from fastapi import Request
 from fastapi.responses import Response
@@ -21,8 +24,29 @@ from service.http.problems import problem
 
 
 def _canonical(body: bytes) -> bytes:
-    return json.dumps(json.loads(body), sort_keys=True, separators=(",", ":"),
-                      ensure_ascii=False).encode()
+    """The body's JSON value as one text: keys sorted, no whitespace, and each number exactly
+    as its decimal value (no float rounding, so 0.1 and 0.10000000000000001 stay apart, as
+    they would for an integer field)."""
+    value = json.loads(body, parse_float=Decimal, parse_int=Decimal, parse_constant=Decimal)
+    return _text(value).encode()
+
+
+def _text(value) -> str:
+    if isinstance(value, dict):
+        return "{" + ",".join(json.dumps(k, ensure_ascii=False) + ":" + _text(v)
+                              for k, v in sorted(value.items())) + "}"
+    if isinstance(value, list):
+        return "[" + ",".join(map(_text, value)) + "]"
+    if isinstance(value, Decimal):
+        if not value.is_finite():
+            return str(value)  # NaN, Infinity, -Infinity (which the schema refuses)
+        sign, digits, exponent = value.as_tuple()
+        text = "".join(map(str, digits)).lstrip("0")
+        if not text:
+            return "0"  # 0, -0, 0.0 and 0e9 alike
+        stripped = text.rstrip("0")  # 1.50 and 150e-2 are 15e-1, exactly
+        return f"{'-' if sign else ''}{stripped}e{exponent + len(text) - len(stripped)}"
+    return json.dumps(value, ensure_ascii=False)  # strings, true, false, null
 
 
 async def once(http: Request, run: Callable[[], Awaitable[Response | tuple[str, Response]]],
