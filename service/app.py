@@ -21,7 +21,7 @@ from service.fleet.context import close_fleet, open_fleet
 from service.fleet.keys import load_keys
 from service.fleet.settings import FleetSettings
 from service.http.auth import ApiKeyGuard
-from service.http.guard import BodyLimit
+from service.http.guard import BodyLimit, HeadAsGet
 from service.http.observability import Metrics, Observe
 from service.http.problems import HTTP_CODES, field_of, methods, problem
 from service.http.routes import exports, health, jobs, maps, plans
@@ -70,8 +70,9 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     for routes in (jobs, maps, exports, health, plans):
         app.include_router(routes.router)
     # Outside Observe, so every layer's answer may be compressed and Observe reads problem
-    # bodies (their codes) uncompressed.
+    # bodies (their codes) uncompressed; HEAD outermost, so it has the GET's very headers.
     app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=GZIP_LEVEL)
+    app.add_middleware(HeadAsGet)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:

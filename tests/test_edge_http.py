@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -255,3 +256,107 @@ def test_an_idempotency_key_sees_the_json_value_not_its_spelling(url):
         b'{"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5}, "clearance": 0.001,'
         b' "controllers": ["direct"], "validate": false}'))
     assert_problem(other, 409, "IDEMPOTENCY_KEY_REUSED")
+
+
+# --- 4. HEAD, WebSocket upgrades, Content-Length with Transfer-Encoding ----------------------
+
+
+@pytest.fixture(scope="module")
+def stored(service):
+    """The session's service with a plan, a job and a map stored: (url, app, path values)."""
+    url, app = service
+    plan = httpx.post(f"{url}/v1/plans", json=FAST, timeout=60).json()["id"]
+    job = httpx.post(f"{url}/v1/jobs", json=FAST).json()["id"]
+    map_id = f"head-{uuid.uuid4().hex[:8]}"
+    version = httpx.put(f"{url}/v1/maps/{map_id}", json={"format": "obstacles", "obstacles": [
+        {"type": "circle", "center": [1.0, 1.0], "radius": 0.2}]}).json()["version"]
+    return url, app, {"plan_id": plan, "job_id": job, "map_id": map_id, "version": version}
+
+
+def get_routes(app) -> list[str]:
+    """Every path of the app that serves GET: the API's (in its OpenAPI document) and the
+    viewer's (its own routes), static files aside."""
+    api = {path for path, item in app.openapi()["paths"].items() if "get" in item}
+    return sorted(api | {route.path for route in app.routes
+                         if "GET" in (getattr(route, "methods", None) or ())})
+
+
+def test_head_answers_every_get_route_with_its_headers_and_no_body(stored, caplog):
+    url, app, values = stored
+    paths = get_routes(app)
+    assert {"/healthz", "/v1/plans/{plan_id}", "/v1/plans/{plan_id}/vda5050/order",
+            "/v1/maps/{map_id}/versions/{version}", "/"} <= set(paths)
+    plain = {"accept-encoding": "identity"}
+    with caplog.at_level(logging.INFO, logger="mecaplan"):
+        for path in [*paths, "/static/viewer.js"]:
+            target = url + path.format(**values) + (
+                "?controller=direct" if path.startswith("/v1/plans/{plan_id}/") else "")
+            got, head = httpx.get(target, headers=plain), httpx.head(target, headers=plain)
+            assert got.status_code == 200, (path, got.text[:300])
+            assert head.status_code == 200 and head.content == b"", path
+            assert head.headers["content-type"] == got.headers["content-type"], path
+            assert head.headers["x-request-id"] and head.headers["x-request-id"] != \
+                got.headers["x-request-id"]
+            if path not in ("/metrics", "/healthz", "/readyz", "/v1/jobs/{job_id}"):
+                assert head.headers["content-length"] == got.headers["content-length"], path
+        zipped = httpx.head(f"{url}/v1/plans/{values['plan_id']}",
+                            headers={"accept-encoding": "gzip"})
+        time.sleep(0.2)
+    assert zipped.headers["content-encoding"] == "gzip" and zipped.content == b""
+    heads = [r for r in caplog.records if getattr(r, "method", None) == "HEAD"]
+    assert len(heads) >= len(paths) and all(r.status == 200 for r in heads)
+    assert metric(url, 'mecaplan_requests_total{method="HEAD",route="/v1/plans/{plan_id}",'
+                       'status="200"}') >= 1
+
+
+def test_head_of_a_missing_resource_is_its_problem_without_a_body(stored):
+    url, _, _ = stored
+    missing = httpx.head(f"{url}/v1/plans/nothing-here")
+    assert missing.status_code == 404 and missing.content == b""
+    assert missing.headers["content-type"] == PROBLEM_JSON
+    not_allowed = httpx.delete(f"{url}/v1/plans/nothing-here")
+    assert_problem(not_allowed, 405, "METHOD_NOT_ALLOWED")
+    assert not_allowed.headers["allow"] == "GET, HEAD"
+    posted = httpx.head(f"{url}/v1/plans")  # a POST-only route
+    assert posted.status_code == 405 and posted.headers["allow"] == "POST"
+
+
+UPGRADE = (b"GET /healthz HTTP/1.1\r\nHost: t\r\nConnection: Upgrade\r\nUpgrade: websocket\r\n"
+           b"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n")
+
+
+def test_a_websocket_upgrade_is_a_problem_with_a_request_id(service, caplog):
+    url, _ = service
+    refused = metric(url, 'mecaplan_refusals_total{code="NOT_FOUND"}')
+    with caplog.at_level(logging.INFO, logger="mecaplan"):
+        received, _ = exchange(port_of(url), UPGRADE + b"X-Request-Id: ws-upgrade-1\r\n\r\n")
+        anonymous, _ = exchange(port_of(url), UPGRADE + b"\r\n")
+    [(status, headers, body)] = answers(received)
+    assert status == 404 and headers["content-type"] == PROBLEM_JSON
+    assert headers["x-request-id"] == "ws-upgrade-1" and headers["connection"] == "close"
+    assert b'"code":"NOT_FOUND"' in body and b"WebSocket" in body
+    [(_, other, _)] = answers(anonymous)
+    assert re.fullmatch("[0-9a-f]{32}", other["x-request-id"])
+    [line] = [r for r in caplog.records if getattr(r, "request_id", None) == "ws-upgrade-1"]
+    assert (line.status, line.method, line.path) == (404, "GET", "/healthz")
+    assert metric(url, 'mecaplan_refusals_total{code="NOT_FOUND"}') == refused + 2
+
+
+@pytest.mark.parametrize("framing", [
+    b"Content-Length: 5\r\nTransfer-Encoding: chunked\r\n",
+    b"Transfer-Encoding: chunked\r\nContent-Length: 0\r\n",
+])
+def test_content_length_with_transfer_encoding_is_400_and_the_connection_closed(service,
+                                                                                 framing):
+    """RFC 9112 6.3: a smuggling attempt; the request after it on the connection is never
+    read."""
+    url, _ = service
+    smuggled = b"GET /healthz HTTP/1.1\r\nHost: t\r\n\r\n"
+    received, waited = exchange(port_of(url), b"POST /v1/plans HTTP/1.1\r\nHost: t\r\n"
+                                + framing + b"X-Request-Id: smuggle-1\r\n\r\n0\r\n\r\n"
+                                + smuggled)
+    [(status, headers, body)] = answers(received)  # one answer: the smuggled GET is dropped
+    assert status == 400 and headers["content-type"] == PROBLEM_JSON
+    assert headers["connection"] == "close" and headers["x-request-id"] == "smuggle-1"
+    assert b'"code":"BAD_REQUEST"' in body and b"Transfer-Encoding" in body
+    assert waited < 5.0  # closed by the server, not by the client's timeout

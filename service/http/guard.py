@@ -4,12 +4,17 @@ uvicorn waits forever for a request that never completes and answers bad HTTP in
 text, so two layers sit in front of the app:
 
 - `guarded_protocol`: a uvicorn HTTP protocol that caps open connections, gives every request
-  a deadline to arrive whole (headers and body) and answers 408 when it does not, and turns
-  h11's refusals (a bad Content-Length, oversized headers) into problem+json.
+  a deadline to arrive whole (headers and body) and answers 408 when it does not, turns h11's
+  refusals (a bad Content-Length, oversized headers) into problem+json, refuses a request with
+  both Content-Length and Transfer-Encoding (400, and the connection closed: RFC 9112 6.3, a
+  smuggling attempt) and a WebSocket upgrade (404 problem+json: no route speaks WebSocket),
+  each with a request id and a log line, before the app sees it.
 - `BodyLimit`: an ASGI layer that reads the body up to MAX_BODY_BYTES (ROUTE_LIMITS for the
   routes that take more: map uploads) and answers 413 beyond.
+- `HeadAsGet`: HEAD on every route that serves GET, which FastAPI's routes do not.
 
-Both answer through the `Refuse` callable they are given, so problems are built in one place.
+The first two answer through the `Refuse` callable they are given, so problems are built in
+one place.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ import h11
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from service.http.observability import request_id as given_request_id
 
 MAX_BODY_BYTES = 1 << 20
 # A 100 m x 60 m grid at 5 cm is a 2.4 MB PGM, 3.2 MB in base64: map uploads may send 16 MiB.
@@ -76,6 +83,24 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
         def send_400_response(self, msg: str) -> None:
             self._answer("BAD_REQUEST", f"not a valid HTTP/1.1 request: {msg}")
 
+        def _should_upgrade(self) -> bool:
+            """uvicorn asks this once a request's headers are read, before the app is run;
+            True (the request answered here) makes it call handle_websocket_upgrade."""
+            names = {name for name, _ in self.headers}
+            if b"content-length" in names and b"transfer-encoding" in names:
+                self._answer("BAD_REQUEST", "a request has Content-Length or Transfer-Encoding, "
+                             "not both (RFC 9112 6.3); the connection is closed", for_request=True)
+                return True
+            if self._get_upgrade() == b"websocket":
+                self._answer("NOT_FOUND", "no route speaks WebSocket: mecaplan's API is plain "
+                             "HTTP (poll GET /v1/jobs/{id}, or name a callback_url)",
+                             for_request=True)
+                return True
+            return super()._should_upgrade()  # another upgrade: warned of, served as HTTP
+
+        def handle_websocket_upgrade(self, event: h11.Request) -> None:
+            """Nothing: _should_upgrade has answered the request."""
+
         def _arm(self) -> None:
             self._disarm()
             self._deadline = self.loop.call_later(read_timeout_s, self._timed_out)
@@ -93,8 +118,10 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
             self._answer("REQUEST_TIMEOUT", f"the request did not arrive whole within "
                                             f"{read_timeout_s:g} s")
 
-        def _answer(self, code: str, detail: str) -> None:
+        def _answer(self, code: str, detail: str, for_request: bool = False) -> None:
             """Answer outside the request cycle and close; the app sees a disconnect.
+            `for_request`: the request whose headers were just read (self.scope), which
+            the app never saw: its X-Request-Id is used when it gives a valid one.
 
             The write side is shut first and the rest of the input dropped for LINGER_S:
             closing at once, with the client's bytes unread, would reset the connection
@@ -102,12 +129,17 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
             """
             pending = self.cycle is not None and not self.cycle.response_complete
             request_id = self.scope["state"].get("request_id") if pending else None
+            extra = {}
+            if for_request:
+                request_id = given_request_id(dict(self.headers).get(b"x-request-id"))
+                extra = {"method": self.scope["method"], "path": self.scope["path"]}
             request_id = request_id or uuid.uuid4().hex
             response = refuse(code, detail)
             counted(code)
-            log.warning("%s %s", code, detail, extra={"request_id": request_id,
-                                                      "status": response.status_code,
-                                                      "client": self.client})
+            where = f"{extra['method']} {extra['path']} " if extra else ""
+            log.warning("%s%d %s: %s", where, response.status_code, code, detail,
+                        extra={"request_id": request_id, "status": response.status_code,
+                               "client": self.client, "code": code, **extra})
             if self._refused or self.transport.is_closing():
                 return
             self._refused = True
@@ -174,3 +206,26 @@ class BodyLimit:
                                [{"field": "body", "message": "too large"}],
                                {"connection": "close"})
         await response(scope, receive, send)
+
+
+class HeadAsGet:
+    """HEAD on every route that serves GET (RFC 9110 9.3.2): the app runs the GET, and its
+    status and headers (Content-Length and Content-Encoding included) are answered without the
+    body. The request's state says `method: HEAD`, so its log line and metrics say HEAD. The
+    outermost layer, so the headers are those a GET would get, compression included."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            return await self.app(scope, receive, send)
+        state = scope.setdefault("state", {})
+        state["method"] = "HEAD"
+
+        async def headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                message = message | {"body": b""}
+            await send(message)
+
+        await self.app(scope | {"method": "GET", "state": state}, receive, headers_only)

@@ -89,7 +89,7 @@ class Observe:
         rid = request_id(dict(scope["headers"]).get(b"x-request-id"))
         state = scope.setdefault("state", {})
         state["request_id"] = rid
-        method = scope["method"]
+        method = state.get("method", scope["method"])  # HEAD, served as a GET (guard.py)
         began = time.perf_counter()
         status, problem_body = None, []  # None: the client left before an answer
 

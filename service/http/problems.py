@@ -45,11 +45,15 @@ def field_of(error: dict) -> str:
 
 
 def methods(app, path: str) -> list[str]:
-    """The methods some route of `app` serves at `path` (for a 405's Allow header)."""
-    return [method for method in ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
-            if any(route.matches({"type": "http", "path": path, "method": method,
-                                  "root_path": ""})[0] == Match.FULL
-                   for route in app.router.routes)]
+    """The methods some route of `app` serves at `path` (for a 405's Allow header); HEAD
+    wherever GET is (service/http/guard.py HeadAsGet)."""
+    served = [method for method in ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+              if any(route.matches({"type": "http", "path": path, "method": method,
+                                    "root_path": ""})[0] == Match.FULL
+                     for route in app.router.routes)]
+    if "GET" in served and "HEAD" not in served:
+        served.insert(1, "HEAD")
+    return served
 
 
 def declared(*pairs: tuple[int, str]) -> dict:
