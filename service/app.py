@@ -23,6 +23,7 @@ from service.fleet.settings import FleetSettings
 from service.http.auth import ApiKeyGuard
 from service.http.guard import BodyLimit, HeadAsGet
 from service.http.observability import Metrics, Observe
+from service.http.openapi import for_clients
 from service.http.problems import HTTP_CODES, field_of, methods, problem
 from service.http.routes import exports, health, jobs, maps, plans
 from service.http.viewer import mount_viewer
@@ -53,6 +54,7 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
                               "CasADi MPC) and validates each in MuJoCo. See API.md. Every "
                               "error is application/problem+json with a stable `code`; every "
                               "answer carries X-Request-Id.")
+    for_clients(app)  # the security scheme, and arrays' items (service/http/openapi.py)
     app.state.pool = pool
     app.state.metrics = metrics
     app.state.fleet_settings = settings

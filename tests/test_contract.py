@@ -5,7 +5,9 @@
    7ca5901), compared semantically with `$ref`s resolved. Nothing may be removed (a path, a
    method, a parameter, a response status, a schema property, an enum value, a required flag)
    and nothing retyped (`type`, `format`, `const`, `items`, the presence of `enum`, the member
-   types of `anyOf`/`oneOf`/`allOf`); those fail whatever the allowlist says. Every other
+   types of `anyOf`/`oneOf`/`allOf`; but `items: {}` added or taken away is no retyping: an
+   array without `items` has items of any type, as `{}` says); those fail whatever the
+   allowlist says. Every other
    difference (an added path, property or enum value, a changed description or example...)
    fails unless tests/contract/allowlist.txt lists it (that file's header gives the format).
 2. openapi/openapi.json is what the app generates now, as `make openapi` writes it, so the
@@ -185,7 +187,7 @@ class Differ:
         for k in sorted(b.keys() - a.keys()):  # keywords to values
             if entry_of == "paths" and k in METHODS:
                 self.add("removed", (*tokens, k), True, "method")
-            elif k in TYPE_KEYS:
+            elif k in TYPE_KEYS and not _any_items(k, b[k]):
                 self.add("retyped", (*tokens, k), True, f"no {k} now (was {short(b[k])})")
             elif k == "required" and (b[k] is True or (isinstance(b[k], list) and b[k])):
                 self.add("removed", (*tokens, k), True, f"required {short(b[k])}")
@@ -194,7 +196,7 @@ class Differ:
             else:
                 self.add("removed", (*tokens, k), False)
         for k in sorted(a.keys() - b.keys()):
-            retyped = k in TYPE_KEYS
+            retyped = k in TYPE_KEYS and not _any_items(k, a[k])
             self.add("retyped" if retyped else "added", (*tokens, k), retyped,
                      f"{k} now {short(a[k])}" if retyped else "")
         for k in sorted(b.keys() & a.keys()):
@@ -260,6 +262,11 @@ class Differ:
                      f"{key} member {a_sig[j]}")
         for i, j in sorted(pairs, key=lambda p: p[1]):
             self.node(b[i], a[j], (*tokens, str(j)), None, key)
+
+
+def _any_items(key: str, value: object) -> bool:
+    """`items: {}`: what an array without `items` holds already (anything)."""
+    return key == "items" and value == {}
 
 
 def differences(before: dict, after: dict) -> list[Difference]:
@@ -413,6 +420,15 @@ def test_differ_forbids_retyping():
     assert kinds(differences(array, scalar)) == {
         ("retyped", "/components/schemas/Plan/properties/end/type", True),
         ("retyped", "/components/schemas/Plan/properties/end/items", True)}
+    # An array's items said where they were not: retyped, unless `{}` (any, as before).
+    bare = document({**PLAN, "end": {"type": ["array", "string"]}})
+    for items, kind in (({}, ("added", False)), ({"type": "number"}, ("retyped", True))):
+        said = document({**PLAN, "end": {"type": ["array", "string"], "items": items}})
+        assert kinds(differences(bare, said)) == {
+            (kind[0], "/components/schemas/Plan/properties/end/items", kind[1])}
+    assert kinds(differences(document({**PLAN, "end": {"type": "array", "items": {}}}), bare)) \
+        == {("retyped", "/components/schemas/Plan/properties/end/type", True),
+            ("removed", "/components/schemas/Plan/properties/end/items", False)}
 
 
 def test_differ_lists_additions_and_changes_for_the_allowlist():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict
 
 
 class Time(BaseModel):
@@ -26,6 +26,10 @@ class Quaternion(Vector3):
 
 
 class Pose(BaseModel):
+    # geometry_msgs/Pose, titled RosPose: the request's Pose (x, y, theta) is another model,
+    # and generated clients name their classes by title
+    model_config = ConfigDict(title="RosPose")
+
     position: Vector3
     orientation: Quaternion
 

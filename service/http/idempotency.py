@@ -22,6 +22,16 @@ from fastapi.responses import Response
 from service.http.deps import owner
 from service.http.problems import problem
 
+MAX_KEY = 255
+# The routes' OpenAPI declaration of the header (FastAPI's openapi_extra): they read it
+# themselves, in `once`, so that a bad key is refused with the body's other checks done.
+IDEMPOTENCY_HEADER = {"parameters": [{
+    "name": "Idempotency-Key", "in": "header", "required": False,
+    "schema": {"type": "string", "minLength": 1, "maxLength": MAX_KEY},
+    "description": "Per API key: the same body (as parsed JSON) replays the first answer "
+                   "(Idempotent-Replayed: true); another body is 409 IDEMPOTENCY_KEY_REUSED; "
+                   "while the first is served, 409 IDEMPOTENCY_KEY_IN_USE"}]}
+
 
 def _canonical(body: bytes) -> bytes:
     """The body's JSON value as one text: keys sorted, no whitespace, and each number exactly
@@ -57,9 +67,9 @@ async def once(http: Request, run: Callable[[], Awaitable[Response | tuple[str, 
     if key is None:
         outcome = await run()
         return outcome if isinstance(outcome, Response) else outcome[1]
-    if not 1 <= len(key) <= 255:
-        return problem("INVALID_REQUEST", "an Idempotency-Key is 1 to 255 characters",
-                       [{"field": "Idempotency-Key", "message": "1 to 255 characters"}])
+    if not 1 <= len(key) <= MAX_KEY:
+        return problem("INVALID_REQUEST", f"an Idempotency-Key is 1 to {MAX_KEY} characters",
+                       [{"field": "Idempotency-Key", "message": f"1 to {MAX_KEY} characters"}])
     store, who = http.app.state.fleet.store, owner(http)
     fingerprint = hashlib.sha256(http.url.path.encode() + b"\n" + _canonical(
         await http.body())).hexdigest()

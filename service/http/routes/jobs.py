@@ -18,7 +18,7 @@ from service.fleet.callbacks import NotAllowed
 from service.fleet.context import Fleet, job_resource
 from service.fleet.store import Job
 from service.http.deps import StrictJsonRoute, owner
-from service.http.idempotency import once
+from service.http.idempotency import IDEMPOTENCY_HEADER, once
 from service.http.problems import AUTH_ERRORS, IDEMPOTENCY_ERRORS, NOT_FOUND, documented, problem
 
 router = APIRouter(route_class=StrictJsonRoute)
@@ -31,7 +31,8 @@ def _job_response(job: Job, status_code: int = 200) -> JSONResponse:
 
 @router.post("/v1/jobs", status_code=202, response_model=JobResource,
              responses=documented((422, "INVALID_REQUEST, CALLBACK_NOT_ALLOWED"),
-                                  *IDEMPOTENCY_ERRORS, *AUTH_ERRORS))
+                                  *IDEMPOTENCY_ERRORS, *AUTH_ERRORS),
+             openapi_extra=IDEMPOTENCY_HEADER)
 async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_examples={
         "one plan": {"summary": "One plan request", "value": PLAN_EXAMPLE},
         "batch": {"summary": "A batch", "value": {"items": [PLAN_EXAMPLE, PLAN_EXAMPLE]}}})]):

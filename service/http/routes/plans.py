@@ -19,7 +19,7 @@ from service.contract.problems import DOMAIN_CODES
 from service.fleet import maps
 from service.fleet.context import Fleet
 from service.http.deps import PLAN_200, Answer, AnswerForm, StrictJsonRoute, owner
-from service.http.idempotency import once
+from service.http.idempotency import IDEMPOTENCY_HEADER, once
 from service.http.problems import (
     ANY_ROUTE,
     AUTH_ERRORS,
@@ -54,7 +54,7 @@ PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(*AUTH_ERRORS, *IDEMPOTENCY_ERRO
 PLAN_RESPONSES[503]["headers"] = RETRY
 
 
-@router.post("/v1/plans", responses=PLAN_RESPONSES)
+@router.post("/v1/plans", responses=PLAN_RESPONSES, openapi_extra=IDEMPOTENCY_HEADER)
 async def create_plan(http: Request, form: Answer, request: PlanRequest = Body(  # noqa: B008
         openapi_examples={"case study": {"summary": "The paper's case study",
                                          "value": PLAN_EXAMPLE}})):
