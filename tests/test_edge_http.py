@@ -5,6 +5,7 @@ requests with both Content-Length and Transfer-Encoding."""
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import re
@@ -334,7 +335,8 @@ def test_a_websocket_upgrade_is_a_problem_with_a_request_id(service, caplog):
     [(status, headers, body)] = answers(received)
     assert status == 404 and headers["content-type"] == PROBLEM_JSON
     assert headers["x-request-id"] == "ws-upgrade-1" and headers["connection"] == "close"
-    assert b'"code":"NOT_FOUND"' in body and b"WebSocket" in body
+    assert json.loads(body)["code"] == "NOT_FOUND" and b"WebSocket" in body
+    assert json.loads(body)["errors"][0]["field"] == "Upgrade"
     [(_, other, _)] = answers(anonymous)
     assert re.fullmatch("[0-9a-f]{32}", other["x-request-id"])
     [line] = [r for r in caplog.records if getattr(r, "request_id", None) == "ws-upgrade-1"]
@@ -358,5 +360,6 @@ def test_content_length_with_transfer_encoding_is_400_and_the_connection_closed(
     [(status, headers, body)] = answers(received)  # one answer: the smuggled GET is dropped
     assert status == 400 and headers["content-type"] == PROBLEM_JSON
     assert headers["connection"] == "close" and headers["x-request-id"] == "smuggle-1"
-    assert b'"code":"BAD_REQUEST"' in body and b"Transfer-Encoding" in body
+    assert json.loads(body)["code"] == "BAD_REQUEST"
+    assert json.loads(body)["errors"][0]["field"] == "Transfer-Encoding"
     assert waited < 5.0  # closed by the server, not by the client's timeout

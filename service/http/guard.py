@@ -89,12 +89,13 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
             names = {name for name, _ in self.headers}
             if b"content-length" in names and b"transfer-encoding" in names:
                 self._answer("BAD_REQUEST", "a request has Content-Length or Transfer-Encoding, "
-                             "not both (RFC 9112 6.3); the connection is closed", for_request=True)
+                             "not both (RFC 9112 6.3); the connection is closed",
+                             for_request=True, field="Transfer-Encoding")
                 return True
             if self._get_upgrade() == b"websocket":
                 self._answer("NOT_FOUND", "no route speaks WebSocket: mecaplan's API is plain "
                              "HTTP (poll GET /v1/jobs/{id}, or name a callback_url)",
-                             for_request=True)
+                             for_request=True, field="Upgrade")
                 return True
             return super()._should_upgrade()  # another upgrade: warned of, served as HTTP
 
@@ -118,10 +119,12 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
             self._answer("REQUEST_TIMEOUT", f"the request did not arrive whole within "
                                             f"{read_timeout_s:g} s")
 
-        def _answer(self, code: str, detail: str, for_request: bool = False) -> None:
+        def _answer(self, code: str, detail: str, for_request: bool = False,
+                    field: str | None = None) -> None:
             """Answer outside the request cycle and close; the app sees a disconnect.
             `for_request`: the request whose headers were just read (self.scope), which
-            the app never saw: its X-Request-Id is used when it gives a valid one.
+            the app never saw: its X-Request-Id is used when it gives a valid one. `field`:
+            the header to blame.
 
             The write side is shut first and the rest of the input dropped for LINGER_S:
             closing at once, with the client's bytes unread, would reset the connection
@@ -134,7 +137,7 @@ def guarded_protocol(refuse: Refuse, read_timeout_s: float, max_connections: int
                 request_id = given_request_id(dict(self.headers).get(b"x-request-id"))
                 extra = {"method": self.scope["method"], "path": self.scope["path"]}
             request_id = request_id or uuid.uuid4().hex
-            response = refuse(code, detail)
+            response = refuse(code, detail, field and [{"field": field, "message": detail}])
             counted(code)
             where = f"{extra['method']} {extra['path']} " if extra else ""
             log.warning("%s%d %s: %s", where, response.status_code, code, detail,
