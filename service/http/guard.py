@@ -1,7 +1,8 @@
-"""Slow, oversized and unparsable peers, stopped before they cost the service anything.
+"""Slow, oversized and unparsable peers, stopped before they cost the service anything; and
+HTTP the routes do not speak by themselves.
 
 uvicorn waits forever for a request that never completes and answers bad HTTP in plain
-text, so two layers sit in front of the app:
+text, and FastAPI's routes answer HEAD with 405, so these layers sit in front of the app:
 
 - `guarded_protocol`: a uvicorn HTTP protocol that caps open connections, gives every request
   a deadline to arrive whole (headers and body) and answers 408 when it does not, turns h11's
