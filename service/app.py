@@ -21,8 +21,9 @@ from service.fleet.context import close_fleet, open_fleet
 from service.fleet.keys import load_keys
 from service.fleet.settings import FleetSettings
 from service.http.auth import ApiKeyGuard
-from service.http.guard import BodyLimit
+from service.http.guard import BodyLimit, HeadAsGet
 from service.http.observability import Metrics, Observe
+from service.http.openapi import for_clients
 from service.http.problems import HTTP_CODES, field_of, methods, problem
 from service.http.routes import exports, health, jobs, maps, plans
 from service.http.viewer import mount_viewer
@@ -53,23 +54,27 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
                               "CasADi MPC) and validates each in MuJoCo. See API.md. Every "
                               "error is application/problem+json with a stable `code`; every "
                               "answer carries X-Request-Id.")
+    for_clients(app)  # the security scheme, and arrays' items (service/http/openapi.py)
     app.state.pool = pool
     app.state.metrics = metrics
     app.state.fleet_settings = settings
+    # Each layer added wraps those added before it.
     app.add_middleware(BodyLimit, refuse=problem)
-    app.add_middleware(Observe, metrics=metrics, refuse=problem)
-    mount_viewer(app)
-    if settings.api_keys_file:  # outermost of the guards: 401 before any body is read
+    if settings.api_keys_file:  # outside the body limit: 401 before any body is read
         keys = load_keys(settings.api_keys_file)
         if not keys:
             raise ValueError(f"{settings.api_keys_file} holds no API key: add one with "
                              f"`mecaplan keys add NAME --file {settings.api_keys_file}`")
         app.add_middleware(ApiKeyGuard, keys=keys, problem=problem)
+    # Outside the key guard, so 401 and 429 have a request id, a log line and their counts.
+    app.add_middleware(Observe, metrics=metrics, refuse=problem)
+    mount_viewer(app)
     for routes in (jobs, maps, exports, health, plans):
         app.include_router(routes.router)
-    # Outermost, so every layer's answer may be compressed and Observe reads problem bodies
-    # (their codes) uncompressed.
+    # Outside Observe, so every layer's answer may be compressed and Observe reads problem
+    # bodies (their codes) uncompressed; HEAD outermost, so it has the GET's very headers.
     app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=GZIP_LEVEL)
+    app.add_middleware(HeadAsGet)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:
