@@ -1,6 +1,7 @@
 """Work is estimated and bounded before and during a request (issue 9, item 1)."""
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,8 +9,9 @@ from pydantic import ValidationError
 
 from planners.errors import MecaplanError
 from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
-from service.planning import pipeline
+from service.planning import budget, pipeline
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
+from service.planning.convert import build_robot, build_world
 
 
 def request(**change) -> PlanRequest:
@@ -79,3 +81,105 @@ def test_a_warehouse_map_and_a_realistic_path_fit_the_default_budget():
                    bounds={"min": [0, 0], "max": [100, 50]})
     out = pipeline.run(full)
     assert all(c["validation"] is not None for c in out["controllers"].values())
+
+
+def comb(x0: float, y0: float, teeth: int = 249, down: bool = True) -> dict:
+    """A 4 m comb of `teeth` 0.3 m teeth, 4 * teeth + 4 vertices (bench/budget.py's)."""
+    pitch, s = 4.0 / teeth, -1.0 if down else 1.0
+    points = [(x0, y0 - 0.1 * s)]
+    for i in range(teeth):
+        a = x0 + i * pitch
+        points += [(a, y0 + 0.3 * s), (a + pitch / 2, y0 + 0.3 * s), (a + pitch / 2, y0),
+                   (a + pitch, y0)]
+    points[-1] = (x0 + 4.0, y0 + 0.3 * s)
+    points.append((x0 + 4.0, y0 - 0.1 * s))
+    return {"type": "polygon", "points": [list(p) for p in (points if down else points[::-1])]}
+
+
+def comb_corridor(count: int, teeth: int = 249) -> dict:
+    """Combs in pairs on both sides of a clear corridor along y = 0, teeth towards it."""
+    return {"start": {"x": -0.8, "y": 0.0}, "goal": {"x": (count + 1) // 2 * 4.2 + 0.6, "y": 0.0},
+            "obstacles": [comb(k // 2 * 4.2, 0.95 if k % 2 == 0 else -0.95, teeth, k % 2 == 0)
+                          for k in range(count)]}
+
+
+def estimate(body: dict) -> tuple[float, object]:
+    """The estimate the pipeline checks on the World before planning, and its Work."""
+    req = PlanRequest.model_validate(body)
+    robot = build_robot(req)
+    work = pipeline.work_of(req, robot, build_world(req, robot))
+    return budget.total_s(work), work
+
+
+def test_the_estimate_grows_with_the_pieces_and_vertices_the_simulation_holds():
+    # More teeth near the path: more pieces in MuJoCo's neighbourhood, a larger estimate.
+    few, few_work = estimate(comb_corridor(1, teeth=40))
+    many, many_work = estimate(comb_corridor(1, teeth=200))
+    assert many_work.near_pieces > few_work.near_pieces > 64
+    assert many_work.near_vertices > few_work.near_vertices
+    assert many > few
+    # The same comb beyond the neighbourhood (sim/neighbourhood.py: more than 2 m from the
+    # path in a world of over 64 pieces) is not simulated: it costs less than beside the path.
+    near_body = comb_corridor(1, teeth=200)
+    far_body = near_body | {"obstacles": [comb(0.0, 6.0, teeth=200)]}
+    far, far_work = estimate(far_body)
+    assert far_work.pieces == many_work.pieces and far_work.near_pieces == 0
+    assert far < many
+    # Without validation the simulated pieces cost nothing.
+    bare, _ = estimate(near_body | {"validate": False})
+    assert bare < many
+    # Planning round pieces costs more when the straight line is blocked (tightening).
+    assert budget.planning_s(replace(many_work, search=True)) > budget.planning_s(many_work)
+
+
+def test_the_schedules_cost_more_with_more_simulated_pieces():
+    _, work = estimate(comb_corridor(1))
+    assert budget.simulation_s(replace(work, near_pieces=2000), 5.0) > budget.simulation_s(
+        replace(work, near_pieces=1000), 5.0) > budget.simulation_s(
+        replace(work, near_pieces=0), 5.0)
+    assert budget.compile_s(replace(work, near_vertices=4 * work.near_vertices)) > \
+        budget.compile_s(work)
+
+
+@pytest.mark.parametrize("count", [10, 20])
+def test_a_comb_request_is_refused_before_planning_naming_the_obstacles(count):
+    # Issue 20: ten combs of 1000 vertices (133 kB) were served after 50.8 s; twelve ran into
+    # the deadline. The estimate from the request alone sees them, before the World is built.
+    req = PlanRequest.model_validate(comb_corridor(count))
+    early = pipeline.work_of(req, build_robot(req))
+    assert early.near_pieces >= count * 990
+    with pytest.raises(MecaplanError) as info:
+        pipeline.run(req)
+    assert info.value.code == "WORK_TOO_LARGE"
+    assert info.value.field == "obstacles"
+    assert "before planning" in str(info.value)
+
+
+def test_a_comb_corridor_planned_only_is_served():
+    # The same combs cost little without the simulation: the straight line is clear.
+    out = pipeline.run(PlanRequest.model_validate(
+        comb_corridor(10) | {"validate": False, "controllers": ["direct"]}))
+    assert out["path"]["planner"] == "straight"
+
+
+def test_the_readme_example_is_within_the_budget():
+    seconds, work = estimate(PLAN_EXAMPLE)
+    assert seconds <= DEFAULT_WORK_BUDGET_S / 5
+    assert work.near_pieces == work.pieces == 1
+    assert all(c["validation"]["passed"] for c in pipeline.run(request())["controllers"].values())
+
+
+def test_the_estimate_before_the_world_counts_what_the_world_will_hold():
+    # Read off the request (convex polygons one piece, others their triangles), it equals the
+    # World's own count where no obstacles merge.
+    body = comb_corridor(2) | {"obstacles": [*comb_corridor(2)["obstacles"],
+                                             {"type": "circle", "center": [3.0, 5.0],
+                                              "radius": 0.2},
+                                             {"type": "polygon",
+                                              "points": [[0, 4], [1, 4], [1, 5], [0, 5]]}]}
+    req = PlanRequest.model_validate(body)
+    robot = build_robot(req)
+    early, late = pipeline.work_of(req, robot), pipeline.work_of(req, robot,
+                                                                 build_world(req, robot))
+    assert early.pieces == late.pieces
+    assert early.near_pieces >= late.near_pieces

@@ -51,6 +51,13 @@ class Work:
     own: tuple[tuple[str, Any], ...] = ()  # (controller, its plugin's resolved options)
     planned: bool = False  # planning is done: its cost is spent, not estimated
     obstacles_field: str = "obstacles"  # where the pieces come from: "map" when it names one
+    # What MuJoCo will hold (sim/neighbourhood.py): every piece of a world of up to 64, else
+    # those near the straight line (before planning) or the path (after); None: `pieces`.
+    near_pieces: int | None = None
+    near_vertices: int = 0  # their polygon vertices (a circle counts 1)
+    # Planning searches: not when auto takes the clear straight line, and not counted before the
+    # World exists (that check weighs building it and the schedules; the next one, the search).
+    search: bool = True
 
     def of(self, controller: str) -> Any:
         """The controller's own options, as its plugin resolved them (None: it has none)."""

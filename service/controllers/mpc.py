@@ -26,10 +26,12 @@ from service.controllers.base import ControllerPlugin, Work, legs_at_rest
 from service.controllers.wire import Body, Strict, described
 
 # One MPC step (QP by daqp plus the Python around it): 0.87 ms measured through pipeline.run on
-# 190- and 495-step runs; settling may add MpcController's 400 steps. Validated, it runs again
-# in closed loop (counted whatever validation.mode: an upper bound), settling up to 60 steps.
+# 190- and 495-step runs. Settling may add up to MpcController's 400 steps (SETTLE_STEPS); it
+# took 10-20 on bench/budget.py's calibration set, so a quarter of the cap is counted (a run
+# that uses all of it costs 0.36 s more than counted). Validated, it runs again in closed loop
+# (counted whatever validation.mode: an upper bound), settling up to 60 steps.
 MPC_STEP_S = 1.2e-3
-MPC_SETTLE_STEPS = SETTLE_STEPS
+MPC_SETTLE_STEPS = SETTLE_STEPS // 4
 
 
 class SolveTime(Body):

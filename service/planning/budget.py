@@ -26,12 +26,16 @@ from planners.paths.global_path import (
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
 from sim.model import TIMESTEP
+from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
 DEFAULT_WORK_BUDGET_S = 15.0
 SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
 # MuJoCo steps (sim/model.py's TIMESTEP) per second of wall time: bench/sim.py gave 18000 at
 # 2 ms steps (36x real time) on an idle machine, 16000-17000 at 4 ms (64-69x, CPU time); 6500-8700
 # were measured through pipeline.run while other sessions loaded both cores.
+# bench/budget.py measures CPU time, as the budget counts it: sim/validate.py's Run (contacts,
+# clearance, samples every chunk) made 8600-13500 steps a CPU second on 1300- and 3200-step runs
+# of an empty world, MuJoCo alone 16000 (60 us a step).
 SIM_STEPS_PER_S = 10000.0
 # Building, measuring and serialising one schedule interval (rollout, metrics, JSON).
 INTERVAL_S = 3e-5
@@ -51,12 +55,39 @@ PLANNER_S_PER_ITERATION = {  # (A, B)
 GROWTH_FROM = 5000
 AUTO_S_PER_PIECE_SQUARED = 2.5e-5
 # Above GRID_ABOVE_PIECES auto routes on a grid (planners/paths/grid_route.py): building the World's
-# grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint.
-AUTO_GRID_S_PER_PIECE = 1e-3
+# grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint;
+# today's map has 2919 pieces and a worker keeps its World and grid: a 7 m plan on it took 0.75 s,
+# a 109 m one 1.1 s, tightening included (bench/budget.py).
+AUTO_GRID_S_PER_PIECE = 3e-4
 # Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000
 # samples), 164 us on the 4-obstacle test maze (20000).
 AUTO_S_PER_SAMPLE, AUTO_S_PER_SAMPLE_PIECE = 1.2e-4, 1e-5
-WORLD_S_PER_VERTEX = 2e-5  # merging, triangulating and indexing the obstacles
+# Merging, triangulating and indexing the request's own obstacles (a map's World is built once
+# per worker and kept): 1.3-1.6e-4 s a vertex on combs of 1000 and 2000 vertices, each making
+# about one triangle, its body cores, grown outlines and tree entries (bench/budget.py).
+WORLD_S_PER_VERTEX = 1.5e-4
+# Tightening (planners/paths/tightening.py) a path that does not run straight: its QPs keep a
+# half-plane per leg and nearby piece, so they grow with the pieces near the way (Work.near_pieces,
+# near the straight line before planning): 6e-3 s a piece round one comb of 996 triangles,
+# 3.5e-3 round two (bench/budget.py).
+TIGHTEN_S_PER_NEAR_PIECE = 6e-3
+
+# The simulation's cost per piece MuJoCo holds (Work.near_pieces, sim/neighbourhood.py). Every
+# obstacle is a static body with a mesh or cylinder geom, and each physics step passes them all
+# (kinematics, bounding boxes, the broad phase), then the body clearance probe
+# (sim/clearance.py) bounds every piece every chunk: a step took 60 us with no obstacle, 523 us
+# with 996 comb triangles, 1309 us with 1992 (bench/budget.py, CPU time), the probe's update
+# 0.5 us a piece per 2-step chunk; so per step 0.57 us a piece and 1.6e-4 us a piece squared.
+SIM_S_PER_PIECE_STEP = 5.7e-7
+SIM_S_PER_PIECE_SQUARED_STEP = 1.6e-10
+# Once per controller: sim/neighbourhood.py's World of the near pieces (1.6e-4 s a piece, on a
+# world over SIMULATE_ALL_UP_TO) and the probe's half-planes (6.3e-5 s a piece).
+SIM_SETUP_S_PER_PIECE = 6.3e-5
+NEIGHBOURHOOD_S_PER_PIECE = 1.6e-4
+# Once per request (sim/model.py caches the compiled model): MuJoCo's compiler, 0.079 s for
+# 996 comb triangles and 0.22 s for 1992, growing with the square of the pieces.
+COMPILE_S_PER_PIECE_SQUARED = 6e-8
+COMPILE_S_PER_VERTEX = 5e-6
 
 
 # The request field each generic parameter of Work comes from; each controller names its own
@@ -71,6 +102,10 @@ def planning_s(work: Work) -> float:
     if work.planned:
         return 0.0
     world = WORLD_S_PER_VERTEX * work.vertices
+    if not work.search:  # auto takes the clear straight line (or the World is not built yet)
+        return world
+    if work.algorithm == "auto":
+        world += TIGHTEN_S_PER_NEAR_PIECE * simulated_pieces(work)
     if work.algorithm in TIMED_IN_CPP:
         return world + TIMED_IN_CPP[work.algorithm]
     iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
@@ -95,15 +130,39 @@ def controller_s(work: Work, controller: str, duration: float | None = None) -> 
     seconds = plugin.intervals(work, own, duration) * INTERVAL_S
     seconds += plugin.compute_s(work, own, duration, REGISTRY)
     if work.validate:
-        seconds += (duration + SIM_EXTRA_S) / TIMESTEP / SIM_STEPS_PER_S
+        seconds += simulation_s(work, duration)
     return seconds
+
+
+def simulated_pieces(work: Work) -> int:
+    return work.pieces if work.near_pieces is None else work.near_pieces
+
+
+def simulation_s(work: Work, duration: float) -> float:
+    """Worker seconds of one controller's MuJoCo run: its steps, each dearer with every piece
+    the model holds, and the run's own setup."""
+    pieces = simulated_pieces(work)
+    step = 1.0 / SIM_STEPS_PER_S + SIM_S_PER_PIECE_STEP * pieces + (
+        SIM_S_PER_PIECE_SQUARED_STEP * pieces ** 2)
+    setup = SIM_SETUP_S_PER_PIECE * pieces
+    if work.pieces > SIMULATE_ALL_UP_TO:
+        setup += NEIGHBOURHOOD_S_PER_PIECE * pieces
+    return (duration + SIM_EXTRA_S) / TIMESTEP * step + setup
+
+
+def compile_s(work: Work) -> float:
+    """Worker seconds of compiling the MuJoCo model, once per request."""
+    if not work.validate or not work.controllers:
+        return 0.0
+    return (COMPILE_S_PER_PIECE_SQUARED * simulated_pieces(work) ** 2
+            + COMPILE_S_PER_VERTEX * work.near_vertices)
 
 
 def total_s(work: Work, durations: dict[str, float] | None = None) -> float:
     """The whole request's estimate; `durations` holds the schedules already built."""
     durations = durations or {}
-    return planning_s(work) + sum(controller_s(work, c, durations.get(c))
-                                  for c in work.controllers)
+    return planning_s(work) + compile_s(work) + sum(
+        controller_s(work, c, durations.get(c)) for c in work.controllers)
 
 
 def check(work: Work, budget_s: float, stage: str, defaults: Work,
@@ -136,8 +195,8 @@ def _with_default(work: Work, defaults: Work) -> list[tuple[Work, str]]:
 
 def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> str:
     """The parameter whose default value cuts the estimate most, if that cut is at least
-    twofold; else the obstacles (`obstacles`, or `map`) if planning dominates the estimate,
-    `goal` (the distance) if the schedules do."""
+    twofold; else the obstacles (`obstacles`, or `map`) if their pieces make most of the
+    estimate (planning among them, and simulating them), `goal` (the distance) if not."""
     base = total_s(work, durations)
     best, field = base / 2, None
     for changed, request_field in _with_default(work, defaults):
@@ -146,4 +205,5 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
             best, field = seconds, request_field
     if field is not None:
         return field
-    return work.obstacles_field if planning_s(work) > base / 2 else "goal"
+    bare = replace(work, pieces=0, vertices=0, near_pieces=0, near_vertices=0)
+    return work.obstacles_field if base - total_s(bare, durations) > base / 2 else "goal"

@@ -15,6 +15,9 @@ import time
 import uuid
 from dataclasses import replace
 
+import numpy as np
+import shapely
+
 from planners.control.base import Goal
 from planners.control.direct import least_time
 from planners.control.metrics import measure
@@ -29,6 +32,7 @@ from service.planning import budget, render
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
 from service.planning.map_data import MapData
+from sim import neighbourhood
 from sim.closed_loop import validate_motion
 
 # Domain parameter names -> the request fields they come from (each controller adds its own).
@@ -45,19 +49,91 @@ def _own_work(request, max_wheel_speed: float, distance: float) -> tuple:
         for plugin in REGISTRY if plugin.section is not None)
 
 
-def work_of(request: PlanRequest, robot: Robot, world: World) -> Work:
-    """What the work estimate needs, before planning (straight line, one leg)."""
+def _inline_pieces(request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+    """Per inline obstacle, the convex pieces the World cuts it into (planners/geometry/world.py:
+    one for a circle, a rectangle or a convex polygon, else its n - 2 constrained Delaunay
+    triangles; merging overlaps can only lower it) and its vertices, read off the request."""
+    pieces, vertices = [], []
+    for o in request.obstacles:
+        if o.type != "polygon":
+            pieces.append(1)
+            vertices.append(1 if o.type == "circle" else 4)
+            continue
+        xy = np.asarray(o.points, dtype=float)
+        edges = np.roll(xy, -1, axis=0) - xy
+        turns = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+        convex = bool(np.all(turns >= 0) or np.all(turns <= 0))
+        pieces.append(1 if convex else max(len(xy) - 2, 1))
+        vertices.append(len(xy))
+    return np.array(pieces, dtype=int), np.array(vertices, dtype=int)
+
+
+def _near_inline(request: PlanRequest, robot: Robot, pieces: np.ndarray,
+                 vertices: np.ndarray) -> tuple[int, int]:
+    """The pieces (and vertices) of the inline obstacles whose box comes within the
+    neighbourhood's reach of the straight line, as sim/neighbourhood.py would simulate them
+    (all, in a world of up to SIMULATE_ALL_UP_TO pieces): before the World exists."""
+    if int(pieces.sum()) <= neighbourhood.SIMULATE_ALL_UP_TO:
+        return int(pieces.sum()), int(vertices.sum())
+    boxes = []
+    for o in request.obstacles:
+        if o.type == "circle":
+            (x, y), r = o.center, o.radius
+            boxes.append((x - r, y - r, x + r, y + r))
+        elif o.type == "rectangle":
+            boxes.append((*o.min, *o.max))
+        else:
+            xy = np.asarray(o.points, dtype=float)
+            boxes.append((*xy.min(axis=0), *xy.max(axis=0)))
+    line = shapely.LineString([(request.start.x, request.start.y),
+                               (request.goal.x, request.goal.y)])
+    near = shapely.dwithin(shapely.box(*np.asarray(boxes).T), line,
+                           neighbourhood.NEAR_M + robot.outline.reach + request.clearance)
+    return int(pieces[near].sum()), int(vertices[near].sum())
+
+
+def simulated(world: World, points) -> dict:
+    """The pieces MuJoCo will hold for a path through `points` and their vertices: the
+    Work fields near_pieces and near_vertices, counted as sim/neighbourhood.near picks them."""
+    pieces = world.pieces
+    if len(pieces) > neighbourhood.SIMULATE_ALL_UP_TO:
+        points = np.asarray(points, dtype=float)
+        line = shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
+        hits = world.tree.query(line, predicate="dwithin",
+                                distance=neighbourhood.NEAR_M + world.max_radius
+                                + world.clearance)
+        pieces = [pieces[i] for i in np.unique(hits // len(world.footprint.parts))]
+    polygons = [p.polygon for p in pieces if p.polygon is not None]
+    vertices = int(shapely.get_num_coordinates(polygons).sum()) - len(polygons) if polygons \
+        else 0
+    return {"near_pieces": len(pieces), "near_vertices": vertices + len(pieces) - len(polygons)}
+
+
+def work_of(request: PlanRequest, robot: Robot, world: World | None = None) -> Work:
+    """What the work estimate needs, before planning (straight line, one leg); without
+    `world`, read off the request alone, before the World is built (its inline obstacles)."""
+    distance = math.dist((request.start.x, request.start.y), (request.goal.x, request.goal.y))
+    start, goal = (request.start.x, request.start.y), (request.goal.x, request.goal.y)
+    if world is None:
+        pieces, vertices = _inline_pieces(request)
+        near_pieces, near_vertices = _near_inline(request, robot, pieces, vertices)
+        counts = {"pieces": int(pieces.sum()), "near_pieces": near_pieces,
+                  "near_vertices": near_vertices, "search": False}
+    else:
+        straight = request.planner.algorithm == "auto" and world.with_clearance(
+            request.clearance + request.execution_margin).segment_clear(start, goal)
+        counts = {"pieces": len(world.pieces), "search": not straight,
+                  **simulated(world, [start, goal])}
     vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
                    for o in request.obstacles)
-    distance = math.dist((request.start.x, request.start.y), (request.goal.x, request.goal.y))
     return Work(
-        distance=distance, legs=1, pieces=len(world.pieces), vertices=vertices,
+        distance=distance, legs=1, vertices=vertices,
         algorithm=request.planner.algorithm, iterations=request.planner.iterations,
         wheel_radius=robot.wheel_radius, max_wheel_speed=robot.max_wheel_speed,
         max_wheel_accel=robot.max_wheel_accel,
         controllers=tuple(request.controllers), validate=request.validate_,
         own=_own_work(request, robot.max_wheel_speed, distance),
-        obstacles_field="obstacles" if request.map is None else "map")
+        obstacles_field="obstacles" if request.map is None else "map", **counts)
 
 
 def default_work(work: Work) -> Work:
@@ -88,6 +164,10 @@ def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
 
 def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -> dict:
     robot = build_robot(request)
+    # Twice before planning: from the request alone, so that building a World of many pieces
+    # is refused before it starts, and on the World, which counts the map's pieces too.
+    early = work_of(request, robot)
+    budget.check(early, work_budget_s, "before planning", default_work(early))
     world = build_world(request, robot, map_data)
     work = work_of(request, robot, world)
     defaults = default_work(work)
@@ -100,7 +180,8 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     path = plan(planning, start, (goal.x, goal.y), request.planner.algorithm,
                 request.planner.time_limit, request.planner.seed, request.planner.iterations)
     polyline = path.polyline
-    work = replace(work, distance=polyline.length, legs=len(polyline.legs), planned=True)
+    work = replace(work, distance=polyline.length, legs=len(polyline.legs), planned=True,
+                   **simulated(world, polyline.points))
     budget.check(work, work_budget_s, "after planning", defaults)
     fastest = least_time(polyline, robot, world.heading)
     durations: dict[str, float] = {}
