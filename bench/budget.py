@@ -1,0 +1,281 @@
+"""The work budget against the work: estimate and measured worker CPU time, per request.
+
+    .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--seed 0] [--only NAME]
+
+For a calibration set (the README example, a validated 3 m plan, "comb" polygons of 996
+vertices along a corridor and across the way, 1000 circles, the 300-rack warehouse and
+bench/warehouse.py's ROS map) it prints the estimate the pipeline checks before planning
+(service.planning.budget.total_s on pipeline.work_of's Work, on the World) and after planning,
+the CPU time (time.process_time, this process, warm; the compiled MuJoCo model's cache cleared
+before each run, as a new request finds it) of service.planning.pipeline.run under the
+default budget, the median of --repeat runs, and their ratio. A refused request shows how
+long the refusal took and, where it is feasible, the CPU time of the same request run without
+a budget ("unbounded"), against which its estimate is compared. Then --sweep generated
+requests (fixed seed): each one's CPU time against the budget (none may pass 1.5 x) and its
+estimate. Timings come from this bench, never from tests (tests/test_budget.py asserts the
+behaviour).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import statistics
+import time
+
+import numpy as np
+
+from bench.common import FULL, parser
+from bench.warehouse import MAP_YAML
+from bench.warehouse import warehouse as warehouse_grid
+from planners.errors import MecaplanError
+from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
+from service.controllers.registry import REGISTRY
+from service.formats import ros_map
+from service.formats.obstacles import obstacle_json
+from service.planning import budget, pipeline
+from service.planning.budget import DEFAULT_WORK_BUDGET_S
+from service.planning.convert import build_robot, build_world
+from service.planning.map_data import map_data
+from sim import model as sim_model
+
+TOOTH_PITCH_M, TOOTH_DEPTH_M, SPINE_M = 4.0 / 249, 0.3, 0.1
+
+
+def comb(x0: float, y0: float, width: float = 4.0, teeth: int = 249, down: bool = True) -> dict:
+    """A comb: a spine `width` long at y0 with `teeth` teeth of TOOTH_DEPTH_M towards -y
+    (`down`) or +y, 4 teeth + 4 = 1000 vertices at the default, 996 triangles in the World."""
+    pitch, s = width / teeth, -1.0 if down else 1.0
+    tip = y0 + s * TOOTH_DEPTH_M
+    points = [(x0, y0 - s * SPINE_M)]
+    for i in range(teeth):
+        a = x0 + i * pitch
+        points += [(a, tip), (a + pitch / 2, tip), (a + pitch / 2, y0), (a + pitch, y0)]
+    points[-1] = (x0 + width, tip)
+    points.append((x0 + width, y0 - s * SPINE_M))
+    if not down:
+        points.reverse()
+    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)] for x, y in points]}
+
+
+def comb_corridor(count: int) -> dict:
+    """`count` combs in pairs on both sides of a straight 0.7 m wide corridor along y = 0,
+    teeth towards it: the path exists and runs past every tooth."""
+    obstacles = [comb((k // 2) * 4.2, 0.95 if k % 2 == 0 else -0.95, down=k % 2 == 0)
+                 for k in range(count)]
+    return {"start": {"x": -0.8, "y": 0.0},
+            "goal": {"x": ((count + 1) // 2) * 4.2 + 0.6, "y": 0.0}, "obstacles": obstacles}
+
+
+def comb_across(count: int) -> dict:
+    """`count` combs stacked across the straight line, teeth towards the start: the path goes
+    round them (auto's grid and tightening)."""
+    obstacles = [{**comb(-2.0 * count + 4.4 * k, 1.0, down=True)} for k in range(count)]
+    return {"start": {"x": 0.0, "y": -1.0}, "goal": {"x": 0.0, "y": 3.0}, "obstacles": obstacles}
+
+
+def far_apart_circles(count: int) -> list[dict]:
+    rng = np.random.default_rng(0)
+    centres = rng.uniform(2.0, 60.0, size=(count, 2))
+    return [{"type": "circle", "center": c.tolist(), "radius": 0.1} for c in centres]
+
+
+def racks() -> list[dict]:
+    """tests/test_budget.py's warehouse: 300 racks of 3 m x 1.2 m in 12 rows."""
+    return [{"type": "rectangle", "min": [2 + col * 3.9, 3 + row * 3.9],
+             "max": [5 + col * 3.9, 4.2 + row * 3.9]} for row in range(12) for col in range(25)]
+
+
+def ros_warehouse():
+    """bench/warehouse.py's 100 m x 60 m ROS map as the MapData a worker gets."""
+    from bench.warehouse import pgm
+    obstacles = ros_map.obstacles_from_map_server(MAP_YAML, pgm(warehouse_grid(0)))
+    return map_data("warehouse", 1, "bench-warehouse", {"bounds": [[0.0, 0.0], [100.0, 60.0]]},
+                    json.dumps([obstacle_json(o) for o in obstacles]))
+
+
+def cases() -> list[tuple[str, dict, bool, bool]]:
+    """(name, request, on the ROS warehouse map, feasible without a budget); "plan only" runs
+    the first default controller unvalidated."""
+    one = [REGISTRY.defaults()[0]]
+    plan_only = {"validate": False, "controllers": one}
+    out = [("readme", dict(PLAN_EXAMPLE), False, True),
+           ("full 3 m", dict(FULL), False, True)]
+    for count in (1, 2, 3):
+        out.append((f"comb corridor x{count}", comb_corridor(count), False, count <= 2))
+    out += [("comb corridor x10 (133 kB)", comb_corridor(10), False, False),
+            ("comb corridor x20", comb_corridor(20), False, False),
+            ("comb corridor x10 plan only", comb_corridor(10) | plan_only, False, True),
+            ("comb across x1", comb_across(1), False, True),
+            ("comb across x2 plan only", comb_across(2) | plan_only, False, True),
+            ("1000 circles plan only", {"start": {"x": 0.0, "y": 0.0},
+                                        "goal": {"x": 60.0, "y": 60.0},
+                                        "obstacles": far_apart_circles(1000)} | plan_only,
+             False, True),
+            ("1000 circles 6 m", {"start": {"x": 18.0, "y": 14.0}, "goal": {"x": 20.0, "y": 20.0},
+                                  "obstacles": far_apart_circles(1000)}, False, True),
+            ("racks plan only", {"obstacles": racks(), "start": {"x": 0.0, "y": 0.0},
+                                 "goal": {"x": 99.0, "y": 49.0},
+                                 "bounds": {"min": [0, 0], "max": [100, 50]}} | plan_only,
+             False, True),
+            ("racks 6 m", {**PLAN_EXAMPLE, "obstacles": racks(), "goal": {"x": 6.0, "y": 2.5},
+                           "bounds": {"min": [0, 0], "max": [100, 50]}}, False, True),
+            ("ros warehouse plan only", {"start": {"x": 3.0, "y": 3.0},
+                                         "goal": {"x": 90.0, "y": 55.0},
+                                         "map": {"id": "warehouse"}} | plan_only, True, True),
+            ("ros warehouse 6 m, one", {"start": {"x": 3.0, "y": 3.0},
+                                        "goal": {"x": 9.0, "y": 3.5}, "map": {"id": "warehouse"},
+                                        "controllers": one}, True, True)]
+    return out
+
+
+def estimates(request: PlanRequest, map_value) -> tuple[float, float | None]:
+    """The estimate the pipeline checks on the World before planning, and after planning
+    (None when planning fails)."""
+    robot = build_robot(request)
+    world = build_world(request, robot, map_value)
+    work = pipeline.work_of(request, robot, world)
+    before = budget.total_s(work)
+    try:
+        out = pipeline.run(request, math.inf, map_value)
+    except MecaplanError:
+        return before, None
+    points = np.array(out["path"]["waypoints"])
+    length = out["path"]["length"]
+    from dataclasses import replace
+    after = replace(work, distance=length, legs=len(points) - 1, planned=True,
+                    **pipeline.simulated(world, points))
+    return before, budget.total_s(after)
+
+
+def cpu_run(request: PlanRequest, work_budget_s: float, map_value) -> tuple[float, str]:
+    """CPU seconds of one pipeline.run and its outcome ("ok" or the error code and field)."""
+    sim_model.compiled.cache_clear()
+    began = time.process_time()
+    try:
+        pipeline.run(request, work_budget_s, map_value)
+        outcome = "ok"
+    except MecaplanError as error:
+        outcome = f"{error.code} {error.field}"
+    return time.process_time() - began, outcome
+
+
+def calibration(repeat: int, only: str | None) -> None:
+    print(f"budget {DEFAULT_WORK_BUDGET_S:g} s; CPU s, median of {repeat}\n")
+    print(f"{'case':30} {'pieces':>6} {'near':>6} {'est. before':>11} {'est. after':>10} "
+          f"{'served CPU':>10} {'unbounded':>9} {'ratio':>6}  outcome")
+    warehouse_map = None
+    for name, body, on_map, feasible in cases():
+        if only and only not in name:
+            continue
+        if on_map and warehouse_map is None:
+            warehouse_map = ros_warehouse()
+            pipeline.run(PlanRequest.model_validate(body | {"validate": False}),
+                         math.inf, warehouse_map)  # the worker's cached World of the map
+        value = warehouse_map if on_map else None
+        request = PlanRequest.model_validate(body)
+        robot = build_robot(request)
+        world = build_world(request, robot, value)
+        work = pipeline.work_of(request, robot, world)
+        runs = [cpu_run(request, DEFAULT_WORK_BUDGET_S, value) for _ in range(repeat)]
+        served = statistics.median(r[0] for r in runs)
+        outcome = runs[-1][1]
+        unbounded = None
+        if outcome != "ok" and feasible:
+            unbounded = statistics.median(cpu_run(request, math.inf, value)[0]
+                                          for _ in range(repeat))
+        before, after = estimates(request, value) if feasible else (budget.total_s(work), None)
+        measured = served if outcome == "ok" else unbounded
+        ratio = "" if measured is None else f"{before / measured:6.2f}"
+        print(f"{name:30} {work.pieces:6d} {work.near_pieces:6d} {before:11.2f} "
+              f"{'' if after is None else f'{after:10.2f}':>10} {served:10.2f} "
+              f"{'' if unbounded is None else f'{unbounded:9.2f}':>9} {ratio:>6}  {outcome}",
+              flush=True)
+
+
+def generated(rng: random.Random) -> dict:
+    """A schema-valid plan request: a few metres, a handful of obstacles of every type, any
+    controller subset, planner and robot parameters drawn from their ranges' useful part."""
+    span = rng.choice([2.0, 5.0, 10.0, 20.0])
+    start = {"x": rng.uniform(-span, span), "y": rng.uniform(-span, span),
+             "theta": rng.uniform(-3.0, 3.0)}
+    goal = {"x": rng.uniform(-span, span), "y": rng.uniform(-span, span)}
+    obstacles = []
+    for _ in range(rng.choice([0, 1, 3, 10, 30, 100])):
+        cx, cy = rng.uniform(-span, span), rng.uniform(-span, span)
+        kind = rng.choice(["circle", "rectangle", "polygon"])
+        if kind == "circle":
+            obstacles.append({"type": "circle", "center": [cx, cy],
+                              "radius": rng.choice([0.0, rng.uniform(0.05, 1.0)])})
+        elif kind == "rectangle":
+            w, h = rng.uniform(0.05, 2.0), rng.uniform(0.05, 2.0)
+            obstacles.append({"type": "rectangle", "min": [cx, cy], "max": [cx + w, cy + h]})
+        else:
+            n = rng.choice([3, 5, 12, 40, 200])
+            radii = [rng.uniform(0.1, 1.0) for _ in range(n)]
+            obstacles.append({"type": "polygon", "points": [
+                [cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n)]
+                for i, r in enumerate(radii)]})
+    names = [p.name for p in REGISTRY]
+    body = {"start": start, "goal": goal, "obstacles": obstacles,
+            "clearance": rng.choice([0.0, 0.05, 0.1, 0.25]),
+            "controllers": rng.sample(names, rng.randint(1, len(names))),
+            "validate": rng.random() < 0.6,
+            "planner": {"algorithm": rng.choice(["auto", "auto", "rrtconnect", "rrtstar",
+                                                 "bitstar", "fmt", "aorrtc"])}}
+    if rng.random() < 0.3:
+        body["planner"]["iterations"] = rng.choice([100, 2000, 20000, 200000])
+    if rng.random() < 0.3:
+        body["robot"] = {"max_wheel_speed": rng.uniform(0.5, 40.0),
+                         "max_wheel_accel": rng.uniform(0.1, 50.0),
+                         "wheel_radius": rng.uniform(0.02, 0.2)}
+    return body
+
+
+def sweep(count: int, seed: int) -> None:
+    rng = random.Random(seed)
+    worst, outcomes, ratios = [], {}, []
+    for k in range(count):
+        body = generated(rng)
+        try:
+            request = PlanRequest.model_validate(body)
+        except ValueError:
+            outcomes["schema 422"] = outcomes.get("schema 422", 0) + 1
+            continue
+        cpu, outcome = cpu_run(request, DEFAULT_WORK_BUDGET_S, None)
+        code = outcome.split()[0]
+        outcomes[code] = outcomes.get(code, 0) + 1
+        if outcome == "ok":
+            robot = build_robot(request)
+            work = pipeline.work_of(request, robot, build_world(request, robot))
+            ratios.append((budget.total_s(work) / max(cpu, 1e-3), k))
+        worst.append((cpu, k, outcome))
+    worst.sort(reverse=True)
+    print(f"\nsweep: {count} generated requests (seed {seed}): "
+          + ", ".join(f"{n} {c}" for c, n in sorted(outcomes.items())))
+    print("  most CPU: " + "; ".join(f"#{k} {cpu:.2f} s ({o})" for cpu, k, o in worst[:5]))
+    print(f"  over 1.5 x the budget ({1.5 * DEFAULT_WORK_BUDGET_S:g} s): "
+          f"{sum(cpu > 1.5 * DEFAULT_WORK_BUDGET_S for cpu, _, _ in worst)}")
+    served = sorted(r for r, _ in ratios)
+    if served:
+        print(f"  served: estimate / CPU median {statistics.median(served):.2f}, min "
+              f"{served[0]:.2f}, under 0.5 (estimate less than half): "
+              f"{sum(r < 0.5 for r in served)} of {len(served)}")
+
+
+def main() -> None:
+    options = parser(__doc__)
+    options.add_argument("--repeat", type=int, default=3)
+    options.add_argument("--sweep", type=int, default=300)
+    options.add_argument("--seed", type=int, default=0)
+    options.add_argument("--only", help="only the calibration cases whose name holds this")
+    args = options.parse_args()
+    pipeline.warm_up()
+    calibration(args.repeat, args.only)
+    if args.sweep:
+        sweep(args.sweep, args.seed)
+
+
+if __name__ == "__main__":
+    main()
