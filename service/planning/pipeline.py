@@ -165,9 +165,11 @@ def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
 def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -> dict:
     robot = build_robot(request)
     # Twice before planning: from the request alone, so that building a World of many pieces
-    # is refused before it starts, and on the World, which counts the map's pieces too.
-    early = work_of(request, robot)
-    budget.check(early, work_budget_s, "before planning", default_work(early))
+    # is refused before it starts, and on the World. A request on a map is checked on the
+    # World only: the map's pieces (a World each worker keeps) are not in the request.
+    if request.map is None:
+        early = work_of(request, robot)
+        budget.check(early, work_budget_s, "before planning", default_work(early))
     world = build_world(request, robot, map_data)
     work = work_of(request, robot, world)
     defaults = default_work(work)
