@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--seed 0] [--only NAME]
 
-For a calibration set (the README example, a validated 3 m plan, "comb" polygons of 996
+For a calibration set (the README example, a validated 3 m plan, "comb" polygons of 1000
 vertices along a corridor and across the way, 1000 circles, the 300-rack warehouse and
 bench/warehouse.py's ROS map) it prints the estimate the pipeline checks before planning
 (service.planning.budget.total_s on pipeline.work_of's Work, on the World) and after planning,
