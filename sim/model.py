@@ -28,6 +28,8 @@ from planners.robot.body import ROLLERS, Robot, chassis_half_width, roller_radiu
 # fell from 0.76 to 0.02 mm/s, the 90-degree error rose from 0.003 to 0.15 degrees and the yaw
 # drift on a 10 m diagonal from 0.01 to 0.2 degrees, so not that.
 TIMESTEP = 0.004
+ARENA_BASE_MB = 24  # MuJoCo's default (18 MB here) with room for the robot's contacts
+ARENA_BYTES_PER_PAIR = 4.0  # the broad phase asked 1.85 B per pair of geoms at 2700 pieces
 # PGS rather than Newton: with 4-8 roller contacts it converges in a few sweeps, while Newton
 # builds and factors the 78-dof Hessian; 1.14-1.19x faster overall, every figure above the same
 # to 0.002 degrees and 0.1 mm. CG was 2x slower than Newton, a dense Jacobian 2.2x slower,
@@ -173,6 +175,13 @@ def chassis_height(robot: Robot) -> float:
     return robot.wheel_radius - load / HUB_STIFFNESS
 
 
+def arena_mb(pieces: int) -> int:
+    """MuJoCo's arena for a model with this many obstacle pieces: its broad phase takes memory
+    per pair of geoms (13.5 MB asked at about 2700 pieces overflowed the default 18 MB), so
+    ARENA_BASE_MB plus ARENA_BYTES_PER_PAIR per pair of pieces."""
+    return int(ARENA_BASE_MB + ARENA_BYTES_PER_PAIR * pieces * pieces / 1e6) + 1
+
+
 def mjcf(robot: Robot, world: World | None = None) -> str:
     """The whole scene as an MJCF string."""
     meshes, obstacles = _obstacle_xml(world) if world is not None else ("", "")
@@ -184,6 +193,7 @@ def mjcf(robot: Robot, world: World | None = None) -> str:
     lx = robot.half_length
     height = 0.5 * robot.wheel_radius
     return f"""<mujoco model="mecanum">
+  <size memory="{arena_mb(0 if world is None else len(world.pieces))}M"/>
   <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" solver="{SOLVER}"/>
   <asset>{meshes}</asset>
   <worldbody>
