@@ -8,10 +8,12 @@ class MecaplanError(ValueError):
 
     code = "INVALID_REQUEST"
 
-    def __init__(self, detail: str, field: str | None = None, code: str | None = None):
+    def __init__(self, detail: str, field: str | None = None, code: str | None = None,
+                 errors: tuple[dict, ...] = ()):
         super().__init__(detail)
         self.detail = detail
         self.field = field
+        self.errors = errors  # every {field, message} at fault when several checks failed
         if code is not None:
             self.code = code
 

@@ -16,7 +16,7 @@ from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException
 
-from service.contract.problems import TITLES
+from service.contract.problems import validation_errors
 from service.fleet.context import close_fleet, open_fleet
 from service.fleet.keys import load_keys
 from service.fleet.settings import FleetSettings
@@ -24,7 +24,7 @@ from service.http.auth import ApiKeyGuard
 from service.http.guard import BodyLimit, HeadAsGet
 from service.http.observability import Metrics, Observe
 from service.http.openapi import for_clients
-from service.http.problems import HTTP_CODES, field_of, methods, problem
+from service.http.problems import HTTP_CODES, methods, problem
 from service.http.routes import exports, health, jobs, maps, plans
 from service.http.viewer import mount_viewer
 from service.planning.pool import WorkerPool
@@ -71,6 +71,7 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     mount_viewer(app)
     for routes in (jobs, maps, exports, health, plans):
         app.include_router(routes.router)
+    app.include_router(maps.uploads)
     # Outside Observe, so every layer's answer may be compressed and Observe reads problem
     # bodies (their codes) uncompressed; HEAD outermost, so it has the GET's very headers.
     app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=GZIP_LEVEL)
@@ -78,11 +79,7 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, error: RequestValidationError) -> JSONResponse:
-        errors = [{"field": field_of(e), "message": e["msg"]} for e in error.errors()]
-        # a schema validator may name its own problem code as the error type (a factsheet's)
-        code = next((e["type"] for e in error.errors() if e["type"] in TITLES),
-                    "INVALID_REQUEST")
-        return problem(code, "; ".join(f"{e['field']}: {e['message']}" for e in errors), errors)
+        return problem(*validation_errors(error.errors()))
 
     @app.exception_handler(HTTPException)
     async def http_error(request: Request, error: HTTPException) -> JSONResponse:

@@ -5,6 +5,8 @@ the API process does no geometry for an export (its workers do)."""
 
 from __future__ import annotations
 
+import asyncio
+import json
 import time
 
 import httpx
@@ -138,3 +140,31 @@ def test_a_map_upload_is_converted_in_a_worker_not_in_the_api_process(running):
     assert stored.status_code == 201, stored.text
     assert app.state.pool.pids() == workers
     assert worker > api, (api, worker)
+
+
+def test_healthz_answers_while_refused_uploads_are_read_in_workers(running):
+    """The edge stays responsive: two 4.5 MB uploads (50 000 triangles, over the pieces a map
+    may have) are checked, validated and refused in the workers, and /healthz answers within
+    1 s all the while (bench/isolation.py measures the latency)."""
+    url, _ = running
+    corners = np.random.default_rng(3).uniform(0.0, 200.0, (50_000, 2)).round(3).tolist()
+    body = json.dumps({"format": "obstacles", "obstacles": [
+        {"type": "polygon", "points": [[x, y], [x + 0.1, y], [x, y + 0.1]]}
+        for x, y in corners]}).encode()
+
+    async def load():
+        async with httpx.AsyncClient(timeout=300) as client:
+            uploads = [asyncio.create_task(client.put(
+                f"{url}/v1/maps/too-many-{i}", content=body,
+                headers={"content-type": "application/json"})) for i in range(2)]
+            waits = []
+            while not all(u.done() for u in uploads):
+                began = time.monotonic()
+                assert (await client.get(f"{url}/healthz", timeout=5)).status_code == 200
+                waits.append(time.monotonic() - began)
+                await asyncio.sleep(0.05)
+            return [u.result() for u in uploads], waits
+
+    answers, waits = asyncio.run(load())
+    assert [a.json()["code"] for a in answers] == ["MAP_TOO_COMPLEX"] * 2
+    assert waits and max(waits) < 1.0, max(waits)

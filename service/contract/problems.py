@@ -67,3 +67,24 @@ def problem_body(code: str, detail: str, errors: list[dict] | None = None) -> Pr
     code = code if code in TITLES else "INVALID_REQUEST"
     return Problem(type=f"urn:mecaplan:problem:{code}", title=TITLES[code],
                    status=STATUS.get(code, 422), detail=detail, code=code, errors=errors or [])
+
+
+def field_of(error: dict) -> str:
+    """A pydantic error location as a dotted request field ("obstacles.3.radius"). The tags
+    pydantic adds for the members of a plain union ("constrained-int", "literal['auto']") are
+    not fields and are left out; a discriminated union's tag ("circle") is kept, and a tag
+    that names no member is blamed on the tag's own field ("validation.disturbance.kind")."""
+    if error["type"] == "json_invalid":
+        return "body"
+    parts = [str(p) for p in error["loc"] if p != "body"]
+    if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        parts.append(str(error.get("ctx", {}).get("discriminator", "")).strip("'\""))
+    return ".".join(p for p in parts if p and not any(c in p for c in "-[(")) or "body"
+
+
+def validation_errors(errors: list[dict]) -> tuple[str, str, list[dict]]:
+    """pydantic's errors as a problem: its code (a validator may name one as the error type, as
+    the factsheet's does), its detail and its fields."""
+    fields = [{"field": field_of(e), "message": e["msg"]} for e in errors]
+    code = next((e["type"] for e in errors if e["type"] in TITLES), "INVALID_REQUEST")
+    return code, "; ".join(f"{e['field']}: {e['message']}" for e in fields), fields

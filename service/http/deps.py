@@ -3,12 +3,13 @@
 `owner` is the API key id a request runs as (service/http/auth.py leaves it in the request's
 state); `Answer` reads ?format and ?include into an AnswerForm, which shapes a plan the way
 service/planning/render.py renders the compact form; `StrictJsonRoute` checks a body is strict
-JSON (service/http/strictjson.py) before pydantic sees it.
+JSON (service/contract/strictjson.py) before pydantic sees it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import re
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
@@ -18,8 +19,8 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from starlette.responses import Response
 
+from service.contract import strictjson
 from service.contract.answers import CompactPlan, Plan
-from service.http import strictjson
 from service.http.problems import problem
 from service.planning.render import INCLUDES, compact
 
@@ -29,8 +30,19 @@ def owner(http: Request) -> str:
     return getattr(http.state, "key_id", "")
 
 
+def encoding_problem(request: Request) -> Response | None:
+    """415 for a compressed body: it is not read as if it were JSON."""
+    encoding = request.headers.get("content-encoding", "identity").strip().lower()
+    if encoding == "identity":
+        return None
+    detail = (f"Content-Encoding {encoding!r} is not accepted: send the JSON body "
+              "uncompressed (answers are gzip-compressed on Accept-Encoding)")
+    return problem("UNSUPPORTED_MEDIA_TYPE", detail,
+                   [{"field": "Content-Encoding", "message": detail}])
+
+
 class StrictJsonRoute(APIRoute):
-    """A route whose body must be strict JSON (service/http/strictjson.py) before it is
+    """A route whose body must be strict JSON (service/contract/strictjson.py) before it is
     validated."""
 
     def get_route_handler(self):
@@ -39,12 +51,9 @@ class StrictJsonRoute(APIRoute):
             return handler
 
         async def checked(request: Request) -> Response:
-            encoding = request.headers.get("content-encoding", "identity").strip().lower()
-            if encoding != "identity":  # a compressed body is not read as if it were JSON
-                detail = (f"Content-Encoding {encoding!r} is not accepted: send the JSON body "
-                          "uncompressed (answers are gzip-compressed on Accept-Encoding)")
-                return problem("UNSUPPORTED_MEDIA_TYPE", detail,
-                               [{"field": "Content-Encoding", "message": detail}])
+            refused = encoding_problem(request)
+            if refused is not None:
+                return refused
             error = strictjson.check(await request.body())
             if error is not None:
                 return problem("INVALID_REQUEST", error.message,
@@ -90,3 +99,27 @@ Answer = Annotated[AnswerForm, Depends(answer_form)]
 PLAN_200 = {200: {"model": Plan | CompactPlan, "description": (
     "The plan: Plan, or CompactPlan with format=compact; gzip-encoded when the request "
     "accepts it (Accept-Encoding: gzip)")}}
+
+
+class WorkerBodyRoute(APIRoute):
+    """A route whose body is checked, validated and used in a worker, not here: the endpoint
+    is called as endpoint(path parameter, request, body bytes). Its signature still declares
+    the body's model, so the OpenAPI document shows it, and the path parameter is checked
+    here against the pattern it declares, answered as FastAPI would ("path.NAME")."""
+
+    def get_route_handler(self):
+        (name, pattern), = ((p.name, p.field_info.metadata[0].pattern)
+                            for p in self.dependant.path_params)
+
+        async def handle(request: Request) -> Response:
+            refused = encoding_problem(request)
+            if refused is not None:
+                return refused
+            value = request.path_params[name]
+            if not re.fullmatch(pattern, value):
+                message = f"String should match pattern '{pattern}'"
+                return problem("INVALID_REQUEST", f"path.{name}: {message}",
+                               [{"field": f"path.{name}", "message": message}])
+            return await self.endpoint(value, request, await request.body())
+
+        return handle

@@ -31,19 +31,6 @@ def problem(code: str, detail: str, errors: list[dict] | None = None,
                         headers=headers)
 
 
-def field_of(error: dict) -> str:
-    """A pydantic error location as a dotted request field ("obstacles.3.radius"). The tags
-    pydantic adds for the members of a plain union ("constrained-int", "literal['auto']") are
-    not fields and are left out; a discriminated union's tag ("circle") is kept, and a tag
-    that names no member is blamed on the tag's own field ("validation.disturbance.kind")."""
-    if error["type"] == "json_invalid":
-        return "body"
-    parts = [str(p) for p in error["loc"] if p != "body"]
-    if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
-        parts.append(str(error.get("ctx", {}).get("discriminator", "")).strip("'\""))
-    return ".".join(p for p in parts if p and not any(c in p for c in "-[(")) or "body"
-
-
 def methods(app, path: str) -> list[str]:
     """The methods some route of `app` serves at `path` (for a 405's Allow header); HEAD
     wherever GET is (service/http/guard.py HeadAsGet)."""

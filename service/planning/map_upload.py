@@ -3,8 +3,9 @@
 A ROS map_server grid's occupied (and, by default, unknown) cells merged into rectangles
 (service/formats/ros_map.py), GeoJSON polygons with their holes (geojson.py), or obstacles with
 their overlaps merged (planners/geometry/obstacles.py); the pieces the World makes of them are
-what the limit counts. It runs in a worker (service/planning/pool.py, the `map` job), so a
-large or hostile upload costs a worker under the deadline, never the API process.
+what the limit counts. It runs in a worker (service/planning/pool.py, the `map` job), from the
+body as sent (its strict JSON check and validation too), so a large or hostile upload costs a
+worker under the deadline, never the API process or its event loop.
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ import base64
 import binascii
 import json
 
-from pydantic import TypeAdapter
+from pydantic import TypeAdapter, ValidationError
 
 from planners.errors import MecaplanError
 from planners.geometry.footprint import POINT
 from planners.geometry.obstacles import merge
 from planners.geometry.world import World, bounding_box
+from service.contract import strictjson
 from service.contract.maps import (
     MAX_MAP_OBSTACLES,
     GeoJsonMapIn,
@@ -26,6 +28,7 @@ from service.contract.maps import (
     ObstaclesMapIn,
     RosMapIn,
 )
+from service.contract.problems import validation_errors
 from service.controllers.wire import COORDINATE_LIMIT_M
 from service.formats import geojson, ros_map
 from service.formats.obstacles import obstacle_json
@@ -34,11 +37,22 @@ from service.planning.convert import obstacles_of
 UPLOAD = TypeAdapter(MapUpload)
 
 
-def convert_upload(text: str) -> tuple[str, dict]:
-    """The upload (validated JSON, as the API read it) converted: its obstacles as the stored
-    JSON text, and the summary stored with them."""
-    obstacles, summary = convert(UPLOAD.validate_json(text))
-    return json.dumps([obstacle_json(o) for o in obstacles]), summary
+def read_upload(body: bytes) -> tuple[str, dict]:
+    """The upload's body, as the client sent it, checked as strict JSON, validated and
+    converted: its obstacles as the stored JSON text, and the summary stored with them (with
+    the upload's format, which the store keeps beside it). A body
+    the contract refuses raises MecaplanError with every field at fault, as the API's own
+    validation would answer it (service/contract/problems.py `validation_errors`)."""
+    bad = strictjson.check(body)
+    if bad is not None:
+        raise MecaplanError(bad.message, bad.field)
+    try:
+        upload = UPLOAD.validate_json(body)
+    except ValidationError as error:
+        code, detail, fields = validation_errors(error.errors())
+        raise MecaplanError(detail, fields[0]["field"], code, tuple(fields)) from None
+    obstacles, summary = convert(upload)
+    return json.dumps([obstacle_json(o) for o in obstacles]), summary | {"format": upload.format}
 
 
 def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, dict]:

@@ -56,6 +56,11 @@ class DomainFailure:
     code: str
     detail: str
     field: str | None
+    errors: tuple[dict, ...] = ()  # every field at fault, when there are several
+
+    def problem_errors(self) -> list[dict]:
+        """The problem's errors[]: each field at fault, or the one the failure names."""
+        return list(self.errors) or [{"field": self.field or "body", "message": self.detail}]
 
 
 def pool_failure(error: Exception, deadline_s: float, subject: str = "request"
@@ -100,12 +105,13 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
                 conn.send(("ok", exports.run_export(job, map_data)))
                 continue
             if kind == "map":
-                conn.send(("ok", map_upload.convert_upload(job)))
+                conn.send(("ok", map_upload.read_upload(job)))
                 continue
             request = PlanRequest.model_validate_json(job)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
         except MecaplanError as error:
-            conn.send(("domain", DomainFailure(error.code, error.detail, error.field)))
+            conn.send(("domain", DomainFailure(error.code, error.detail, error.field,
+                                               error.errors)))
         except Exception:  # a bug, not bad input: reported as such, the worker lives on
             conn.send(("error", traceback.format_exc(limit=5)))
 
@@ -269,9 +275,10 @@ class WorkerPool:
         on; DomainFailure; raises Overloaded, Timeout, WorkerCrashed as `run` does."""
         return await self._submit(("export", job, map_data), deadline_s)
 
-    async def convert_map(self, upload: str, deadline_s: float | None = None):
-        """A map upload (its validated JSON) converted in a worker (service/planning/
-        map_upload.py): (obstacles JSON text, summary), or DomainFailure; raises as `run`."""
+    async def convert_map(self, upload: bytes, deadline_s: float | None = None):
+        """A map upload (the request's body, as sent) checked, validated and converted in a
+        worker (service/planning/map_upload.py): (obstacles JSON text, summary), or
+        DomainFailure; raises as `run`."""
         return await self._submit(("map", upload, None), deadline_s)
 
     async def _submit(self, message: tuple, deadline_s: float | None):

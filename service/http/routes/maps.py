@@ -20,7 +20,7 @@ from service.contract.maps import MAX_MAP_OBSTACLES, MapUpload
 from service.contract.plan_request import MAP_ID_PATTERN
 from service.fleet.store import MapVersion
 from service.formats import ros_map
-from service.http.deps import StrictJsonRoute, owner
+from service.http.deps import StrictJsonRoute, WorkerBodyRoute, owner
 from service.http.guard import MAX_MAP_BODY_BYTES
 from service.http.problems import ANY_ROUTE, declared, problem
 from service.planning.pool import (
@@ -33,6 +33,7 @@ from service.planning.pool import (
 
 log = logging.getLogger("mecaplan")
 router = APIRouter(route_class=StrictJsonRoute)
+uploads = APIRouter(route_class=WorkerBodyRoute)  # PUT: the body is read in a worker
 
 UPLOAD_RESPONSES = ANY_ROUTE | declared(
     (413, f"PAYLOAD_TOO_LARGE: body over {MAX_MAP_BODY_BYTES} bytes; MAP_TOO_LARGE: an image "
@@ -51,7 +52,7 @@ def _version(found: MapVersion) -> dict:
             "created": datetime.fromtimestamp(found.created, UTC).isoformat(), **found.summary}
 
 
-@router.put("/v1/maps/{map_id}", status_code=201, responses=UPLOAD_RESPONSES | {
+@uploads.put("/v1/maps/{map_id}", status_code=201, responses=UPLOAD_RESPONSES | {
     201: {"model": MapVersionInfo, "description": "the version stored"}})
 async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload, Body(
         openapi_examples={"obstacles": {"summary": "Two racks", "value": {
@@ -62,9 +63,12 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
     map_server grid's occupied (and, by default, unknown) cells merged into rectangles, with
     the origin at the lower-left pixel and its yaw applied; GeoJSON polygons (holes kept); or
     mecaplan obstacles (overlaps merged). Answers the version, 201, with its `Location`."""
+    # `upload` arrives as the body's bytes (WorkerBodyRoute): its strict JSON check, its
+    # validation against the model above and its conversion all run in a worker, so a large
+    # or hostile upload costs a worker, never this process or its event loop.
     pool = http.app.state.pool
-    try:  # in a worker: a large or hostile upload costs a worker, never this process
-        converted = await pool.convert_map(upload.model_dump_json())
+    try:
+        converted = await pool.convert_map(upload)
     except Overloaded:
         return problem("OVERLOADED", "too many requests in flight; retry later")
     except (Timeout, WorkerCrashed, RuntimeError) as error:
@@ -72,11 +76,10 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
             log.error("map conversion failed: %s", error)
         return problem(*pool_failure(error, pool.deadline_s))
     if isinstance(converted, DomainFailure):
-        return problem(converted.code, converted.detail, [{"field": converted.field or "body",
-                                                           "message": converted.detail}])
+        return problem(converted.code, converted.detail, converted.problem_errors())
     obstacles, summary = converted
     stored = await asyncio.to_thread(http.app.state.fleet.store.put_map, owner(http), map_id,
-                                     upload.format, summary, obstacles)
+                                     summary.pop("format"), summary, obstacles)
     return JSONResponse(_version(stored), status_code=201,
                         headers={"Location": f"/v1/maps/{map_id}/versions/{stored.version}"})
 
