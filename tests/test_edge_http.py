@@ -9,7 +9,6 @@ import json
 import logging
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ import pytest
 
 from service.fleet import keys as auth
 from service.fleet.settings import FleetSettings
-from tests.support.server import free_port, serve, wait_healthy
+from tests.support.server import free_port, raw_exchange, serve, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEM_JSON = "application/problem+json"
@@ -36,18 +35,6 @@ def assert_problem(reply: httpx.Response, status: int, code: str, field: str | N
     assert reply.json()["code"] == code
     if field is not None:
         assert field in [e["field"] for e in reply.json()["errors"]], reply.json()
-
-
-def exchange(port: int, data: bytes, wait_s: float = 10.0) -> tuple[bytes, float]:
-    """`data` sent on a fresh connection; all that is read until the server closes, and when
-    it closed (seconds after sending)."""
-    with socket.create_connection(("127.0.0.1", port)) as sock:
-        sock.settimeout(wait_s)
-        sock.sendall(data)
-        began, received = time.perf_counter(), b""
-        while chunk := sock.recv(65536):
-            received += chunk
-        return received, time.perf_counter() - began
 
 
 def answers(received: bytes) -> list[tuple[int, dict[str, str], bytes]]:
@@ -330,8 +317,8 @@ def test_a_websocket_upgrade_is_a_problem_with_a_request_id(service, caplog):
     url, _ = service
     refused = metric(url, 'mecaplan_refusals_total{code="NOT_FOUND"}')
     with caplog.at_level(logging.INFO, logger="mecaplan"):
-        received, _ = exchange(port_of(url), UPGRADE + b"X-Request-Id: ws-upgrade-1\r\n\r\n")
-        anonymous, _ = exchange(port_of(url), UPGRADE + b"\r\n")
+        received, _ = raw_exchange(port_of(url), UPGRADE + b"X-Request-Id: ws-upgrade-1\r\n\r\n")
+        anonymous, _ = raw_exchange(port_of(url), UPGRADE + b"\r\n")
     [(status, headers, body)] = answers(received)
     assert status == 404 and headers["content-type"] == PROBLEM_JSON
     assert headers["x-request-id"] == "ws-upgrade-1" and headers["connection"] == "close"
@@ -354,7 +341,7 @@ def test_content_length_with_transfer_encoding_is_400_and_the_connection_closed(
     read."""
     url, _ = service
     smuggled = b"GET /healthz HTTP/1.1\r\nHost: t\r\n\r\n"
-    received, waited = exchange(port_of(url), b"POST /v1/plans HTTP/1.1\r\nHost: t\r\n"
+    received, waited = raw_exchange(port_of(url), b"POST /v1/plans HTTP/1.1\r\nHost: t\r\n"
                                 + framing + b"X-Request-Id: smuggle-1\r\n\r\n0\r\n\r\n"
                                 + smuggled)
     [(status, headers, body)] = answers(received)  # one answer: the smuggled GET is dropped

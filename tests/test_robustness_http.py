@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from service.server import ServerSettings
-from tests.support.server import free_port, serve, wait_healthy
+from tests.support.server import free_port, raw_exchange, serve, wait_healthy
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = {"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5},
@@ -34,17 +34,6 @@ def assert_problem(reply: httpx.Response, status: int, code: str, field: str | N
     assert body["type"] == f"urn:mecaplan:problem:{code}"
     if field is not None:
         assert field in [e["field"] for e in body["errors"]], body
-
-
-def raw_exchange(port: int, data: bytes, wait_s: float = 10.0) -> tuple[bytes, float]:
-    """Send `data` on a fresh connection; everything read until the server closes, and when."""
-    with socket.create_connection(("127.0.0.1", port)) as sock:
-        sock.settimeout(wait_s)
-        sock.sendall(data)
-        began, received = time.perf_counter(), b""
-        while chunk := sock.recv(65536):
-            received += chunk
-        return received, time.perf_counter() - began
 
 
 def parse_raw(received: bytes) -> tuple[int, dict[str, str], dict]:

@@ -8,15 +8,26 @@ for the plan routes and the job runner alike.
 
 from __future__ import annotations
 
+import logging
+
+from fastapi import Request
 from fastapi.responses import JSONResponse
 from starlette.routing import Match
 
 from service.contract.answers import Problem
 from service.contract.problems import problem_body
 from service.http.guard import MAX_BODY_BYTES
+from service.planning.pool import (
+    Overloaded,
+    Timeout,
+    WorkerCrashed,
+    WorkerPool,
+    pool_failure,
+)
 
 PROBLEM_JSON = "application/problem+json"
 RETRY_AFTER_S = 2
+log = logging.getLogger("mecaplan")
 HTTP_CODES = {400: "BAD_REQUEST", 404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED"}
 
 
@@ -76,3 +87,18 @@ def documented(*pairs: tuple[int, str]) -> dict:
     """What any route can answer (400, 404, 405, 408, 413, 500, 503), a malformed id or body
     (422), and these."""
     return ANY_ROUTE | declared((422, "INVALID_REQUEST: a malformed id or body"), *pairs)
+
+
+POOL_ERRORS = (Overloaded, Timeout, WorkerCrashed, RuntimeError)
+
+
+def pool_problem(error: Exception, http: Request, pool: WorkerPool, what: str) -> JSONResponse:
+    """The answer to one of the pool's failures (POOL_ERRORS), for every route that runs work in
+    it; a bug (RuntimeError: its text is the worker's traceback) is logged under the request's
+    id, naming `what` failed."""
+    if isinstance(error, Overloaded):
+        return problem("OVERLOADED", "too many requests in flight; retry later")
+    if isinstance(error, RuntimeError):
+        log.error("%s failed in a worker", what, exc_info=(RuntimeError, error, None),
+                  extra={"request_id": getattr(http.state, "request_id", None)})
+    return problem(*pool_failure(error, pool.deadline_s))

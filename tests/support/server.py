@@ -59,3 +59,14 @@ def cpu_seconds(pid: int) -> float:
     """User and system CPU time of a process, from /proc."""
     fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def raw_exchange(port: int, data: bytes, wait_s: float = 10.0) -> tuple[bytes, float]:
+    """Send `data` on a fresh connection; everything read until the server closes, and when."""
+    with socket.create_connection(("127.0.0.1", port)) as sock:
+        sock.settimeout(wait_s)
+        sock.sendall(data)
+        began, received = time.perf_counter(), b""
+        while chunk := sock.recv(65536):
+            received += chunk
+        return received, time.perf_counter() - began

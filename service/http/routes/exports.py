@@ -28,8 +28,8 @@ from service.formats import nav_path
 from service.formats.motion import PATH
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
-from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
-from service.planning.pool import DomainFailure, Overloaded, pool_failure
+from service.http.problems import AUTH_ERRORS, POOL_ERRORS, RETRY, documented, pool_problem, problem
+from service.planning.pool import DomainFailure
 
 log = logging.getLogger("mecaplan.exports")
 router = APIRouter()
@@ -88,15 +88,8 @@ async def _export(http: Request, plan_id: str, job: dict, on_map: bool = False) 
     try:
         result = await pool.export(job | {"request": request, "plan": plan},
                                    map_data=map_data)
-    except Overloaded:
-        return problem("OVERLOADED", "too many requests in flight; retry later")
-    except Exception as error:  # Timeout, WorkerCrashed, RuntimeError (a bug, logged)
-        failure = pool_failure(error, pool.deadline_s)
-        if failure is None:
-            raise
-        if isinstance(error, RuntimeError):
-            log.error("export of plan %s failed: %s", plan_id, error)
-        return problem(*failure)
+    except POOL_ERRORS as error:
+        return pool_problem(error, http, pool, f"export of plan {plan_id}")
     if isinstance(result, DomainFailure):
         if result.code not in TITLES:  # e.g. INVALID_ORDER: the writer's bug, not the caller's
             log.error("export of plan %s failed: %s %s", plan_id, result.code, result.detail)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import logging
 from datetime import UTC, datetime
 from typing import Annotated
 
@@ -22,16 +21,11 @@ from service.fleet.store import MapVersion
 from service.formats import ros_map
 from service.http.deps import StrictJsonRoute, WorkerBodyRoute, owner
 from service.http.guard import MAX_MAP_BODY_BYTES
-from service.http.problems import ANY_ROUTE, declared, problem
+from service.http.problems import ANY_ROUTE, POOL_ERRORS, declared, pool_problem, problem
 from service.planning.pool import (
     DomainFailure,
-    Overloaded,
-    Timeout,
-    WorkerCrashed,
-    pool_failure,
 )
 
-log = logging.getLogger("mecaplan")
 router = APIRouter(route_class=StrictJsonRoute)
 uploads = APIRouter(route_class=WorkerBodyRoute)  # PUT: the body is read in a worker
 
@@ -69,12 +63,8 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
     pool = http.app.state.pool
     try:
         converted = await pool.convert_map(upload)
-    except Overloaded:
-        return problem("OVERLOADED", "too many requests in flight; retry later")
-    except (Timeout, WorkerCrashed, RuntimeError) as error:
-        if isinstance(error, RuntimeError):
-            log.error("map conversion failed: %s", error)
-        return problem(*pool_failure(error, pool.deadline_s))
+    except POOL_ERRORS as error:
+        return pool_problem(error, http, pool, "map conversion")
     if isinstance(converted, DomainFailure):
         return problem(converted.code, converted.detail, converted.problem_errors())
     obstacles, summary = converted

@@ -8,7 +8,6 @@ the worker pool (service/planning/pool.py); this module only dispatches and answ
 from __future__ import annotations
 
 import asyncio
-import logging
 
 from fastapi import APIRouter, Body, Request
 from fastapi.responses import Response
@@ -25,20 +24,17 @@ from service.http.problems import (
     AUTH_ERRORS,
     IDEMPOTENCY_ERRORS,
     NOT_FOUND,
+    POOL_ERRORS,
     RETRY,
     declared,
     documented,
+    pool_problem,
     problem,
 )
 from service.planning.pool import (
     DomainFailure,
-    Overloaded,
-    Timeout,
-    WorkerCrashed,
-    pool_failure,
 )
 
-log = logging.getLogger("mecaplan")
 router = APIRouter(route_class=StrictJsonRoute)
 
 PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(*AUTH_ERRORS, *IDEMPOTENCY_ERRORS,
@@ -90,13 +86,8 @@ async def compute(http: Request, request: PlanRequest, map_data=None) -> dict | 
     pool = http.app.state.pool
     try:
         result = await pool.run(request, map_data=map_data)
-    except Overloaded:
-        return problem("OVERLOADED", "too many requests in flight; retry later")
-    except (Timeout, WorkerCrashed, RuntimeError) as error:
-        if isinstance(error, RuntimeError):  # a bug: its text is the worker's traceback
-            log.error("pipeline failed in a worker", exc_info=(RuntimeError, error, None),
-                      extra={"request_id": getattr(http.state, "request_id", None)})
-        return problem(*pool_failure(error, pool.deadline_s))
+    except POOL_ERRORS as error:
+        return pool_problem(error, http, pool, "pipeline")
     if isinstance(result, DomainFailure):
         return problem(result.code, result.detail, [{"field": result.field or "body",
                                                      "message": result.detail}])
