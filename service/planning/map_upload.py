@@ -37,10 +37,10 @@ from service.planning.convert import obstacles_of
 UPLOAD = TypeAdapter(MapUpload)
 
 
-def read_upload(body: bytes) -> tuple[str, dict]:
+def read_upload(body: bytes) -> tuple[str, str, dict]:
     """The upload's body, as the client sent it, checked as strict JSON, validated and
-    converted: its obstacles as the stored JSON text, and the summary stored with them (with
-    the upload's format, which the store keeps beside it). A body
+    converted: its format, its obstacles as the stored JSON text, and the summary stored with
+    them. A body
     the contract refuses raises MecaplanError with every field at fault, as the API's own
     validation would answer it (service/contract/problems.py `validation_errors`)."""
     bad = strictjson.check(body)
@@ -52,7 +52,7 @@ def read_upload(body: bytes) -> tuple[str, dict]:
         code, detail, fields = validation_errors(error.errors())
         raise MecaplanError(detail, fields[0]["field"], code, tuple(fields)) from None
     obstacles, summary = convert(upload)
-    return json.dumps([obstacle_json(o) for o in obstacles]), summary | {"format": upload.format}
+    return upload.format, json.dumps([obstacle_json(o) for o in obstacles]), summary
 
 
 def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, dict]:

@@ -24,13 +24,14 @@ from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
 from planners.geometry.world import World
 from planners.paths.global_path import plan
+from planners.paths.roadmap import obstacle_boxes
 from planners.robot.body import Robot
-from service.contract.plan_request import PlannerIn, PlanRequest, RobotIn
+from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
 from service.planning import budget, render
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
-from service.planning.convert import build_robot, build_world
+from service.planning.convert import build_robot, build_world, obstacles_of
 from service.planning.map_data import MapData
 from sim import neighbourhood
 from sim.closed_loop import validate_motion
@@ -75,19 +76,10 @@ def _near_inline(request: PlanRequest, robot: Robot, pieces: np.ndarray,
     (all, in a world of up to SIMULATE_ALL_UP_TO pieces): before the World exists."""
     if int(pieces.sum()) <= neighbourhood.SIMULATE_ALL_UP_TO:
         return int(pieces.sum()), int(vertices.sum())
-    boxes = []
-    for o in request.obstacles:
-        if o.type == "circle":
-            (x, y), r = o.center, o.radius
-            boxes.append((x - r, y - r, x + r, y + r))
-        elif o.type == "rectangle":
-            boxes.append((*o.min, *o.max))
-        else:
-            xy = np.asarray(o.points, dtype=float)
-            boxes.append((*xy.min(axis=0), *xy.max(axis=0)))
+    boxes = obstacle_boxes(obstacles_of(request.obstacles))
     line = shapely.LineString([(request.start.x, request.start.y),
                                (request.goal.x, request.goal.y)])
-    near = shapely.dwithin(shapely.box(*np.asarray(boxes).T), line,
+    near = shapely.dwithin(shapely.box(*boxes.T), line,
                            neighbourhood.NEAR_M + robot.outline.reach + request.clearance)
     return int(pieces[near].sum()), int(vertices[near].sum())
 
@@ -95,14 +87,8 @@ def _near_inline(request: PlanRequest, robot: Robot, pieces: np.ndarray,
 def simulated(world: World, points) -> dict:
     """The pieces MuJoCo will hold for a path through `points` and their vertices: the
     Work fields near_pieces and near_vertices, counted as sim/neighbourhood.near picks them."""
-    pieces = world.pieces
-    if len(pieces) > neighbourhood.SIMULATE_ALL_UP_TO:
-        points = np.asarray(points, dtype=float)
-        line = shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
-        hits = world.tree.query(line, predicate="dwithin",
-                                distance=neighbourhood.NEAR_M + world.max_radius
-                                + world.clearance)
-        pieces = [pieces[i] for i in np.unique(hits // len(world.footprint.parts))]
+    chosen = neighbourhood.near_pieces(world, points)
+    pieces = world.pieces if chosen is None else [world.pieces[i] for i in chosen]
     polygons = [p.polygon for p in pieces if p.polygon is not None]
     vertices = int(shapely.get_num_coordinates(polygons).sum()) - len(polygons) if polygons \
         else 0
@@ -112,10 +98,10 @@ def simulated(world: World, points) -> dict:
 def work_of(request: PlanRequest, robot: Robot, world: World | None = None) -> Work:
     """What the work estimate needs, before planning (straight line, one leg); without
     `world`, read off the request alone, before the World is built (its inline obstacles)."""
-    distance = math.dist((request.start.x, request.start.y), (request.goal.x, request.goal.y))
     start, goal = (request.start.x, request.start.y), (request.goal.x, request.goal.y)
+    distance = math.dist(start, goal)
+    pieces, vertices = _inline_pieces(request)
     if world is None:
-        pieces, vertices = _inline_pieces(request)
         near_pieces, near_vertices = _near_inline(request, robot, pieces, vertices)
         counts = {"pieces": int(pieces.sum()), "near_pieces": near_pieces,
                   "near_vertices": near_vertices, "search": False}
@@ -124,10 +110,8 @@ def work_of(request: PlanRequest, robot: Robot, world: World | None = None) -> W
             request.clearance + request.execution_margin).segment_clear(start, goal)
         counts = {"pieces": len(world.pieces), "search": not straight,
                   **simulated(world, [start, goal])}
-    vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
-                   for o in request.obstacles)
     return Work(
-        distance=distance, legs=1, vertices=vertices,
+        distance=distance, legs=1, vertices=int(vertices.sum()),
         algorithm=request.planner.algorithm, iterations=request.planner.iterations,
         wheel_radius=robot.wheel_radius, max_wheel_speed=robot.max_wheel_speed,
         max_wheel_accel=robot.max_wheel_accel,
@@ -136,14 +120,17 @@ def work_of(request: PlanRequest, robot: Robot, world: World | None = None) -> W
         obstacles_field="obstacles" if request.map is None else "map", **counts)
 
 
+# Every field at the schema's default (the start and goal are not compared): built once.
+DEFAULT_REQUEST = PlanRequest.model_validate({"start": {"x": 0.0, "y": 0.0},
+                                              "goal": {"x": 0.0, "y": 0.0}})
+
+
 def default_work(work: Work) -> Work:
     """`work` with every parameter at the schema's default: what WORK_TOO_LARGE compares with."""
-    robot, planner = RobotIn(), PlannerIn()
-    defaults = PlanRequest.model_validate({"start": {"x": 0.0, "y": 0.0},
-                                           "goal": {"x": 0.0, "y": 0.0}})
+    robot, planner = DEFAULT_REQUEST.robot, DEFAULT_REQUEST.planner
     return replace(work, iterations=planner.iterations, wheel_radius=robot.wheel_radius,
                    max_wheel_speed=robot.max_wheel_speed, max_wheel_accel=robot.max_wheel_accel,
-                   own=_own_work(defaults, robot.max_wheel_speed, work.distance))
+                   own=_own_work(DEFAULT_REQUEST, robot.max_wheel_speed, work.distance))
 
 
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,

@@ -277,7 +277,7 @@ class WorkerPool:
 
     async def convert_map(self, upload: bytes, deadline_s: float | None = None):
         """A map upload (the request's body, as sent) checked, validated and converted in a
-        worker (service/planning/map_upload.py): (obstacles JSON text, summary), or
+        worker (service/planning/map_upload.py): (format, obstacles JSON text, summary), or
         DomainFailure; raises as `run`."""
         return await self._submit(("map", upload, None), deadline_s)
 

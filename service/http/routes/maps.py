@@ -67,9 +67,9 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
         return pool_problem(error, http, pool, "map conversion")
     if isinstance(converted, DomainFailure):
         return problem(converted.code, converted.detail, converted.problem_errors())
-    obstacles, summary = converted
+    form, obstacles, summary = converted
     stored = await asyncio.to_thread(http.app.state.fleet.store.put_map, owner(http), map_id,
-                                     summary.pop("format"), summary, obstacles)
+                                     form, summary, obstacles)
     return JSONResponse(_version(stored), status_code=201,
                         headers={"Location": f"/v1/maps/{map_id}/versions/{stored.version}"})
 
