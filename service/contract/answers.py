@@ -84,6 +84,15 @@ class PathBounds(Body):
     max: Point = _f("world frame, m: the upper corner")
 
 
+class MarginRelaxed(Body):
+    at: Literal["start", "goal"] = _f("which end keeps the clearance but not the clearance plus "
+                                      "the execution margin")
+    length_m: float = _f("m: the stretch from that end to the first point of the path that "
+                         "keeps the clearance plus the margin")
+    min_clearance_m: float = _f("m: the least clearance on that stretch: never below the "
+                                "end's own, never below the requested clearance")
+
+
 class PlannedPath(Body):
     waypoints: list[Point] = _f("world frame, m: the polyline of the robot's centre, start "
                                 "first, goal last")
@@ -93,6 +102,10 @@ class PlannedPath(Body):
                                      "obstacle along the polyline; null without obstacles")
     planner: str = _f("the planner that found it, e.g. \"bitstar\" or \"auto:roadmap+tighten\"")
     planning_time_s: float = _f("s of wall time")
+    margin_relaxed: list[MarginRelaxed] = _f(
+        "where the path keeps less than the clearance plus execution_margin: only next to a "
+        "start or goal that does not keep it (empty when the whole path keeps it)",
+        default_factory=list)
     bounds: PathBounds
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 import uuid
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import shapely
@@ -23,7 +23,7 @@ from planners.control.direct import least_time
 from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
 from planners.geometry.world import World
-from planners.paths.global_path import plan
+from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
@@ -163,11 +163,16 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     budget.check(work, work_budget_s, "before planning", defaults)
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
-    # The path and the staircase keep the execution margin too; every measurement is against
+    # The path and the staircase keep the execution margin too, except on the stretches that
+    # leave a start or reach a goal too near an obstacle for it (planners/paths/margin.py): the
+    # controllers keep the least clearance the path itself keeps. Every measurement is against
     # the clearance asked for.
-    planning = world.with_clearance(request.clearance + request.execution_margin)
-    path = plan(planning, start, (goal.x, goal.y), request.planner.algorithm,
-                request.planner.time_limit, request.planner.seed, request.planner.iterations)
+    planned = plan_keeping_margin(world, request.execution_margin, start, (goal.x, goal.y),
+                                  request.planner.algorithm, request.planner.time_limit,
+                                  request.planner.seed, request.planner.iterations)
+    path, relaxed = planned.path, planned.relaxed
+    planning = world.with_clearance(min([request.clearance + request.execution_margin,
+                                         *(r.min_clearance_m for r in relaxed)]))
     polyline = path.polyline
     work = replace(work, distance=polyline.length, legs=len(polyline.legs), planned=True,
                    **simulated(world, polyline.points))
@@ -208,6 +213,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
             "min_clearance": path.min_clearance if math.isfinite(path.min_clearance) else None,
             "planner": path.planner,
             "planning_time_s": path.planning_time_s,
+            "margin_relaxed": [asdict(r) for r in relaxed],
             "bounds": {"min": list(world.bounds_min), "max": list(world.bounds_max)},
         },
         "legs": legs,

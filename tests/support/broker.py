@@ -2,8 +2,9 @@
 
 The binary is MECAPLAN_MOSQUITTO (as .ci/mosquitto exports it) or `mosquitto` on the PATH.
 Without one the tests skip, saying so, except where MECAPLAN_REQUIRE_MQTT is set (.ci/run sets
-it), where they fail: CI must run them. Each broker has an explicit listener config of its own and no persistence, and can be
-stopped and started again on the same port (the broker-restart fault tests).
+it), where they fail: CI must run them. Each broker has an explicit listener config of its own
+and no persistence, and can be stopped and started again on the same port (the broker-restart
+fault tests).
 """
 
 from __future__ import annotations
