@@ -9,8 +9,13 @@ JSON (service/contract/strictjson.py) before pydantic sees it.
 from __future__ import annotations
 
 import asyncio
+import os
 import re
+import tempfile
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import Depends, Query, Request
@@ -101,11 +106,26 @@ PLAN_200 = {200: {"model": Plan | CompactPlan, "description": (
     "accepts it (Accept-Encoding: gzip)")}}
 
 
+@asynccontextmanager
+async def spooled_body(request: Request) -> AsyncIterator[Path]:
+    """The request's body written to a file chunk by chunk as it arrives, so that this
+    process never holds it whole (nor a pickled copy for the worker); removed afterwards."""
+    handle, name = tempfile.mkstemp(prefix="mecaplan-body-")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            async for chunk in request.stream():
+                file.write(chunk)
+        yield Path(name)
+    finally:
+        Path(name).unlink(missing_ok=True)
+
+
 class WorkerBodyRoute(APIRoute):
     """A route whose body is checked, validated and used in a worker, not here: the endpoint
-    is called as endpoint(path parameter, request, body bytes). Its signature still declares
-    the body's model, so the OpenAPI document shows it, and the path parameter is checked
-    here against the pattern it declares, answered as FastAPI would ("path.NAME")."""
+    is called as endpoint(path parameter, request, path of the body's file), the body spooled
+    to that file as it arrives (`spooled_body`). Its signature still declares the body's
+    model, so the OpenAPI document shows it, and the path parameter is checked here against
+    the pattern it declares, answered as FastAPI would ("path.NAME")."""
 
     def get_route_handler(self):
         (name, pattern), = ((p.name, p.field_info.metadata[0].pattern)
@@ -120,6 +140,7 @@ class WorkerBodyRoute(APIRoute):
                 message = f"String should match pattern '{pattern}'"
                 return problem("INVALID_REQUEST", f"path.{name}: {message}",
                                [{"field": f"path.{name}", "message": message}])
-            return await self.endpoint(value, request, await request.body())
+            async with spooled_body(request) as body:
+                return await self.endpoint(value, request, body)
 
         return handle

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 from planners.errors import MecaplanError
 
@@ -105,7 +106,7 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
                 conn.send(("ok", exports.run_export(job, map_data)))
                 continue
             if kind == "map":
-                conn.send(("ok", map_upload.read_upload(job)))
+                conn.send(("ok", map_upload.read_upload(Path(job).read_bytes())))
                 continue
             request = PlanRequest.model_validate_json(job)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
@@ -275,11 +276,11 @@ class WorkerPool:
         on; DomainFailure; raises Overloaded, Timeout, WorkerCrashed as `run` does."""
         return await self._submit(("export", job, map_data), deadline_s)
 
-    async def convert_map(self, upload: bytes, deadline_s: float | None = None):
-        """A map upload (the request's body, as sent) checked, validated and converted in a
-        worker (service/planning/map_upload.py): (format, obstacles JSON text, summary), or
-        DomainFailure; raises as `run`."""
-        return await self._submit(("map", upload, None), deadline_s)
+    async def convert_map(self, upload: Path, deadline_s: float | None = None):
+        """A map upload (the file holding the request's body, as sent) read, checked,
+        validated and converted in a worker (service/planning/map_upload.py): (format,
+        obstacles JSON text, summary), or DomainFailure; raises as `run`."""
+        return await self._submit(("map", str(upload), None), deadline_s)
 
     async def _submit(self, message: tuple, deadline_s: float | None):
         if not self.accepting:

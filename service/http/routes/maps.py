@@ -57,9 +57,9 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
     map_server grid's occupied (and, by default, unknown) cells merged into rectangles, with
     the origin at the lower-left pixel and its yaw applied; GeoJSON polygons (holes kept); or
     mecaplan obstacles (overlaps merged). Answers the version, 201, with its `Location`."""
-    # `upload` arrives as the body's bytes (WorkerBodyRoute): its strict JSON check, its
-    # validation against the model above and its conversion all run in a worker, so a large
-    # or hostile upload costs a worker, never this process or its event loop.
+    # `upload` arrives as the path of the body's file (WorkerBodyRoute): its strict JSON
+    # check, its validation against the model above and its conversion all run in a worker, so
+    # a large or hostile upload costs a worker, never this process, its memory or its loop.
     pool = http.app.state.pool
     try:
         converted = await pool.convert_map(upload)
