@@ -56,10 +56,12 @@ CONTROLLER_HELP = ("whose motion: " + ", ".join(p.export_help for p in REGISTRY)
 
 
 def _plan_map(request: str, plan: str) -> MapRef | None:
-    """The map version the plan was made on (its payload names it), if it names a map: the
-    payload is parsed only then."""
-    if json.loads(request).get("map") is None:
-        return None
+    """The map version the plan was made on, if it names a map: from its stored request,
+    which names the version (POST /v1/plans and jobs store it pinned); the payload, a larger
+    text, is parsed only for a plan stored before requests were pinned."""
+    ref = json.loads(request).get("map")
+    if ref is None or ref.get("version") is not None:
+        return None if ref is None else MapRef(id=ref["id"], version=ref["version"])
     ref = json.loads(plan).get("map")
     return None if ref is None else MapRef(id=ref["id"], version=ref["version"])
 

@@ -13,7 +13,7 @@ from fastapi import APIRouter, Body, Request
 from fastapi.responses import Response
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest, cross_field_errors
+from service.contract.plan_request import PLAN_EXAMPLE, MapRef, PlanRequest, cross_field_errors
 from service.contract.problems import DOMAIN_CODES
 from service.fleet import maps
 from service.fleet.context import Fleet
@@ -68,8 +68,12 @@ async def create_plan(http: Request, form: Answer, request: PlanRequest = Body( 
         result = await compute(http, request, map_data)
         if isinstance(result, Response):
             return result
+        # Stored with the map version it ran on, so that its exports find it from the
+        # request's few bytes, never parsing the payload here.
+        stored = request if map_data is None else request.model_copy(
+            update={"map": MapRef(id=map_data.id, version=map_data.version)})
         plan_id = await asyncio.to_thread(fleet.store.put_plan, who,
-                                          request.model_dump_json(by_alias=True), result)
+                                          stored.model_dump_json(by_alias=True), result)
         return plan_id, await form.answer(result)
 
     async def replay(plan_id: str) -> Response:
