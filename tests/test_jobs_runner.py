@@ -127,3 +127,20 @@ def test_sigterm_hands_the_items_back_at_once_while_the_server_drains(tmp_path):
         assert process.wait(timeout=60) == 0
     engine.dispose()
     assert answers and answers[0].status_code == 200, answers
+
+
+def test_a_claim_handed_back_unrun_is_no_attempt(tmp_path):
+    """A full pool hands the item back before it ran: that claim does not count, so the item
+    keeps its one retry after a crash; a claim that ran (a shutdown mid-item) does count."""
+    from service.fleet.store import Store
+
+    store = Store(f"sqlite:///{tmp_path / 'jobs.db'}", retention_s=86400)
+    store.create_job("", ['{"start": {"x": 0, "y": 0}, "goal": {"x": 1, "y": 0}}'], None)
+    [first] = store.claim("r1", 1, 30.0)
+    assert first.attempts == 1
+    store.release("r1", first, ran=False)
+    [again] = store.claim("r1", 1, 30.0)
+    assert again.attempts == 1
+    store.release("r1", again)
+    [third] = store.claim("r1", 1, 30.0)
+    assert third.attempts == 2

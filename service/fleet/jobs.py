@@ -174,8 +174,9 @@ class JobRunner:
         response, problem = None, None
         try:
             result = run.result()
-        except Overloaded:  # sync requests filled the pool: the item waits for the next poll
-            await asyncio.to_thread(self.store.release, replica, claim)
+        except Overloaded:  # sync requests filled the pool: the item waits for the next poll,
+            # and this claim, which ran nothing, is not counted as an attempt
+            await asyncio.to_thread(self.store.release, replica, claim, False)
             return
         except (Timeout, WorkerCrashed, RuntimeError) as error:
             if isinstance(error, WorkerCrashed) and claim.attempts <= RUNS_AFTER_A_CRASH:
@@ -184,7 +185,8 @@ class JobRunner:
                 await asyncio.to_thread(self.store.release, replica, claim)
                 return
             if isinstance(error, RuntimeError):
-                log.error("pipeline failed: %s", error)
+                log.error("job %s item %d: pipeline failed: %s", claim.job_id, claim.index,
+                          error)
             problem = _problem(*pool_failure(error, self.pool.deadline_s, "item"))
         else:
             if isinstance(result, DomainFailure):

@@ -372,12 +372,13 @@ class Store:
             _settle(conn, claim.job_id, now)
             return True
 
-    def release(self, replica: str, claim: Claim | None = None) -> int:
-        """Hands items back to the queue: `claim`, or every item `replica` holds."""
+    def release(self, replica: str, claim: Claim | None = None, ran: bool = True) -> int:
+        """Hands items back to the queue: `claim`, or every item `replica` holds. An item that
+        never ran (`ran=False`: the pool was full) gets its claim back: it is no attempt."""
         where = list(_held(claim, replica)) if claim is not None else [
             job_items.c.status == "running", job_items.c.lease_owner == replica]
         with self.engine.begin() as conn:
-            return self._requeue(conn, where, time.time())
+            return self._requeue(conn, where, time.time(), 0 if ran else 1)
 
     def requeue_expired(self) -> int:
         """Items whose replica stopped renewing its lease (it died) go back to the queue."""
@@ -405,14 +406,15 @@ class Store:
                 callback_state="sent" if delivered else "failed", callback_until=None))
 
     @staticmethod
-    def _requeue(conn: Connection, where: list, now: float) -> int:
+    def _requeue(conn: Connection, where: list, now: float, refund: int = 0) -> int:
         rows = conn.execute(select(job_items.c.job_id, job_items.c.idx).where(*where)
                             .with_for_update(skip_locked=True)).all()
         for row in rows:
             conn.execute(update(job_items).where(
                 job_items.c.job_id == row.job_id, job_items.c.idx == row.idx,
                 job_items.c.status == "running").values(
-                status="queued", lease_owner=None, lease_until=None))
+                status="queued", lease_owner=None, lease_until=None,
+                attempts=job_items.c.attempts - refund))
         for job_id in {row.job_id for row in rows}:
             _settle(conn, job_id, now)
         return len(rows)
