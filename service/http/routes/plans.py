@@ -54,8 +54,7 @@ PLAN_RESPONSES[503]["headers"] = RETRY
 async def create_plan(http: Request, form: Answer, request: PlanRequest = Body(  # noqa: B008
         openapi_examples={"case study": {"summary": "The paper's case study",
                                          "value": PLAN_EXAMPLE}})):
-    """Plan, store the answer, replay it for a repeated Idempotency-Key (service/fleet.py)."""
-    # (that path is the contract's text until an issue that may change it: the code is here)
+    """Plan, store the answer, replay it for a repeated Idempotency-Key."""
     fleet: Fleet = http.app.state.fleet
     who = owner(http)
 
