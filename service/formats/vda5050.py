@@ -13,19 +13,29 @@ polyline as a degree-1 NURBS (exact). The heading is held: each edge says so wit
 orientationType GLOBAL (the spec's default, TANGENTIAL, would turn the vehicle to face each
 edge) and rotationAllowed false.
 
-Choices the spec leaves open:
+Choices the spec leaves open (docs/vda5050.md says them for integrators):
+- Steps shorter than MIN_EDGE_M are merged into the next edge (the point between them is no
+  node, the edge's trajectory still the exact motion through it), so no edge is shorter than
+  1 mm; only an order whose whole motion is shorter keeps its one short edge (an order of one
+  node would not drive at all).
 - allowedDeviationXY is the node's free margin: how far the reference point may be off the node
   and still keep the clearance (the body only translates, so the clearance drops by at most the
-  offset), clipped to [DEVIATION_XY_MIN_M, DEVIATION_XY_MAX_M]. Never 0, which the spec reads
-  as "the vehicle's own default", an unknown tolerance; the cap keeps staircase corners sharp.
+  offset), at most DEVIATION_XY_MAX_M and at most the narrower side of the corridors of the
+  edges before and after it (VDA 5050: a vehicle that has passed a node is inside the next
+  edge's corridor), at least DEVIATION_XY_MIN_M. Never 0, which the spec reads as "the
+  vehicle's own default", an unknown tolerance; the cap keeps staircase corners sharp.
 - corridor (KINEMATICCENTER) is, per side of the travel direction, the widest band beside the
   edge's trajectory in which the reference point may be anywhere and the body still keeps the
   clearance from every obstacle and stays in bounds: the band (beside each piece of the
   trajectory the rectangle its normal sweeps, mitred wedges at its bends; one rectangle for a
   straight edge) is tested exactly (GEOS distance to the configuration-space obstacles),
-  bisected down to CORRIDOR_RESOLUTION_M, rounded down. 0 on a
-  taut side, and on both sides when the trajectory itself does not keep the clearance. Left
-  out without a World.
+  bisected down to CORRIDOR_RESOLUTION_M, rounded down. An edge with less than
+  DEVIATION_XY_MIN_M on a side (a taut side, or both when the trajectory itself does not keep
+  the clearance) gets no corridor, since no node beside it could have a positive deviation
+  within it; its edgeDescription says which side has no room. Left out without a World.
+- length is the arc length of the edge's own NURBS (Gauss-Legendre per knot span).
+- headerId: an export is not sent on a topic, so there is nothing to count; it is the
+  orderUpdateId unless the caller gives one (the updates of one order rise with it).
 - maxSpeed is the fastest body speed the schedule reaches on the edge (wheel speeds through
   kinematics.forward); left out for the bare path, which has no schedule.
 """
@@ -45,22 +55,25 @@ from planners.robot.body import Robot
 from service.formats.motion import PATH, Motion, motion_of
 from service.formats.vda5050_schema import VERSION, check
 
-DEVIATION_XY_MIN_M = 0.01  # what a mecanum base on a good floor tracks to at a stop
+DEVIATION_XY_MIN_M = 1e-3  # the corridors' resolution: a smaller margin cannot be stated
 DEVIATION_XY_MAX_M = 0.05  # larger would blur the staircase's 1-5 cm steps
 DEVIATION_THETA_RAD = math.radians(1.0)  # the heading is held; clearance was checked at it
 CORRIDOR_RESOLUTION_M = 1e-3
+MIN_EDGE_M = 1e-3  # a shorter step is merged into the next edge
 MAX_NODES = 10_000  # a 1000-leg staircase is still an order; beyond this something is wrong
 STRAIGHT_M = 2e-6  # a motion this close to its chord is the straight edge (payload: 1 um)
 TRAJECTORY_TOLERANCE_M = 1e-3  # a fitted curve keeps this close to the motion it stands for
 SAMPLES_PER_SPAN = 32
 END_STEP_M = 1e-7
 DEGREE = 3
+NO_CORRIDOR = "no corridor"  # how an edge's description starts when it has none
+GAUSS_POINTS = 16  # per knot span: |C'| of a cubic span is smooth, this is exact to < 1 nm
 
 
 def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float | None = None,
                     world: World | None = None, manufacturer: str = "mecaplan",
                     serial_number: str = "0", order_id: str, order_update_id: int = 0,
-                    map_id: str = "map", header_id: int = 0,
+                    map_id: str = "map", header_id: int | None = None,
                     timestamp: dt.datetime | None = None,
                     nodes_at_waypoints: bool = False) -> dict:
     """The order for `controller` (one the plan ran, or "path"); its nodes at the controller's
@@ -75,45 +88,41 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
             raise MecaplanError("the held heading is needed: give heading or world", "heading")
         heading = world.heading
     motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
-    points = motion.points
+    steps = [_span(motion, i, i + 1) for i in range(len(motion.points) - 1)]
+    kept = kept_nodes(np.array([_run(step) for step in steps]))
+    points = motion.points[kept]
     if len(points) > MAX_NODES:
         raise MecaplanError(f"{len(points)} nodes exceed the order limit of {MAX_NODES}",
                             "controller", code="ORDER_TOO_LARGE")
     node_ids = [f"{order_id}-n{i}" for i in range(len(points))]
-    margins = node_margins(world, points)
+    pieces = [_span(motion, a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
+    curves = [trajectory_of(piece) for piece in pieces]
+    speeds = None if controller == PATH else edge_speeds(motion, kept)
+    corridors = None if world is None else edge_corridors(world, [sampled(c) for c in curves])
+    margins = node_margins(world, points, corridors)
     nodes = [{
         "nodeId": node_ids[i], "sequenceId": 2 * i, "released": True, "actions": [],
         "nodePosition": {"x": float(x), "y": float(y), "theta": motion.heading, "mapId": map_id,
                          "allowedDeviationXY": float(margins[i]),
                          "allowedDeviationTheta": DEVIATION_THETA_RAD},
     } for i, (x, y) in enumerate(points)]
-    pieces = [points[i:i + 2] if motion.roll is None else motion.piece(i)
-              for i in range(len(points) - 1)]
-    curves = [trajectory_of(piece) for piece in pieces]
-    speeds = None if controller == PATH else edge_speeds(motion)
-    tracks = [sampled(curve) for curve in curves]
-    corridors = None if world is None else (corridor_widths(world, tracks, +1.0),
-                                            corridor_widths(world, tracks, -1.0))
     edges = []
-    for i, piece in enumerate(pieces):
+    for i, curve in enumerate(curves):
         edge = {
             "edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": True,
             "startNodeId": node_ids[i], "endNodeId": node_ids[i + 1], "actions": [],
-            "length": float(np.sum(np.linalg.norm(np.diff(piece, axis=0), axis=1))),
-            "orientation": motion.heading, "orientationType": "GLOBAL",
-            "rotationAllowed": False, "trajectory": curves[i],
+            "length": arc_length(curve), "orientation": motion.heading,
+            "orientationType": "GLOBAL", "rotationAllowed": False, "trajectory": curve,
         }
         if speeds is not None:
             edge["maxSpeed"] = float(speeds[i])
         if corridors is not None:
-            edge["corridor"] = {"leftWidth": float(corridors[0][i]),
-                                "rightWidth": float(corridors[1][i]),
-                                "corridorRefPoint": "KINEMATICCENTER"}
+            edge.update(corridors[i])
         edges.append(edge)
     when = timestamp or dt.datetime.now(dt.UTC)
     order = {
-        "headerId": header_id, "timestamp": when.isoformat(timespec="milliseconds").replace(
-            "+00:00", "Z"),
+        "headerId": order_update_id if header_id is None else header_id,
+        "timestamp": when.isoformat(timespec="milliseconds").replace("+00:00", "Z"),
         "version": VERSION, "manufacturer": manufacturer, "serialNumber": serial_number,
         "orderId": order_id, "orderUpdateId": order_update_id, "nodes": nodes, "edges": edges,
     }
@@ -121,20 +130,87 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
     return order
 
 
-def node_margins(world: World | None, points: np.ndarray) -> np.ndarray:
-    """allowedDeviationXY per node (see the module docstring)."""
+def kept_nodes(steps: np.ndarray) -> list[int]:
+    """The points that stay nodes, given the length of the motion between each two: a point
+    closer than MIN_EDGE_M (along the motion) to the last kept one is merged into the next
+    edge, and a short tail into the edge before it; the first and last points always stay."""
+    kept, run = [0], 0.0
+    for i, step in enumerate(steps, start=1):
+        run += step
+        if run >= MIN_EDGE_M:
+            kept.append(i)
+            run = 0.0
+    if kept[-1] != len(steps):
+        if len(kept) > 1:
+            kept.pop()
+        kept.append(len(steps))
+    return kept
+
+
+def _span(motion: Motion, a: int, b: int) -> np.ndarray:
+    """The exact motion from point `a` to point `b` (K, 2), starting and ending there."""
+    if motion.roll is None:
+        return motion.points[a:b + 1]
+    at = motion.node_at
+    return np.vstack([motion.points[a], motion.roll.positions[at[a] + 1:at[b]],
+                      motion.points[b]])
+
+
+def _run(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def node_margins(world: World | None, points: np.ndarray,
+                 corridors: list[dict] | None) -> np.ndarray:
+    """allowedDeviationXY per node (see the module docstring): its free margin, within the
+    narrower side of each stated corridor beside it."""
     if world is None:
         return np.full(len(points), DEVIATION_XY_MIN_M)
-    free = world.segments_clearance(points, points) - world.clearance
-    return np.clip(np.nan_to_num(free, posinf=DEVIATION_XY_MAX_M), DEVIATION_XY_MIN_M,
-                   DEVIATION_XY_MAX_M)
+    free = np.nan_to_num(world.segments_clearance(points, points) - world.clearance,
+                         posinf=DEVIATION_XY_MAX_M)
+    narrower = np.array([min(c["corridor"]["leftWidth"], c["corridor"]["rightWidth"])
+                         if "corridor" in c else np.inf for c in corridors])
+    beside = np.minimum(np.r_[np.inf, narrower], np.r_[narrower, np.inf])
+    return np.clip(np.minimum(free, beside), DEVIATION_XY_MIN_M, DEVIATION_XY_MAX_M)
 
 
-def edge_speeds(motion: Motion) -> np.ndarray:
+def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
+    """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
+    else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
+    left, right = (corridor_widths(world, tracks, side) for side in (+1.0, -1.0))
+    out = []
+    for lw, rw in zip(left, right, strict=True):
+        if min(lw, rw) >= DEVIATION_XY_MIN_M:
+            out.append({"corridor": {"leftWidth": float(lw), "rightWidth": float(rw),
+                                     "corridorRefPoint": "KINEMATICCENTER"}})
+            continue
+        sides = " and ".join(name for name, w in (("left", lw), ("right", rw))
+                             if w < DEVIATION_XY_MIN_M)
+        out.append({"edgeDescription": f"{NO_CORRIDOR}: less than {DEVIATION_XY_MIN_M * 1e3:g}"
+                                       f" mm of room within the clearance on its {sides}"})
+    return out
+
+
+def edge_speeds(motion: Motion, kept: list[int]) -> np.ndarray:
     """The fastest body speed of the schedule on each edge: over the intervals between the
     edge's two node boundaries."""
-    speeds, at = motion.speeds, motion.node_at
+    speeds, at = motion.speeds, motion.node_at[kept]
     return np.array([float(np.max(speeds[a:b])) for a, b in zip(at[:-1], at[1:], strict=True)])
+
+
+def arc_length(curve: dict) -> float:
+    """The length of a trajectory's own curve: its control polygon when degree 1, else
+    GAUSS_POINTS-point Gauss-Legendre of |C'(u)| over each knot span."""
+    control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
+    if curve["degree"] == 1:
+        return _run(control)
+    knots = np.asarray(curve["knotVector"])
+    speed = BSpline(knots, control, curve["degree"]).derivative()
+    x, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    breaks = np.unique(knots)
+    lo, hi = breaks[:-1, None], breaks[1:, None]
+    u = (lo + hi) / 2 + (hi - lo) / 2 * x
+    return float(np.sum((hi - lo) / 2 * w * np.linalg.norm(speed(u), axis=-1)))
 
 
 def _nurbs(degree: int, knots, points) -> dict:

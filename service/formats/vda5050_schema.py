@@ -1,4 +1,12 @@
-"""The official VDA 5050 2.1.0 JSON schemas (MIT, vendored beside this file) and their check."""
+"""The official VDA 5050 2.1.0 JSON schemas (MIT, vendored beside this file, byte for byte as
+published) and their check.
+
+One exception: factsheets are checked against factsheet.patched.schema.json, the official
+factsheet.schema with one change (factsheet.patched.schema.diff): the official 2.1.0 schema
+puts the enum of protocolFeatures.agvActions[].blockingTypes on the array instead of on its
+items, so that no factsheet listing a blocking type can be valid; the copy moves it to the
+items, as the 3.x schemas have it. Everything else is checked exactly as published.
+"""
 
 from __future__ import annotations
 
@@ -12,12 +20,18 @@ from planners.errors import MecaplanError
 
 VERSION = "2.1.0"
 SCHEMA_DIR = Path(__file__).with_name("vda5050_2_1_0")
+PATCHED = {"factsheet": "factsheet.patched.schema.json"}  # name -> the file it is checked by
+
+
+def schema_file(name: str) -> Path:
+    """The file a document of `name` is checked against: the official one, or its patch."""
+    return SCHEMA_DIR / PATCHED.get(name, f"{name}.schema")
 
 
 @cache
 def validator(name: str) -> jsonschema.protocols.Validator:
-    """A validator for "order" or "factsheet", built once."""
-    schema = json.loads((SCHEMA_DIR / f"{name}.schema").read_text())
+    """A validator for one message type ("order", "factsheet", ...), built once."""
+    schema = json.loads(schema_file(name).read_text())
     cls = jsonschema.validators.validator_for(schema)
     cls.check_schema(schema)
     return cls(schema)
