@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 import shapely
@@ -51,6 +52,7 @@ class Footprint:
 
     kind: str  # "body", "circle" or "polygon", as the request named it
     parts: tuple[Part, ...]
+    source: str = "request"  # where the outline came from: "body", "request", a factsheet field
 
     @staticmethod
     def circle(radius: float) -> Footprint:
@@ -59,21 +61,22 @@ class Footprint:
         return Footprint("circle", (Part(((0.0, 0.0),), float(radius)),))
 
     @staticmethod
-    def polygon(points) -> Footprint:
+    def polygon(points, source: str = "request") -> Footprint:
+        """A simple polygon: one part when convex, else its exact convex parts (never the
+        hull, which would add area the robot does not cover)."""
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or len(points) < 3 or not np.all(
                 np.isfinite(points)):
             raise InvalidParameter("a footprint polygon needs >= 3 finite 2-D points",
                                    "footprint.points")
-        hull = shapely.MultiPoint(points).convex_hull
-        if hull.geom_type != "Polygon" or hull.area <= 1e-12:
-            raise InvalidParameter("the footprint polygon has no area", "footprint.points")
-        if abs(hull.area - shapely.Polygon(points).area) > 1e-9 * hull.area or not shapely.Polygon(
-                points).is_valid:
-            raise InvalidParameter("the footprint polygon must be convex and simple",
+        polygon = shapely.Polygon(points)
+        if not polygon.is_valid:
+            raise InvalidParameter("the footprint polygon must be simple (no self-crossing)",
                                    "footprint.points")
-        core = tuple(map(tuple, np.asarray(hull.exterior.coords[:-1]).tolist()))
-        return Footprint("polygon", (Part(core),))
+        if polygon.area <= 1e-12:
+            raise InvalidParameter("the footprint polygon has no area", "footprint.points")
+        return Footprint("polygon", tuple(Part(_vertices(p)) for p in convex_parts(polygon)),
+                         source)
 
     @property
     def reach(self) -> float:
@@ -92,6 +95,37 @@ class Footprint:
 
 
 POINT = Footprint.circle(0.0)
+
+
+def _vertices(polygon: shapely.Polygon) -> tuple[tuple[float, float], ...]:
+    return tuple(map(tuple, np.asarray(polygon.exterior.coords[:-1]).tolist()))
+
+
+def _convex(polygon: BaseGeometry) -> bool:
+    return abs(polygon.convex_hull.area - polygon.area) <= 1e-9 * polygon.convex_hull.area
+
+
+def convex_parts(polygon: shapely.Polygon) -> list[shapely.Polygon]:
+    """Convex polygons whose union is exactly `polygon` (their vertices are its own): its
+    hull when it is convex, else its constrained Delaunay triangles, two neighbours merged
+    while their union is convex (Hertel-Mehlhorn, greedily), so fewer parts grow the
+    obstacles."""
+    if _convex(polygon):
+        return [polygon.convex_hull]
+    parts = list(shapely.constrained_delaunay_triangles(polygon).geoms)
+    merged = True
+    while merged:
+        merged = False
+        for i, j in combinations(range(len(parts)), 2):
+            a, b = parts[i], parts[j]
+            if a.boundary.intersection(b.boundary).length <= 0.0:
+                continue  # no shared side
+            hull = shapely.MultiPoint([*a.exterior.coords, *b.exterior.coords]).convex_hull
+            if abs(hull.area - a.area - b.area) <= 1e-9 * hull.area:
+                parts[i], merged = hull, True
+                del parts[j]
+                break
+    return parts
 
 
 def grown(obstacle_core: np.ndarray, obstacle_radius: float, part: Part,

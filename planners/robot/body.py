@@ -79,4 +79,4 @@ def body_outline(robot: Robot) -> Footprint:
         for sy in (1, -1):
             x, y = sx * robot.half_length, sy * robot.half_width
             parts.append(Part(((x - ring, y), (x + ring, y)), rr))
-    return Footprint("body", tuple(parts))
+    return Footprint("body", tuple(parts), "body")

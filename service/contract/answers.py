@@ -73,6 +73,9 @@ class PlanFootprint(Body):
     """The outline kept clear of obstacles: the union of the parts (exact)."""
 
     type: Literal["body", "circle", "polygon"] = _f("as the request named it")
+    source: str = _f("where the outline came from: \"body\" (the chassis and wheels), "
+                     "\"request\" (robot.footprint), or the factsheet's field, e.g. its "
+                     "agvGeometry.envelopes2d set and why that set")
     reach_m: float = _f("m: the farthest point of the outline from the robot's centre")
     outline: list[Point] = _f("robot frame, m: the union as one polygon, arcs as chords "
                               "(for drawing); empty for a point robot")

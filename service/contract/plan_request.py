@@ -138,7 +138,11 @@ class CircleFootprintIn(Strict):
 class PolygonFootprintIn(Strict):
     type: Literal["polygon"]
     points: Annotated[list[Point], Field(min_length=3, max_length=64, description=(
-        "a convex polygon in the robot frame (x forward, y left), metres"))]
+        "a simple polygon in the robot frame (x forward, y left), metres: planned as it is "
+        "when convex, else split exactly into convex parts (never its hull)"))]
+    source: Annotated[str | None, Field(max_length=200, description=(
+        "where the polygon came from, echoed as the answer's footprint.source; a factsheet "
+        "sets it (its envelopes2d set, or its length x width); default \"request\""))] = None
 
 
 FootprintIn = Annotated[BodyFootprintIn | CircleFootprintIn | PolygonFootprintIn,
@@ -171,8 +175,12 @@ class RobotIn(Strict):
         "OMNI with four MECANUM wheels at the corners of a rectangle; the wheels give "
         "wheel_radius, half_length and half_width, physicalParameters speedMax / r "
         "max_wheel_speed, min(accelerationMax, decelerationMax) / r max_wheel_accel, and "
-        "length x width the outline when larger than the body. 422 INVALID_FACTSHEET or "
-        "UNSUPPORTED_KINEMATICS naming the factsheet field otherwise"))
+        "agvGeometry.envelopes2d the outline (see envelope_set), else length x width when "
+        "larger than the body. 422 INVALID_FACTSHEET or UNSUPPORTED_KINEMATICS naming the "
+        "factsheet field otherwise"))
+    envelope_set: Annotated[str | None, Field(max_length=200, exclude=True, description=(
+        "with factsheet only: the agvGeometry.envelopes2d set that is the outline; default "
+        "the set covering all the others, else the union of all sets"))] = None
 
     @model_validator(mode="before")
     @classmethod
@@ -181,14 +189,17 @@ class RobotIn(Strict):
         (limits, the work budget, the stored request) sees one kind of robot."""
         if not isinstance(data, dict) or data.get("factsheet") is None:
             return data
-        others = sorted(set(data) - {"factsheet"})
+        others = sorted(set(data) - {"factsheet", "envelope_set"})
         if others:
             raise _robot_error("INVALID_FACTSHEET", f"a factsheet stands alone; also given: "
                                f"{', '.join(others)}", others[0], data)
-        factsheet = data["factsheet"]
+        factsheet, chosen = data["factsheet"], data.get("envelope_set")
+        if chosen is not None and not isinstance(chosen, str):
+            raise _robot_error("INVALID_FACTSHEET", f"envelope_set must be a set's name, got "
+                               f"{chosen!r}", "envelope_set", data)
         try:
             # the robot's own ranges, named by their source: the wheels, then the outline
-            robot = robot_from_factsheet(factsheet, cls.model_validate)
+            robot = robot_from_factsheet(factsheet, cls.model_validate, chosen)
             cls.model_validate(robot)
         except MecaplanError as error:  # the Robot's own checks name its fields: map them
             field = error.field or "factsheet"
@@ -305,6 +316,10 @@ def cross_field_errors(request: PlanRequest) -> list[dict]:
     if request.robot.footprint is not None and request.robot.footprint_radius is not None:
         errors.append({"field": "robot.footprint_radius",
                        "message": "give footprint or footprint_radius, not both"})
+    if request.robot.envelope_set is not None:  # a factsheet's is consumed with it
+        errors.append({"field": "robot.envelope_set",
+                       "message": "envelope_set chooses among a factsheet's envelopes: give "
+                                  "it with robot.factsheet"})
     if request.bounds is not None and not all(
             lo < hi for lo, hi in zip(request.bounds.min, request.bounds.max, strict=True)):
         errors.append({"field": "bounds", "message": "min must be below max on both axes"})

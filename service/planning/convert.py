@@ -35,7 +35,7 @@ def build_robot(request: PlanRequest) -> Robot:
     elif spec.footprint is not None and spec.footprint.type == "circle":
         footprint = Footprint.circle(spec.footprint.radius)
     elif spec.footprint is not None and spec.footprint.type == "polygon":
-        footprint = Footprint.polygon(spec.footprint.points)
+        footprint = Footprint.polygon(spec.footprint.points, spec.footprint.source or "request")
     return Robot(**spec.model_dump(exclude={"footprint", "footprint_radius"}),
                  footprint=footprint)
 

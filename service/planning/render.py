@@ -67,7 +67,8 @@ def footprint(outline: Footprint) -> dict:
     shape = outline.shape()
     ring = [] if shape.geom_type != "Polygon" else np.asarray(
         shape.exterior.coords[:-1]).round(6).tolist()
-    return {"type": outline.kind, "reach_m": outline.reach, "outline": ring,
+    return {"type": outline.kind, "source": outline.source, "reach_m": outline.reach,
+            "outline": ring,
             "parts": [{"core": [list(c) for c in p.core], "radius": p.radius}
                       for p in outline.parts]}
 
