@@ -9,9 +9,10 @@ staircase), else a clamped cubic B-spline (all weights 1) fitted to it by least 
 few control points as keep it within TRAJECTORY_TOLERANCE_M of the motion (Hausdorff distance
 between the exact motion and the curve sampled at SAMPLES_PER_SPAN points per knot span), or,
 when no fit with fewer control points than the motion has corners does, the motion's own
-polyline as a degree-1 NURBS (exact). The heading is held: each edge says so with
-orientationType GLOBAL (the spec's default, TANGENTIAL, would turn the vehicle to face each
-edge) and rotationAllowed false.
+polyline as a degree-1 NURBS (exact to STRAIGHT_M: its corners, collinear runs joined, as
+where a step under 1 mm was merged into a straight leg of the staircase). The heading is
+held: each edge says so with orientationType GLOBAL (the spec's default, TANGENTIAL, would
+turn the vehicle to face each edge) and rotationAllowed false.
 
 Choices the spec leaves open (docs/vda5050.md says them for integrators):
 - Steps shorter than MIN_EDGE_M are merged into the next edge (the point between them is no
@@ -178,16 +179,20 @@ def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
     """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
     else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
     left, right = (corridor_widths(world, tracks, side) for side in (+1.0, -1.0))
+    clear = _bands_clear(world, [_distinct(t) for t in tracks], np.zeros(len(tracks)), 1.0)
     out = []
     for lw, rw in zip(left, right, strict=True):
         if min(lw, rw) >= DEVIATION_XY_MIN_M:
             out.append({"corridor": {"leftWidth": float(lw), "rightWidth": float(rw),
                                      "corridorRefPoint": "KINEMATICCENTER"}})
             continue
-        sides = " and ".join(name for name, w in (("left", lw), ("right", rw))
-                             if w < DEVIATION_XY_MIN_M)
-        out.append({"edgeDescription": f"{NO_CORRIDOR}: less than {DEVIATION_XY_MIN_M * 1e3:g}"
-                                       f" mm of room within the clearance on its {sides}"})
+        if not clear[len(out)]:
+            why = "the trajectory itself does not keep the clearance or the bounds"
+        else:
+            why = "less than {:g} mm of room within the clearance on its {}".format(
+                DEVIATION_XY_MIN_M * 1e3, " and ".join(
+                    name for name, w in (("left", lw), ("right", rw)) if w < DEVIATION_XY_MIN_M))
+        out.append({"edgeDescription": f"{NO_CORRIDOR}: {why}"})
     return out
 
 
@@ -235,11 +240,12 @@ def trajectory_of(piece: np.ndarray) -> dict:
     if len(piece) == 2 or (np.all(off <= STRAIGHT_M) and np.all(np.diff(along) >= -STRAIGHT_M)):
         return _nurbs(1, [0.0, 0.0, 1.0, 1.0], piece[[0, -1]])
     motion = shapely.LineString(piece)
+    corners = np.asarray(motion.simplify(STRAIGHT_M, preserve_topology=False).coords)
     run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
     u = np.linspace(0.0, 1.0, max(8 * len(piece), 64))  # evenly along it, as the fit needs
     xy = np.stack([np.interp(u * run[-1], run, piece[:, k]) for k in (0, 1)], axis=1)
     spans = 1
-    while spans + DEGREE < len(piece):
+    while spans + DEGREE < len(corners):
         knots = np.r_[[0.0] * (DEGREE + 1), np.linspace(0, 1, spans + 1)[1:-1],
                       [1.0] * (DEGREE + 1)]
         try:
@@ -254,7 +260,7 @@ def trajectory_of(piece: np.ndarray) -> dict:
                                       densify=0.25) <= TRAJECTORY_TOLERANCE_M:
             return _nurbs(DEGREE, knots, control)
         spans *= 2
-    return _polyline(piece)
+    return _polyline(corners)
 
 
 def sampled(curve: dict) -> np.ndarray:
