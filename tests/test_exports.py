@@ -161,9 +161,9 @@ def test_corridors_are_free_space_beside_the_motion(client, planned, world_name,
         track = curve_points(edge["trajectory"])
         straight = edge["trajectory"]["degree"] == 1 and len(
             edge["trajectory"]["controlPoints"]) == 2
-        if world.segments_clearance(track[:-1], track[1:]).min() < limit:  # MPC cut a corner
-            assert edge["corridor"]["leftWidth"] == edge["corridor"]["rightWidth"] == 0.0
-            continue
+        if "corridor" not in edge:  # MPC cut a corner, or a side has under 1 mm of room
+            assert edge["edgeDescription"].startswith("no corridor")  # (issue 23: its tests
+            continue  # are tests/test_vda5050_documents.py)
         for side, key in ((+1.0, "leftWidth"), (-1.0, "rightWidth")):
             width = edge["corridor"][key]
             assert width >= 0.0
@@ -177,14 +177,14 @@ def test_corridors_are_free_space_beside_the_motion(client, planned, world_name,
                         or not inside(world, wider)), (key, width)
 
 
-def test_a_taut_path_has_zero_corridor_on_its_obstacle_side(client, planned):
+def test_a_taut_path_has_no_corridor_on_its_obstacle_side(client, planned):
+    """No room on the obstacle side: no corridor, its description naming that side only (the
+    other side is open)."""
     plan, request, robot, world = planned["taut"]
     assert plan["path"]["min_clearance"] == pytest.approx(request.clearance, abs=1e-6)
     edges = order_of(client, plan["id"], controller="path")["edges"]
-    assert any(min(e["corridor"]["leftWidth"], e["corridor"]["rightWidth"]) == 0.0
-               for e in edges)
-    assert all(max(e["corridor"]["leftWidth"], e["corridor"]["rightWidth"]) > 0.0
-               for e in edges)  # the other side is open
+    notes = [e["edgeDescription"] for e in edges if "corridor" not in e]
+    assert notes and all(("left" in note) != ("right" in note) for note in notes)
 
 
 @pytest.mark.parametrize("controller", ["mpc", "optimal"])
@@ -338,7 +338,8 @@ def test_trajectory_rates_and_lengths_are_limited(client, planned):
 EXPLICIT = {"wheel_radius": 0.0762, "half_length": 0.3, "half_width": 0.22,
             "max_wheel_speed": 20.0, "max_wheel_accel": 40.0,
             "footprint": {"type": "polygon", "points": [[-0.45, -0.35], [0.45, -0.35],
-                                                        [0.45, 0.35], [-0.45, 0.35]]}}
+                                                        [0.45, 0.35], [-0.45, 0.35]],
+                          "source": "factsheet.physicalParameters length x width"}}
 
 
 def factsheet(**changes) -> dict:

@@ -33,10 +33,13 @@ def independent_clearance(footprint: Footprint, heading: float, a, b) -> float:
 
 
 TRIANGLE = Footprint.polygon([(0.3, 0.0), (-0.2, 0.25), (-0.2, -0.25)])
+U_SHAPE = [(-0.3, -0.2), (0.3, -0.2), (0.3, 0.2), (0.1, 0.2), (0.1, 0.0), (-0.1, 0.0),
+           (-0.1, 0.2), (-0.3, 0.2)]
 
 
-@pytest.mark.parametrize("footprint", [Robot().outline, Footprint.circle(0.2), TRIANGLE],
-                         ids=["body", "circle", "triangle"])
+@pytest.mark.parametrize("footprint", [Robot().outline, Footprint.circle(0.2), TRIANGLE,
+                                       Footprint.polygon(U_SHAPE)],
+                         ids=["body", "circle", "triangle", "non-convex"])
 @pytest.mark.parametrize("heading", [0.0, 0.6, -2.0])
 def test_configuration_space_clearance_is_the_body_distance(footprint, heading):
     world = World((-1.0, -3.0), (5.0, 3.0), OBSTACLES, footprint, 0.1, heading)
@@ -64,7 +67,16 @@ def test_heading_turns_the_body():
     assert across.segments_clearance([(0, 0)], [(0, 0)])[0] == pytest.approx(0.3 - 0.175)
 
 
-@pytest.mark.parametrize("points", [[(0, 0), (1, 1), (2, 2)], [(0, 0), (1, 0), (0.2, 0.2), (0, 1)],
+def test_a_non_convex_polygon_is_its_exact_convex_parts_not_its_hull():
+    footprint = Footprint.polygon(U_SHAPE)
+    parts = [shapely.Polygon(p.core) for p in footprint.parts]
+    assert len(parts) > 1 and all(p.area == pytest.approx(p.convex_hull.area) for p in parts)
+    assert shapely.union_all(parts).symmetric_difference(shapely.Polygon(U_SHAPE)).area < 1e-12
+    assert sum(p.area for p in parts) == pytest.approx(shapely.Polygon(U_SHAPE).area)  # no overlap
+    assert {tuple(c) for p in footprint.parts for c in p.core} <= set(U_SHAPE)
+
+
+@pytest.mark.parametrize("points", [[(0, 0), (1, 1), (2, 2)], [(0, 0), (1, 1), (1, 0), (0, 1)],
                                     [(0, 0), (math.nan, 0), (0, 1)]])
 def test_bad_footprint_polygons_are_refused(points):
     with pytest.raises(InvalidParameter) as info:

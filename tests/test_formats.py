@@ -7,6 +7,7 @@ clearance of offset segments, the grid's own cells, the schedule's own integrati
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import io
 import json
@@ -111,7 +112,14 @@ def test_order_is_valid_vda5050_with_held_global_heading(planned, world_name, co
     vertices = expected_nodes(plan, controller)
     if controller in ROUNDING:  # on its own motion, where it comes nearest each vertex
         motion = rolled(plan, controller, robot, world.heading)
-        assert len(xy) == len(vertices)
+        # a vertex whose point is within 1 mm (along the motion) of the last node is no node
+        # of its own (issue 23): each node stands for the nearest of the vertices after the last
+        kept = [0]
+        for p in xy[1:]:
+            rest = np.arange(kept[-1] + 1, len(vertices))
+            kept.append(int(rest[np.argmin(np.linalg.norm(vertices[rest] - p, axis=1))]))
+        assert kept[-1] == len(vertices) - 1
+        vertices = vertices[kept]
         at = [int(np.argmin(np.linalg.norm(motion - p, axis=1))) for p in xy]
         assert np.all(np.diff(at) > 0) and at[-1] == len(motion) - 1
         np.testing.assert_allclose(xy, motion[at], atol=1e-5)
@@ -160,8 +168,10 @@ def test_curved_trajectory_is_within_its_tolerance_of_the_motion(planned, world_
         TRAJECTORY_TOLERANCE_M + 1e-5)
     sizes = [len(e["trajectory"]["controlPoints"]) for e in order["edges"]]
     assert sum(sizes) < len(motion)  # fitted, not the motion's every corner
-    lengths = [e["length"] for e in order["edges"]]
-    assert sum(lengths) == pytest.approx(track.length, abs=1e-5)  # nodes snapped to 10 um
+    for edge in order["edges"]:  # its own curve's length (issue 23), not the motion's
+        points = curve_points(edge["trajectory"], 20_001)
+        assert edge["length"] == pytest.approx(
+            np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)), abs=1e-4)
 
 
 @pytest.mark.parametrize("world_name", WORLDS)
@@ -207,6 +217,9 @@ def test_corridor_is_the_free_space_beside_the_edge(planned, world_name, control
         a, b = (np.array([p["x"], p["y"]]) for p in edge["trajectory"]["controlPoints"])
         left = np.array([a[1] - b[1], b[0] - a[0]]) / np.linalg.norm(b - a)
         edge_ok = world.segments_clearance(a[None], b[None])[0] >= limit
+        if "corridor" not in edge:  # under 1 mm on a side (tests/test_vda5050_documents.py)
+            assert edge["edgeDescription"].startswith("no corridor")
+            continue
         for side, normal in (("leftWidth", left), ("rightWidth", -left)):
             width = edge["corridor"][side]
             if not edge_ok:
@@ -219,12 +232,15 @@ def test_corridor_is_the_free_space_beside_the_edge(planned, world_name, control
             assert np.any(clearance < limit) or not inside, (side, width)
 
 
-def test_a_taut_path_has_zero_corridor_on_the_obstacle_side(planned):
+def test_a_taut_path_has_no_corridor_where_a_side_has_no_room(planned):
+    """A taut side leaves no room for a node's positive deviation: such an edge has no
+    corridor, and its description names that one side (the other is open)."""
     plan, robot, world = planned["disc"]
     assert plan["path"]["min_clearance"] == pytest.approx(world.clearance, abs=1e-9)
     order = order_from_plan(plan, "direct", robot=robot, world=world, order_id="o")
-    assert any(min(e["corridor"]["leftWidth"], e["corridor"]["rightWidth"]) == 0.0
-               for e in order["edges"])
+    notes = [e["edgeDescription"] for e in order["edges"] if "corridor" not in e]
+    assert notes and all(note.startswith("no corridor") and
+                         ("left" in note) != ("right" in note) for note in notes)
 
 
 def test_order_ids_are_stable_across_identical_plans(planned):
@@ -291,7 +307,12 @@ def robot_of(robot_in: dict) -> Robot:
 ])
 def test_factsheet_round_trip_gives_the_same_robot(robot):
     factsheet = factsheet_from_robot(robot)
-    assert robot_of(robot_from_factsheet(factsheet)) == robot
+    back = robot_of(robot_from_factsheet(factsheet))
+    if robot.footprint is not None:  # the same outline, which now says it came from the box
+        assert back.footprint.source == "factsheet.physicalParameters length x width"
+        back = dataclasses.replace(back, footprint=dataclasses.replace(
+            back.footprint, source=robot.footprint.source))
+    assert back == robot
 
 
 def test_factsheet_box_larger_than_the_body_becomes_the_outline():
@@ -317,7 +338,7 @@ def test_factsheet_box_larger_than_the_body_becomes_the_outline():
     (lambda f: f["agvGeometry"].pop("wheelDefinitions"), "INVALID_FACTSHEET",
      "factsheet.agvGeometry.wheelDefinitions"),
     (lambda f: f["agvGeometry"]["wheelDefinitions"][3]["position"].update(x=0.5),
-     "INVALID_FACTSHEET", "factsheet.agvGeometry.wheelDefinitions.position"),
+     "INVALID_FACTSHEET", "factsheet.agvGeometry.wheelDefinitions.3.position"),
     (lambda f: f["physicalParameters"].update(length=0.2), "INVALID_FACTSHEET",
      "factsheet.physicalParameters.length"),
 ])
