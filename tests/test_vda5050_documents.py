@@ -25,6 +25,7 @@ from service.app import create_app
 from service.contract.plan_request import PlanRequest
 from service.fleet.settings import FleetSettings
 from service.planning import convert
+from tests.support.geometry import nurbs_arc_length
 from tests.test_exports import WORLDS as EXPORT_WORLDS
 from tests.test_exports import curve_points, factsheet, inside, offset, problem_of
 
@@ -72,12 +73,6 @@ def orders(client):
             assert answer.status_code == 200, answer.text
             out[name, controller] = answer.json(), world, plan
     return out
-
-
-def arc_length(curve: dict) -> float:
-    """The curve's length from 20 001 points (scipy), apart from the writer's quadrature."""
-    points = curve_points(curve, 20_001)
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def test_every_exported_order_validates_against_the_official_schema(orders):
@@ -139,7 +134,7 @@ def test_no_edge_is_shorter_than_a_millimetre(orders):
     assert steps.min() < 0.1 * MM  # the staircase's own leg is that short
     for key, (document, _, _) in orders.items():
         for edge in document["edges"]:
-            assert arc_length(edge["trajectory"]) >= MM, (key, edge["edgeId"])
+            assert nurbs_arc_length(edge["trajectory"]) >= MM, (key, edge["edgeId"])
     # the short leg's corner is no node, but the edge still drives through it, and the order
     # still ends where the staircase ends
     nodes = np.array([[n["nodePosition"]["x"], n["nodePosition"]["y"]] for n in order["nodes"]])
@@ -156,8 +151,8 @@ def test_an_edges_length_is_the_arc_length_of_its_own_trajectory(orders):
     curved = 0
     for key, (order, _, _) in orders.items():
         for edge in order["edges"]:
-            assert edge["length"] == pytest.approx(arc_length(edge["trajectory"]), abs=0.1 * MM), (
-                key, edge["edgeId"])
+            arc = nurbs_arc_length(edge["trajectory"])
+            assert edge["length"] == pytest.approx(arc, abs=0.1 * MM), (key, edge["edgeId"])
             curved += edge["trajectory"]["degree"] > 1
     assert curved > 0  # mpc and optimal fit cubic curves, whose length is not their polygon's
 

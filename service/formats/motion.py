@@ -52,11 +52,14 @@ class Motion:
     node_at: np.ndarray | None = None  # (N,) the boundary (index into roll.positions) of
     # each point, strictly increasing, first 0 and last M
 
-    def piece(self, edge: int) -> np.ndarray:
-        """The exact motion from point `edge` to the next: (K, 2), starting and ending there."""
-        a, b = self.node_at[edge], self.node_at[edge + 1]
-        return np.vstack([self.points[edge], self.roll.positions[a + 1:b],
-                          self.points[edge + 1]])
+    def piece(self, first: int, last: int) -> np.ndarray:
+        """The exact motion from point `first` to point `last`: (K, 2), starting and ending
+        there (for PATH, the points between)."""
+        if self.roll is None:
+            return self.points[first:last + 1]
+        a, b = self.node_at[first], self.node_at[last]
+        return np.vstack([self.points[first], self.roll.positions[a + 1:b],
+                          self.points[last]])
 
     @property
     def speeds(self) -> np.ndarray:

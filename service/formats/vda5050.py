@@ -89,14 +89,14 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
             raise MecaplanError("the held heading is needed: give heading or world", "heading")
         heading = world.heading
     motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
-    steps = [_span(motion, i, i + 1) for i in range(len(motion.points) - 1)]
-    kept = kept_nodes(np.array([_run(step) for step in steps]))
-    points = motion.points[kept]
-    if len(points) > MAX_NODES:
-        raise MecaplanError(f"{len(points)} nodes exceed the order limit of {MAX_NODES}",
+    if len(motion.points) > MAX_NODES:
+        raise MecaplanError(f"{len(motion.points)} nodes exceed the order limit of {MAX_NODES}",
                             "controller", code="ORDER_TOO_LARGE")
+    kept = kept_nodes(np.array([_run(motion.piece(i, i + 1))
+                                for i in range(len(motion.points) - 1)]))
+    points = motion.points[kept]
     node_ids = [f"{order_id}-n{i}" for i in range(len(points))]
-    pieces = [_span(motion, a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
+    pieces = [motion.piece(a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
     curves = [trajectory_of(piece) for piece in pieces]
     speeds = None if controller == PATH else edge_speeds(motion, kept)
     corridors = None if world is None else edge_corridors(world, [sampled(c) for c in curves])
@@ -146,15 +146,6 @@ def kept_nodes(steps: np.ndarray) -> list[int]:
             kept.pop()
         kept.append(len(steps))
     return kept
-
-
-def _span(motion: Motion, a: int, b: int) -> np.ndarray:
-    """The exact motion from point `a` to point `b` (K, 2), starting and ending there."""
-    if motion.roll is None:
-        return motion.points[a:b + 1]
-    at = motion.node_at
-    return np.vstack([motion.points[a], motion.roll.positions[at[a] + 1:at[b]],
-                      motion.points[b]])
 
 
 def _run(points: np.ndarray) -> float:

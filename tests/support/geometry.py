@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.interpolate import BSpline
 
 
 def wrapped(angle: float) -> float:
@@ -22,3 +23,13 @@ def without_straight_runs(points: np.ndarray) -> np.ndarray:
         if abs(cross) > 1e-5 * np.linalg.norm(into) * np.linalg.norm(out) or into @ out < 0:
             keep.append(i)
     return points[keep + [len(points) - 1]]
+
+
+def nurbs_arc_length(curve: dict) -> float:
+    """A VDA 5050 trajectory's length (weights 1) from 20 001 points and its knots, so that a
+    degree-1 curve's corners are on it: scipy's B-spline, apart from the writer's quadrature."""
+    control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
+    knots = np.array(curve["knotVector"])
+    points = BSpline(knots, control, curve["degree"])(
+        np.union1d(np.linspace(0.0, 1.0, 20_001), knots))
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
