@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from itertools import combinations
 
 import numpy as np
 import shapely
@@ -107,24 +106,34 @@ def _convex(polygon: BaseGeometry) -> bool:
 
 def convex_parts(polygon: shapely.Polygon) -> list[shapely.Polygon]:
     """Convex polygons whose union is exactly `polygon` (their vertices are its own): its
-    hull when it is convex, else its constrained Delaunay triangles, two neighbours merged
-    while their union is convex (Hertel-Mehlhorn, greedily), so fewer parts grow the
-    obstacles."""
+    hull when it is convex, else its constrained Delaunay triangles, two neighbours (sharing a
+    side) merged while their union is convex (Hertel-Mehlhorn, greedily), so that fewer parts
+    grow the obstacles."""
     if _convex(polygon):
         return [polygon.convex_hull]
     parts = list(shapely.constrained_delaunay_triangles(polygon).geoms)
-    merged = True
-    while merged:
-        merged = False
-        for i, j in combinations(range(len(parts)), 2):
+
+    def sides(part: shapely.Polygon) -> set[frozenset]:
+        ring = part.exterior.coords[:-1]
+        return {frozenset((ring[k - 1], ring[k])) for k in range(len(ring))}
+
+    edges = [sides(p) for p in parts]
+    i = 0
+    while i < len(parts):  # grow part i by each later neighbour it stays convex with
+        j = i + 1
+        while j < len(parts):
+            if not edges[i] & edges[j]:  # no shared side
+                j += 1
+                continue
             a, b = parts[i], parts[j]
-            if a.boundary.intersection(b.boundary).length <= 0.0:
-                continue  # no shared side
             hull = shapely.MultiPoint([*a.exterior.coords, *b.exterior.coords]).convex_hull
             if abs(hull.area - a.area - b.area) <= 1e-9 * hull.area:
-                parts[i], merged = hull, True
-                del parts[j]
-                break
+                parts[i], edges[i] = hull, sides(hull)
+                del parts[j], edges[j]
+                j = i + 1  # part i changed: its earlier misses may merge now
+            else:
+                j += 1
+        i += 1
     return parts
 
 
