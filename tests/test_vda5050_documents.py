@@ -37,7 +37,9 @@ BASE = {"validate": False, "controllers": list(CONTROLLERS),
         "planner": {"algorithm": "rrtconnect", "seed": 5}}
 # the staircase of a path 0.09 mm off the x axis has a 0.09 mm leg (issue 23: c = 9.1e-5 m)
 SHORT_LEG = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.0, "y": 9e-5}, "clearance": 0.1}
-WORLDS = EXPORT_WORLDS | {"short leg": SHORT_LEG}
+# the whole motion shorter than 1 mm: its one edge must stay (one node would not move it)
+TINY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4e-4, "y": 3e-4}, "clearance": 0.1}
+WORLDS = EXPORT_WORLDS | {"short leg": SHORT_LEG, "under 1 mm": TINY}
 MM = 1e-3
 
 
@@ -132,9 +134,12 @@ def test_no_edge_is_shorter_than_a_millimetre(orders):
     corners = np.array(plan["controllers"]["decomposition"]["waypoints"])
     steps = np.linalg.norm(np.diff(corners, axis=0), axis=1)
     assert steps.min() < 0.1 * MM  # the staircase's own leg is that short
-    for key, (document, _, _) in orders.items():
-        for edge in document["edges"]:
-            assert nurbs_arc_length(edge["trajectory"]) >= MM, (key, edge["edgeId"])
+    for (name, controller), (document, _, _) in orders.items():
+        arcs = [nurbs_arc_length(edge["trajectory"]) for edge in document["edges"]]
+        if name == "under 1 mm":  # one edge, start to end
+            assert len(arcs) == 1 and arcs[0] < MM, controller
+        else:
+            assert min(arcs) >= MM, (name, controller)
     # the short leg's corner is no node, but the edge still drives through it, and the order
     # still ends where the staircase ends
     nodes = np.array([[n["nodePosition"]["x"], n["nodePosition"]["y"]] for n in order["nodes"]])
