@@ -39,7 +39,11 @@ BASE = {"validate": False, "controllers": list(CONTROLLERS),
 SHORT_LEG = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.0, "y": 9e-5}, "clearance": 0.1}
 # the whole motion shorter than 1 mm: its one edge must stay (one node would not move it)
 TINY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4e-4, "y": 3e-4}, "clearance": 0.1}
-WORLDS = EXPORT_WORLDS | {"short leg": SHORT_LEG, "under 1 mm": TINY}
+# steps of 0.3 mm and 0.12 mm: merged by threes, 1.26 mm of motion whose curve may cut the
+# corner, so an edge's own length must be what reaches 1 mm, not the motion's
+FINE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 0.3, "y": 0.12}, "clearance": 0.1,
+        "decomposition": {"segments": 1000}}
+WORLDS = EXPORT_WORLDS | {"short leg": SHORT_LEG, "under 1 mm": TINY, "fine staircase": FINE}
 MM = 1e-3
 
 

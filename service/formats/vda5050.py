@@ -15,10 +15,10 @@ held: each edge says so with orientationType GLOBAL (the spec's default, TANGENT
 turn the vehicle to face each edge) and rotationAllowed false.
 
 Choices the spec leaves open (docs/vda5050.md says them for integrators):
-- Steps shorter than MIN_EDGE_M are merged into the next edge (the point between them is no
-  node, the edge's trajectory still the exact motion through it), so no edge is shorter than
-  1 mm; only an order whose whole motion is shorter keeps its one short edge (an order of one
-  node would not drive at all).
+- Steps shorter than MIN_EDGE_M (in a straight line from the last node) are merged into the
+  next edge (the point between them is no node, the edge's trajectory still the motion through
+  it), so no edge is shorter than 1 mm, whatever its curve; only an order whose whole motion
+  is shorter keeps its one short edge (an order of one node would not drive at all).
 - allowedDeviationXY is the node's free margin: how far the reference point may be off the node
   and still keep the clearance (the body only translates, so the clearance drops by at most the
   offset), at most DEVIATION_XY_MAX_M and at most the narrower side of the corridors of the
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -92,8 +93,7 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
     if len(motion.points) > MAX_NODES:
         raise MecaplanError(f"{len(motion.points)} nodes exceed the order limit of {MAX_NODES}",
                             "controller", code="ORDER_TOO_LARGE")
-    kept = kept_nodes(np.array([_run(motion.piece(i, i + 1))
-                                for i in range(len(motion.points) - 1)]))
+    kept = kept_nodes(motion.points)
     points = motion.points[kept]
     node_ids = [f"{order_id}-n{i}" for i in range(len(points))]
     pieces = [motion.piece(a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
@@ -131,25 +131,22 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
     return order
 
 
-def kept_nodes(steps: np.ndarray) -> list[int]:
-    """The points that stay nodes, given the length of the motion between each two: a point
-    closer than MIN_EDGE_M (along the motion) to the last kept one is merged into the next
-    edge, and a short tail into the edge before it; the first and last points always stay."""
-    kept, run = [0], 0.0
-    for i, step in enumerate(steps, start=1):
-        run += step
-        if run >= MIN_EDGE_M:
+def kept_nodes(points: np.ndarray) -> list[int]:
+    """The points that stay nodes: a point closer than MIN_EDGE_M in a straight line to the
+    last kept one is merged into the next edge (no curve between two points is shorter than
+    the straight line, so no edge's own length is under MIN_EDGE_M, however its trajectory
+    rounds the steps it holds), and a short tail into the edge before it; the first and last
+    points always stay."""
+    kept = [0]
+    for i in range(1, len(points)):
+        if math.dist(points[i], points[kept[-1]]) >= MIN_EDGE_M:
             kept.append(i)
-            run = 0.0
-    if kept[-1] != len(steps):
+    last = len(points) - 1
+    if kept[-1] != last:
         if len(kept) > 1:
             kept.pop()
-        kept.append(len(steps))
+        kept.append(last)
     return kept
-
-
-def _run(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def node_margins(world: World | None, points: np.ndarray,
@@ -170,7 +167,7 @@ def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
     """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
     else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
     left, right = (corridor_widths(world, tracks, side) for side in (+1.0, -1.0))
-    clear = _bands_clear(world, [_distinct(t) for t in tracks], np.zeros(len(tracks)), 1.0)
+    clear = Bands.of(tracks, 1.0).clear(world, np.zeros(len(tracks)))
     out = []
     for lw, rw in zip(left, right, strict=True):
         if min(lw, rw) >= DEVIATION_XY_MIN_M:
@@ -199,7 +196,7 @@ def arc_length(curve: dict) -> float:
     GAUSS_POINTS-point Gauss-Legendre of |C'(u)| over each knot span."""
     control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
     if curve["degree"] == 1:
-        return _run(control)
+        return float(np.sum(np.linalg.norm(np.diff(control, axis=0), axis=1)))
     knots = np.asarray(curve["knotVector"])
     speed = BSpline(knots, control, curve["degree"]).derivative()
     x, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
@@ -275,16 +272,14 @@ def sampled(curve: dict) -> np.ndarray:
 def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.ndarray:
     """Per edge, the widest band on `side` (+1 left of the travel direction, -1 right) of its
     track that keeps the clearance and the bounds, by bisection on exact band tests (all
-    edges at once)."""
-    tracks = [_distinct(t) for t in tracks]
+    edges at once, their pieces' frames built once)."""
+    bands = Bands.of(tracks, side)
     lo = np.zeros(len(tracks))
     hi = np.full(len(tracks), math.dist(world.bounds_min, world.bounds_max))
-    todo = _bands_clear(world, tracks, lo, side)
+    todo = bands.clear(world, lo)
     while np.any(todo):
         mid = (lo + hi) / 2
-        ok = np.zeros(len(tracks), dtype=bool)
-        chosen = np.flatnonzero(todo)
-        ok[chosen] = _bands_clear(world, [tracks[k] for k in chosen], mid[chosen], side)
+        ok = bands.clear(world, mid, todo)
         lo = np.where(todo & ok, mid, lo)
         hi = np.where(todo & ~ok, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
@@ -292,63 +287,96 @@ def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.n
 
 
 def _distinct(track: np.ndarray) -> np.ndarray:
-    keep = np.r_[True, np.linalg.norm(np.diff(track, axis=0), axis=1) > 1e-12]
-    return track[keep]
+    """The track without repeated points, nor points inside a straight run (within 1e-12 of
+    its chord, going on the same way): their band is the chord's, with fewer pieces."""
+    track = track[np.r_[True, np.linalg.norm(np.diff(track, axis=0), axis=1) > 1e-12]]
+    if len(track) < 3:
+        return track
+    before, after = track[1:-1] - track[:-2], track[2:] - track[1:-1]
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    straight = (np.abs(cross) <= 1e-12 * np.linalg.norm(before, axis=1)
+                * np.linalg.norm(after, axis=1)) & (np.sum(before * after, axis=1) > 0)
+    return track[np.r_[True, ~straight, True]]
 
 
-def _band_pieces(track: np.ndarray, width: float, side: float) -> np.ndarray:
-    """(P, 4, 2) convex quadrilaterals whose union is the band: beside each segment the
-    rectangle swept by its normal out to `width`, and at each bend the mitred wedge between
-    the two normals, split so that no piece turns by more than 45 degrees."""
-    step = np.diff(track, axis=0)
-    normal = side * np.stack([-step[:, 1], step[:, 0]], axis=1)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    a, b = track[:-1], track[1:]
-    pieces = [np.stack([a, b, b + width * normal, a + width * normal], axis=1)]
-    before, after = normal[:-1], normal[1:]
-    turn = np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
-                      np.sum(before * after, axis=1))
-    parts = np.maximum(np.ceil(np.abs(turn) / (math.pi / 4)), 1).astype(int)
-    for count in np.unique(parts):
-        pick = parts == count
-        corner, start, angle = track[1:-1][pick], np.arctan2(before[pick, 1],
-                                                             before[pick, 0]), turn[pick]
-        for k in range(count):
-            lo, hi = start + angle * k / count, start + angle * (k + 1) / count
-            mid, half = (lo + hi) / 2, np.abs(angle) / count / 2
-            unit = [np.stack([np.cos(t), np.sin(t)], axis=1) for t in (lo, mid, hi)]
-            pieces.append(np.stack([corner, corner + width * unit[0],
-                                    corner + (width / np.cos(half))[:, None] * unit[1],
-                                    corner + width * unit[2]], axis=1))
-    return np.concatenate(pieces)
+@dataclass(frozen=True)
+class Bands:
+    """The bands beside many tracks as convex quadrilaterals `base + width * offset` (P, 4, 2)
+    whose union, per track, is its band: beside each segment the rectangle swept by its
+    normal, and at each bend the mitred wedge between the two normals, split so that no
+    piece turns by more than 45 degrees. Only the width changes between tests, so the frames
+    are built once for a whole bisection."""
 
+    base: np.ndarray
+    offset: np.ndarray
+    owner: np.ndarray  # the track of each piece
+    segment: np.ndarray  # whether the piece is a segment's rectangle (else a bend's wedge)
+    count: int
 
-def _bands_clear(world: World, tracks: list[np.ndarray], width: np.ndarray,
-                 side: float) -> np.ndarray:
-    """Whether the reference point may be anywhere in each band (the track and `width` to
-    its `side`) with the body keeping the clearance and the reference point in bounds: each
-    band piece's exact distance to the C-space pieces."""
-    clear = np.ones(len(tracks), dtype=bool)
-    if not tracks:
+    @classmethod
+    def of(cls, tracks: list[np.ndarray], side: float) -> Bands:
+        tracks = [_distinct(t) for t in tracks]
+        sizes = np.array([len(t) for t in tracks])
+        points = np.concatenate(tracks)
+        steps = np.ones(len(points), dtype=bool)
+        steps[np.cumsum(sizes) - 1] = False  # no step from a track's last point
+        index = np.flatnonzero(steps)
+        a, b = points[index], points[index + 1]
+        step = b - a
+        normal = side * np.stack([-step[:, 1], step[:, 0]], axis=1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        track_of_step = np.repeat(np.arange(len(tracks)), sizes - 1)
+        zero = np.zeros_like(a)
+        base = [np.stack([a, b, b, a], axis=1)]
+        offset = [np.stack([zero, zero, normal, normal], axis=1)]
+        owner, segment = [track_of_step], [np.ones(len(a), dtype=bool)]
+        # bends: consecutive steps of one track
+        bend = np.flatnonzero(track_of_step[1:] == track_of_step[:-1])
+        before, after = normal[bend], normal[bend + 1]
+        corner = b[bend]
+        turn = np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
+                          np.sum(before * after, axis=1))
+        parts = np.maximum(np.ceil(np.abs(turn) / (math.pi / 4)), 1).astype(int)
+        start = np.arctan2(before[:, 1], before[:, 0])
+        for count in np.unique(parts):
+            pick = parts == count
+            c, angle = corner[pick], turn[pick]
+            for k in range(count):
+                lo = start[pick] + angle * k / count
+                hi = start[pick] + angle * (k + 1) / count
+                mid, half = (lo + hi) / 2, np.abs(angle) / count / 2
+                unit = [np.stack([np.cos(t), np.sin(t)], axis=1) for t in (lo, mid, hi)]
+                base.append(np.stack([c, c, c, c], axis=1))
+                offset.append(np.stack([np.zeros_like(c), unit[0],
+                                        (1 / np.cos(half))[:, None] * unit[1], unit[2]], axis=1))
+                owner.append(track_of_step[bend][pick])
+                segment.append(np.zeros(len(c), dtype=bool))
+        return cls(np.concatenate(base), np.concatenate(offset), np.concatenate(owner),
+                   np.concatenate(segment), len(tracks))
+
+    def clear(self, world: World, width: np.ndarray, chosen: np.ndarray | None = None
+              ) -> np.ndarray:
+        """Per track, whether the reference point may be anywhere in its band of `width` with
+        the body keeping the clearance and the reference point in bounds (each piece's exact
+        distance to the C-space pieces); only the `chosen` tracks are tested (the others are
+        False). A band of no width is the track itself."""
+        chosen = np.ones(self.count, dtype=bool) if chosen is None else chosen
+        w = width[self.owner]
+        take = chosen[self.owner] & (self.segment | (w > 0.0))
+        corners = self.base[take] + w[take, None, None] * self.offset[take]
+        owner, flat = self.owner[take], w[take] == 0.0
+        shapes = np.empty(len(corners), dtype=object)
+        shapes[~flat] = shapely.polygons(corners[~flat])
+        shapes[flat] = shapely.linestrings(corners[flat][:, :2])
+        clear = chosen.copy()
+        lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+        inside = np.all((corners >= lo) & (corners <= hi), axis=(1, 2))  # convex: corners
+        np.logical_and.at(clear, owner, inside)
+        if not len(world.radii) or not len(shapes):
+            return clear
+        limit = world.clearance - CLEAR_TOLERANCE
+        which, piece = world.tree.query(shapes, predicate="dwithin",
+                                        distance=limit + world.max_radius)
+        gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
+        np.logical_and.at(clear, owner[which], gaps >= limit)
         return clear
-    shapes, owner = [], []
-    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-    for k, (track, w) in enumerate(zip(tracks, width, strict=True)):
-        if w > 0.0:
-            corners = _band_pieces(track, w, side)
-            piece = shapely.polygons(corners)
-        else:  # a band of no width is the track itself
-            corners = np.stack([track[:-1], track[1:]], axis=1)
-            piece = shapely.linestrings(corners)
-        clear[k] = np.all((corners >= lo) & (corners <= hi))  # convex pieces: their corners
-        shapes.append(piece)
-        owner.append(np.full(len(piece), k))
-    shapes, owner = np.concatenate(shapes), np.concatenate(owner)
-    if not len(world.radii):
-        return clear
-    limit = world.clearance - CLEAR_TOLERANCE
-    which, piece = world.tree.query(shapes, predicate="dwithin",
-                                    distance=limit + world.max_radius)
-    gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
-    np.logical_and.at(clear, owner[which], gaps >= limit)
-    return clear

@@ -15,6 +15,7 @@ from functools import cache
 from pathlib import Path
 
 import jsonschema
+import jsonschema_rs
 
 from planners.errors import MecaplanError
 
@@ -37,8 +38,19 @@ def validator(name: str) -> jsonschema.protocols.Validator:
     return cls(schema)
 
 
+@cache
+def _quick(name: str):
+    """The same schema compiled by jsonschema-rs: a yes or no, 50-100x faster than jsonschema
+    on a 4000-node order, which would spend seconds of a worker checking itself."""
+    return jsonschema_rs.validator_for(json.loads(schema_file(name).read_text()))
+
+
 def check(document: object, name: str, code: str, prefix: str) -> None:
-    """Raise MecaplanError(code) naming the first offending field (prefix.path.to.it)."""
+    """Raise MecaplanError(code) naming the first offending field (prefix.path.to.it). A
+    document the quick check passes is valid; any other is judged, and its error named, by
+    jsonschema (the reference implementation), so the quick check can only save time."""
+    if _quick(name).is_valid(document):
+        return
     error = jsonschema.exceptions.best_match(validator(name).iter_errors(document))
     if error is not None:
         path = [prefix, *error.absolute_path]
