@@ -61,6 +61,10 @@ def main(argv: list[str] | None = None) -> None:
     from service.study import command as study
 
     study.add_arguments(sub.add_parser("study", help=study.HELP, description=study.HELP))
+    # `mecaplan vehicle` (service/vehicle/command.py): one simulated AGV on MQTT.
+    from service.vehicle import command as vehicle
+
+    vehicle.add_arguments(sub.add_parser("vehicle", help=vehicle.HELP, description=vehicle.HELP))
     args = parser.parse_args(argv)
     if args.command == "paper":
         print_paper()
@@ -72,6 +76,8 @@ def main(argv: list[str] | None = None) -> None:
         fleet_cli.keys_main(args)
     elif args.command == "study":
         study.main(args)
+    elif args.command == "vehicle":
+        vehicle.main(args)
     else:
         from service.http.observability import configure_logging
         from service.server import ServerSettings, serve

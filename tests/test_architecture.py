@@ -57,6 +57,7 @@ LAYERS: tuple[tuple[int, str], ...] = (
     (6, "service.fleet"),
     (7, "service.study"),
     (7, "service.http"),
+    (7, "service.vehicle"),
     (8, "service.app"),
     (9, "service.cli"),
     (9, "service.server"),

@@ -15,7 +15,7 @@ from planners.geometry.obstacles import merge
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
 from planners.geometry.world import Obstacle as PlanarObstacle
 from planners.robot.body import Robot
-from service.contract.plan_request import Obstacle, PlanRequest
+from service.contract.plan_request import Obstacle, PlanRequest, RobotIn
 from service.planning.map_data import MapData
 
 BOUNDS_MARGIN_M = 1.0
@@ -28,7 +28,11 @@ _map_worlds: OrderedDict = OrderedDict()
 
 def build_robot(request: PlanRequest) -> Robot:
     """The Robot with the footprint the request names (the body itself by default)."""
-    spec = request.robot
+    return robot_of(request.robot)
+
+
+def robot_of(spec: RobotIn) -> Robot:
+    """The Robot a robot description names (a request's, or a vehicle's robot file)."""
     footprint = None
     if spec.footprint_radius is not None:
         footprint = Footprint.circle(spec.footprint_radius)

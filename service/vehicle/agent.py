@@ -1,0 +1,389 @@
+"""One simulated AGV on MQTT: its order, its instant actions, its state and its messages.
+
+Everything the vehicle does happens on one thread, the simulation loop: MQTT's network thread
+only queues what arrives, so orders, actions, the body and the published state never race.
+Each loop is one control period of simulated time, paced to the wall clock `speed` times
+faster. What it publishes (VDA 5050 2.1, section 6): `connection` ONLINE (QoS 1, retained)
+on every connect, with a last will of CONNECTIONBROKEN set before connecting, and OFFLINE at
+a clean stop; its factsheet retained; `state` on every node reached, order or action change,
+at least every STATE_IDLE_S and every STATE_DRIVING_S while driving; `visualization` every
+VISUALIZATION_S.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, replace
+
+import jsonschema
+import numpy as np
+
+from planners.robot.body import Robot
+from service.formats.factsheet import factsheet_from_robot
+from service.formats.vda5050_mqtt import QOS, Broker, Headers, topic
+from service.formats.vda5050_schema import validator
+from service.vehicle import orders
+from service.vehicle.drive import PERIOD_S, Body, Driver, braking_distance
+from service.vehicle.orders import Current, Rejected
+from service.vehicle.track import STEP_M, chain, lateral
+from sim.validate import TOLERANCES
+
+STATE_IDLE_S = 30.0
+STATE_DRIVING_S = 1.0
+VISUALIZATION_S = 0.1
+# How far outside a corridor the measured pose may be before it counts as leaving it: the
+# simulator's measurement tolerance for the clearance the corridor was measured to keep.
+CORRIDOR_SLACK_M = TOLERANCES.clearance_m
+INSTANT = ("cancelOrder", "startPause", "stopPause", "initPosition", "stateRequest",
+           "factsheetRequest")
+ACTION_PARAMETERS = {"initPosition": ("x", "y", "theta", "mapId", "lastNodeId")}
+
+
+@dataclass(frozen=True)
+class Identity:
+    """Who the vehicle is and where it lives."""
+
+    manufacturer: str
+    serial_number: str
+    interface: str
+    map_id: str
+    map_version: str
+
+
+class Vehicle:
+    """The vehicle's loop and state (see the module docstring)."""
+
+    def __init__(self, identity: Identity, robot: Robot, broker: Broker, pose: np.ndarray,
+                 speed: float = 1.0, keep_alive: int = 60):
+        self.identity, self.robot, self.speed = identity, robot, speed
+        self.headers = Headers(identity.manufacturer, identity.serial_number)
+        self.body = Body(robot, np.asarray(pose, dtype=float))
+        self.inbox: queue.Queue = queue.Queue()
+        self.stopping = threading.Event()
+        self.current: Current | None = None
+        self.driver: Driver | None = None
+        self.reached_in_chain = 0
+        self.paused = self.failed = False
+        self.last_node = ("", 0)  # without an order, or as initPosition set it
+        self.errors: list[dict] = []
+        self.actions: list[dict] = []  # instant actions' states
+        self.cancelling: dict | None = None
+        self.client = broker.client(f"mecaplan-vehicle-{identity.serial_number}")
+        self.client.will_set(self._topic("connection"), self._connection("CONNECTIONBROKEN"),
+                             qos=QOS["connection"], retain=True)
+        self.client.on_connect = self._on_connect
+        self.client.on_message = lambda _c, _u, message: self.inbox.put(
+            (message.topic.rsplit("/", 1)[-1], message.payload))
+        self.broker, self.keep_alive = broker, keep_alive
+
+    # --- MQTT -----------------------------------------------------------------------------
+
+    def _topic(self, name: str) -> str:
+        return topic(self.identity.interface, self.identity.manufacturer,
+                     self.identity.serial_number, name)
+
+    def _connection(self, state: str) -> str:
+        return json.dumps(self.headers.stamp("connection", {"connectionState": state}))
+
+    def _on_connect(self, client, _userdata, _flags, reason, _properties) -> None:
+        if reason.is_failure:
+            return
+        client.subscribe([(self._topic(name), QOS[name]) for name in ("order",
+                                                                         "instantActions")])
+        client.publish(self._topic("connection"), self._connection("ONLINE"),
+                       qos=QOS["connection"], retain=True)
+        self.inbox.put(("connected", b""))
+
+    def publish(self, name: str, body: dict, retain: bool = False) -> None:
+        self.client.publish(self._topic(name), json.dumps(self.headers.stamp(name, body)),
+                            qos=QOS[name], retain=retain)
+
+    def factsheet(self) -> dict:
+        sheet = factsheet_from_robot(self.robot, manufacturer=self.identity.manufacturer,
+                                     serial_number=self.identity.serial_number)
+        sheet["protocolFeatures"]["agvActions"] = [
+            {"actionType": name, "actionScopes": ["INSTANT"]} for name in INSTANT]
+        return {k: v for k, v in sheet.items()
+                if k not in ("headerId", "version", "manufacturer", "serialNumber")}
+
+    # --- the loop -------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Connect, then simulate until `stopping` is set; then OFFLINE and disconnect."""
+        self.client.connect_async(self.broker.host, self.broker.port, self.keep_alive)
+        self.client.loop_start()
+        next_state = next_visual = began = time.monotonic()
+        periods = 0
+        try:
+            while not self.stopping.is_set():
+                changed = self._handle_inbox()
+                changed |= self._drive()
+                periods += 1
+                now = time.monotonic()
+                interval = STATE_DRIVING_S if self.driving else STATE_IDLE_S
+                if changed or now >= next_state:
+                    self.publish_state()
+                    next_state = now + interval
+                next_state = min(next_state, now + interval)
+                if now >= next_visual:
+                    self.publish("visualization", self._position())
+                    next_visual = now + VISUALIZATION_S
+                wait = began + periods * PERIOD_S / self.speed - time.monotonic()
+                if wait > 0:
+                    self.stopping.wait(wait)
+                elif wait < -1.0:  # far behind (a slow machine): do not race to catch up
+                    began, periods = time.monotonic(), 0
+        finally:
+            info = self.client.publish(self._topic("connection"), self._connection("OFFLINE"),
+                                       qos=QOS["connection"], retain=True)
+            if self.client.is_connected():
+                info.wait_for_publish(timeout=5)
+            self.client.disconnect()
+            self.client.loop_stop()
+
+    @property
+    def driving(self) -> bool:
+        return self.driver is not None and not self.driver.done
+
+    def _handle_inbox(self) -> bool:
+        changed = False
+        while True:
+            try:
+                name, payload = self.inbox.get_nowait()
+            except queue.Empty:
+                return changed
+            changed = True
+            if name == "connected":
+                self.publish("factsheet", self.factsheet(), retain=True)
+                continue
+            try:
+                document = json.loads(payload)
+            except (ValueError, UnicodeDecodeError) as why:
+                self.errors.append(Rejected("validationError", f"not JSON: {why}").error)
+                continue
+            if name == "order":
+                self._order(document)
+            elif name == "instantActions":
+                self._instant_actions(document)
+
+    # --- orders ---------------------------------------------------------------------------
+
+    def pose(self) -> np.ndarray:
+        return self.body.state()[0]
+
+    def _order(self, document: object) -> None:
+        try:
+            updated = orders.receive(self.current, document, self.pose(), self.identity.map_id)
+        except Rejected as rejected:
+            self.errors.append(rejected.error)
+            return
+        if updated is None:
+            return
+        fresh = self.current is None or updated.order_id != self.current.order_id
+        if fresh:
+            self.errors, self.actions, self.failed, self.last_node = [], [], False, ("", 0)
+        previous, self.current = self.current, updated
+        self._replan(None if fresh else previous)
+
+    def _replan(self, previous: Current | None) -> None:
+        """A new chain from the last reached node over the released edges ahead, from where
+        the reference is now (an update) or from rest (a new order)."""
+        s0 = v0 = 0.0
+        if previous is not None and self.driver is not None:
+            s, v = self.driver.reference()
+            offset = self.driver.chain.node_s[self.reached_in_chain - 1] \
+                if self.reached_in_chain else 0.0
+            s0, v0 = max(s - offset, 0.0), v
+        current = self.current
+        self.reached_in_chain = 0
+        if not current.released_edges:
+            self.driver = None
+            return
+        route = chain(np.array(current.last_position), list(current.released_edges),
+                      self.robot, current.heading)
+        self.driver = Driver(self.robot, route, current.heading, s0, v0)
+        self.driver.progress = int(np.searchsorted(route.s, s0, side="right")) - 1
+        if self.paused:
+            self._hold()
+
+    def _hold(self) -> None:
+        """Brake along the chain to rest (a pause, a cancel, a failure)."""
+        if self.driver is None:
+            return
+        s, v = self.driver.reference()
+        stop = s + braking_distance(self.driver.chain, s, v)
+        if stop - s < 1e-6:
+            self.driver.done = True
+        else:
+            self.driver.retarget(s, v, end=stop)
+
+    def _fail(self, error_type: str, text: str, refs: dict) -> None:
+        self.errors.append({**Rejected(error_type, text, refs).error, "errorLevel": "FATAL"})
+        self.failed = True
+        self._hold()
+
+    def _drive(self) -> bool:
+        """One control period of the body; whether a node was reached or the drive ended."""
+        pose, velocity = self.body.state()
+        if self.driver is None:
+            self.body.step(np.zeros(4))
+            return self._settled()
+        was_driving = self.driving
+        wheels = self.driver.wheels(pose, velocity)
+        changed = False
+        if not self.failed:
+            changed = self._follow(pose)
+        self.body.step(wheels)
+        return changed or was_driving != self.driving or self._settled()
+
+    def _settled(self) -> bool:
+        """A cancel finishes once the vehicle is at rest."""
+        if self.cancelling is None or self.driving:
+            return False
+        self.cancelling["actionStatus"] = "FINISHED"
+        self.cancelling, self.driver = None, None
+        return True
+
+    def _follow(self, pose: np.ndarray) -> bool:
+        """Nodes reached and corridors kept at the measured `pose`."""
+        driver, current = self.driver, self.current
+        route = driver.chain
+        driver.progress, offset = lateral(route, pose[:2], driver.progress)
+        edge = route.edges[route.edge_of[min(driver.progress, len(route.edge_of) - 1)]]
+        refs = {"orderId": current.order_id, "edgeId": edge.edge_id}
+        if edge.corridor is not None:
+            left, right = edge.corridor
+            if offset > left + CORRIDOR_SLACK_M or -offset > right + CORRIDOR_SLACK_M:
+                self._fail("corridorError", f"left the corridor of edge {edge.edge_id}: "
+                           f"{offset:+.3f} m beside its trajectory", refs)
+                return True
+        changed = False
+        while self.reached_in_chain < len(route.edges) and current.nodes:
+            node = current.nodes[0]
+            node_s = route.node_s[self.reached_in_chain]
+            position = node["nodePosition"]
+            off = math.dist(pose[:2], (position["x"], position["y"]))
+            allowed = orders.deviation_xy(node)
+            last = self.reached_in_chain == len(route.edges) - 1
+            here = route.s[driver.progress] + STEP_M >= node_s
+            if off <= allowed and (driver.done if last else here):
+                current = current.reached()
+                self.reached_in_chain += 1
+                changed = True
+                continue
+            missed = (driver.done and last) or route.s[driver.progress] > node_s + allowed
+            if missed:
+                self.current = current
+                self._fail("nodeDeviationError", f"passed node {node['nodeId']} {off:.3f} m "
+                           f"off, beyond its allowedDeviationXY {allowed} m",
+                           {"orderId": current.order_id, "nodeId": node["nodeId"]})
+                return True
+            break
+        self.current = current
+        return changed
+
+    # --- instant actions ------------------------------------------------------------------
+
+    def _instant_actions(self, document: object) -> None:
+        error = jsonschema.exceptions.best_match(validator("instantActions").iter_errors(
+            document))
+        if error is not None:
+            self.errors.append(Rejected("validationError", "not a VDA 5050 2.1 instantActions:"
+                                        f" {error.message}").error)
+            return
+        for action in document["actions"]:
+            status = {"actionId": action["actionId"], "actionType": action["actionType"],
+                      "actionStatus": "FINISHED"}
+            self.actions.append(status)
+            try:
+                self._act(action, status)
+            except Rejected as rejected:
+                status["actionStatus"] = "FAILED"
+                status["resultDescription"] = rejected.error["errorDescription"]
+                self.errors.append(rejected.error)
+
+    def _act(self, action: dict, status: dict) -> None:
+        kind, refs = action["actionType"], {"actionId": action["actionId"]}
+        busy = self.current is not None and self.current.busy
+        if kind == "cancelOrder":
+            if not busy and self.cancelling is None:
+                raise Rejected("noOrderToCancel", "there is no order to cancel", refs)
+            self.current = self.current.cancel()
+            self._hold()
+            self.paused = False
+            status["actionStatus"] = "RUNNING"
+            self.cancelling = status
+        elif kind == "startPause":
+            self.paused = True
+            self._hold()
+        elif kind == "stopPause":
+            self.paused = False
+            if self.driver is not None and busy and not self.failed:
+                s, _ = self.driver.reference()
+                self.driver.retarget(s, 0.0)
+        elif kind == "initPosition":
+            if self.driving or busy:
+                raise Rejected("actionError", "initPosition while an order is under way", refs)
+            values = {p["key"]: p["value"] for p in action.get("actionParameters", [])}
+            missing = [k for k in ACTION_PARAMETERS[kind] if k not in values]
+            if missing or not all(isinstance(values[k], int | float) for k in ("x", "y", "theta")):
+                raise Rejected("actionError", f"initPosition needs numbers x, y, theta and "
+                               f"mapId, lastNodeId; missing or wrong: {missing or 'x/y/theta'}",
+                               refs)
+            if values["mapId"] != self.identity.map_id:
+                raise Rejected("actionError", f"map {values['mapId']!r} is not this vehicle's "
+                               f"{self.identity.map_id!r}", refs)
+            self.body.place(np.array([values["x"], values["y"], values["theta"]], dtype=float))
+            self.last_node = (str(values["lastNodeId"]), 0)
+            if self.current is not None:
+                self.current = replace(self.current, last_node_id=self.last_node[0],
+                                       last_sequence_id=0)
+        elif kind == "factsheetRequest":
+            self.publish("factsheet", self.factsheet(), retain=True)
+        elif kind != "stateRequest":
+            raise Rejected("unsupportedAction", f"this vehicle does not perform {kind!r}; it "
+                           f"performs {', '.join(INSTANT)}", {**refs, "actionType": kind})
+
+    # --- what it publishes ----------------------------------------------------------------
+
+    def _position(self) -> dict:
+        pose, velocity = self.body.state()
+        theta = float(pose[2])
+        c, s = math.cos(theta), math.sin(theta)
+        return {"agvPosition": {"x": float(pose[0]), "y": float(pose[1]), "theta": theta,
+                                "mapId": self.identity.map_id, "positionInitialized": True},
+                "velocity": {"vx": float(c * velocity[0] + s * velocity[1]),
+                             "vy": float(-s * velocity[0] + c * velocity[1]),
+                             "omega": float(velocity[2])}}
+
+    def state(self) -> dict:
+        current = self.current
+        last = self.last_node if current is None else (current.last_node_id,
+                                                       current.last_sequence_id)
+        nodes = [] if current is None else [
+            {"nodeId": n["nodeId"], "sequenceId": n["sequenceId"], "released": n["released"],
+             "nodePosition": n["nodePosition"]} for n in current.nodes]
+        edges = [] if current is None else [
+            {"edgeId": e["edgeId"], "sequenceId": e["sequenceId"], "released": e["released"]}
+            for e in current.edges]
+        return {"orderId": "" if current is None else current.order_id,
+                "orderUpdateId": 0 if current is None else current.update_id,
+                "lastNodeId": last[0], "lastNodeSequenceId": last[1],
+                "nodeStates": nodes, "edgeStates": edges, "driving": self.driving,
+                "paused": self.paused, "actionStates": [dict(a) for a in self.actions],
+                "batteryState": {"batteryCharge": 100.0, "charging": False},
+                "operatingMode": "AUTOMATIC", "errors": list(self.errors),
+                "safetyState": {"eStop": "NONE", "fieldViolation": False},
+                "maps": [{"mapId": self.identity.map_id, "mapVersion": self.identity.map_version,
+                          "mapStatus": "ENABLED"}],
+                **self._position()}
+
+    def publish_state(self) -> None:
+        self.publish("state", self.state())
+
+    def stop(self) -> None:
+        self.stopping.set()

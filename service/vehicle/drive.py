@@ -1,0 +1,108 @@
+"""The vehicle's body in MuJoCo and the MPC that drives it along the released chain.
+
+The body is the validation's simulated chassis (sim/validate.Run: the roller model, its drive
+calibration, the measured pose and encoder velocity), stepped here one control period at a
+time for as long as the vehicle runs, with no obstacles: vehicles do not see the map's
+obstacles or each other. The tracker is the MPC's (planners/control/mpc.Tracker) on the
+chain's timed reference (track.py); a new reference (an order update, a pause, a cancel)
+starts from where the old reference is now, at its speed, so the wheels never see a jump.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from planners.control.base import WheelSchedule
+from planners.control.mpc import CLOSED_LOOP, MpcSettings, Tracker
+from planners.geometry.world import World
+from planners.robot.body import Robot
+from service.vehicle.track import Chain, Track
+from sim.model import TIMESTEP
+from sim.validate import SETTLE_S, Run
+
+ARENA_M = 1000.0  # the simulated floor's half side; the body has no bounds to respect
+SETTINGS = MpcSettings()
+PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
+PERIOD_S = PERIOD_STEPS * TIMESTEP
+
+
+class Body:
+    """The simulated chassis, stepped one control period at a time."""
+
+    def __init__(self, robot: Robot, pose: np.ndarray):
+        world = World((-ARENA_M, -ARENA_M), (ARENA_M, ARENA_M))
+        start = WheelSchedule(times=np.zeros(1), speeds=np.zeros((0, 4)), start=pose[:2],
+                              heading=float(pose[2]))
+        self.robot, self.run = robot, Run(start, world, robot)
+        mujoco.mj_step(self.run.model, self.run.data, nstep=round(SETTLE_S / TIMESTEP))
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pose (x, y, theta) and velocity (vx, vy, wz), world frame."""
+        return self.run.chassis_state()
+
+    def step(self, wheels: np.ndarray) -> None:
+        """Hold `wheels` (rad/s, WHEEL_ORDER) for one control period."""
+        run = self.run
+        run.data.ctrl[run.actuators] = run.drive.command(np.asarray(wheels, float), self.robot)
+        mujoco.mj_step(run.model, run.data, nstep=PERIOD_STEPS)
+
+    def place(self, pose: np.ndarray) -> None:
+        """initPosition: the chassis put down at `pose`, at rest."""
+        data = self.run.data
+        data.qvel[:] = 0.0
+        data.qpos[:2] = pose[:2]
+        half = float(pose[2]) / 2
+        data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        mujoco.mj_forward(self.run.model, data)
+
+
+class Driver:
+    """The MPC on one timed reference along a chain; `retarget` swaps in a new one."""
+
+    def __init__(self, robot: Robot, chain: Chain, heading: float, s0: float = 0.0,
+                 v0: float = 0.0):
+        self.robot, self.chain, self.heading = robot, chain, heading
+        self.progress = 0  # the chain step the vehicle is on (it only grows)
+        self.retarget(s0, v0)
+
+    def retarget(self, s0: float, v0: float, end: float | None = None) -> None:
+        """A new reference from arc length `s0` at speed `v0` to rest at `end` (default: the
+        chain's end)."""
+        chain = self.chain if end is None else _cut(self.chain, end)
+        self.track: Track = chain.timed(s0, v0)
+        self.tracker = Tracker(self.robot, SETTINGS, self.track.reference(), self.heading,
+                               **CLOSED_LOOP)
+        self.t = 0.0
+        self.done = False
+
+    def reference(self) -> tuple[float, float]:
+        """(arc length, speed) of the reference now."""
+        return self.track.at(self.t)
+
+    def wheels(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The wheel speeds for the next period; zeros once the reference is done."""
+        command = None if self.done else self.tracker(self.t, pose, velocity)
+        self.t += PERIOD_S
+        self.done = command is None
+        return np.zeros(4) if command is None else command
+
+
+def _cut(chain: Chain, end: float) -> Chain:
+    """The chain up to arc length `end` (where a braking vehicle comes to rest)."""
+    k = int(np.searchsorted(chain.s, end, side="left"))
+    k = min(max(k, 1), len(chain.s) - 1)
+    share = (end - chain.s[k - 1]) / max(chain.s[k] - chain.s[k - 1], 1e-12)
+    last = chain.points[k - 1] + min(max(share, 0.0), 1.0) * (chain.points[k] - chain.points[k - 1])
+    points = np.vstack([chain.points[:k], last])
+    return Chain(points, np.r_[chain.s[:k], min(end, chain.s[k])], chain.edge_of[:k],
+                 chain.edges, chain.node_s, chain.speed_cap[:k], chain.accel_cap[:k],
+                 np.r_[chain.vertex_cap[:k], 0.0])
+
+
+def braking_distance(chain: Chain, s: float, v: float) -> float:
+    """How far past `s` the reference needs to come to rest from speed `v`."""
+    i = int(np.clip(np.searchsorted(chain.s, s, side="right") - 1, 0, len(chain.accel_cap) - 1))
+    return v * v / (2 * float(chain.accel_cap[i]))

@@ -1,0 +1,203 @@
+"""The released chain of an order as geometry, and a timed reference along it for the MPC.
+
+Each edge's NURBS is evaluated exactly (a rational B-spline: the homogeneous control points
+(w x, w y, w) through scipy's de Boor evaluation, divided by the weight), at SAMPLES_PER_SPAN
+points per knot span; a degree-1 curve is its control polygon. An edge without a trajectory
+is the straight line between its nodes. The chain is cut into steps of at most STEP_M.
+
+Time parameterisation: the heading is held, so a body velocity v along a world direction d
+needs wheel speeds of |v| (|d_x| + |d_y|) / r in the body frame (kinematics.inverse with
+wz = 0): each step's speed cap is the wheel cap over that factor, and its acceleration cap the
+same for the wheel acceleration, both at the MPC's share of the limits (speeds at
+DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
+the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
+cannot turn the velocity instantly); a gentler bend limits the speed to what half the
+acceleration cap can turn along it. A forward and a backward pass give the fastest profile
+from the speed the vehicle has to rest at the end of the released base, so nodes that are not
+corners are passed at speed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+from planners.control.mpc import DEFAULT_SPEED_FRACTION, Reference
+from planners.robot.body import Robot
+from planners.robot.kinematics import rotation
+
+SAMPLES_PER_SPAN = 32
+STEP_M = 0.01  # the reference's resolution along the chain
+CORNER_RAD = math.radians(10.0)
+BEND_ACCEL_SHARE = 0.5
+SOURCE = "order"
+
+
+class Unusable(ValueError):
+    """An edge's trajectory that no curve can be made of (the order is refused for it)."""
+
+
+def curve_points(trajectory: dict) -> np.ndarray:
+    """(K, 2) points along a VDA 5050 NURBS trajectory, from its first to its last knot."""
+    degree = trajectory["degree"]
+    knots = np.asarray(trajectory["knotVector"], dtype=float)
+    control = np.array([[p["x"], p["y"], p.get("weight", 1.0)]
+                        for p in trajectory["controlPoints"]], dtype=float)
+    if int(degree) != degree or degree < 1:
+        raise Unusable(f"degree {degree} is not a positive integer")
+    degree = int(degree)
+    if len(knots) != len(control) + degree + 1:
+        raise Unusable(f"{len(knots)} knots for {len(control)} control points of degree "
+                       f"{degree} (need {len(control) + degree + 1})")
+    if np.any(np.diff(knots) < 0) or not np.all(np.isfinite(knots)):
+        raise Unusable("the knot vector must be finite and non-decreasing")
+    if np.any(control[:, 2] <= 0) or not np.all(np.isfinite(control)):
+        raise Unusable("control points must be finite with positive weights")
+    lo, hi = knots[degree], knots[len(control)]
+    if not hi > lo:
+        raise Unusable("the knot vector spans no parameter range")
+    if degree == 1 and np.all(control[:, 2] == control[0, 2]):
+        return control[:, :2]
+    spans = len(np.unique(knots[degree:len(control) + 1])) - 1
+    homogeneous = np.column_stack([control[:, :2] * control[:, 2:], control[:, 2]])
+    curve = BSpline(knots, homogeneous, degree)(np.linspace(lo, hi, SAMPLES_PER_SPAN * spans + 1))
+    return curve[:, :2] / curve[:, 2:]
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One released edge as the vehicle drives it."""
+
+    edge_id: str
+    sequence_id: int
+    end_node: str
+    end_sequence_id: int
+    points: np.ndarray  # (K, 2) from its start node to its end node
+    max_speed: float | None
+    corridor: tuple[float, float] | None  # (left, right) widths about the trajectory
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The released edges from the node the vehicle last reached, cut into short steps."""
+
+    points: np.ndarray  # (K, 2)
+    s: np.ndarray  # (K,) arc length from the chain's start
+    edge_of: np.ndarray  # (K - 1,) which edge each step belongs to
+    edges: tuple[Edge, ...]
+    node_s: np.ndarray  # (len(edges),) arc length of each edge's end node
+    speed_cap: np.ndarray  # (K - 1,) per step
+    accel_cap: np.ndarray  # (K - 1,) per step
+    vertex_cap: np.ndarray  # (K,) per point: corners and bends
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def timed(self, s0: float, v0: float) -> Track:
+        """The fastest profile from arc length `s0` at speed `v0` to rest at the chain's end."""
+        i = int(np.clip(np.searchsorted(self.s, s0, side="right") - 1, 0, len(self.s) - 2))
+        share = (s0 - self.s[i]) / max(self.s[i + 1] - self.s[i], 1e-12)
+        first = self.points[i] + np.clip(share, 0.0, 1.0) * (self.points[i + 1] - self.points[i])
+        points = np.vstack([first, self.points[i + 1:]])
+        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        speed_cap, accel_cap = self.speed_cap[i:], self.accel_cap[i:]
+        caps = np.r_[min(v0, speed_cap[0]), self.vertex_cap[i + 1:]]
+        caps[1:-1] = np.minimum(caps[1:-1], np.minimum(speed_cap[:-1], speed_cap[1:]))
+        caps[-1] = 0.0
+        v = caps.copy()
+        for k in range(len(steps)):  # forward: what the acceleration cap reaches
+            v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * accel_cap[k] * steps[k]))
+        for k in range(len(steps) - 1, -1, -1):  # backward: what it can stop from
+            v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * accel_cap[k] * steps[k]))
+        mean = (v[:-1] + v[1:]) / 2
+        durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
+                             2 * np.sqrt(steps / accel_cap))
+        keep = steps > 1e-12
+        return Track(points, np.r_[0.0, np.cumsum(durations[keep])], points[:-1][keep],
+                     (np.diff(points, axis=0) / np.maximum(durations, 1e-12)[:, None])[keep],
+                     s0 + np.r_[0.0, np.cumsum(steps)], v)
+
+
+@dataclass(frozen=True)
+class Track:
+    """A timed piece of a chain: the reference the tracker follows."""
+
+    points: np.ndarray  # (K, 2)
+    times: np.ndarray  # (M + 1,) boundaries of the steps that move
+    starts: np.ndarray  # (M, 2)
+    velocities: np.ndarray  # (M, 2)
+    s: np.ndarray  # (K,) arc length along the chain of each point
+    speeds: np.ndarray  # (K,) speed at each point
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    def reference(self) -> Reference:
+        return Reference(self.times, self.starts, self.velocities, SOURCE)
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(arc length along the chain, speed) of the reference at time `t`."""
+        if len(self.starts) == 0 or t >= self.duration:
+            return float(self.s[-1]), 0.0
+        k = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.starts) - 1))
+        moving = np.flatnonzero(np.linalg.norm(np.diff(self.points, axis=0), axis=1) > 1e-12)
+        j = moving[k]
+        share = (t - self.times[k]) / (self.times[k + 1] - self.times[k])
+        return (float(self.s[j] + share * (self.s[j + 1] - self.s[j])),
+                float(self.speeds[j] + share * (self.speeds[j + 1] - self.speeds[j])))
+
+
+def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) -> Chain:
+    """The chain of `edges` from `start` (the last reached node) for `robot` at `heading`."""
+    parts, owner, ends = [np.asarray(start, dtype=float)[None]], [], []
+    for index, edge in enumerate(edges):
+        pts = edge.points
+        lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        for a, b, length in zip(pts[:-1], pts[1:], lengths, strict=True):
+            count = max(1, math.ceil(length / STEP_M))
+            parts.append(a + np.outer(np.arange(1, count + 1) / count, b - a))
+            owner += [index] * count
+        ends.append(sum(len(p) for p in parts) - 1)
+    points = np.vstack(parts)
+    steps = np.diff(points, axis=0)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(steps, axis=1))]
+    length = np.linalg.norm(steps, axis=1)
+    direction = steps / np.maximum(length, 1e-12)[:, None]
+    body = direction @ rotation(heading)  # world -> body: R(-heading) d, as rows
+    factor = np.maximum(np.abs(body).sum(axis=1), 1.0) / robot.wheel_radius  # wheel per m/s
+    speed_cap = DEFAULT_SPEED_FRACTION * robot.max_wheel_speed / factor
+    owner = np.asarray(owner, dtype=int)
+    limits = np.array([e.max_speed if e.max_speed is not None else math.inf for e in edges])
+    speed_cap = np.minimum(speed_cap, limits[owner]) if len(owner) else speed_cap
+    accel_cap = DEFAULT_SPEED_FRACTION ** 2 * robot.max_wheel_accel / factor
+    vertex_cap = np.full(len(points), math.inf)
+    if len(steps) > 1:
+        before, after = direction[:-1], direction[1:]
+        turn = np.abs(np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
+                                 np.sum(before * after, axis=1)))
+        span = (length[:-1] + length[1:]) / 2
+        bend = np.sqrt(BEND_ACCEL_SHARE * np.minimum(accel_cap[:-1], accel_cap[1:]) * span
+                       / np.maximum(turn, 1e-12))
+        vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
+    return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
+                 accel_cap, vertex_cap)
+
+
+def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
+    """(step index, signed distance left of the travel direction) of the chain step nearest
+    `point`, searched from step `near` onwards within `window` steps (progress only grows)."""
+    lo, hi = near, min(near + window, len(chain_.points) - 1)
+    a, b = chain_.points[lo:hi], chain_.points[lo + 1:hi + 1]
+    d = b - a
+    share = np.clip(np.sum((point - a) * d, axis=1) / np.maximum(np.sum(d * d, axis=1), 1e-24),
+                    0.0, 1.0)
+    foot = a + share[:, None] * d
+    k = int(np.argmin(np.linalg.norm(point - foot, axis=1)))
+    unit = d[k] / max(float(np.linalg.norm(d[k])), 1e-12)
+    rel = point - a[k]
+    return lo + k, float(unit[0] * rel[1] - unit[1] * rel[0])
