@@ -69,7 +69,9 @@ class Vehicle:
         self.reached_in_chain = 0
         self.paused = self.failed = False
         self.last_node = ("", 0)  # without an order, or as initPosition set it
-        self.errors: list[dict] = []
+        # The state's errors, by what raised them: the last order message's refusal, the last
+        # instant actions' refusals, and the drive's failure (until the order is replaced).
+        self.errors: dict[str, list[dict]] = {"order": [], "actions": [], "drive": []}
         self.actions: list[dict] = []  # instant actions' states
         self.cancelling: dict | None = None
         self.client = broker.client(f"mecaplan-vehicle-{identity.serial_number}")
@@ -163,7 +165,8 @@ class Vehicle:
             try:
                 document = json.loads(payload)
             except (ValueError, UnicodeDecodeError) as why:
-                self.errors.append(Rejected("validationError", f"not JSON: {why}").error)
+                self.errors["order" if name == "order" else "actions"] = [
+                    Rejected("validationError", f"not JSON: {why}").error]
                 continue
             if name == "order":
                 self._order(document)
@@ -176,16 +179,18 @@ class Vehicle:
         return self.body.state()[0]
 
     def _order(self, document: object) -> None:
+        self.errors["order"] = []
         try:
             updated = orders.receive(self.current, document, self.pose(), self.identity.map_id)
         except Rejected as rejected:
-            self.errors.append(rejected.error)
+            self.errors["order"] = [rejected.error]
             return
         if updated is None:
             return
         fresh = self.current is None or updated.order_id != self.current.order_id
         if fresh:
-            self.errors, self.actions, self.failed, self.last_node = [], [], False, ("", 0)
+            self.actions, self.failed, self.last_node = [], False, ("", 0)
+            self.errors.update(actions=[], drive=[])
         previous, self.current = self.current, updated
         self._replan(None if fresh else previous)
 
@@ -217,12 +222,13 @@ class Vehicle:
         s, v = self.driver.reference()
         stop = s + braking_distance(self.driver.chain, s, v)
         if stop - s < 1e-6:
-            self.driver.done = True
+            self.driver.done = self.driver.braking = True
         else:
             self.driver.retarget(s, v, end=stop)
 
     def _fail(self, error_type: str, text: str, refs: dict) -> None:
-        self.errors.append({**Rejected(error_type, text, refs).error, "errorLevel": "FATAL"})
+        self.errors["drive"].append({**Rejected(error_type, text, refs).error,
+                                     "errorLevel": "FATAL"})
         self.failed = True
         self._hold()
 
@@ -270,12 +276,13 @@ class Vehicle:
             allowed = orders.deviation_xy(node)
             last = self.reached_in_chain == len(route.edges) - 1
             here = route.s[driver.progress] + STEP_M >= node_s
-            if off <= allowed and (driver.done if last else here):
+            arrived = driver.done and not driver.braking
+            if off <= allowed and (arrived if last else here):
                 current = current.reached()
                 self.reached_in_chain += 1
                 changed = True
                 continue
-            missed = (driver.done and last) or route.s[driver.progress] > node_s + allowed
+            missed = (arrived and last) or route.s[driver.progress] > node_s + allowed
             if missed:
                 self.current = current
                 self._fail("nodeDeviationError", f"passed node {node['nodeId']} {off:.3f} m "
@@ -291,9 +298,10 @@ class Vehicle:
     def _instant_actions(self, document: object) -> None:
         error = jsonschema.exceptions.best_match(validator("instantActions").iter_errors(
             document))
+        self.errors["actions"] = []
         if error is not None:
-            self.errors.append(Rejected("validationError", "not a VDA 5050 2.1 instantActions:"
-                                        f" {error.message}").error)
+            self.errors["actions"] = [Rejected(
+                "validationError", f"not a VDA 5050 2.1 instantActions: {error.message}").error]
             return
         for action in document["actions"]:
             status = {"actionId": action["actionId"], "actionType": action["actionType"],
@@ -304,7 +312,7 @@ class Vehicle:
             except Rejected as rejected:
                 status["actionStatus"] = "FAILED"
                 status["resultDescription"] = rejected.error["errorDescription"]
-                self.errors.append(rejected.error)
+                self.errors["actions"].append(rejected.error)
 
     def _act(self, action: dict, status: dict) -> None:
         kind, refs = action["actionType"], {"actionId": action["actionId"]}
@@ -376,7 +384,8 @@ class Vehicle:
                 "nodeStates": nodes, "edgeStates": edges, "driving": self.driving,
                 "paused": self.paused, "actionStates": [dict(a) for a in self.actions],
                 "batteryState": {"batteryCharge": 100.0, "charging": False},
-                "operatingMode": "AUTOMATIC", "errors": list(self.errors),
+                "operatingMode": "AUTOMATIC",
+                "errors": [e for kind in self.errors.values() for e in kind],
                 "safetyState": {"eStop": "NONE", "fieldViolation": False},
                 "maps": [{"mapId": self.identity.map_id, "mapVersion": self.identity.map_version,
                           "mapStatus": "ENABLED"}],

@@ -71,6 +71,7 @@ class Driver:
     def retarget(self, s0: float, v0: float, end: float | None = None) -> None:
         """A new reference from arc length `s0` at speed `v0` to rest at `end` (default: the
         chain's end)."""
+        self.braking = end is not None  # a reference that stops short of the chain's end
         chain = self.chain if end is None else _cut(self.chain, end)
         self.track: Track = chain.timed(s0, v0)
         self.tracker = Tracker(self.robot, SETTINGS, self.track.reference(), self.heading,

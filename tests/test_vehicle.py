@@ -1,0 +1,357 @@
+"""`mecaplan vehicle` over a real Mosquitto: its connection, orders, driving and instant actions.
+
+Each vehicle is its own process (the real command, MuJoCo and the MPC inside); the test is
+master control with a plain paho client, and every message captured is checked against the
+official VDA 5050 2.1.0 schemas as it was published. Orders are hand-made straight chains or
+the exporter's own (a planned `mpc` motion, curved NURBS edges).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+
+from service.contract.plan_request import PlanRequest
+from service.formats.vda5050 import order_from_plan
+from service.planning import convert, pipeline
+from sim.validate import TOLERANCES
+from tests.support.vehicle import Master, start_vehicle, stop
+
+FAST = ("--speed", "20")
+
+
+@pytest.fixture
+def master(broker):
+    running = Master(broker.url)
+    yield running
+    running.close()
+
+
+@pytest.fixture
+def vehicles(broker):
+    started = []
+
+    def start(serial: str, *extra: str):
+        process = start_vehicle(broker.url, serial, *extra)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        stop(process)
+
+
+def node(order_id: str, i: int, xy, released: bool = True, deviation: float = 0.05) -> dict:
+    return {"nodeId": f"{order_id}-n{i}", "sequenceId": 2 * i, "released": released,
+            "actions": [], "nodePosition": {"x": float(xy[0]), "y": float(xy[1]), "theta": 0.0,
+                                            "mapId": "map", "allowedDeviationXY": deviation}}
+
+
+def edge(order_id: str, i: int, a, b, released: bool = True, corridor: float = 0.05) -> dict:
+    return {"edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": released,
+            "startNodeId": f"{order_id}-n{i}", "endNodeId": f"{order_id}-n{i + 1}",
+            "actions": [], "orientation": 0.0, "orientationType": "GLOBAL",
+            "rotationAllowed": False,
+            "corridor": {"leftWidth": corridor, "rightWidth": corridor,
+                         "corridorRefPoint": "KINEMATICCENTER"},
+            "trajectory": {"degree": 1, "knotVector": [0.0, 0.0, 1.0, 1.0], "controlPoints": [
+                {"x": float(a[0]), "y": float(a[1]), "weight": 1.0},
+                {"x": float(b[0]), "y": float(b[1]), "weight": 1.0}]}}
+
+
+def straight(order_id: str, points, base: int | None = None, update_id: int = 0,
+             first: int = 0) -> dict:
+    """An order through `points` (node indices from `first`), the first `base` nodes released."""
+    base = len(points) if base is None else base
+    nodes = [node(order_id, first + i, p, i < base) for i, p in enumerate(points)]
+    edges = [edge(order_id, first + i, a, b, i + 1 < base)
+             for i, (a, b) in enumerate(zip(points[:-1], points[1:], strict=True))]
+    return {"orderId": order_id, "orderUpdateId": update_id, "nodes": nodes, "edges": edges}
+
+
+def online(master: Master, serial: str, timeout: float = 60.0) -> dict:
+    """Wait for the vehicle's ONLINE and its first state."""
+    master.wait(lambda m: m.serial == serial and m.name == "connection"
+                and m.body["connectionState"] == "ONLINE", timeout)
+    return master.state(serial, timeout=timeout)
+
+
+def finished(state: dict) -> bool:
+    return not state["driving"] and not state["nodeStates"]
+
+
+def error_types(state: dict) -> list[str]:
+    return [e["errorType"] for e in state["errors"]]
+
+
+def position(state: dict) -> np.ndarray:
+    return np.array([state["agvPosition"]["x"], state["agvPosition"]["y"]])
+
+
+def assert_all_valid(master: Master) -> None:
+    assert master.messages
+    assert master.invalid() == []
+
+
+# --- connection and identity -------------------------------------------------------------
+
+def test_connection_sequence_factsheet_and_a_clean_stop(broker, master, vehicles):
+    process = vehicles("v1", "--map", "hall", "--map-version", "7")
+    state = online(master, "v1")
+    assert state["maps"] == [{"mapId": "hall", "mapVersion": "7", "mapStatus": "ENABLED"}]
+    assert state["agvPosition"]["positionInitialized"] and state["agvPosition"]["mapId"] == "hall"
+    assert state["orderId"] == "" and state["nodeStates"] == [] and not state["driving"]
+    master.wait(lambda m: m.name == "visualization" and m.serial == "v1")
+    # A late subscriber gets the retained connection and factsheet.
+    late = Master(broker.url)
+    try:
+        sheet = late.wait(lambda m: m.name == "factsheet" and m.retained).body
+        assert late.wait(lambda m: m.name == "connection" and m.retained).body[
+            "connectionState"] == "ONLINE"
+    finally:
+        late.close()
+    assert sheet["typeSpecification"]["agvKinematic"] == "OMNI"
+    assert len(sheet["agvGeometry"]["wheelDefinitions"]) == 4
+    offered = {a["actionType"] for a in sheet["protocolFeatures"]["agvActions"]}
+    assert {"cancelOrder", "startPause", "stopPause", "initPosition", "stateRequest",
+            "factsheetRequest"} <= offered
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=30) == 0
+    states = [m.body["connectionState"] for m in master.messages
+              if m.name == "connection" and m.serial == "v1"]
+    assert states[-1] == "OFFLINE" and "CONNECTIONBROKEN" not in states
+    headers = [m.body["headerId"] for m in master.messages if m.name == "visualization"]
+    assert headers == sorted(headers) and len(set(headers)) == len(headers)
+    assert_all_valid(master)
+
+
+def test_a_killed_vehicle_is_connectionbroken_by_its_will(master, vehicles):
+    process = vehicles("v2", "--keep-alive", "2")
+    online(master, "v2")
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=10)
+    broken = master.wait(lambda m: m.serial == "v2" and m.name == "connection"
+                         and m.body["connectionState"] == "CONNECTIONBROKEN", timeout=30)
+    assert broken.body["serialNumber"] == "v2"
+    assert_all_valid(master)
+
+
+# --- orders ------------------------------------------------------------------------------
+
+def test_a_straight_order_is_accepted_driven_and_finished_at_its_goal(master, vehicles):
+    vehicles("v3", *FAST)
+    online(master, "v3")
+    points = [(0.0, 0.0), (0.6, 0.0), (1.2, 0.3), (1.2, 0.9)]
+    master.send("v3", "order", straight("o1", points))
+    accepted = master.state("v3", lambda s: s["orderId"] == "o1")
+    assert accepted["orderUpdateId"] == 0 and accepted["errors"] == []
+    assert accepted["lastNodeId"] == "o1-n0" and accepted["lastNodeSequenceId"] == 0
+    assert [n["nodeId"] for n in accepted["nodeStates"]] == ["o1-n1", "o1-n2", "o1-n3"]
+    assert [e["edgeId"] for e in accepted["edgeStates"]] == ["o1-e0", "o1-e1", "o1-e2"]
+    master.state("v3", lambda s: s["driving"])
+    last = master.state("v3", lambda s: s["orderId"] == "o1" and finished(s), timeout=120)
+    assert last["lastNodeId"] == "o1-n3" and last["lastNodeSequenceId"] == 6
+    assert last["edgeStates"] == [] and last["errors"] == []
+    assert np.linalg.norm(position(last) - points[-1]) <= 0.05  # the last node's deviation
+    # Nodes were reached one by one, each reported in a state of its own.
+    seen = [s["lastNodeId"] for s in master.of("v3", "state") if s["orderId"] == "o1"]
+    assert [n for i, n in enumerate(seen) if i == 0 or n != seen[i - 1]] == [
+        "o1-n0", "o1-n1", "o1-n2", "o1-n3"]
+    assert_all_valid(master)
+
+
+@pytest.fixture(scope="module")
+def exported():
+    """The exporter's order for a planned `mpc` motion around a gap (curved NURBS edges)."""
+    request = PlanRequest.model_validate({
+        "start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.6, "y": 0.3},
+        "obstacles": [{"type": "rectangle", "min": [1.2, -2.0], "max": [1.6, -0.2]},
+                      {"type": "rectangle", "min": [1.2, 0.85], "max": [1.6, 2.0]}],
+        "bounds": {"min": [-1.0, -1.5], "max": [4.0, 1.5]}, "clearance": 0.05,
+        "planner": {"algorithm": "rrtconnect", "seed": 3}, "validate": False,
+        "controllers": ["mpc"]})
+    robot = convert.build_robot(request)
+    world = convert.build_world(request, robot)
+    return order_from_plan(pipeline.run(request), "mpc", robot=robot, world=world,
+                           manufacturer="acme", serial_number="v4", order_id="plan")
+
+
+def test_an_exported_order_is_finished_at_its_goal(master, vehicles, exported):
+    vehicles("v4", *FAST)
+    online(master, "v4")
+    assert any(e["trajectory"]["degree"] > 1 for e in exported["edges"])
+    master.send("v4", "order", {k: exported[k] for k in ("orderId", "orderUpdateId", "nodes",
+                                                          "edges")})
+    last = master.state("v4", lambda s: s["orderId"] == "plan" and finished(s), timeout=180)
+    goal = exported["nodes"][-1]["nodePosition"]
+    length = sum(e["length"] for e in exported["edges"])
+    assert last["errors"] == [] and last["lastNodeId"] == exported["nodes"][-1]["nodeId"]
+    assert np.linalg.norm(position(last) - (goal["x"], goal["y"])) <= min(
+        TOLERANCES.final_error_m(length), goal["allowedDeviationXY"])
+    assert_all_valid(master)
+
+
+def test_a_hand_edited_order_is_followed(master, vehicles):
+    """A node moved off the straight line, with its two edges' NURBS: the track follows it."""
+    vehicles("v5", *FAST)
+    online(master, "v5")
+    points = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0)]
+    order = straight("o5", points)
+    moved = (1.0, 0.25)
+    order["nodes"][2]["nodePosition"].update(x=moved[0], y=moved[1])
+    order["edges"][1]["trajectory"]["controlPoints"][1].update(x=moved[0], y=moved[1])
+    order["edges"][2]["trajectory"]["controlPoints"][0].update(x=moved[0], y=moved[1])
+    mark = master.mark()
+    master.send("v5", "order", order)
+    master.state("v5", lambda s: s["orderId"] == "o5" and finished(s), timeout=120, after=mark)
+    track = np.array([[v["agvPosition"]["x"], v["agvPosition"]["y"]]
+                      for v in master.of("v5", "visualization")])
+    assert np.min(np.linalg.norm(track - moved, axis=1)) <= 0.05
+    assert np.max(track[:, 1]) >= 0.2  # it went up to the moved node, off the old line
+    assert_all_valid(master)
+
+
+def test_the_base_is_driven_and_an_update_extends_it(master, vehicles):
+    vehicles("v6", *FAST)
+    online(master, "v6")
+    points = [(0.0, 0.0), (0.4, 0.0), (0.8, 0.0), (1.2, 0.0), (1.6, 0.0)]
+    master.send("v6", "order", straight("o6", points, base=3))
+    waiting = master.state("v6", lambda s: s["orderId"] == "o6" and not s["driving"]
+                           and s["lastNodeId"] == "o6-n2", timeout=120)
+    assert [(n["nodeId"], n["released"]) for n in waiting["nodeStates"]] == [
+        ("o6-n3", False), ("o6-n4", False)]
+    assert np.linalg.norm(position(waiting) - points[2]) <= 0.05  # horizon not driven
+    update = straight("o6", points[2:], update_id=1, first=2)
+    master.send("v6", "order", update)
+    last = master.state("v6", lambda s: s["orderUpdateId"] == 1 and finished(s), timeout=120)
+    assert last["lastNodeId"] == "o6-n4" and last["errors"] == []
+    assert np.linalg.norm(position(last) - points[-1]) <= 0.05
+    assert_all_valid(master)
+
+
+def test_each_rejection_is_reported_as_the_standard_says(master, vehicles):
+    vehicles("v7")
+    online(master, "v7")
+
+    def rejected(order: dict) -> list[str]:
+        mark = master.mark()
+        master.send("v7", "order", order)
+        return error_types(master.state("v7", lambda s: s["errors"], after=mark))
+
+    malformed = straight("bad", [(0, 0), (1, 0)])
+    del malformed["nodes"][0]["sequenceId"]
+    assert rejected(malformed) == ["validationError"]
+    assert rejected(straight("far", [(2.0, 0.0), (3.0, 0.0)])) == ["orderError"]
+    with_action = straight("act", [(0, 0), (1, 0)])
+    with_action["nodes"][1]["actions"] = [{"actionType": "pick", "actionId": "a1",
+                                           "blockingType": "HARD"}]
+    assert rejected(with_action) == ["orderError"]
+    other_map = straight("map", [(0, 0), (1, 0)])
+    other_map["nodes"][1]["nodePosition"]["mapId"] = "elsewhere"
+    assert rejected(other_map) == ["orderError"]
+    # A base and a horizon: the vehicle waits at n1 for an update.
+    master.send("v7", "order", straight("o7", [(0, 0), (0.3, 0), (0.6, 0)], base=2,
+                                        update_id=3))
+    master.state("v7", lambda s: s["orderId"] == "o7" and s["lastNodeId"] == "o7-n1"
+                 and not s["driving"], timeout=120)
+    assert rejected(straight("o7", [(0, 0), (0.3, 0)], update_id=2)) == ["orderUpdateError"]
+    bad_stitch = straight("o7", [(0.6, 0), (0.9, 0)], update_id=4, first=2)
+    assert rejected(bad_stitch) == ["orderUpdateError"]
+    # A repeat of the accepted orderId + orderUpdateId is ignored: no error, nothing changes.
+    mark = master.mark()
+    master.send("v7", "order", straight("o7", [(0, 0), (0.3, 0), (0.6, 0)], base=2,
+                                        update_id=3))
+    master.action("v7", "stateRequest")
+    again = master.state("v7", after=mark)
+    assert again["errors"] == [] and again["orderUpdateId"] == 3
+    assert [n["nodeId"] for n in again["nodeStates"]] == ["o7-n2"]
+    # A new order while this one still has nodes ahead.
+    assert rejected(straight("new", [(0.3, 0), (0.9, 0)])) == ["orderError"]
+    master.action("v7", "cancelOrder")
+    master.state("v7", lambda s: s["nodeStates"] == [] and not s["driving"])
+    assert rejected_action(master, "v7", "cancelOrder") == ["noOrderToCancel"]
+    assert rejected_action(master, "v7", "dance") == ["unsupportedAction"]
+    assert_all_valid(master)
+
+
+def rejected_action(master: Master, serial: str, kind: str) -> list[str]:
+    mark = master.mark()
+    action_id = master.action(serial, kind)
+    state = master.state(serial, lambda s: any(a["actionId"] == action_id
+                                                for a in s["actionStates"]), after=mark)
+    status = next(a for a in state["actionStates"] if a["actionId"] == action_id)
+    assert status["actionStatus"] == "FAILED"
+    return [e["errorType"] for e in state["errors"]
+            if {"referenceKey": "actionId", "referenceValue": action_id}
+            in e["errorReferences"]]
+
+
+# --- instant actions ---------------------------------------------------------------------
+
+def test_cancel_order_mid_run_stops_the_vehicle(master, vehicles):
+    vehicles("v8")  # real time, so that there is a middle to cancel in
+    online(master, "v8")
+    points = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]
+    master.send("v8", "order", straight("o8", points))
+    master.state("v8", lambda s: s["orderId"] == "o8" and s["lastNodeId"] == "o8-n1",
+                 timeout=120)
+    cancel = master.action("v8", "cancelOrder")
+    stopped = master.state("v8", lambda s: any(
+        a["actionId"] == cancel and a["actionStatus"] == "FINISHED" for a in s["actionStates"]),
+        timeout=60)
+    assert not stopped["driving"] and stopped["nodeStates"] == [] and stopped[
+        "edgeStates"] == []
+    assert stopped["orderId"] == "o8" and stopped["errors"] == []
+    x = position(stopped)[0]
+    assert 1.0 - 0.05 <= x < points[-1][0] - 0.5  # stopped after n1, well short of the goal
+    master.action("v8", "stateRequest")
+    later = master.state("v8", lambda s: s["actionStates"] and not s["driving"],
+                         after=master.mark())
+    assert np.linalg.norm(position(later) - position(stopped)) < 0.01  # and stays there
+    assert_all_valid(master)
+
+
+def test_pause_init_position_and_requests(master, vehicles):
+    vehicles("v9", *FAST)
+    online(master, "v9")
+    master.action("v9", "initPosition", {"x": 5.0, "y": -1.0, "theta": 0.0, "mapId": "map",
+                                         "lastNodeId": "start"})
+    placed = master.state("v9", lambda s: s["lastNodeId"] == "start")
+    assert np.linalg.norm(position(placed) - (5.0, -1.0)) < 0.01
+    points = [(5.0, -1.0), (5.0, 0.5)]
+    master.send("v9", "order", straight("o9", points))
+    master.state("v9", lambda s: s["orderId"] == "o9" and s["driving"])
+    master.action("v9", "startPause")
+    paused = master.state("v9", lambda s: s["paused"] and not s["driving"], timeout=60)
+    assert paused["nodeStates"]  # paused before its end: the order is still there
+    mark = master.mark()
+    master.action("v9", "factsheetRequest")
+    master.wait(lambda m: m.serial == "v9" and m.name == "factsheet", after=mark)
+    master.action("v9", "stopPause")
+    last = master.state("v9", lambda s: s["orderId"] == "o9" and finished(s), timeout=120)
+    assert not last["paused"] and last["errors"] == []
+    assert np.linalg.norm(position(last) - points[-1]) <= 0.05
+    # initPosition while an order is under way is refused.
+    master.send("v9", "order", straight("o10", [points[-1], (5.0, 2.5)]))
+    master.state("v9", lambda s: s["orderId"] == "o10" and s["driving"])
+    assert rejected_action(master, "v9", "initPosition") == ["actionError"]
+    assert_all_valid(master)
+
+
+def test_two_vehicles_drive_at_once_each_its_own_process(master, vehicles):
+    for serial in ("va", "vb"):
+        vehicles(serial, *FAST)
+    for serial in ("va", "vb"):
+        online(master, serial)
+    master.send("va", "order", straight("oa", [(0.0, 0.0), (1.0, 0.0)]))
+    master.send("vb", "order", straight("ob", [(0.0, 0.0), (0.0, 1.0)]))
+    for serial, goal in (("va", (1.0, 0.0)), ("vb", (0.0, 1.0))):
+        order_id = f"o{serial[1]}"
+        last = master.state(serial, lambda s, o=order_id: s["orderId"] == o and finished(s),
+                            timeout=120)
+        assert np.linalg.norm(position(last) - goal) <= 0.05
+        assert math.isclose(last["agvPosition"]["theta"], 0.0, abs_tol=math.radians(1))
+    assert_all_valid(master)
