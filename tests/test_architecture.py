@@ -24,6 +24,7 @@ own layer or a lower one, never from a higher one.
     service.planning     the worker side: convert, pipeline, budget, render, pool, exports
     service.fleet        store, jobs, callbacks, maps, keys, settings
     service.study        a CLI front end (peer of the HTTP edge)
+    service.vehicle      `mecaplan vehicle`, a simulated VDA 5050 AGV (a front end too)
     service.http         the FastAPI edge: problems, deps, guard, auth, routes
     service.app          the one wiring point
     service.cli          the `mecaplan` command

@@ -139,6 +139,18 @@ def test_a_killed_vehicle_is_connectionbroken_by_its_will(master, vehicles):
     assert_all_valid(master)
 
 
+def test_a_frozen_vehicle_is_connectionbroken_after_its_keep_alive(master, vehicles):
+    process = vehicles("vf", "--keep-alive", "2")
+    online(master, "vf")
+    process.send_signal(signal.SIGSTOP)
+    try:
+        master.wait(lambda m: m.serial == "vf" and m.name == "connection"
+                    and m.body["connectionState"] == "CONNECTIONBROKEN", timeout=30)
+    finally:
+        process.send_signal(signal.SIGCONT)
+    assert_all_valid(master)
+
+
 # --- orders ------------------------------------------------------------------------------
 
 def test_a_straight_order_is_accepted_driven_and_finished_at_its_goal(master, vehicles):
@@ -195,8 +207,9 @@ def test_an_exported_order_is_finished_at_its_goal(master, vehicles, exported):
 
 
 def test_a_hand_edited_order_is_followed(master, vehicles):
-    """A node moved off the straight line, with its two edges' NURBS: the track follows it."""
-    vehicles("v5", *FAST)
+    """A node moved off the straight line, with its two edges' NURBS: the track follows it
+    (real time, so that visualization samples the track densely)."""
+    vehicles("v5")
     online(master, "v5")
     points = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0)]
     order = straight("o5", points)
@@ -270,8 +283,9 @@ def test_each_rejection_is_reported_as_the_standard_says(master, vehicles):
     assert [n["nodeId"] for n in again["nodeStates"]] == ["o7-n2"]
     # A new order while this one still has nodes ahead.
     assert rejected(straight("new", [(0.3, 0), (0.9, 0)])) == ["orderError"]
-    master.action("v7", "cancelOrder")
-    master.state("v7", lambda s: s["nodeStates"] == [] and not s["driving"])
+    cancel = master.action("v7", "cancelOrder")
+    master.state("v7", lambda s: {"actionId": cancel, "actionType": "cancelOrder",
+                                  "actionStatus": "FINISHED"} in s["actionStates"])
     assert rejected_action(master, "v7", "cancelOrder") == ["noOrderToCancel"]
     assert rejected_action(master, "v7", "dance") == ["unsupportedAction"]
     assert_all_valid(master)
@@ -354,4 +368,54 @@ def test_two_vehicles_drive_at_once_each_its_own_process(master, vehicles):
                             timeout=120)
         assert np.linalg.norm(position(last) - goal) <= 0.05
         assert math.isclose(last["agvPosition"]["theta"], 0.0, abs_tol=math.radians(1))
+    assert_all_valid(master)
+
+
+# --- driving -----------------------------------------------------------------------------
+
+def test_nodes_on_a_straight_line_are_passed_at_speed(master, vehicles):
+    """Real time, so that visualization (every 0.1 s of wall clock) samples the run densely."""
+    vehicles("vc")
+    online(master, "vc")
+    points = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0)]
+    master.send("vc", "order", straight("oc", points))
+    master.state("vc", lambda s: s["orderId"] == "oc" and finished(s), timeout=120)
+    samples = [(v["agvPosition"]["x"], math.hypot(v["velocity"]["vx"], v["velocity"]["vy"]))
+               for v in master.of("vc", "visualization")]
+    top = max(speed for _, speed in samples)
+    assert top > 0.5  # it did speed up (the default robot's top speed is 0.8 m/s)
+    for x in (0.5, 1.0):  # and did not slow down for the inner nodes
+        near = [speed for at, speed in samples if abs(at - x) < 0.05]
+        assert near and min(near) > 0.8 * top
+    assert_all_valid(master)
+
+
+def test_a_node_it_cannot_reach_within_its_deviation_stops_it_with_an_error(master, vehicles):
+    vehicles("vd", *FAST)
+    online(master, "vd")
+    order = straight("od", [(0.0, 0.0), (0.6, 0.0)])
+    order["nodes"][1]["nodePosition"]["allowedDeviationXY"] = 1e-5  # 10 um: past tracking
+    master.send("vd", "order", order)
+    failed = master.state("vd", lambda s: s["errors"], timeout=120)
+    assert error_types(failed) == ["nodeDeviationError"]
+    assert failed["errors"][0]["errorLevel"] == "FATAL"
+    assert [n["nodeId"] for n in failed["nodeStates"]] == ["od-n1"]  # not reached
+    assert np.linalg.norm(position(failed) - (0.6, 0.0)) < 0.05  # it got there, roughly
+    assert_all_valid(master)
+
+
+def test_a_broker_restart_mid_order_loses_nothing(broker, master, vehicles):
+    vehicles("ve", "--speed", "2", "--keep-alive", "2")
+    online(master, "ve")
+    points = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]
+    master.send("ve", "order", straight("oe", points))
+    master.state("ve", lambda s: s["orderId"] == "oe" and s["driving"])
+    broker.stop()
+    broker.start()
+    mark = master.mark()
+    master.wait(lambda m: m.serial == "ve" and m.name == "connection"
+                and m.body["connectionState"] == "ONLINE", timeout=60, after=mark)
+    last = master.state("ve", lambda s: s["orderId"] == "oe" and finished(s), timeout=120)
+    assert last["errors"] == [] and last["lastNodeId"] == "oe-n3"
+    assert np.linalg.norm(position(last) - points[-1]) <= 0.05
     assert_all_valid(master)

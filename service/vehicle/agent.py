@@ -212,7 +212,7 @@ class Vehicle:
                       self.robot, current.heading)
         self.driver = Driver(self.robot, route, current.heading, s0, v0)
         self.driver.progress = int(np.searchsorted(route.s, s0, side="right")) - 1
-        if self.paused:
+        if self.paused or self.failed:  # an update neither resumes a pause nor clears a fault
             self._hold()
 
     def _hold(self) -> None:

@@ -63,8 +63,10 @@ class Master:
         self.headers: dict[str, Headers] = {}
         self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv311)
         self.client.on_message = self._on_message
+        self.client.on_connect = lambda client, *_: client.subscribe(
+            f"{INTERFACE}/v2/+/+/#", qos=1)  # again after a broker restart
+        self.client.reconnect_delay_set(min_delay=1, max_delay=2)
         self.client.connect(host, int(port))
-        self.client.subscribe(f"{INTERFACE}/v2/+/+/#", qos=1)
         self.client.loop_start()
 
     def _on_message(self, _client, _userdata, message) -> None:
