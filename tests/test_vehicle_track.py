@@ -1,0 +1,120 @@
+"""The vehicle's pieces without a broker: NURBS evaluation, the timed chain, order decisions.
+
+Checked against what is known independently: a rational quadratic NURBS is an exact circular
+arc; the profile never exceeds the wheel limits integrated here from the kinematics; the
+decisions are the standard's for hand-built orders.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from service.formats.vda5050_mqtt import Headers
+from service.vehicle import orders
+from service.vehicle.orders import Rejected
+from service.vehicle.track import Edge, Unusable, chain, curve_points
+from tests.test_vehicle import straight
+
+ROBOT = Robot()
+
+
+def test_a_rational_nurbs_quarter_circle_is_exact():
+    w = math.sqrt(0.5)
+    arc = {"degree": 2, "knotVector": [0, 0, 0, 1, 1, 1], "controlPoints": [
+        {"x": 1.0, "y": 0.0, "weight": 1.0}, {"x": 1.0, "y": 1.0, "weight": w},
+        {"x": 0.0, "y": 1.0, "weight": 1.0}]}
+    points = curve_points(arc)
+    assert np.allclose(np.linalg.norm(points, axis=1), 1.0, atol=1e-12)
+    assert np.allclose(points[0], (1, 0)) and np.allclose(points[-1], (0, 1))
+
+
+@pytest.mark.parametrize("broken", [
+    {"degree": 1, "knotVector": [0, 0, 1], "controlPoints": [{"x": 0, "y": 0, "weight": 1}] * 2},
+    {"degree": 1, "knotVector": [0, 1, 0, 1], "controlPoints": [{"x": 0, "y": 0, "weight": 1}] * 2},
+    {"degree": 1, "knotVector": [0, 0, 1, 1], "controlPoints": [{"x": 0, "y": 0, "weight": 0}] * 2},
+])
+def test_an_unusable_nurbs_is_refused(broken):
+    with pytest.raises(Unusable):
+        curve_points(broken)
+
+
+def test_the_profile_keeps_the_wheel_limits_and_stops_only_at_corners():
+    legs = [np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[1.0, 0.0], [2.0, 0.0]]),
+            np.array([[2.0, 0.0], [2.0, 1.0]])]
+    edges = [Edge(f"e{i}", 2 * i + 1, f"n{i + 1}", 2 * i + 2, p, 0.5 if i == 2 else None, None)
+             for i, p in enumerate(legs)]
+    route = chain(np.zeros(2), edges, ROBOT, heading=0.3)
+    track = route.timed(0.0, 0.0)
+    assert np.isclose(route.length, 3.0)
+    def at(s: float) -> float:
+        return float(track.speeds[np.argmin(np.abs(track.s - s))])
+
+    assert at(1.0) > 0.5 * max(track.speeds)  # a straight node: passed at speed
+    assert at(2.0) == 0.0 and at(3.0) == 0.0  # the corner and the end: at rest
+    body = track.velocities @ kinematics.rotation(0.3)  # world -> body frame at the heading
+    wheels = kinematics.inverse(ROBOT, np.column_stack([body, np.zeros(len(body))]))
+    assert np.max(np.abs(wheels)) <= ROBOT.max_wheel_speed * (1 + 1e-9)
+    accel = np.diff(track.velocities, axis=0) / np.diff(track.times[:-1] + track.times[1:])[
+        :, None] * 2
+    body_accel = accel @ kinematics.rotation(0.3)
+    wheel_accel = kinematics.inverse(ROBOT, np.column_stack([body_accel,
+                                                             np.zeros(len(body_accel))]))
+    assert np.max(np.abs(wheel_accel)) <= ROBOT.max_wheel_accel * 1.01
+    third = np.linalg.norm(track.velocities[track.starts[:, 1] > 0.01], axis=1)
+    assert np.max(third) <= 0.5 + 1e-9  # the last edge's maxSpeed
+
+
+HEADERS = Headers("acme", "v0")
+
+
+def accepted(order: dict, current=None, pose=(0.0, 0.0, 0.0)) -> orders.Current:
+    return orders.receive(current, HEADERS.stamp("order", order), np.array(pose), "map")
+
+
+def test_an_update_is_stitched_at_the_last_base_node():
+    points = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)]
+    first = accepted(straight("o", points, base=2))
+    assert [n["nodeId"] for n in first.nodes] == ["o-n1", "o-n2", "o-n3"]
+    assert len(first.released_edges) == 1
+    update = straight("o", points[1:], update_id=1, first=1)
+    second = accepted(update, first)
+    assert [n["nodeId"] for n in second.nodes] == ["o-n1", "o-n2", "o-n3"]
+    assert [e["edgeId"] for e in second.edges] == ["o-e0", "o-e1", "o-e2"]
+    assert [e.edge_id for e in second.released_edges] == ["o-e0", "o-e1", "o-e2"]
+    assert accepted(update, second) is None  # the same update again: ignored
+    at_end = second.reached().reached()
+    assert at_end.last_node_id == "o-n2" and [n["nodeId"] for n in at_end.nodes] == ["o-n3"]
+
+
+@pytest.mark.parametrize("case, kind", [
+    ("lower", "orderUpdateError"), ("stitch", "orderUpdateError"),
+    ("cancelled", "orderUpdateError"), ("busy", "orderError"), ("far", "orderError"),
+    ("turned", "orderError"), ("tangential", "orderError"), ("malformed", "validationError"),
+])
+def test_refusals(case, kind):
+    points = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]
+    current = accepted(straight("o", points, base=2, update_id=5))
+    order = {"lower": straight("o", points[1:], update_id=4, first=1),
+             "stitch": straight("o", points[2:] + [(3.0, 0.0)], update_id=6, first=2),
+             "cancelled": straight("o", points[1:], update_id=6, first=1),
+             "busy": straight("p", points),
+             "far": straight("p", [(0.5, 0.0), (1.0, 0.0)]),
+             "turned": straight("p", points),
+             "tangential": straight("p", points),
+             "malformed": {"orderId": "p"}}[case]
+    if case == "cancelled":
+        current = current.cancel()
+    if case in ("far", "turned", "tangential"):
+        current = None
+    if case == "turned":
+        order["nodes"][1]["nodePosition"]["theta"] = 0.5
+    if case == "tangential":
+        order["edges"][0]["orientationType"] = "TANGENTIAL"
+    with pytest.raises(Rejected) as refused:
+        accepted(order, current)
+    assert refused.value.error["errorType"] == kind
