@@ -122,8 +122,7 @@ class Vehicle:
         periods = 0
         try:
             while not self.stopping.is_set():
-                changed = self._handle_inbox()
-                changed |= self._drive()
+                changed = self.tick()
                 periods += 1
                 now = time.monotonic()
                 interval = STATE_DRIVING_S if self.driving else STATE_IDLE_S
@@ -146,6 +145,11 @@ class Vehicle:
                 info.wait_for_publish(timeout=5)
             self.client.disconnect()
             self.client.loop_stop()
+
+    def tick(self) -> bool:
+        """One control period: what arrived, then the body; whether the state changed."""
+        changed = self._handle_inbox()
+        return self._drive() or changed
 
     @property
     def driving(self) -> bool:
