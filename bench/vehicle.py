@@ -5,7 +5,8 @@ For each world and controller: the plan (no validation) and its VDA 5050 order f
 exporter, handed to a `mecaplan vehicle` Vehicle as if it had arrived over MQTT (it is never
 connected), which is then stepped period by period (Vehicle.tick, no wall-clock pacing) until
 it stands at the end or stops with an error. Printed: the schedule's duration, the vehicle's
-simulated time, their ratio, the end's distance from the last node, the nodes its state still
+simulated time, their ratio, the end's distance from the last node and its heading's from the
+held one, the nodes its state still
 lists (0: finished) and the errors it reports (none: it kept every corridor and node margin).
 
     python -m bench.vehicle
@@ -14,6 +15,7 @@ lists (0: finished) and the errors it reports (none: it kept every corridor and 
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -56,7 +58,7 @@ def drive(order: dict, request: PlanRequest) -> tuple[float, dict]:
 def main() -> None:
     parser(__doc__).parse_args()
     print(f"{'world':<12}{'controller':<15}{'schedule s':>11}{'vehicle s':>11}{'ratio':>8}"
-          f"{'end mm':>8}{'left':>6}  errors")
+          f"{'end mm':>8}{'yaw deg':>9}{'left':>6}  errors")
     for name, body in WORLDS.items():
         request = PlanRequest.model_validate(
             {**body, "validate": False, "controllers": list(CONTROLLERS),
@@ -73,9 +75,11 @@ def main() -> None:
             goal = order["nodes"][-1]["nodePosition"]
             at = state["agvPosition"]
             end = float(np.hypot(at["x"] - goal["x"], at["y"] - goal["y"]))
+            yaw = math.degrees(abs(math.remainder(at["theta"] - goal["theta"], 2 * math.pi)))
             errors = ", ".join(e["errorDescription"] for e in state["errors"]) or "-"
             print(f"{name:<12}{controller:<15}{schedule:>11.2f}{took:>11.2f}"
-                  f"{took / schedule:>8.3f}{1000 * end:>8.1f}{len(state['nodeStates']):>6}"
+                  f"{took / schedule:>8.3f}{1000 * end:>8.1f}{yaw:>9.3f}"
+                  f"{len(state['nodeStates']):>6}"
                   f"  {errors}")
 
 

@@ -24,7 +24,11 @@ from sim.model import TIMESTEP
 from sim.validate import SETTLE_S, Run
 
 ARENA_M = 1000.0  # the simulated floor's half side; the body has no bounds to respect
-SETTINGS = MpcSettings()
+# The MPC's weights but a stiffer position: measured on a 1 m leg into a 90 degree corner at
+# 0.76 m/s (the servos lag their commands), the default 200 per m^2 overshot each stop by
+# 12 mm, 1000 by 5.9, 2000 by 3.9 and 5000 by 2.3 mm, each settling sooner (4.32 s -> 4.03 s
+# for a 3.75 s reference); the planner's closed-loop validation keeps the default.
+SETTINGS = MpcSettings(position_weight=5000.0)
 PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
 PERIOD_S = PERIOD_STEPS * TIMESTEP
 

@@ -105,8 +105,9 @@ class Master:
                         return message
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise AssertionError("no such message within the time allowed; last: "
-                                         f"{self.messages[-1:] if self.messages else None}")
+                    kinds = sorted({(m.serial, m.name, m.retained) for m in self.messages})
+                    raise AssertionError("no such message within the time allowed; seen: "
+                                         f"{kinds}, last: {self.messages[-1:]}")
                 self.changed.wait(left)
 
     def state(self, serial: str, predicate=lambda s: True, timeout: float = 60.0,
