@@ -8,6 +8,7 @@ the exporter's own (a planned `mpc` motion, curved NURBS edges).
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 
@@ -105,6 +106,7 @@ def test_connection_sequence_factsheet_and_a_clean_stop(broker, master, vehicles
     assert state["agvPosition"]["positionInitialized"] and state["agvPosition"]["mapId"] == "hall"
     assert state["orderId"] == "" and state["nodeStates"] == [] and not state["driving"]
     master.wait(lambda m: m.name == "visualization" and m.serial == "v1")
+    master.wait(lambda m: m.name == "factsheet" and m.serial == "v1")  # may follow a state
     # A late subscriber gets the retained connection and factsheet.
     late = Master(broker.url)
     try:
@@ -355,11 +357,17 @@ def test_pause_init_position_and_requests(master, vehicles):
     assert_all_valid(master)
 
 
-def test_two_vehicles_drive_at_once_each_its_own_process(master, vehicles):
-    for serial in ("va", "vb"):
-        vehicles(serial, *FAST)
+def test_two_vehicles_drive_at_once_each_its_own_process(master, vehicles, tmp_path):
+    robot = tmp_path / "robot.json"
+    robot.write_text(json.dumps({"wheel_radius": 0.06, "half_length": 0.3, "half_width": 0.2}))
+    vehicles("va", *FAST)
+    vehicles("vb", *FAST, "--robot", str(robot))
     for serial in ("va", "vb"):
         online(master, serial)
+    for serial, diameter in (("va", 0.1), ("vb", 0.12)):  # each its own robot file
+        sheet = master.wait(lambda m, s=serial: m.serial == s and m.name == "factsheet").body
+        assert [w["diameter"] for w in sheet["agvGeometry"]["wheelDefinitions"]] == [
+            pytest.approx(diameter)] * 4
     master.send("va", "order", straight("oa", [(0.0, 0.0), (1.0, 0.0)]))
     master.send("vb", "order", straight("ob", [(0.0, 0.0), (0.0, 1.0)]))
     for serial, goal in (("va", (1.0, 0.0)), ("vb", (0.0, 1.0))):
@@ -418,4 +426,22 @@ def test_a_broker_restart_mid_order_loses_nothing(broker, master, vehicles):
     last = master.state("ve", lambda s: s["orderId"] == "oe" and finished(s), timeout=120)
     assert last["errors"] == [] and last["lastNodeId"] == "oe-n3"
     assert np.linalg.norm(position(last) - points[-1]) <= 0.05
+    assert_all_valid(master)
+
+
+def test_leaving_a_corridor_stops_it_with_an_error(master, vehicles):
+    """Started 4 cm beside the first edge: within the first node's 5 cm margin, so the order is
+    accepted, but outside the edge's 1 cm corridor (and the 5 mm measurement slack)."""
+    vehicles("vg", *FAST, "--pose", "0,0.04,0")
+    online(master, "vg")
+    order = straight("og", [(0.0, 0.0), (1.0, 0.0)])
+    order["edges"][0]["corridor"].update(leftWidth=0.01, rightWidth=0.01)
+    master.send("vg", "order", order)
+    failed = master.state("vg", lambda s: s["errors"], timeout=120)
+    assert error_types(failed) == ["corridorError"]
+    assert {"referenceKey": "edgeId", "referenceValue": "og-e0"} in failed["errors"][0][
+        "errorReferences"]
+    stopped = master.state("vg", lambda s: not s["driving"] and s["errors"], timeout=60)
+    assert [n["nodeId"] for n in stopped["nodeStates"]] == ["og-n1"]
+    assert position(stopped)[0] < 0.5  # it stopped, far short of the end
     assert_all_valid(master)
