@@ -16,6 +16,7 @@ from planners.robot import kinematics
 from planners.robot.body import Robot
 from service.formats.vda5050_mqtt import Headers
 from service.vehicle import orders
+from service.vehicle.drive import Driver
 from service.vehicle.orders import Rejected
 from service.vehicle.track import Edge, Unusable, chain, curve_points
 from tests.test_vehicle import straight
@@ -118,3 +119,10 @@ def test_refusals(case, kind):
     with pytest.raises(Rejected) as refused:
         accepted(order, current)
     assert refused.value.error["errorType"] == kind
+
+
+def test_an_edge_of_no_length_is_nothing_to_drive():
+    edges = [Edge("e0", 1, "n1", 2, np.array([[1.0, 1.0], [1.0, 1.0]]), None, None)]
+    driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0), 0.0)
+    assert driver.done
+    assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)

@@ -13,6 +13,7 @@ VISUALIZATION_S.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import queue
 import threading
@@ -32,6 +33,7 @@ from service.vehicle.orders import Current, Rejected
 from service.vehicle.track import STEP_M, chain, lateral
 from sim.validate import TOLERANCES
 
+log = logging.getLogger("mecaplan.vehicle")
 STATE_IDLE_S = 30.0
 STATE_DRIVING_S = 1.0
 VISUALIZATION_S = 0.1
@@ -172,10 +174,15 @@ class Vehicle:
                 self.errors["order" if name == "order" else "actions"] = [
                     Rejected("validationError", f"not JSON: {why}").error]
                 continue
-            if name == "order":
-                self._order(document)
-            elif name == "instantActions":
-                self._instant_actions(document)
+            try:
+                if name == "order":
+                    self._order(document)
+                elif name == "instantActions":
+                    self._instant_actions(document)
+            except Exception as why:  # a document nobody foresaw: reported, the loop goes on
+                log.exception("handling %s", name)
+                self.errors["order" if name == "order" else "actions"] = [Rejected(
+                    "internalError", f"could not handle this {name}: {why!r}").error]
 
     # --- orders ---------------------------------------------------------------------------
 

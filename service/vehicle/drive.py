@@ -78,10 +78,10 @@ class Driver:
         self.braking = end is not None  # a reference that stops short of the chain's end
         chain = self.chain if end is None else _cut(self.chain, end)
         self.track: Track = chain.timed(s0, v0)
-        self.tracker = Tracker(self.robot, SETTINGS, self.track.reference(), self.heading,
-                               **CLOSED_LOOP)
         self.t = 0.0
-        self.done = False
+        self.done = len(self.track.starts) == 0  # nothing to drive (an edge of no length)
+        self.tracker = None if self.done else Tracker(
+            self.robot, SETTINGS, self.track.reference(), self.heading, **CLOSED_LOOP)
 
     def reference(self) -> tuple[float, float]:
         """(arc length, speed) of the reference now."""
