@@ -15,6 +15,7 @@ import signal
 import numpy as np
 import pytest
 
+from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.formats.vda5050 import order_from_plan
 from service.planning import convert, pipeline
@@ -444,4 +445,22 @@ def test_leaving_a_corridor_stops_it_with_an_error(master, vehicles):
     stopped = master.state("vg", lambda s: not s["driving"] and s["errors"], timeout=60)
     assert [n["nodeId"] for n in stopped["nodeStates"]] == ["og-n1"]
     assert position(stopped)[0] < 0.5  # it stopped, far short of the end
+    assert_all_valid(master)
+
+
+def test_a_wall_in_its_map_file_stops_it_physically(master, vehicles, tmp_path):
+    """The map file's obstacles are simulated: an order through a wall (the vehicle does not
+    plan, it only drives) ends against it, with an error, short of the goal; the same order
+    without the map file is driven to the end (test_a_straight_order_...)."""
+    wall = tmp_path / "map.json"
+    wall.write_text(json.dumps({"format": "obstacles", "obstacles": [
+        {"type": "rectangle", "min": [0.8, -1.0], "max": [0.9, 1.0]}]}))
+    vehicles("vh", *FAST, "--map-file", str(wall))
+    online(master, "vh")
+    master.send("vh", "order", straight("oh", [(0.0, 0.0), (1.5, 0.0)]))
+    failed = master.state("vh", lambda s: s["errors"] and not s["driving"], timeout=120)
+    assert error_types(failed)[0] in ("corridorError", "nodeDeviationError")
+    robot = Robot()  # the default: the chassis, and the wheels beyond it by at most a radius
+    front = failed["agvPosition"]["x"] + robot.half_length + robot.wheel_radius
+    assert front < 0.8 + 0.02 and [n["nodeId"] for n in failed["nodeStates"]] == ["oh-n1"]
     assert_all_valid(master)

@@ -60,10 +60,10 @@ class Vehicle:
     """The vehicle's loop and state (see the module docstring)."""
 
     def __init__(self, identity: Identity, robot: Robot, broker: Broker, pose: np.ndarray,
-                 speed: float = 1.0, keep_alive: int = 60):
+                 speed: float = 1.0, keep_alive: int = 60, obstacles: tuple = ()):
         self.identity, self.robot, self.speed = identity, robot, speed
         self.headers = Headers(identity.manufacturer, identity.serial_number)
-        self.body = Body(robot, np.asarray(pose, dtype=float))
+        self.body = Body(robot, np.asarray(pose, dtype=float), obstacles)
         self.inbox: queue.Queue = queue.Queue()
         self.stopping = threading.Event()
         self.current: Current | None = None

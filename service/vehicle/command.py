@@ -2,8 +2,9 @@
 
 The robot file is the API's `robot` object as JSON (its fields, or {"factsheet": {...}}), read
 with the same contract model and converted as a plan request's robot is; without one, the
-default robot. MuJoCo, CasADi and the vehicle wait for the command itself, so that
-`mecaplan serve` stays light.
+default robot. The map file, if any, is a map upload's JSON, converted to obstacles as the
+service converts an upload. MuJoCo, CasADi and the vehicle wait for the command itself, so
+that `mecaplan serve` stays light.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import ValidationError
 
+from planners.errors import MecaplanError
 from service.contract.plan_request import RobotIn
 from service.formats.vda5050_mqtt import DEFAULT_INTERFACE, Broker, valid_level
 
@@ -37,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "default: the default robot"))
     parser.add_argument("--map", default="map", metavar="ID",
                         help="the map the vehicle is on (its mapId); default: map")
+    parser.add_argument("--map-file", type=Path, default=None, metavar="FILE", help=(
+        "the map's obstacles, as a map upload's JSON (format obstacles, geojson or ros): "
+        "simulated, so the body collides with them; default: an empty floor"))
     parser.add_argument("--map-version", default="1",
                         help="the version of that map its state reports; default: 1")
     parser.add_argument("--pose", default="0,0,0", metavar="X,Y,THETA",
@@ -49,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> None:
     from service.planning.convert import robot_of
+    from service.planning.map_upload import UPLOAD, convert
     from service.vehicle.agent import Identity, Vehicle
 
     for name, value in (("--manufacturer", args.manufacturer),
@@ -68,11 +74,16 @@ def main(args: argparse.Namespace) -> None:
         spec = RobotIn() if args.robot is None else RobotIn.model_validate(
             json.loads(args.robot.read_text()))
         broker = Broker.from_url(args.mqtt, args.mqtt_password_file)
+        obstacles = () if args.map_file is None else convert(
+            UPLOAD.validate_json(args.map_file.read_bytes()))[0]
     except (OSError, ValueError, ValidationError) as why:
         sys.exit(f"mecaplan vehicle: {why}")
+    except MecaplanError as why:
+        sys.exit(f"mecaplan vehicle: --map-file: {why.detail} (at {why.field})")
     identity = Identity(args.manufacturer, args.serial_number, args.interface_name, args.map,
                         args.map_version)
-    vehicle = Vehicle(identity, robot_of(spec), broker, pose, args.speed, args.keep_alive)
+    vehicle = Vehicle(identity, robot_of(spec), broker, pose, args.speed, args.keep_alive,
+                      obstacles)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: vehicle.stop())
     vehicle.run()

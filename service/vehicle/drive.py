@@ -2,8 +2,9 @@
 
 The body is the validation's simulated chassis (sim/validate.Run: the roller model, its drive
 calibration, the measured pose and encoder velocity), stepped here one control period at a
-time for as long as the vehicle runs, with no obstacles: vehicles do not see the map's
-obstacles or each other. The tracker is the MPC's (planners/control/mpc.Tracker) on the
+time for as long as the vehicle runs, among the obstacles of its map file if it has one (it
+collides with them as the body would; it does not plan around them). Vehicles do not see or
+collide with each other. The tracker is the MPC's (planners/control/mpc.Tracker) on the
 chain's timed reference (track.py); a new reference (an order update, a pause, a cancel)
 starts from where the old reference is now, at its speed, so the wheels never see a jump.
 """
@@ -17,13 +18,13 @@ import numpy as np
 
 from planners.control.base import WheelSchedule
 from planners.control.mpc import CLOSED_LOOP, MpcSettings, Tracker
-from planners.geometry.world import World
+from planners.geometry.world import World, bounding_box
 from planners.robot.body import Robot
 from service.vehicle.track import Chain, Track
 from sim.model import TIMESTEP
 from sim.validate import SETTLE_S, Run
 
-ARENA_M = 1000.0  # the simulated floor's half side; the body has no bounds to respect
+ARENA_M = 1000.0  # the floor around the start and the obstacles; the body has no bounds
 # The MPC's weights but a stiffer position: measured on a 1 m leg into a 90 degree corner at
 # 0.76 m/s (the servos lag their commands), the default 200 per m^2 overshot each stop by
 # 12 mm, 1000 by 5.9, 2000 by 3.9 and 5000 by 2.3 mm, each settling sooner (4.32 s -> 4.03 s
@@ -36,8 +37,9 @@ PERIOD_S = PERIOD_STEPS * TIMESTEP
 class Body:
     """The simulated chassis, stepped one control period at a time."""
 
-    def __init__(self, robot: Robot, pose: np.ndarray):
-        world = World((-ARENA_M, -ARENA_M), (ARENA_M, ARENA_M))
+    def __init__(self, robot: Robot, pose: np.ndarray, obstacles: tuple = ()):
+        lo, hi = bounding_box([np.asarray(pose[:2])], obstacles, ARENA_M)
+        world = World(lo, hi, obstacles)
         start = WheelSchedule(times=np.zeros(1), speeds=np.zeros((0, 4)), start=pose[:2],
                               heading=float(pose[2]))
         self.robot, self.run = robot, Run(start, world, robot)
