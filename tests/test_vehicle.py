@@ -464,3 +464,24 @@ def test_a_wall_in_its_map_file_stops_it_physically(master, vehicles, tmp_path):
     front = failed["agvPosition"]["x"] + robot.half_length + robot.wheel_radius
     assert front < 0.8 + 0.02 and [n["nodeId"] for n in failed["nodeStates"]] == ["oh-n1"]
     assert_all_valid(master)
+
+
+def test_an_update_while_driving_extends_the_base_without_a_stop(master, vehicles):
+    """Real time: the update arrives while the vehicle is still on its way to the end of the
+    first base, so it drives through that node instead of stopping there."""
+    vehicles("vi")
+    online(master, "vi")
+    points = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (2.0, 0.0)]
+    master.send("vi", "order", straight("oi", points, base=3))
+    master.state("vi", lambda s: s["orderId"] == "oi" and s["driving"])
+    master.send("vi", "order", straight("oi", points[2:], update_id=1, first=2))
+    last = master.state("vi", lambda s: s["orderUpdateId"] == 1 and finished(s), timeout=120)
+    assert last["lastNodeId"] == "oi-n4" and last["errors"] == []
+    assert np.linalg.norm(position(last) - points[-1]) <= 0.05
+    seen = [s["lastNodeId"] for s in master.of("vi", "state") if s["orderId"] == "oi"]
+    assert [n for i, n in enumerate(seen) if i == 0 or n != seen[i - 1]] == [
+        f"oi-n{i}" for i in range(5)]
+    near = [math.hypot(v["velocity"]["vx"], v["velocity"]["vy"])
+            for v in master.of("vi", "visualization") if abs(v["agvPosition"]["x"] - 1.0) < 0.05]
+    assert near and min(near) > 0.3  # through the old end of the base at speed
+    assert_all_valid(master)
