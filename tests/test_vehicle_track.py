@@ -1,4 +1,5 @@
-"""The vehicle's pieces without a broker: NURBS evaluation, the timed chain, order decisions.
+"""The vehicle's pieces without a broker: NURBS evaluation, the timed chain, order decisions,
+the state's bounds.
 
 Checked against what is known independently: a rational quadratic NURBS is an exact circular
 arc; the profile never exceeds the wheel limits integrated here from the kinematics; the
@@ -7,6 +8,7 @@ decisions are the standard's for hand-built orders.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -14,8 +16,9 @@ import pytest
 
 from planners.robot import kinematics
 from planners.robot.body import Robot
-from service.formats.vda5050_mqtt import Headers
+from service.formats.vda5050_mqtt import Broker, Headers
 from service.vehicle import orders
+from service.vehicle.agent import ACTION_STATES, Identity, Vehicle
 from service.vehicle.drive import Driver
 from service.vehicle.orders import Rejected
 from service.vehicle.track import Edge, Unusable, chain, curve_points
@@ -126,3 +129,16 @@ def test_an_edge_of_no_length_is_nothing_to_drive():
     driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0), 0.0)
     assert driver.done
     assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)
+
+
+def test_the_state_keeps_the_newest_instant_action_states_only():
+    """A master asking for the state every second must not grow the state without end."""
+    vehicle = Vehicle(Identity("acme", "v0", "uagv", "map", "1"), ROBOT,
+                      Broker("127.0.0.1", 1, False), np.zeros(3))  # never connected
+    for i in range(ACTION_STATES + 10):
+        vehicle.inbox.put(("instantActions", json.dumps(HEADERS.stamp("instantActions", {
+            "actions": [{"actionId": f"a{i}", "actionType": "stateRequest",
+                         "blockingType": "NONE"}]}))))
+    vehicle.tick()
+    ids = [a["actionId"] for a in vehicle.state()["actionStates"]]
+    assert ids == [f"a{i}" for i in range(10, ACTION_STATES + 10)]

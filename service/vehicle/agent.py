@@ -40,6 +40,9 @@ VISUALIZATION_S = 0.1
 # How far outside a corridor the measured pose may be before it counts as leaving it: the
 # simulator's measurement tolerance for the clearance the corridor was measured to keep.
 CORRIDOR_SLACK_M = TOLERANCES.clearance_m
+# The instant actions' states kept (the newest): master control may ask for the state every
+# second, and each stateRequest is an action with a state of its own.
+ACTION_STATES = 50
 INSTANT = ("cancelOrder", "startPause", "stopPause", "initPosition", "stateRequest",
            "factsheetRequest")
 ACTION_PARAMETERS = {"initPosition": ("x", "y", "theta", "mapId", "lastNodeId")}
@@ -317,7 +320,7 @@ class Vehicle:
         for action in document["actions"]:
             status = {"actionId": action["actionId"], "actionType": action["actionType"],
                       "actionStatus": "FINISHED"}
-            self.actions.append(status)
+            self.actions = [*self.actions[1 - ACTION_STATES:], status]
             try:
                 self._act(action, status)
             except Rejected as rejected:
