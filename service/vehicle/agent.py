@@ -195,6 +195,9 @@ class Vehicle:
     def _order(self, document: object) -> None:
         self.errors["order"] = []
         try:
+            if self.cancelling is not None:
+                raise Rejected("orderError", "a cancelOrder is still under way (braking)",
+                               {"actionId": self.cancelling["actionId"]})
             updated = orders.receive(self.current, document, self.pose(), self.identity.map_id)
         except Rejected as rejected:
             self.errors["order"] = [rejected.error]
