@@ -24,6 +24,7 @@ own layer or a lower one, never from a higher one.
     service.planning     the worker side: convert, pipeline, budget, render, pool, exports
     service.fleet        store, jobs, callbacks, maps, keys, settings
     service.study        a CLI front end (peer of the HTTP edge)
+    service.vehicle      `mecaplan vehicle`, a simulated VDA 5050 AGV (a front end too)
     service.http         the FastAPI edge: problems, deps, guard, auth, routes
     service.app          the one wiring point
     service.cli          the `mecaplan` command
@@ -57,6 +58,7 @@ LAYERS: tuple[tuple[int, str], ...] = (
     (6, "service.fleet"),
     (7, "service.study"),
     (7, "service.http"),
+    (7, "service.vehicle"),
     (8, "service.app"),
     (9, "service.cli"),
     (9, "service.server"),
