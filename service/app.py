@@ -25,7 +25,7 @@ from service.http.guard import BodyLimit, HeadAsGet
 from service.http.observability import Metrics, Observe
 from service.http.openapi import for_clients
 from service.http.problems import HTTP_CODES, methods, problem
-from service.http.routes import exports, health, jobs, maps, plans
+from service.http.routes import exports, health, jobs, maps, plans, vehicles
 from service.http.viewer import mount_viewer
 from service.planning.pool import WorkerPool
 
@@ -69,7 +69,7 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
     # Outside the key guard, so 401 and 429 have a request id, a log line and their counts.
     app.add_middleware(Observe, metrics=metrics, refuse=problem)
     mount_viewer(app)
-    for routes in (jobs, maps, exports, health, plans):
+    for routes in (jobs, maps, exports, health, plans, vehicles):
         app.include_router(routes.router)
     app.include_router(maps.uploads)
     # Outside Observe, so every layer's answer may be compressed and Observe reads problem

@@ -50,11 +50,17 @@ TITLES = {
     "MAP_TOO_LARGE": "The map is over its size limit",
     "MAP_TOO_COMPLEX": "The map makes too many obstacle pieces",
     "MAP_NOT_FOUND": "The plan names a map or version that is not stored",
+    # VDA 5050 master control (service/fleet/master.py, service/http/routes/vehicles.py)
+    "START_NOT_AT_VEHICLE": "The plan does not start where the vehicle is",
+    "ROBOT_MISMATCH": "The plan's robot is not the vehicle's",
+    "MAP_MISMATCH": "The vehicle does not hold the plan's map version",
+    "VEHICLE_BUSY": "The vehicle has an order still running",
+    "BROKER_UNAVAILABLE": "The MQTT broker cannot be reached",
 }
 STATUS = {"BAD_REQUEST": 400, "UNAUTHORIZED": 401, "NOT_FOUND": 404, "METHOD_NOT_ALLOWED": 405,
           "REQUEST_TIMEOUT": 408, "IDEMPOTENCY_KEY_REUSED": 409, "IDEMPOTENCY_KEY_IN_USE": 409,
           "JOB_NOT_CANCELLABLE": 409, "PAYLOAD_TOO_LARGE": 413, "MAP_TOO_LARGE": 413,
-          "UNSUPPORTED_MEDIA_TYPE": 415,
+          "UNSUPPORTED_MEDIA_TYPE": 415, "VEHICLE_BUSY": 409, "BROKER_UNAVAILABLE": 503,
           "TOO_MANY_REQUESTS": 429, "UNKNOWN_CONTROLLER": 404,
           "OVERLOADED": 503, "NOT_READY": 503, "TIMEOUT": 504, "WORKER_CRASHED": 500,
           "INTERNAL_ERROR": 500}

@@ -1,4 +1,5 @@
-"""What one replica's fleet side holds: the store, the webhooks and the job runner.
+"""What one replica's fleet side holds: the store, the webhooks, the job runner and, with
+`--mqtt`, VDA 5050 master control (service/fleet/master.py) and its vehicle assignments.
 
 Opened in the app's lifespan after the worker pool has started and closed before it stops, so
 running items are handed back first; at SIGTERM the runner hands them back at once, while
@@ -14,10 +15,13 @@ from datetime import UTC, datetime
 
 from service.contract.fleet import JobItem, JobResource, Progress
 from service.contract.problems import problem_body
+from service.fleet import assignments
 from service.fleet.callbacks import Allowlist, Webhooks, secret_bytes
 from service.fleet.jobs import JobRunner, RunnerSettings
+from service.fleet.master import MasterControl, MasterSettings
 from service.fleet.settings import FleetSettings
 from service.fleet.store import Job, Store, database_url
+from service.formats.vda5050_mqtt import Broker
 from service.planning.pool import WorkerPool
 
 
@@ -28,6 +32,8 @@ class Fleet:
     store: Store
     webhooks: Webhooks | None
     runner: JobRunner | None = None
+    master: MasterControl | None = None  # only with --mqtt
+    vehicles: assignments.Assignments = assignments.Assignments()
 
     async def deliver(self, job: Job) -> bool:
         """The job's callback: the job resource, signed; the same webhook-id on every try."""
@@ -47,11 +53,21 @@ async def open_fleet(settings: FleetSettings, pool: WorkerPool) -> Fleet:
                              None if webhooks is None else fleet.deliver)
     await fleet.runner.start()
     fleet.runner.stop_on_sigterm()  # hand back at once, not after the server's drain
+    if settings.mqtt is not None:
+        mqtt = settings.mqtt
+        fleet.vehicles = assignments.load(mqtt.vehicles_file, bool(settings.api_keys_file))
+        fleet.master = MasterControl(
+            Broker.from_url(mqtt.url, mqtt.password_file), store,
+            MasterSettings(mqtt.interface, settings.replica, settings.lease_s,
+                           base_ahead=mqtt.base_nodes, resend_s=mqtt.resend_s))
+        await fleet.master.start()
     return fleet
 
 
 async def close_fleet(fleet: Fleet) -> None:
     """Before the pool stops: the runner hands back its items and ends its deliveries."""
+    if fleet.master is not None:
+        await fleet.master.stop()
     await fleet.runner.stop()
     await asyncio.to_thread(fleet.store.close)
 

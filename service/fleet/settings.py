@@ -1,5 +1,6 @@
-"""The fleet part of the command line: `mecaplan serve` options, the bind check, `mecaplan
-keys add`. Kept apart from the app so that `mecaplan` starts without importing FastAPI."""
+"""The fleet part of the command line: `mecaplan serve` options (with VDA 5050 master control
+over MQTT, `--mqtt`), the bind check, `mecaplan keys add` and `keys assign-vehicle`. Kept
+apart from the app so that `mecaplan` starts without importing FastAPI."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from service.fleet import assignments
 from service.fleet import keys as key_file
+from service.formats.vda5050_mqtt import Broker, valid_level
 
 KEYS_ENV = "MECAPLAN_API_KEYS_FILE"
 SECRET_ENV = "MECAPLAN_WEBHOOK_SECRET"
@@ -19,6 +22,18 @@ SECRET_ENV = "MECAPLAN_WEBHOOK_SECRET"
 
 def _replica_id() -> str:
     return f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+
+
+@dataclass(frozen=True)
+class MqttSettings:
+    """VDA 5050 master control (service/fleet/master.py): the broker and its vehicles."""
+
+    url: str
+    password_file: str | None = None
+    interface: str = "uagv"
+    vehicles_file: str | None = None  # the key-to-vehicle assignments (fleet/assignments.py)
+    base_nodes: int = 3
+    resend_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -31,6 +46,7 @@ class FleetSettings:
     callback_allow: tuple[str, ...] = ()
     lease_s: float = 30.0
     replica: str = field(default_factory=_replica_id)
+    mqtt: MqttSettings | None = None  # None: no master control
 
 
 def add_arguments(serve: argparse.ArgumentParser) -> None:
@@ -51,14 +67,32 @@ def add_arguments(serve: argparse.ArgumentParser) -> None:
                        help="a host job callbacks may be sent to (repeat for more)")
     serve.add_argument("--job-lease-s", type=float, default=30.0,
                        help="a job item whose replica stops renewing this lease is re-queued")
+    mqtt = serve.add_argument_group("VDA 5050 master control (only with --mqtt)")
+    mqtt.add_argument("--mqtt", metavar="URL",
+                      help="mqtt://host[:port] or mqtts://user@host[:port]: subscribe to the "
+                           "vehicles and send them orders (docs/vda5050-live.md)")
+    mqtt.add_argument("--mqtt-password-file", help="the broker password of the URL's user")
+    mqtt.add_argument("--interface-name", default="uagv",
+                      help="the topics' first level (default uagv)")
+    mqtt.add_argument("--vehicles", metavar="FILE",
+                      help="which API key has which vehicle (mecaplan keys assign-vehicle); "
+                           "without API keys every vehicle is the one user's")
+    mqtt.add_argument("--base-nodes", type=int, default=3,
+                      help="nodes released ahead of the vehicle; the rest is the horizon")
+    mqtt.add_argument("--order-resend-s", type=float, default=2.0,
+                      help="an order update the vehicle's state does not show is sent again "
+                           "after this")
 
 
 def settings_from(args: argparse.Namespace) -> FleetSettings:
     secret = os.environ.get(SECRET_ENV)
     if args.webhook_secret_file:
         secret = Path(args.webhook_secret_file).read_text().strip()
+    mqtt = None if args.mqtt is None else MqttSettings(
+        args.mqtt, args.mqtt_password_file, args.interface_name, args.vehicles,
+        args.base_nodes, args.order_resend_s)
     return FleetSettings(args.data_dir, args.database_url, args.retention_days, args.api_keys,
-                         secret, tuple(args.callback_allow), args.job_lease_s)
+                         secret, tuple(args.callback_allow), args.job_lease_s, mqtt=mqtt)
 
 
 def refusal(host: str, settings: FleetSettings, insecure: bool) -> str | None:
@@ -66,6 +100,13 @@ def refusal(host: str, settings: FleetSettings, insecure: bool) -> str | None:
     if settings.callback_allow and not settings.webhook_secret:
         return (f"--callback-allow needs a signing secret: --webhook-secret-file or "
                 f"${SECRET_ENV}")
+    if settings.mqtt is not None:
+        if not valid_level(settings.mqtt.interface):
+            return "--interface-name may not hold '/', '+' or '#'"
+        try:
+            Broker.from_url(settings.mqtt.url, settings.mqtt.password_file)
+        except (ValueError, OSError) as error:
+            return f"--mqtt: {error}"
     if settings.api_keys_file or insecure or _loopback(host):
         return None
     return (f"--host {host} would let anyone who can reach the port plan without limit: "
@@ -89,7 +130,16 @@ def add_keys_command(sub) -> None:
     add.add_argument("--file", default=os.environ.get(KEYS_ENV, "data/api-keys"))
     add.add_argument("--concurrency", type=int, default=key_file.DEFAULT_CONCURRENCY)
     add.add_argument("--rate-per-min", type=int, default=key_file.DEFAULT_RATE_PER_MIN)
+    vehicle = action.add_parser("assign-vehicle", help="give a key a VDA 5050 vehicle: "
+                                                       "append it to the --vehicles FILE")
+    vehicle.add_argument("name", help="the key id")
+    vehicle.add_argument("manufacturer")
+    vehicle.add_argument("serial_number")
+    vehicle.add_argument("--file", default="data/vehicles")
 
 
 def keys_main(args: argparse.Namespace) -> None:
+    if args.keys_command == "assign-vehicle":
+        assignments.assign(args.file, args.name, args.manufacturer, args.serial_number)
+        return
     print(key_file.add_key(args.file, args.name, args.concurrency, args.rate_per_min))

@@ -12,6 +12,10 @@ item is never claimed twice at the same time. A replica finishes only an item it
 
 A map is a list of immutable versions, each its obstacles as converted once at upload (JSON,
 mecaplan's obstacle objects); maps do not expire with the plans' retention.
+
+A dispatch is one VDA 5050 order sent to one vehicle (service/fleet/master.py): its whole order
+as rendered, how much of it is released, its orderUpdateId and status. The replica that
+publishes a vehicle's orders holds that vehicle's lease (vehicle_leases), as a job item's.
 """
 
 from __future__ import annotations
@@ -49,7 +53,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.exc import IntegrityError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+ACTIVE = ("sent", "accepted")  # a dispatch master control still drives
 TERMINAL = ("succeeded", "failed", "cancelled")
 
 metadata = MetaData()
@@ -111,6 +116,33 @@ maps = Table(
     Column("obstacles", Text, nullable=False),  # JSON list of mecaplan obstacles
     Column("created", Float, nullable=False),
 )
+dispatches = Table(
+    "dispatches", metadata,
+    Column("id", String(36), primary_key=True),
+    Column("owner", String(64), nullable=False),
+    Column("manufacturer", String(128), nullable=False),
+    Column("serial_number", String(128), nullable=False),
+    Column("plan_id", String(36), nullable=False),
+    Column("controller", String(32), nullable=False),
+    Column("order_json", Text, nullable=False),  # the whole order, every node released
+    Column("status", String(16), nullable=False),
+    Column("order_update_id", Integer, nullable=False),
+    Column("base_from", Integer, nullable=False),  # the update's first node (its stitch)
+    Column("released", Integer, nullable=False),  # nodes released so far (the base)
+    Column("errors", Text, nullable=False),  # JSON: the vehicle's errors on a rejection
+    Column("cancel_action", String(64)),  # the cancelOrder's actionId, once sent
+    Column("sent_at", Float),  # the current update's last publication
+    Column("created", Float, nullable=False),
+    Column("updated", Float, nullable=False),
+    Index("ix_dispatches_active", "status"),
+)
+vehicle_leases = Table(
+    "vehicle_leases", metadata,
+    Column("manufacturer", String(128), primary_key=True),
+    Column("serial_number", String(128), primary_key=True),
+    Column("holder", String(128), nullable=False),
+    Column("until", Float, nullable=False),
+)
 
 
 def _migrate_1_to_2(conn: Connection, retention_s: float) -> None:
@@ -130,7 +162,14 @@ def _migrate_2_to_3(conn: Connection, retention_s: float) -> None:
     maps.create(conn)
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
+def _migrate_3_to_4(conn: Connection, retention_s: float) -> None:
+    """v4 keeps the orders sent to vehicles (dispatches) and who publishes them
+    (vehicle_leases)."""
+    dispatches.create(conn, checkfirst=True)
+    vehicle_leases.create(conn, checkfirst=True)
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
 
 
 @dataclass(frozen=True)
@@ -144,6 +183,29 @@ class MapVersion:
     summary: dict
     created: float
     obstacles: str | None = None
+
+
+@dataclass(frozen=True)
+class Dispatch:
+    """One order to one vehicle; `order` is the whole order (every node released), of which
+    the update `order_update_id` sends nodes base_from.. with the first `released` released."""
+
+    id: str
+    owner: str
+    manufacturer: str
+    serial_number: str
+    plan_id: str
+    controller: str
+    order: dict
+    status: str
+    order_update_id: int
+    base_from: int
+    released: int
+    errors: list
+    cancel_action: str | None
+    sent_at: float | None
+    created: float
+    updated: float
 
 
 @dataclass(frozen=True)
@@ -285,6 +347,89 @@ class Store:
         with self.engine.connect() as conn:
             row = conn.execute(query).first()
         return None if row is None else _map_version(row)
+
+    # dispatches (service/fleet/master.py)
+
+    def create_dispatch(self, owner: str, manufacturer: str, serial_number: str, plan_id: str,
+                        controller: str, order: dict, released: int) -> Dispatch | None:
+        """A new dispatch, status sent; None when the vehicle has one still active (the
+        vehicle's active dispatch is looked up and the new one inserted in one transaction)."""
+        now = time.time()
+        with self.engine.begin() as conn:
+            if conn.execute(select(dispatches.c.id).where(*_vehicle(manufacturer, serial_number),
+                                                          dispatches.c.status.in_(ACTIVE))
+                            .with_for_update()).first() is not None:
+                return None
+            values = {"id": order["orderId"], "owner": owner, "manufacturer": manufacturer,
+                      "serial_number": serial_number, "plan_id": plan_id,
+                      "controller": controller, "order_json": json.dumps(order),
+                      "status": "sent", "order_update_id": 0, "base_from": 0,
+                      "released": released, "errors": "[]", "created": now, "updated": now}
+            conn.execute(insert(dispatches).values(**values))
+            return _dispatch(conn.execute(select(dispatches).where(
+                dispatches.c.id == values["id"])).first())
+
+    def get_dispatch(self, dispatch_id: str, owner: str | None = None) -> Dispatch | None:
+        query = select(dispatches).where(dispatches.c.id == dispatch_id)
+        with self.engine.connect() as conn:
+            row = conn.execute(query if owner is None
+                               else query.where(dispatches.c.owner == owner)).first()
+        return None if row is None else _dispatch(row)
+
+    def active_dispatches(self, manufacturer: str | None = None,
+                          serial_number: str | None = None) -> list[Dispatch]:
+        """Dispatches still driven, oldest first: every vehicle's, or one vehicle's."""
+        query = select(dispatches).where(dispatches.c.status.in_(ACTIVE))
+        if manufacturer is not None:
+            query = query.where(*_vehicle(manufacturer, serial_number))
+        with self.engine.connect() as conn:
+            return [_dispatch(row) for row in conn.execute(query.order_by(dispatches.c.created))]
+
+    def update_dispatch(self, dispatch: Dispatch, **values) -> bool:
+        """Sets `values` if the dispatch is still at the status and update it was read at
+        (another replica's or the cancel's change is not overwritten); whether it was."""
+        if "errors" in values:
+            values["errors"] = json.dumps(values["errors"])
+        with self.engine.begin() as conn:
+            return bool(conn.execute(update(dispatches).where(
+                dispatches.c.id == dispatch.id, dispatches.c.status == dispatch.status,
+                dispatches.c.order_update_id == dispatch.order_update_id)
+                .values(updated=time.time(), **values)).rowcount)
+
+    def cancel_requested(self, manufacturer: str, serial_number: str, action_id: str) -> None:
+        """A cancelOrder went to the vehicle: its active dispatch is cancelled once the
+        vehicle reports that action finished."""
+        with self.engine.begin() as conn:
+            conn.execute(update(dispatches).where(
+                *_vehicle(manufacturer, serial_number), dispatches.c.status.in_(ACTIVE))
+                .values(cancel_action=action_id, updated=time.time()))
+
+    def take_vehicle_lease(self, manufacturer: str, serial_number: str, replica: str,
+                           lease_s: float) -> bool:
+        """Whether `replica` publishes to the vehicle: it holds the lease (renewed now), or
+        took it because it was free or had run out."""
+        now = time.time()
+        values = {"holder": replica, "until": now + lease_s}
+        with self.engine.begin() as conn:
+            if conn.execute(update(vehicle_leases).where(
+                    *_leased(manufacturer, serial_number),
+                    or_(vehicle_leases.c.holder == replica, vehicle_leases.c.until < now))
+                    .values(**values)).rowcount:
+                return True
+            if conn.execute(select(vehicle_leases.c.holder).where(
+                    *_leased(manufacturer, serial_number))).first() is not None:
+                return False
+        try:
+            with self.engine.begin() as conn:
+                conn.execute(insert(vehicle_leases).values(
+                    manufacturer=manufacturer, serial_number=serial_number, **values))
+            return True
+        except IntegrityError:  # another replica inserted it first
+            return False
+
+    def release_vehicle_leases(self, replica: str) -> None:
+        with self.engine.begin() as conn:
+            conn.execute(delete(vehicle_leases).where(vehicle_leases.c.holder == replica))
 
     # jobs
 
@@ -471,6 +616,23 @@ class Store:
 
 _MAP_HEAD = (maps.c.map_id, maps.c.version, maps.c.uid, maps.c.format, maps.c.summary,
              maps.c.created)
+
+
+def _vehicle(manufacturer: str, serial_number: str) -> tuple:
+    return (dispatches.c.manufacturer == manufacturer,
+            dispatches.c.serial_number == serial_number)
+
+
+def _leased(manufacturer: str, serial_number: str) -> tuple:
+    return (vehicle_leases.c.manufacturer == manufacturer,
+            vehicle_leases.c.serial_number == serial_number)
+
+
+def _dispatch(row) -> Dispatch:
+    return Dispatch(row.id, row.owner, row.manufacturer, row.serial_number, row.plan_id,
+                    row.controller, json.loads(row.order_json), row.status,
+                    row.order_update_id, row.base_from, row.released, json.loads(row.errors),
+                    row.cancel_action, row.sent_at, row.created, row.updated)
 
 
 def _map_version(row) -> MapVersion:

@@ -65,9 +65,18 @@ def _plan_map(request: str, plan: str) -> MapRef | None:
 
 
 async def _export(http: Request, plan_id: str, job: dict, on_map: bool = False) -> Response:
+    """The export's answer: its JSON as the worker wrote it, or the problem."""
+    result = await render(http, plan_id, job, on_map)
+    return result if isinstance(result, Response) else Response(result,
+                                                                media_type="application/json")
+
+
+async def render(http: Request, plan_id: str, job: dict, on_map: bool = False
+                 ) -> bytes | Response:
     """`job` (service/planning/exports.py `run_export`) on the stored plan, in a worker over
-    the plan's own map version when `on_map`; problems as problems. `job["map_id"]`, when
-    None, is the plan's map id ("map" for a plan without one)."""
+    the plan's own map version when `on_map`: its JSON bytes, or the problem that answers
+    it. `job["map_id"]`, when None, is the plan's map id ("map" for a plan without one).
+    Also what renders the orders master control sends (service/http/routes/vehicles.py)."""
     who = owner(http)
     fleet, pool = http.app.state.fleet, http.app.state.pool
     found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
@@ -96,7 +105,7 @@ async def _export(http: Request, plan_id: str, job: dict, on_map: bool = False) 
             return problem("INTERNAL_ERROR", "the export failed; the error is logged")
         return problem(result.code, result.detail, [{"field": result.field or "query",
                                                      "message": result.detail}])
-    return Response(result, media_type="application/json")
+    return result
 
 
 @router.get("/v1/plans/{plan_id}/vda5050/order", responses=RESPONSES | {200: {

@@ -1,0 +1,85 @@
+"""Request and response bodies of the vehicle routes (VDA 5050 master control over MQTT)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from service.contract.plan_request import Position
+from service.controllers.registry import REGISTRY
+
+DispatchStatus = Literal["sent", "accepted", "rejected", "finished", "cancelled"]
+InstantActionType = Literal["cancelOrder", "startPause", "stopPause", "initPosition",
+                            "stateRequest", "factsheetRequest"]
+Controller = Literal[tuple(REGISTRY.names())]
+
+
+class OrderRequest(BaseModel):
+    """A stored plan (`plan_id`), or a goal planned from the vehicle's reported agvPosition on
+    the stored map its state names; one of them."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    plan_id: Annotated[str | None, Field(min_length=1, max_length=36, description=(
+        "a stored plan of this API key (POST /v1/plans)"))] = None
+    goal: Position | None = Field(None, description=(
+        "planned now from the vehicle's agvPosition, with its factsheet as the robot, on the "
+        "stored map (id, version) of its state.maps"))
+    controller: Annotated[Controller, Field(description=(
+        "whose motion the order carries; the plan must have run it"))]
+
+    @model_validator(mode="after")
+    def _one_of(self) -> OrderRequest:
+        if (self.plan_id is None) == (self.goal is None):
+            raise ValueError("give plan_id or goal, one of them")
+        return self
+
+
+class Dispatch(BaseModel):
+    """One order sent to one vehicle, its status driven by the vehicle's state: sent (not yet
+    in its state), accepted, rejected (with the vehicle's errors), finished, cancelled."""
+
+    id: str = Field(description="the orderId")
+    manufacturer: str
+    serial_number: str
+    plan_id: str
+    controller: str
+    status: DispatchStatus
+    order_update_id: int
+    released_nodes: int = Field(description="nodes released so far (the base)")
+    nodes: int = Field(description="nodes of the whole order")
+    errors: list[dict[str, Any]] = Field(description="the vehicle's errors that rejected it")
+    created: datetime
+    updated: datetime
+
+
+class Vehicle(BaseModel):
+    """What the vehicle last published, as it published it (VDA 5050 2.1.0)."""
+
+    manufacturer: str
+    serial_number: str
+    connection: dict[str, Any] | None = None
+    state: dict[str, Any] | None = None
+    factsheet: dict[str, Any] | None = None
+    received: datetime = Field(description="when its last message arrived here")
+
+
+class VehicleList(BaseModel):
+    vehicles: list[Vehicle]
+
+
+class InstantActionRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    action_type: InstantActionType
+    parameters: Annotated[dict[str, str | float | bool], Field(max_length=16, description=(
+        "its actionParameters, as key: value (initPosition: x, y, theta, mapId, "
+        "lastNodeId)"))] = {}
+
+
+class InstantActionSent(BaseModel):
+    action_id: str
+    header_id: int
+    message: dict[str, Any] = Field(description="the instantActions message as published")

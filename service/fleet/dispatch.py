@@ -1,0 +1,173 @@
+"""What master control decides about one order to one vehicle, from the vehicle's reports.
+
+Pure functions over the VDA 5050 documents (no broker, no store), so each rule is tested on
+its own: whether a plan may go to a vehicle at all (`refusal`), which part of the whole order
+an update sends (`update_message`: the base released, the rest as horizon, an update stitched
+at the previous base's last node), and what the vehicle's last state says of the dispatch
+(`advance`: accepted, rejected with its errors, finished, cancelled, the base to extend, or the
+update to send again).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from service.fleet.store import Dispatch
+
+# The errors a vehicle answers an order it will not run with (VDA 5050 2.1, 6.6 and 6.10.6).
+REJECTIONS = ("validationError", "orderError", "orderUpdateError")
+HEADER_FIELDS = ("headerId", "timestamp", "version", "manufacturer", "serialNumber")
+SAME_GEOMETRY_M = 1e-6  # a factsheet's wheel positions are given to the micrometre at best
+GEOMETRY = ("wheel_radius", "half_length", "half_width", "footprint", "footprint_radius")
+
+
+@dataclass(frozen=True)
+class Refusal:
+    code: str
+    detail: str
+    field: str
+
+
+def map_refusal(plan_map: dict | None, state: dict) -> Refusal | None:
+    """MAP_MISMATCH unless the vehicle's state.maps holds the plan's stored map version (a
+    plan on no stored map is not checked: its nodes' mapId is the caller's)."""
+    if plan_map is None:
+        return None
+    held = {(m.get("mapId"), m.get("mapVersion")) for m in state.get("maps", [])
+            if m.get("mapStatus", "ENABLED") == "ENABLED"}
+    if (plan_map["id"], str(plan_map["version"])) in held:
+        return None
+    return Refusal("MAP_MISMATCH", f"the plan is on map {plan_map['id']} version "
+                   f"{plan_map['version']}; the vehicle's state.maps enables "
+                   f"{sorted(held) or 'none'}", "plan_id")
+
+
+def robot_refusal(plan_robot: dict, vehicle_robot: dict | None) -> Refusal | None:
+    """ROBOT_MISMATCH unless the plan's robot (its stored request's) has the wheels and the
+    outline that the vehicle's factsheet gives (RobotIn from the factsheet)."""
+    if vehicle_robot is None:
+        return Refusal("ROBOT_MISMATCH", "the vehicle has published no factsheet to compare "
+                       "the plan's robot with (send a factsheetRequest)", "plan_id")
+    for name in GEOMETRY:
+        if not _same(plan_robot.get(name), vehicle_robot.get(name)):
+            return Refusal("ROBOT_MISMATCH", f"the plan's robot.{name} is "
+                           f"{plan_robot.get(name)!r}, the vehicle's factsheet gives "
+                           f"{vehicle_robot.get(name)!r}", "plan_id")
+    return None
+
+
+def start_refusal(order: dict, state: dict) -> Refusal | None:
+    """START_NOT_AT_VEHICLE when the vehicle is farther from node 0 than its
+    allowedDeviationXY, or reports no position."""
+    position = state.get("agvPosition")
+    first = order["nodes"][0]["nodePosition"]
+    if position is None or not position.get("positionInitialized", False):
+        return Refusal("START_NOT_AT_VEHICLE", "the vehicle reports no initialized "
+                       "agvPosition (send initPosition)", "plan_id")
+    off = math.hypot(position["x"] - first["x"], position["y"] - first["y"])
+    if off > first["allowedDeviationXY"]:
+        return Refusal("START_NOT_AT_VEHICLE", f"the plan starts at ({first['x']:.3f}, "
+                       f"{first['y']:.3f}), {off:.3f} m from the vehicle at "
+                       f"({position['x']:.3f}, {position['y']:.3f}); node 0 allows "
+                       f"{first['allowedDeviationXY']:.3f} m", "plan_id")
+    return None
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return abs(a - b) <= SAME_GEOMETRY_M
+    return a == b
+
+
+def first_base(order: dict, ahead: int) -> int:
+    """How many nodes the first order releases: node 0 (where the vehicle is) and `ahead`
+    more."""
+    return min(len(order["nodes"]), 1 + ahead)
+
+
+def update_message(dispatch: Dispatch) -> dict:
+    """The body (no header) of the dispatch's current update: nodes from base_from (the
+    stitching node, exactly as the previous update sent it) on, the first `released` of the
+    whole order released, the rest horizon; the edges between them alike."""
+    order = dispatch.order
+    nodes = [node | {"released": i < dispatch.released}
+             for i, node in enumerate(order["nodes"])][dispatch.base_from:]
+    edges = [edge | {"released": i + 1 < dispatch.released}
+             for i, edge in enumerate(order["edges"])][dispatch.base_from:]
+    body = {k: v for k, v in order.items() if k not in HEADER_FIELDS}
+    return body | {"orderUpdateId": dispatch.order_update_id, "nodes": nodes, "edges": edges}
+
+
+@dataclass(frozen=True)
+class Advance:
+    """What to change on the dispatch (store columns), and whether to publish its update
+    (the one these values make current)."""
+
+    values: dict
+    publish: bool = False
+
+
+def advance(dispatch: Dispatch, state: dict | None, now: float, ahead: int,
+            resend_s: float) -> Advance:
+    """The dispatch after the vehicle's last state."""
+    if dispatch.sent_at is None:  # created by the route: published by the loop
+        return Advance({"sent_at": now}, publish=True)
+    if state is None:
+        return _resend(dispatch, now, resend_s)
+    ours = state.get("orderId") == dispatch.id
+    if dispatch.cancel_action is not None and any(
+            a.get("actionId") == dispatch.cancel_action and a.get("actionStatus") == "FINISHED"
+            for a in state.get("actionStates", [])):
+        return Advance({"status": "cancelled"})
+    acknowledged = ours and state.get("orderUpdateId") == dispatch.order_update_id
+    errors = [] if acknowledged else rejections(state, dispatch.id, ours)
+    if errors:
+        return Advance({"status": "rejected", "errors": errors})
+    if not acknowledged:
+        return _resend(dispatch, now, resend_s)
+    nodes = dispatch.order["nodes"]
+    if (dispatch.released == len(nodes) and state.get("lastNodeId") == nodes[-1]["nodeId"]
+            and not state.get("nodeStates") and not state.get("edgeStates")):
+        return Advance({"status": "finished"})
+    at = _node_index(nodes, state)
+    wanted = min(len(nodes), at + 1 + ahead)
+    if wanted > dispatch.released:  # the vehicle went on: the base grows by an update
+        return Advance({"status": "accepted", "order_update_id": dispatch.order_update_id + 1,
+                        "base_from": dispatch.released - 1, "released": wanted,
+                        "sent_at": now}, publish=True)
+    return Advance({"status": "accepted"} if dispatch.status != "accepted" else {})
+
+
+def _resend(dispatch: Dispatch, now: float, resend_s: float) -> Advance:
+    """The same update again (a new headerId) once `resend_s` passed unacknowledged."""
+    if now - dispatch.sent_at < resend_s:
+        return Advance({})
+    return Advance({"sent_at": now}, publish=True)
+
+
+def _node_index(nodes: list[dict], state: dict) -> int:
+    """Where the vehicle is in the whole order: its last node's index (0 before node 0)."""
+    sequence = state.get("lastNodeSequenceId", 0)
+    for i, node in enumerate(nodes):
+        if node["sequenceId"] == sequence and node["nodeId"] == state.get("lastNodeId"):
+            return i
+    return 0
+
+
+def rejections(state: dict, order_id: str, ours: bool) -> list[dict]:
+    """The state's errors that refuse the order: those naming its orderId, or, while the
+    vehicle has not taken it, those naming no order at all."""
+    found = []
+    for error in state.get("errors", []):
+        if error.get("errorType") not in REJECTIONS:
+            continue
+        named = {r.get("referenceKey"): r.get("referenceValue")
+                 for r in error.get("errorReferences", [])}.get("orderId")
+        if named == order_id or (named is None and not ours):
+            found.append(error)
+    return found

@@ -1,0 +1,278 @@
+"""The vehicles master control hears over MQTT, and the orders and instant actions sent to them.
+
+GET /v1/vehicles and GET /v1/vehicles/{manufacturer}/{serial_number} show what each vehicle
+last published (this replica's copy: every replica subscribes). POST .../orders checks a stored
+plan (or one planned now from the vehicle's position) against the vehicle's last state and
+factsheet, renders the order in the worker pool (the export job of service/http/routes/
+exports.py) and stores the dispatch; master control (service/fleet/master.py) publishes it,
+releases its base and follows it. POST .../instant-actions publishes one instant action.
+A key sees only the vehicles the operator assigned to it (service/fleet/assignments.py).
+Without --mqtt there are no vehicles: the list is empty and every vehicle is 404.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import json
+import uuid
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import ValidationError
+
+from planners.errors import MecaplanError
+from service.contract.plan_request import PlanRequest, RobotIn
+from service.contract.vehicles import (
+    Dispatch,
+    InstantActionRequest,
+    InstantActionSent,
+    OrderRequest,
+    Vehicle,
+    VehicleList,
+)
+from service.fleet import dispatch as rules
+from service.fleet import maps
+from service.fleet.context import Fleet
+from service.fleet.master import BrokerUnavailable, MasterControl
+from service.fleet.master import Vehicle as Heard
+from service.fleet.store import Dispatch as Stored
+from service.http.deps import StrictJsonRoute, owner
+from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
+from service.http.routes.exports import render
+from service.http.routes.plans import compute
+
+router = APIRouter(route_class=StrictJsonRoute)
+Name = Annotated[str, Path(min_length=1, max_length=100, pattern=r"^[^/+#\s]+$", description=(
+    "a topic level: no '/', '+', '#' or spaces"))]
+VEHICLE_ERRORS = ((404, "NOT_FOUND: no such vehicle for this API key (not assigned, not "
+                        "heard of, or the service runs without --mqtt)"),
+                  *AUTH_ERRORS)
+SENDING_ERRORS = ((503, "BROKER_UNAVAILABLE: the MQTT broker cannot be reached now; "
+                        "OVERLOADED: the worker pool is full"),)
+ORDER_ERRORS = documented(
+    *VEHICLE_ERRORS, *SENDING_ERRORS,
+    (409, "VEHICLE_BUSY: the vehicle has a dispatch still sent or accepted"),
+    (422, "START_NOT_AT_VEHICLE: the plan starts farther from the vehicle's agvPosition than "
+          "node 0's allowedDeviationXY; ROBOT_MISMATCH: the plan's robot is not the one the "
+          "vehicle's factsheet gives; MAP_MISMATCH: the vehicle's state.maps does not enable "
+          "the plan's map version; the plan and export codes (goal: the plan request's)"),
+    (504, "TIMEOUT: planning or rendering passed its deadline"))
+ORDER_ERRORS[503]["headers"] = RETRY
+ACTION_ERRORS = documented(*VEHICLE_ERRORS, *SENDING_ERRORS)
+ACTION_ERRORS[503]["headers"] = RETRY
+
+
+def _heard(http: Request, manufacturer: str, serial_number: str
+           ) -> tuple[MasterControl, Heard | None] | Response:
+    """Master control and what the vehicle last sent (None if nothing yet), if this key has
+    the vehicle; else 404."""
+    fleet: Fleet = http.app.state.fleet
+    if fleet.master is None or not fleet.vehicles.allows(owner(http), manufacturer,
+                                                         serial_number):
+        return problem("NOT_FOUND", f"no vehicle {manufacturer}/{serial_number} for this API "
+                                    "key" + ("" if fleet.master else
+                                             " (the service runs without --mqtt)"))
+    return fleet.master, fleet.master.vehicle(manufacturer, serial_number)
+
+
+def _vehicle(heard: Heard) -> Vehicle:
+    reports = heard.reports
+    return Vehicle(manufacturer=heard.manufacturer, serial_number=heard.serial_number,
+                   connection=reports.get("connection"), state=reports.get("state"),
+                   factsheet=reports.get("factsheet"),
+                   received=dt.datetime.fromtimestamp(heard.received, dt.UTC))
+
+
+def _dispatch(stored: Stored) -> JSONResponse:
+    body = Dispatch(
+        id=stored.id, manufacturer=stored.manufacturer, serial_number=stored.serial_number,
+        plan_id=stored.plan_id, controller=stored.controller, status=stored.status,
+        order_update_id=stored.order_update_id, released_nodes=stored.released,
+        nodes=len(stored.order["nodes"]), errors=stored.errors,
+        created=dt.datetime.fromtimestamp(stored.created, dt.UTC),
+        updated=dt.datetime.fromtimestamp(stored.updated, dt.UTC))
+    return JSONResponse(body.model_dump(mode="json"), headers={
+        "Location": f"/v1/vehicles/{stored.manufacturer}/{stored.serial_number}/orders/"
+                    f"{stored.id}"})
+
+
+def _refused(refusal: rules.Refusal) -> Response:
+    return problem(refusal.code, refusal.detail, [{"field": refusal.field,
+                                                   "message": refusal.detail}])
+
+
+@router.get("/v1/vehicles", response_model=VehicleList, responses=documented(*AUTH_ERRORS))
+async def list_vehicles(http: Request):
+    """Every vehicle of this API key that master control has heard from, with what it last
+    published (connection, state, factsheet)."""
+    fleet: Fleet = http.app.state.fleet
+    who = owner(http)
+    heard = [] if fleet.master is None else fleet.master.vehicles()
+    return VehicleList(vehicles=[_vehicle(v) for v in heard
+                                 if fleet.vehicles.allows(who, v.manufacturer,
+                                                          v.serial_number)])
+
+
+@router.get("/v1/vehicles/{manufacturer}/{serial_number}", response_model=Vehicle,
+            responses=documented(*VEHICLE_ERRORS))
+async def get_vehicle(manufacturer: Name, serial_number: Name, http: Request):
+    """The vehicle's last connection, state and factsheet."""
+    found = _heard(http, manufacturer, serial_number)
+    if isinstance(found, Response):
+        return found
+    if found[1] is None:
+        return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
+    return _vehicle(found[1])
+
+
+@router.post("/v1/vehicles/{manufacturer}/{serial_number}/orders", status_code=202,
+             response_model=Dispatch, responses=ORDER_ERRORS)
+async def send_order(manufacturer: Name, serial_number: Name, body: OrderRequest,
+                     http: Request):
+    """Sends a stored plan (`plan_id`), or one planned now to `goal` from the vehicle's
+    agvPosition, as a VDA 5050 order: a base of a few nodes released, the rest as horizon,
+    the base extended by order updates as the vehicle's state shows progress. 202 with the
+    dispatch; its status follows the vehicle's state."""
+    found = _heard(http, manufacturer, serial_number)
+    if isinstance(found, Response):
+        return found
+    master, heard = found
+    if not master.connected:
+        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+    state = None if heard is None else heard.reports.get("state")
+    if state is None:
+        return problem("NOT_FOUND", f"no state from {manufacturer}/{serial_number} yet: its "
+                                    "position and maps are needed")
+    fleet: Fleet = http.app.state.fleet
+    who = owner(http)
+    plan_id = body.plan_id
+    if plan_id is None:
+        planned = await _plan_from_vehicle(http, body, state, heard.reports.get("factsheet"))
+        if isinstance(planned, Response):
+            return planned
+        plan_id = planned
+    found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
+    if found is None:
+        return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
+            "field": "plan_id", "message": "not stored (plans are kept for the retention)"}])
+    refusal = await asyncio.to_thread(_plan_refusal, *found, state,
+                                      heard.reports.get("factsheet"))
+    if refusal is not None:
+        return _refused(refusal)
+    rendered = await render(http, plan_id, {
+        "kind": "order", "controller": body.controller, "manufacturer": manufacturer,
+        "serial_number": serial_number, "order_id": str(uuid.uuid4()), "order_update_id": 0,
+        "map_id": None, "timestamp": dt.datetime.now(dt.UTC).isoformat()}, on_map=True)
+    if isinstance(rendered, Response):
+        return rendered
+    order = json.loads(rendered)
+    refusal = rules.start_refusal(order, state)
+    if refusal is not None:
+        return _refused(refusal)
+    stored = await asyncio.to_thread(
+        fleet.store.create_dispatch, who, manufacturer, serial_number, plan_id,
+        body.controller, order, rules.first_base(order, master.settings.base_ahead))
+    if stored is None:
+        return problem("VEHICLE_BUSY", f"{manufacturer}/{serial_number} has an order still "
+                                       "running: cancel it (instant action cancelOrder) first")
+    master.wake()
+    response = _dispatch(stored)
+    response.status_code = 202
+    return response
+
+
+def _plan_refusal(request: str, plan: str, state: dict, factsheet: dict | None
+                  ) -> rules.Refusal | None:
+    """MAP_MISMATCH or ROBOT_MISMATCH for the stored plan (its texts) on this vehicle."""
+    refusal = rules.map_refusal(json.loads(plan).get("map"), state)
+    if refusal is not None:
+        return refusal
+    robot = PlanRequest.model_validate_json(request).robot.model_dump()
+    return rules.robot_refusal(robot, _factsheet_robot(factsheet))
+
+
+def _factsheet_robot(factsheet: dict | None) -> dict | None:
+    """The robot the vehicle's factsheet gives, as a plan request's robot; None without a
+    usable factsheet."""
+    if factsheet is None:
+        return None
+    try:
+        return RobotIn.model_validate({"factsheet": factsheet}).model_dump()
+    except ValidationError:
+        return None
+
+
+async def _plan_from_vehicle(http: Request, body: OrderRequest, state: dict,
+                             factsheet: dict | None) -> str | Response:
+    """A plan to `body.goal` from the vehicle's agvPosition, its factsheet the robot, on the
+    stored map its state enables, planned in the pool and stored: its id, or the problem."""
+    position = state.get("agvPosition")
+    if position is None or not position.get("positionInitialized", False):
+        return _refused(rules.Refusal("START_NOT_AT_VEHICLE", "the vehicle reports no "
+                                      "initialized agvPosition to plan from", "goal"))
+    if _factsheet_robot(factsheet) is None:
+        return _refused(rules.Refusal("ROBOT_MISMATCH", "the vehicle has published no usable "
+                                      "factsheet to plan for", "goal"))
+    enabled = [m for m in state.get("maps", []) if m.get("mapStatus") == "ENABLED"
+               and m.get("mapVersion", "").isdigit()]
+    if not enabled:
+        return _refused(rules.Refusal("MAP_MISMATCH", "the vehicle's state.maps enables no "
+                                      "stored map version to plan on", "goal"))
+    try:
+        request = PlanRequest.model_validate({
+            "start": {"x": position["x"], "y": position["y"], "theta": position["theta"]},
+            "goal": body.goal.model_dump(exclude_none=True), "robot": {"factsheet": factsheet},
+            "map": {"id": enabled[0]["mapId"], "version": int(enabled[0]["mapVersion"])},
+            "controllers": [body.controller], "validate": False})
+    except ValidationError as error:
+        first = error.errors()[0]
+        return problem("INVALID_REQUEST", f"the vehicle's report cannot be planned from: "
+                       f"{first['msg']}", [{"field": "goal", "message": first["msg"]}])
+    fleet: Fleet = http.app.state.fleet
+    try:
+        map_data = await maps.resolve(fleet.store, owner(http), request.map)
+    except MecaplanError as error:
+        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
+    result = await compute(http, request, map_data)
+    if isinstance(result, Response):
+        return result
+    return await asyncio.to_thread(fleet.store.put_plan, owner(http),
+                                   request.model_dump_json(by_alias=True), result)
+
+
+@router.get("/v1/vehicles/{manufacturer}/{serial_number}/orders/{dispatch_id}",
+            response_model=Dispatch, responses=documented(*VEHICLE_ERRORS))
+async def get_order(manufacturer: Name, serial_number: Name, dispatch_id: str, http: Request):
+    """The dispatch and its status, as the vehicle's state last showed it."""
+    found = _heard(http, manufacturer, serial_number)
+    if isinstance(found, Response):
+        return found
+    stored = await asyncio.to_thread(http.app.state.fleet.store.get_dispatch, dispatch_id,
+                                     owner(http))
+    if stored is None or (stored.manufacturer, stored.serial_number) != (manufacturer,
+                                                                        serial_number):
+        return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
+                                    f"{serial_number} for this API key")
+    return _dispatch(stored)
+
+
+@router.post("/v1/vehicles/{manufacturer}/{serial_number}/instant-actions", status_code=202,
+             response_model=InstantActionSent,
+             responses=ACTION_ERRORS)
+async def send_instant_action(manufacturer: Name, serial_number: Name,
+                              body: InstantActionRequest, http: Request):
+    """Publishes one instant action (cancelOrder, startPause, stopPause, initPosition,
+    stateRequest, factsheetRequest). A cancelOrder cancels the vehicle's running dispatch
+    once its state reports the action finished."""
+    found = _heard(http, manufacturer, serial_number)
+    if isinstance(found, Response):
+        return found
+    try:
+        message = await asyncio.to_thread(found[0].instant_action, manufacturer,
+                                          serial_number, body.action_type, body.parameters)
+    except BrokerUnavailable:
+        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+    return InstantActionSent(action_id=message["actions"][0]["actionId"],
+                             header_id=message["headerId"], message=message)
