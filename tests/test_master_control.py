@@ -13,7 +13,9 @@ import httpx
 import pytest
 
 from service.contract.plan_request import PlanRequest
+from service.fleet import dispatch as rules
 from service.fleet.settings import FleetSettings, MqttSettings
+from service.fleet.store import Dispatch as Stored
 from service.formats.factsheet import factsheet_from_robot
 from service.formats.vda5050_mqtt import Broker, Headers, topic
 from service.formats.vda5050_schema import validator
@@ -215,8 +217,6 @@ def test_master_control_hears_each_vehicle_and_lists_it(live):
         one = until(lambda: httpx.get(f"{live[0]}/v1/vehicles/acme/listed").json()["state"],
                     "the state")
         assert one["agvPosition"]["x"] == 0.5 and one["maps"][0]["mapId"] == "site"
-    # its will: the broker publishes CONNECTIONBROKEN when it goes without a word? It went
-    # with a clean disconnect, so the retained ONLINE stays; an unknown vehicle is 404
     assert httpx.get(f"{live[0]}/v1/vehicles/acme/never").status_code == 404
 
 
@@ -399,6 +399,46 @@ def test_without_the_broker_sending_is_503_and_a_restart_loses_and_repeats_nothi
         for o in fake.orders():  # a repeat is the same update, never another one
             body = {k: v for k, v in o.items() if k not in ("headerId", "timestamp")}
             assert by_update.setdefault(o["orderUpdateId"], body) == body
+
+
+def test_a_vehicle_gone_without_a_word_shows_its_will(live):
+    with vehicle(live, "lost") as fake:
+        fake.client.loop_stop()
+        fake.client.socket().close()  # no DISCONNECT: the broker publishes the will
+        until(lambda: httpx.get(f"{live[0]}/v1/vehicles/acme/lost").json()["connection"]
+              ["connectionState"] == "CONNECTIONBROKEN", "CONNECTIONBROKEN")
+
+
+def _stored(status: str = "sent", **fields) -> Stored:
+    nodes = [{"nodeId": f"o-n{i}", "sequenceId": 2 * i} for i in range(5)]
+    return Stored(**{"id": "o", "owner": "", "manufacturer": "acme", "serial_number": "1",
+                     "plan_id": "p", "controller": CONTROLLER, "order": {"nodes": nodes,
+                                                                          "edges": []},
+                     "status": status, "order_update_id": 0, "base_from": 0, "released": 2,
+                     "errors": [], "cancel_action": None, "sent_at": 0.0, "created": 0.0,
+                     "updated": 0.0} | fields)
+
+
+def test_which_errors_reject_an_order_and_which_answers_cancel_it():
+    refusing = {"errorType": "orderError", "errorLevel": "WARNING"}
+    other = {"errorType": "orderError", "errorLevel": "WARNING", "errorReferences": [
+        {"referenceKey": "orderId", "referenceValue": "another"}]}
+    untaken = {"orderId": "", "orderUpdateId": 0}
+    assert rules.advance(_stored(), untaken | {"errors": [refusing]}, 1.0, 2, 5.0).values == {
+        "status": "rejected", "errors": [refusing]}
+    assert rules.advance(_stored(), untaken | {"errors": [other]}, 1.0, 2, 5.0).values == {}
+    running = {"orderId": "o", "orderUpdateId": 0, "lastNodeId": "o-n0",
+               "lastNodeSequenceId": 0, "errors": [refusing]}  # taken: not about this order
+    assert rules.advance(_stored(), running, 1.0, 1, 5.0).values == {"status": "accepted"}
+    cancel = _stored(cancel_action="c")
+    failed = {"actionStates": [{"actionId": "c", "actionStatus": "FAILED"}]}
+    assert rules.advance(cancel, untaken | failed, 1.0, 2, 5.0).values == {
+        "status": "cancelled"}
+    assert rules.advance(cancel, running | failed, 1.0, 1, 5.0).values == {
+        "status": "accepted"}  # the cancel failed on the running order: it goes on
+    assert rules.advance(cancel, untaken | {"errors": [{"errorType": "noOrderToCancel",
+                                                        "errorLevel": "WARNING"}]},
+                         1.0, 2, 5.0).values == {"status": "cancelled"}
 
 
 def test_without_mqtt_there_are_no_vehicles(url):

@@ -120,9 +120,7 @@ def advance(dispatch: Dispatch, state: dict | None, now: float, ahead: int,
     if state is None:
         return _resend(dispatch, now, resend_s)
     ours = state.get("orderId") == dispatch.id
-    if dispatch.cancel_action is not None and any(
-            a.get("actionId") == dispatch.cancel_action and a.get("actionStatus") == "FINISHED"
-            for a in state.get("actionStates", [])):
+    if dispatch.cancel_action is not None and cancelled(state, dispatch.cancel_action, ours):
         return Advance({"status": "cancelled"})
     acknowledged = ours and state.get("orderUpdateId") == dispatch.order_update_id
     errors = [] if acknowledged else rejections(state, dispatch.id, ours)
@@ -141,6 +139,16 @@ def advance(dispatch: Dispatch, state: dict | None, now: float, ahead: int,
                         "base_from": dispatch.released - 1, "released": wanted,
                         "sent_at": now}, publish=True)
     return Advance({"status": "accepted"} if dispatch.status != "accepted" else {})
+
+
+def cancelled(state: dict, action_id: str, ours: bool) -> bool:
+    """Whether the cancelOrder `action_id` ended the order: the vehicle reports it FINISHED,
+    or, for an order it never took, FAILED or answered with noOrderToCancel."""
+    status = {a.get("actionId"): a.get("actionStatus") for a in state.get("actionStates", [])}
+    if status.get(action_id) == "FINISHED":
+        return True
+    return not ours and (status.get(action_id) == "FAILED" or any(
+        e.get("errorType") == "noOrderToCancel" for e in state.get("errors", [])))
 
 
 def _resend(dispatch: Dispatch, now: float, resend_s: float) -> Advance:
