@@ -79,6 +79,7 @@ class MasterControl:
         self._headers: dict[tuple[str, str], Headers] = {}
         self._lock = threading.Lock()
         self._connected = threading.Event()
+        self._stopping = False
         self._loop_task: asyncio.Task | None = None
         self._event_loop: asyncio.AbstractEventLoop | None = None
         self._wake = asyncio.Event()
@@ -96,6 +97,7 @@ class MasterControl:
         if self._loop_task is not None:
             self._loop_task.cancel()
             await asyncio.gather(self._loop_task, return_exceptions=True)
+        self._stopping = True
         self.client.disconnect()
         self.client.loop_stop()
         await asyncio.to_thread(self.store.release_vehicle_leases, self.settings.replica)
@@ -114,7 +116,8 @@ class MasterControl:
 
     def _on_disconnect(self, _client, _userdata, _flags, reason, _properties) -> None:
         self._connected.clear()
-        log.warning("lost the MQTT broker (%s); reconnecting", reason)
+        if not self._stopping:
+            log.warning("lost the MQTT broker (%s); reconnecting", reason)
 
     def _on_message(self, _client, _userdata, message: mqtt.MQTTMessage) -> None:
         address = parse_topic(self.settings.interface, message.topic)
