@@ -14,8 +14,9 @@ A map is a list of immutable versions, each its obstacles as converted once at u
 mecaplan's obstacle objects); maps do not expire with the plans' retention.
 
 A dispatch is one VDA 5050 order sent to one vehicle (service/fleet/master.py): its whole order
-as rendered, how much of it is released, its orderUpdateId and status. The replica that
-publishes a vehicle's orders holds that vehicle's lease (vehicle_leases), as a job item's.
+as rendered, how much of it is released, its orderUpdateId and status (kept for the retention
+once it ended). The replica that publishes a vehicle's orders holds that vehicle's lease
+(vehicle_leases), as a replica holds a job item's.
 """
 
 from __future__ import annotations
@@ -352,13 +353,17 @@ class Store:
 
     def create_dispatch(self, owner: str, manufacturer: str, serial_number: str, plan_id: str,
                         controller: str, order: dict, released: int) -> Dispatch | None:
-        """A new dispatch, status sent; None when the vehicle has one still active (the
-        vehicle's active dispatch is looked up and the new one inserted in one transaction)."""
+        """A new dispatch, status sent; None when the vehicle has one still active (looked up
+        and inserted in one transaction: SQLite's writers are serialised, PostgreSQL's take
+        an advisory lock per vehicle)."""
         now = time.time()
         with self.engine.begin() as conn:
-            if conn.execute(select(dispatches.c.id).where(*_vehicle(manufacturer, serial_number),
-                                                          dispatches.c.status.in_(ACTIVE))
-                            .with_for_update()).first() is not None:
+            if conn.dialect.name == "postgresql":  # two replicas dispatching at once take turns
+                conn.execute(text("SELECT pg_advisory_xact_lock(hashtext(:vehicle))"),
+                             {"vehicle": f"{manufacturer}/{serial_number}"})
+            if conn.execute(select(dispatches.c.id).where(
+                    *_vehicle(manufacturer, serial_number),
+                    dispatches.c.status.in_(ACTIVE))).first() is not None:
                 return None
             values = {"id": order["orderId"], "owner": owner, "manufacturer": manufacturer,
                       "serial_number": serial_number, "plan_id": plan_id,
@@ -570,6 +575,8 @@ class Store:
             conn.execute(delete(job_items).where(job_items.c.job_id.in_(old)))
             conn.execute(delete(jobs).where(jobs.c.expires < now))
             conn.execute(delete(idempotency_keys).where(idempotency_keys.c.expires < now))
+            conn.execute(delete(dispatches).where(dispatches.c.status.not_in(ACTIVE),
+                                                  dispatches.c.updated < now - self.retention_s))
 
     # idempotency keys
 
