@@ -180,6 +180,8 @@ def vehicle(live, serial: str, **options):
     try:
         until(lambda: httpx.get(f"{live[0]}/v1/vehicles/acme/{serial}").status_code == 200,
               "master control to hear the vehicle")
+        hello = until(fake.actions, "the stateRequest to a vehicle without a state")
+        assert [a["actions"][0]["actionType"] for a in hello] == ["stateRequest"]
         yield fake
     finally:
         assert not fake.invalid, fake.invalid
@@ -335,10 +337,10 @@ def test_instant_actions_are_published_and_cancel_order_ends_the_dispatch(live):
                                 json={"action_type": action_type, "parameters": parameters})
             assert answer.status_code == 202, answer.text
             sent[action_type] = answer.json()["action_id"]
-        actions = until(lambda: len(fake.actions()) == 6 and fake.actions(), "six actions")
-        assert [a["actions"][0]["actionType"] for a in actions] == list(sent)
-        assert [a["headerId"] for a in actions] == list(range(6))
-        assert {p["key"]: p["value"] for p in actions[4]["actions"][0]["actionParameters"]} \
+        actions = until(lambda: len(fake.actions()) == 7 and fake.actions(), "six actions")
+        assert [a["actions"][0]["actionType"] for a in actions[1:]] == list(sent)
+        assert [a["headerId"] for a in actions] == list(range(7))  # after the stateRequest
+        assert {p["key"]: p["value"] for p in actions[5]["actions"][0]["actionParameters"]} \
             == {"x": 0.0, "y": 0.0, "theta": 0.0, "mapId": "site", "lastNodeId": ""}
         assert status(live, "acted", dispatched["id"])["status"] == "accepted"
         fake.state(action_states=[{"actionId": sent["cancelOrder"], "actionType": "cancelOrder",

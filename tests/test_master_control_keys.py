@@ -65,7 +65,8 @@ def test_a_key_has_only_the_vehicles_assigned_to_it(broker, tmp_path, capsys):
                 assert httpx.post(f"{url}/v1/vehicles/acme/mine/instant-actions",
                                   headers=tokens[name],
                                   json={"action_type": "stateRequest"}).status_code == expected
-            until(fake.actions, "alice's action")
-            assert len(fake.actions()) == 1 and not fake.invalid
+            sent = until(lambda: len(fake.actions()) == 2 and fake.actions(), "the actions")
+            assert [a["actions"][0]["actionType"] for a in sent] == ["stateRequest"] * 2
+            assert not fake.invalid  # the first: master control's own, to a new vehicle
         finally:
             fake.close()

@@ -4,12 +4,14 @@ actions out, over MQTT (service/formats/vda5050_mqtt.py).
 Every replica subscribes to every vehicle's state, connection, factsheet and visualization (at
 the standard's QoS) and keeps the last of each, valid against the official schema, for the
 reads. Dispatches live in the store; a loop (beside the job runner, in the app's lifespan)
-takes each vehicle with an active dispatch under a database lease, so one replica publishes
-per vehicle, and moves its dispatch on from the vehicle's last state (service/fleet/
-dispatch.py): the first order, the same update again until the vehicle's state shows it, the
-base extended by order updates as the vehicle goes. Instant actions are published by the
-replica that is asked. paho's own thread connects, reconnects and receives; the loop and the
-routes publish through it. Every message sent is checked against its official schema first.
+takes each vehicle with an active dispatch under a database lease, so one replica publishes per
+vehicle, and moves its dispatch on from the vehicle's last state (service/fleet/dispatch.py):
+the first order, the same update again until the vehicle's state shows it, the base extended by
+order updates as the vehicle goes. Instant actions are published by the replica that is asked,
+and a stateRequest goes to a vehicle that comes ONLINE before this replica has its state (an
+idle vehicle may take 30 s to send one). paho's own thread connects, reconnects and receives;
+the loop and the routes publish through it. Every message sent is checked against its official
+schema first.
 """
 
 from __future__ import annotations
@@ -138,6 +140,10 @@ class MasterControl:
             vehicle = self._vehicles.setdefault(key, Vehicle(*key))
             vehicle.reports = vehicle.reports | {address.name: body}
             vehicle.received = time.time()
+        if (address.name == "connection" and body["connectionState"] == "ONLINE"
+                and "state" not in vehicle.reports):  # idle, it may wait 30 s to say it
+            with contextlib.suppress(BrokerUnavailable):
+                self.instant_action(*key, "stateRequest", {})
         if address.name == "state":
             with contextlib.suppress(RuntimeError):  # the loop is gone: we are stopping
                 self._event_loop.call_soon_threadsafe(self._wake.set)
