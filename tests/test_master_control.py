@@ -312,6 +312,22 @@ def test_a_plan_the_vehicle_cannot_drive_is_refused(live, case):
             == (1 if case == "busy" else 0)
 
 
+def test_an_order_request_names_one_stored_plan_or_a_goal(live):
+    with vehicle(live, "asked") as fake:
+        fake.state()
+        until(lambda: httpx.get(f"{live[0]}/v1/vehicles/acme/asked").json()["state"],
+              "the state")
+        both = dispatch(live, "asked", {"plan_id": live[2], "goal": {"x": 1.0, "y": 0.0},
+                                        "controller": CONTROLLER})
+        neither = dispatch(live, "asked", {"controller": CONTROLLER})
+        for answer in (both, neither):
+            assert (answer.status_code, answer.json()["code"]) == (422, "INVALID_REQUEST")
+        unknown = dispatch(live, "asked", {"plan_id": "no-such-plan", "controller": CONTROLLER})
+        assert (unknown.status_code, unknown.json()["code"]) == (404, "NOT_FOUND")
+        assert unknown.json()["errors"][0]["field"] == "plan_id"
+        assert fake.orders() == []
+
+
 @pytest.mark.parametrize("name", ["a+b", "a%23b"])
 def test_a_vehicle_name_with_a_wildcard_is_refused(live, name):
     for answer in (httpx.get(f"{live[0]}/v1/vehicles/acme/{name}"),
