@@ -209,6 +209,21 @@ def merged(sent: dict, update: dict) -> dict:
                      "edges": sent["edges"][:stitch] + update["edges"]}
 
 
+def drive(fake: FakeVehicle, known: dict) -> dict:
+    """Report reaching the end of the base until master control has released the whole order
+    (each update stitched on what the vehicle knows); the order the vehicle then knows."""
+    while not all(n["released"] for n in known["nodes"]):
+        at = max(i for i, n in enumerate(known["nodes"]) if n["released"])  # end of base
+        fake.at(known, at)
+        update = until(lambda k=known: [o for o in fake.orders()
+                                        if o["orderUpdateId"] == k["orderUpdateId"] + 1],
+                       "the next update")[0]
+        assert update["nodes"][0]["nodeId"] == known["nodes"][at]["nodeId"]
+        known = merged(known, update)
+        fake.at(known, at)  # acknowledged, still at the stitching node
+    return known
+
+
 def test_master_control_hears_each_vehicle_and_lists_it(live):
     with vehicle(live, "listed") as fake:
         fake.state(x=0.5, y=0.25)
@@ -238,16 +253,7 @@ def test_a_stored_plan_goes_out_as_a_base_and_a_horizon_extended_by_stitched_upd
         fake.at(first, 0)
         until(lambda: status(live, "driver", first["orderId"])["status"] == "accepted",
               "accepted")
-        known, at = first, 0
-        while not all(n["released"] for n in known["nodes"]):
-            at = max(i for i, n in enumerate(known["nodes"]) if n["released"])  # end of base
-            fake.at(known, at)
-            update = until(lambda k=known: [o for o in fake.orders()
-                                            if o["orderUpdateId"] == k["orderUpdateId"] + 1],
-                           "the next update")[0]
-            assert update["nodes"][0]["nodeId"] == known["nodes"][at]["nodeId"]
-            known = merged(known, update)
-            fake.at(known, at)  # acknowledged, still at the stitching node
+        known = drive(fake, first)
         assert len(known["nodes"]) == dispatched["nodes"]
         assert [n["sequenceId"] for n in known["nodes"]] == [2 * i for i in range(
             len(known["nodes"]))]
@@ -256,6 +262,40 @@ def test_a_stored_plan_goes_out_as_a_base_and_a_horizon_extended_by_stitched_upd
                      == "finished" and s, "finished")
         assert done["released_nodes"] == done["nodes"]
         assert [o["headerId"] for o in fake.orders()] == list(range(len(fake.orders())))
+
+
+def test_a_replan_changes_only_the_horizon(live):
+    with vehicle(live, "replanned") as fake:
+        fake.state()
+        dispatched = dispatch(live, "replanned").json()
+        first = until(fake.orders, "the order")[0]
+        fake.at(first, 0)
+        until(lambda: status(live, "replanned", dispatched["id"])["status"] == "accepted",
+              "accepted")
+        goal = {"x": 2.2, "y": -0.5}
+        answer = httpx.post(f"{live[0]}/v1/vehicles/acme/replanned/orders/"
+                            f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
+        assert answer.status_code == 202, answer.text
+        assert answer.json()["order_update_id"] == 1
+        update = until(lambda: [o for o in fake.orders() if o["orderUpdateId"] == 1],
+                       "the replanned update")[0]
+        known = merged(first, update)  # stitched at the base's last node, the base as sent
+        base = [n for n in first["nodes"] if n["released"]]
+        assert known["nodes"][:len(base)] == base
+        assert not any(n["released"] for n in update["nodes"][1:])  # only the horizon is new
+        end = known["nodes"][-1]["nodePosition"]
+        assert (end["x"], end["y"]) == pytest.approx((goal["x"], goal["y"]), abs=1e-6)
+        fake.at(known, 0)
+        known = drive(fake, known)
+        assert [n["sequenceId"] for n in known["nodes"]] == [2 * i for i in range(
+            len(known["nodes"]))]
+        assert len({n["nodeId"] for n in known["nodes"]}) == len(known["nodes"])
+        fake.at(known, len(known["nodes"]) - 1)
+        until(lambda: status(live, "replanned", dispatched["id"])["status"] == "finished",
+              "finished")
+        ended = httpx.post(f"{live[0]}/v1/vehicles/acme/replanned/orders/"
+                           f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
+        assert (ended.status_code, ended.json()["code"]) == (409, "VEHICLE_BUSY")
 
 
 def test_an_order_is_sent_again_until_the_state_shows_it(live):
@@ -397,15 +437,7 @@ def test_without_the_broker_sending_is_503_and_a_restart_loses_and_repeats_nothi
         mosquitto.start()
         until(lambda: fake.connects >= 2, "the vehicle to reconnect")
         until(lambda: live[1].state.fleet.master.connected, "master control to reconnect")
-        known, at = first, 0
-        while not all(n["released"] for n in known["nodes"]):
-            at = max(i for i, n in enumerate(known["nodes"]) if n["released"])
-            fake.at(known, at)
-            update = until(lambda k=known: [o for o in fake.orders()
-                                            if o["orderUpdateId"] == k["orderUpdateId"] + 1],
-                           "the next update")[0]
-            known = merged(known, update)
-            fake.at(known, at)
+        known = drive(fake, first)
         fake.at(known, len(known["nodes"]) - 1)
         until(lambda: status(live, "survivor", dispatched["id"])["status"] == "finished",
               "finished")

@@ -37,6 +37,14 @@ class OrderRequest(BaseModel):
         return self
 
 
+class ReplanRequest(BaseModel):
+    """A new goal for a running dispatch: planned from the last node of its base."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    goal: Position
+
+
 class Dispatch(BaseModel):
     """One order sent to one vehicle, its status driven by the vehicle's state: sent (not yet
     in its state), accepted, rejected (with the vehicle's errors), finished, cancelled."""

@@ -5,7 +5,7 @@ its own: whether a plan may go to a vehicle at all (`refusal`), which part of th
 an update sends (`update_message`: the base released, the rest as horizon, an update stitched
 at the previous base's last node), and what the vehicle's last state says of the dispatch
 (`advance`: accepted, rejected with its errors, finished, cancelled, the base to extend, or the
-update to send again).
+update to send again), and a replan that changes only the horizon (`replanned`).
 """
 
 from __future__ import annotations
@@ -179,3 +179,20 @@ def rejections(state: dict, order_id: str, ours: bool) -> list[dict]:
         if named == order_id or (named is None and not ours):
             found.append(error)
     return found
+
+
+def replanned(dispatch: Dispatch, order: dict) -> dict:
+    """The whole order with its horizon replaced by `order` (rendered from a plan that starts
+    at the base's last node): the base is kept as sent, the new nodes and edges follow the
+    stitching node with ids and sequenceIds of their own (`{orderId}-u{update}-nI`)."""
+    kept = dispatch.released
+    old = dispatch.order
+    stitch = old["nodes"][kept - 1]
+    tag = f"{dispatch.id}-u{dispatch.order_update_id + 1}"
+    ids = [stitch["nodeId"]] + [f"{tag}-n{i}" for i in range(1, len(order["nodes"]))]
+    nodes = [node | {"nodeId": ids[i], "sequenceId": stitch["sequenceId"] + 2 * i}
+             for i, node in enumerate(order["nodes"]) if i > 0]
+    edges = [edge | {"edgeId": f"{tag}-e{i}", "sequenceId": stitch["sequenceId"] + 2 * i + 1,
+                     "startNodeId": ids[i], "endNodeId": ids[i + 1]}
+             for i, edge in enumerate(order["edges"])]
+    return old | {"nodes": old["nodes"][:kept] + nodes, "edges": old["edges"][:kept - 1] + edges}

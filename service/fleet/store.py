@@ -395,6 +395,8 @@ class Store:
         (another replica's or the cancel's change is not overwritten); whether it was."""
         if "errors" in values:
             values["errors"] = json.dumps(values["errors"])
+        if "order" in values:
+            values["order_json"] = json.dumps(values.pop("order"))
         with self.engine.begin() as conn:
             return bool(conn.execute(update(dispatches).where(
                 dispatches.c.id == dispatch.id, dispatches.c.status == dispatch.status,

@@ -23,12 +23,13 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import PlanRequest, RobotIn
+from service.contract.plan_request import MapRef, PlanRequest, Pose, RobotIn
 from service.contract.vehicles import (
     Dispatch,
     InstantActionRequest,
     InstantActionSent,
     OrderRequest,
+    ReplanRequest,
     Vehicle,
     VehicleList,
 )
@@ -256,6 +257,74 @@ async def get_order(manufacturer: Name, serial_number: Name, dispatch_id: str, h
         return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
                                     f"{serial_number} for this API key")
     return _dispatch(stored)
+
+
+@router.post("/v1/vehicles/{manufacturer}/{serial_number}/orders/{dispatch_id}/replan",
+             status_code=202, response_model=Dispatch, responses=documented(
+                 *VEHICLE_ERRORS, *SENDING_ERRORS,
+                 (409, "VEHICLE_BUSY: the dispatch has ended, its whole order is already "
+                       "released (a new base: cancelOrder and a new order), or its base grew "
+                       "meanwhile (retry)"),
+                 (422, "the plan request's codes, for the new goal")))
+async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
+                 body: ReplanRequest, http: Request):
+    """Replaces the running dispatch's horizon by a plan from its base's last node to a new
+    goal (the plan's robot, map version and settings, the dispatch's controller): an order
+    update that keeps the base as sent."""
+    found = _heard(http, manufacturer, serial_number)
+    if isinstance(found, Response):
+        return found
+    master = found[0]
+    if not master.connected:
+        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+    fleet: Fleet = http.app.state.fleet
+    who = owner(http)
+    stored = await asyncio.to_thread(fleet.store.get_dispatch, dispatch_id, who)
+    if stored is None or (stored.manufacturer, stored.serial_number) != (manufacturer,
+                                                                        serial_number):
+        return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
+                                    f"{serial_number} for this API key")
+    if stored.status not in ("sent", "accepted") or stored.released == len(
+            stored.order["nodes"]):
+        return problem("VEHICLE_BUSY", f"order {dispatch_id} is {stored.status} with "
+                       f"{stored.released} of {len(stored.order['nodes'])} nodes released: "
+                       "only a horizon can be replanned (cancelOrder, then a new order)")
+    texts = await asyncio.to_thread(fleet.store.get_plan_and_request, stored.plan_id, who)
+    if texts is None:
+        return problem("NOT_FOUND", f"the plan {stored.plan_id} of the order has expired")
+    stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
+    request = PlanRequest.model_validate_json(texts[0])
+    plan_map = json.loads(texts[1]).get("map")
+    request = request.model_copy(update={
+        "start": Pose(x=stitch["x"], y=stitch["y"], theta=stitch["theta"]),
+        "goal": body.goal, "validate_": False,
+        "map": None if plan_map is None else MapRef(**plan_map)})
+    try:
+        map_data = await maps.resolve(fleet.store, who, request.map)
+    except MecaplanError as error:
+        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
+    result = await compute(http, request, map_data)
+    if isinstance(result, Response):
+        return result
+    plan_id = await asyncio.to_thread(fleet.store.put_plan, who,
+                                      request.model_dump_json(by_alias=True), result)
+    rendered = await render(http, plan_id, {
+        "kind": "order", "controller": stored.controller, "manufacturer": manufacturer,
+        "serial_number": serial_number, "order_id": stored.id, "order_update_id": 0,
+        "map_id": None, "timestamp": dt.datetime.now(dt.UTC).isoformat()}, on_map=True)
+    if isinstance(rendered, Response):
+        return rendered
+    whole = rules.replanned(stored, json.loads(rendered))
+    if not await asyncio.to_thread(
+            fleet.store.update_dispatch, stored, order=whole,
+            order_update_id=stored.order_update_id + 1, base_from=stored.released - 1,
+            sent_at=None):
+        return problem("VEHICLE_BUSY", f"order {dispatch_id} changed meanwhile (its base grew "
+                                       "or it ended): retry")
+    master.wake()
+    response = _dispatch(await asyncio.to_thread(fleet.store.get_dispatch, stored.id))
+    response.status_code = 202
+    return response
 
 
 @router.post("/v1/vehicles/{manufacturer}/{serial_number}/instant-actions", status_code=202,
