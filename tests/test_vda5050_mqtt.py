@@ -26,6 +26,8 @@ def test_header_ids_count_per_topic_and_the_message_validates():
     other = headers.stamp("state", {})
     assert (first["headerId"], second["headerId"], other["headerId"]) == (0, 1, 0)
     vda5050_schema.check(first, "connection", "INVALID", "connection")
+    stale = headers.stamp("factsheet", {"headerId": 7, "manufacturer": "other", "x": 1})
+    assert (stale["headerId"], stale["manufacturer"], stale["x"]) == (0, "acme", 1)
 
 
 def test_the_broker_address_keeps_the_password_out_of_the_url(tmp_path):

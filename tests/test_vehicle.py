@@ -180,11 +180,12 @@ def test_a_straight_order_is_accepted_driven_and_finished_at_its_goal(master, ve
 
 @pytest.fixture(scope="module")
 def exported():
-    """The exporter's order for a planned `mpc` motion around a gap (curved NURBS edges)."""
+    """The exporter's order for a planned `mpc` motion through a gap off the straight line
+    (it bends, so its NURBS edges are curved)."""
     request = PlanRequest.model_validate({
         "start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.6, "y": 0.3},
-        "obstacles": [{"type": "rectangle", "min": [1.2, -2.0], "max": [1.6, -0.2]},
-                      {"type": "rectangle", "min": [1.2, 0.85], "max": [1.6, 2.0]}],
+        "obstacles": [{"type": "rectangle", "min": [1.2, -2.0], "max": [1.6, 0.3]},
+                      {"type": "rectangle", "min": [1.2, 1.35], "max": [1.6, 2.0]}],
         "bounds": {"min": [-1.0, -1.5], "max": [4.0, 1.5]}, "clearance": 0.05,
         "planner": {"algorithm": "rrtconnect", "seed": 3}, "validate": False,
         "controllers": ["mpc"]})

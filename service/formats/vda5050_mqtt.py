@@ -79,11 +79,13 @@ class Headers:
         self._lock = threading.Lock()
 
     def stamp(self, name: str, body: dict) -> dict:
-        """`body` with the header fields for topic `name` in front, the next headerId."""
+        """`body` with the header fields for topic `name` in front, the next headerId; header
+        fields the body brings (a factsheet built for another use) are replaced, not kept."""
         with self._lock:
             header_id = next(self._counters.setdefault(name, itertools.count()))
-        return {"headerId": header_id, "timestamp": now(), "version": VERSION,
-                "manufacturer": self.manufacturer, "serialNumber": self.serial_number, **body}
+        header = {"headerId": header_id, "timestamp": now(), "version": VERSION,
+                  "manufacturer": self.manufacturer, "serialNumber": self.serial_number}
+        return header | {k: v for k, v in body.items() if k not in header}
 
 
 @dataclass(frozen=True)

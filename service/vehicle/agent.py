@@ -114,8 +114,7 @@ class Vehicle:
                                      serial_number=self.identity.serial_number)
         sheet["protocolFeatures"]["agvActions"] = [
             {"actionType": name, "actionScopes": ["INSTANT"]} for name in INSTANT]
-        return {k: v for k, v in sheet.items()
-                if k not in ("headerId", "version", "manufacturer", "serialNumber")}
+        return sheet  # its header is stamped when published
 
     # --- the loop -------------------------------------------------------------------------
 
