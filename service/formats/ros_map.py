@@ -6,12 +6,15 @@ p < free_thresh, unknown otherwise (and, in scale mode, where a PNG's alpha is n
 In raw mode the pixel is the occupancy value itself: 0..100 in percent, anything above unknown.
 
 The occupied cells (and the unknown ones unless asked otherwise) become axis-aligned
-rectangles: runs of cells along each row, merged with the identical runs of the rows above.
-That is the grid exactly, with no simplification (so no occupied cell is ever left out and no
-free cell is taken), holes are kept by construction, and every piece is convex, which is what
-planners/geometry/world.py handles best. The origin is the map frame pose of the lower-left corner
-of the lower-left pixel; a non-zero yaw turns the grid about it (the rectangles become turned
-PolygonObstacles). Ragged diagonal edges cost one rectangle per row; MAX_OBSTACLES bounds that.
+rectangles that cover exactly those cells and no others: few of them, overlapping where that
+saves pieces (`cover`). Every piece is convex, which is what planners/geometry/world.py and
+MuJoCo's meshes need; the grid's own outline (polygons with holes along the grid lines) would be
+split by the World into constrained Delaunay triangles, more pieces than the rectangles, that
+plan slower (bench/warehouse.py --compare-pieces, docs/benchmarks.md). The origin is the map
+frame pose of the lower-left corner of the lower-left pixel; a non-zero yaw turns the grid about
+it (the rectangles become turned PolygonObstacles). Ragged diagonal edges cost about one
+rectangle per two steps; MAX_OBSTACLES bounds that, refused before the cover is searched when
+a cheap lower bound on its count (`least_pieces`) is already over.
 """
 
 from __future__ import annotations
@@ -343,7 +346,7 @@ def blocked(grid: OccupancyMap, unknown_is_occupied: bool = True) -> np.ndarray:
 
 
 def rectangles(mask: np.ndarray) -> np.ndarray:
-    """(K, 4) cell rectangles col0, row0, col1, row1 (exclusive) exactly covering mask: runs
+    """(K, 4) cell rectangles col0, row0, col1, row1 (exclusive) exactly partitioning mask: runs
     along each row, merged upward while the next row has the identical run."""
     padded = np.zeros((mask.shape[0], mask.shape[1] + 2), dtype=np.int8)
     padded[:, 1:-1] = mask
@@ -364,10 +367,84 @@ def rectangles(mask: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=np.int64).reshape(-1, 4)
 
 
+def least_pieces(mask: np.ndarray) -> int:
+    """A lower bound on the rectangles of any exact cover, cheap (one pass over the pixels):
+    a convex corner of the cells' outline is a corner of some rectangle, and a rectangle has 4."""
+    padded = np.pad(np.asarray(mask, dtype=np.int8), 1)
+    window = padded[:-1, :-1] + padded[1:, :-1] + padded[:-1, 1:] + padded[1:, 1:]
+    pinches = (window == 2) & (padded[:-1, :-1] == padded[1:, 1:])  # two corners at one point
+    return -(-(int(np.count_nonzero(window == 1)) + 2 * int(np.count_nonzero(pinches))) // 4)
+
+
+def _run_ends(mask: np.ndarray) -> np.ndarray:
+    """Per cell, the exclusive end column of the run of occupied cells it starts along its row."""
+    width = mask.shape[1]
+    free_at = np.where(mask, np.int32(width), np.arange(width, dtype=np.int32))
+    return np.minimum.accumulate(free_at[:, ::-1], axis=1)[:, ::-1]
+
+
+def _anchored(mask: np.ndarray) -> list[tuple[int, int, list[tuple[int, int]]]]:
+    """The cells of `mask` with no occupied neighbour left or below (a lower-left corner of the
+    outline: the lower-left corner of every rectangle that covers them), each with the maximal
+    rectangles anchored there as (width, height), widest last."""
+    right, up = _run_ends(mask), _run_ends(mask.T).T
+    corner = mask.copy()
+    corner[:, 1:] &= ~mask[:, :-1]
+    corner[1:, :] &= ~mask[:-1, :]
+    out = []
+    for row, col in zip(*np.nonzero(corner), strict=True):
+        heights = np.minimum.accumulate(up[row, col:right[row, col]] - row)
+        last = np.flatnonzero(np.diff(heights, append=0))  # the widest rectangle of each height
+        out.append((int(row), int(col), list(zip((last + 1).tolist(), heights[last].tolist(),
+                                                 strict=True))))
+    return out
+
+
+def cover(mask: np.ndarray) -> np.ndarray:
+    """(K, 4) cell rectangles col0, row0, col1, row1 (exclusive) whose union is exactly mask,
+    overlapping where that saves pieces. Every convex corner of the outline is the same corner
+    of the rectangle that covers its cell, so each corner (of the four kinds, by flipping the
+    grid) takes the maximal rectangle anchored there that covers the most cells not yet covered,
+    corners with the fewest choices first; cells no corner's rectangle reached are partitioned
+    by `rectangles`; the row runs of `rectangles` alone if they are fewer. 2293 for
+    bench/warehouse.py's map, where row runs made 2919."""
+    mask = np.asarray(mask, dtype=bool)
+    height, width = mask.shape
+    covered = np.zeros_like(mask)
+    tasks = []
+    for flip_rows in (False, True):
+        for flip_cols in (False, True):
+            view = mask[::-1 if flip_rows else 1, ::-1 if flip_cols else 1]
+            tasks += [(len(options), flip_rows, flip_cols, row, col, options)
+                      for row, col, options in _anchored(view)]
+    tasks.sort(key=lambda task: task[0])  # stable: the same cover for the same grid
+    out = []
+    for _, flip_rows, flip_cols, row, col, options in tasks:
+        seen = covered[::-1 if flip_rows else 1, ::-1 if flip_cols else 1]
+        if seen[row, col]:
+            continue
+        gains = [w * h - int(np.count_nonzero(seen[row:row + h, col:col + w]))
+                 for w, h in options]
+        w, h = options[int(np.argmax(gains))]
+        seen[row:row + h, col:col + w] = True
+        r0 = height - row - h if flip_rows else row
+        c0 = width - col - w if flip_cols else col
+        out.append((c0, r0, c0 + w, r0 + h))
+    found = np.vstack([np.array(out, dtype=np.int64).reshape(-1, 4),
+                       rectangles(mask & ~covered)])
+    runs = rectangles(mask)
+    return runs if len(runs) <= len(found) else found
+
+
 def obstacles_from_grid(grid: OccupancyMap, unknown_is_occupied: bool = True
                         ) -> tuple[Obstacle, ...]:
     """The blocked cells as exact obstacles in the map frame (see the module docstring)."""
-    boxes = rectangles(blocked(grid, unknown_is_occupied))
+    mask = blocked(grid, unknown_is_occupied)
+    least = least_pieces(mask)
+    if least > MAX_OBSTACLES:
+        raise MecaplanError(f"the map makes at least {least} obstacle pieces, over the limit of "
+                            f"{MAX_OBSTACLES}", "image", code="MAP_TOO_COMPLEX")
+    boxes = cover(mask)
     if len(boxes) > MAX_OBSTACLES:
         raise MecaplanError(f"the map makes {len(boxes)} obstacle pieces, over the limit of "
                             f"{MAX_OBSTACLES}", "image", code="MAP_TOO_COMPLEX")
