@@ -1,6 +1,7 @@
 """Planning on a warehouse-size ROS map: upload and conversion, then plans across the map.
 
-    .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--http]
+    .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--validated N]
+    .venv/bin/python -m bench.warehouse --compare-pieces [--plans 8] [--footprint body|disc]
 
 Generates a 100 m x 60 m occupancy grid at 5 cm (2000 x 1200 pixels): outer walls, rows of
 double racks with aisles and cross aisles, round columns, and clutter (turned pallets and
@@ -10,6 +11,13 @@ free points far apart: planning time (first request, which builds the map's cach
 the rest), exact clearance (the body against the grid's own occupied cells), and, for a disc
 footprint, length against a lower bound on the optimum (a visibility graph on the
 configuration-space obstacles drawn *inside* their true outline, so no path is shorter).
+The first plan on the fresh worker and the warm plans after it are reported apart.
+
+--compare-pieces plans the same pairs in process (planners' `plan`, a fresh World each) on three
+exact conversions of the same cells: the row runs (the conversion before issue 21), the cover of
+overlapping rectangles (ros_map.cover, the conversion now), and the cells' outline as polygons
+with holes along the grid lines, split as the World splits a concave polygon (constrained
+Delaunay triangles): pieces, World build, first plan and warm plans of each.
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from bench.common import parser
 from planners.geometry.footprint import Footprint
-from planners.geometry.world import World
+from planners.geometry.world import PolygonObstacle, Rectangle, World
+from planners.paths.global_path import plan
 from planners.robot.body import Robot
 from service.fleet.settings import FleetSettings
 from service.formats import ros_map
@@ -223,6 +232,47 @@ def validated(url: str, body: dict, k: int) -> None:
         for name, v in runs.items()))
 
 
+def conversions(grid: ros_map.OccupancyMap) -> dict[str, tuple]:
+    """The same blocked cells as exact obstacles three ways (see the module docstring)."""
+    mask = ros_map.blocked(grid)
+    r = grid.meta.resolution
+
+    def boxes(cells: np.ndarray) -> tuple:
+        return tuple(Rectangle((c0 * r, r0 * r), (c1 * r, r1 * r)) for c0, r0, c1, r1 in
+                     cells.tolist())
+
+    runs = boxes(ros_map.rectangles(mask))
+    outline = shapely.simplify(shapely.union_all([shapely.box(*o.min, *o.max) for o in runs]),
+                               0.0)  # along the grid lines, no collinear vertices
+    triangles = [t for polygon in getattr(outline, "geoms", [outline])
+                 for t in shapely.constrained_delaunay_triangles(polygon).geoms]
+    return {"row runs": runs, "cover": boxes(ros_map.cover(mask)),
+            "polygons": tuple(PolygonObstacle(tuple(map(tuple, np.asarray(
+                t.exterior.coords)[:-1].tolist()))) for t in triangles)}
+
+
+def compare_pieces(grid: ros_map.OccupancyMap, footprint: Footprint, plans: int,
+                   seed: int) -> None:
+    """Plans in process on each conversion: its pieces, World, first plan and warm plans."""
+    pairs = None
+    for name, obstacles in conversions(grid).items():
+        began = time.perf_counter()
+        world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint,
+                      CLEARANCE + MARGIN)
+        build_s = time.perf_counter() - began
+        pairs = pairs or queries(world, plans, seed + 1)
+        times, lengths = [], []
+        for a, b in pairs:
+            began = time.perf_counter()
+            path = plan(world, a, b)
+            times.append(time.perf_counter() - began)
+            lengths.append(path.polyline.length)
+        print(f"{name}: {len(obstacles)} obstacles, {len(world.pieces)} pieces; World "
+              f"{build_s:.3f} s; first plan {times[0]:.3f} s; warm plans median "
+              f"{statistics.median(times[1:]):.3f} s, max {max(times[1:]):.3f} s; "
+              f"length sum {sum(lengths):.2f} m")
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--plans", type=int, default=20)
@@ -232,9 +282,14 @@ def main() -> None:
     options.add_argument("--validated", type=int, default=0,
                          help="then this many of the plans again, direct validated in MuJoCo "
                               "(sim/neighbourhood.py at work)")
+    options.add_argument("--compare-pieces", action="store_true")
     args = options.parse_args()
     grid = warehouse(args.seed)
     image = pgm(grid)
+    if args.compare_pieces:
+        compare_pieces(ros_map.occupancy_map(MAP_YAML, image), footprint_of(args.footprint)[1],
+                       args.plans, args.seed)
+        return
     began = time.perf_counter()
     obstacles = ros_map.obstacles_from_map_server(MAP_YAML, image)
     convert_s = time.perf_counter() - began
@@ -262,7 +317,7 @@ def main() -> None:
         assert put.status_code == 201, put.text
         print(f"upload PUT /v1/maps/warehouse (base64, JSON, conversion, database): "
               f"{upload_s:.3f} s -> version {put.json()['version']}")
-        totals, planning, ratios, margins = [], [], [], []
+        totals, planning, planning_first, ratios, margins = [], [], [], [], []
         for k, (a, b) in enumerate(pairs):
             body = {"start": {"x": float(a[0]), "y": float(a[1])},
                     "goal": {"x": float(b[0]), "y": float(b[1])}, "clearance": CLEARANCE,
@@ -284,7 +339,7 @@ def main() -> None:
                 margin = body_clearance(points, footprint, 0.0, cells) - CLEARANCE
             ratio = math.nan if graph is None else path["length"] / lower_bound(graph, a, b)
             (totals if k else [None]).append(total)
-            planning.append(path["planning_time_s"]) if k else None
+            (planning if k else planning_first).append(path["planning_time_s"])
             ratios.append(ratio)
             margins.append(margin)
             print(f"  plan {k}: {path['length']:.2f} m, {path['vertex_count']} vertices, "
@@ -293,7 +348,9 @@ def main() -> None:
                   + ("  (first: builds the map's World and grid)" if k == 0 else ""))
             if k < args.validated:
                 validated(url, body, k)
-    print(f"after the first: request median {statistics.median(totals):.3f} s, max "
+    first = planning_first[0] if planning_first else math.nan
+    print(f"first plan on the fresh worker: planning {first:.3f} s (builds the map's World)")
+    print(f"warm, after the first: request median {statistics.median(totals):.3f} s, max "
           f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
     print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")
     if graph is not None:

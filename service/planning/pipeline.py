@@ -29,12 +29,11 @@ from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
-from service.planning import budget, render
+from service.planning import budget, render, validation
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world, obstacles_of
 from service.planning.map_data import MapData
 from sim import neighbourhood
-from sim.closed_loop import validate_motion
 
 # Domain parameter names -> the request fields they come from (each controller adds its own).
 FIELDS = {"footprint.points": "robot.footprint.points", "heading": "start.theta",
@@ -177,7 +176,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
                          goal.theta)
     durations: dict[str, float] = {}
     legs = [render.path_leg(a, b) for a, b in polyline.legs]
-    out = {}
+    built = []
     for name in request.controllers:
         plugin = REGISTRY.get(name)
         began = time.perf_counter()
@@ -190,13 +189,20 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
         legs = legs if own_legs is None else own_legs
         measured = measure(sched, robot, polyline, world, fastest, motion.stated_clearance,
                            bounds)
-        check = request.validation
-        result = None if not request.validate_ else validate_motion(
-            motion, world, robot, polyline, check.mode,
-            None if check.disturbance is None else check.disturbance.model_dump())
+        built.append((name, plugin, motion, compute, measured))
+    check = request.validation
+    # Every schedule is built (and its budget checked) before the first validation starts:
+    # validation.py runs them, two at a time while another worker is idle.
+    results = [None] * len(built) if not request.validate_ else validation.validate_all([
+        validation.Check(motion, world, robot, polyline, check.mode,
+                         None if check.disturbance is None else check.disturbance.model_dump())
+        for _, _, motion, _, _ in built])
+    out = {}
+    for (name, plugin, motion, compute, measured), result in zip(built, results, strict=True):
         out[name] = render.controller_result(
-            motion.waypoints, sched, render.metrics(measured) | {"compute_time_s": compute},
-            plugin.metrics(motion), result)
+            motion.waypoints, motion.schedule,
+            render.metrics(measured) | {"compute_time_s": compute}, plugin.metrics(motion),
+            result)
     return {
         "id": str(uuid.uuid4()),
         **({} if map_data is None else {"map": map_data.ref}),

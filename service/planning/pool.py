@@ -13,6 +13,11 @@ request as JSON, with the stored map it names), an export of a stored plan (`exp
 5050 order or a nav_msgs path or trajectory, service/planning/exports.py, with the map version
 the plan was made on), answered as the JSON bytes the edge sends on, and a map upload's
 conversion (`convert_map`, service/planning/map_upload.py).
+
+In a pool of two or more, each worker has a helper process for its MuJoCo validations
+(service/planning/validation.py), started, retired and replaced with it; the pool keeps its
+count of busy workers in shared memory (`busy_shared`), which a worker reads to use its helper
+only while another worker is idle.
 """
 
 from __future__ import annotations
@@ -87,13 +92,15 @@ class Health:
     restarts: int
 
 
-def _serve(conn: Connection, work_budget_s: float) -> None:
+def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = None,
+           busy=None, workers: int = 1) -> None:
     """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     from service.contract.plan_request import PlanRequest
-    from service.planning import exports, map_upload, pipeline
+    from service.planning import exports, map_upload, pipeline, validation
 
     pipeline.warm_up()
+    validation.attach(helper, busy, workers)
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -132,12 +139,25 @@ def _environment(values: dict[str, str]):
 
 
 class Worker:
-    def __init__(self, context, work_budget_s: float):
+    def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1):
+        """A worker process; with `busy` (the pool's shared count of busy workers) and
+        `workers` > 1, its validation helper too."""
+        from service.planning.validation import serve_helper
+
         self.conn, child = context.Pipe()
-        self.process = context.Process(target=_serve, args=(child, work_budget_s), daemon=True)
+        self.helper, ends = None, (None, None)
+        if busy is not None and workers > 1:
+            ends = context.Pipe()
+            self.helper = context.Process(target=serve_helper, args=(ends[1],), daemon=True)
+        self.process = context.Process(target=_serve, args=(
+            child, work_budget_s, ends[0], busy, workers), daemon=True)
         with _environment(SINGLE_THREADED):
             self.process.start()
-        child.close()
+            if self.helper is not None:
+                self.helper.start()
+        for end in (child, *ends):
+            if end is not None:
+                end.close()
 
     def wait_ready(self) -> None:
         tag, _ = self.conn.recv()
@@ -151,13 +171,22 @@ class Worker:
         """Running, and its pipe not at end of file (an idle worker never has data to read)."""
         return self.process.is_alive() and not self.conn.poll()
 
+    def stop_now(self) -> None:
+        """Kill the worker and its helper, without waiting for them."""
+        for process in (self.process, self.helper):
+            if process is not None:
+                process.kill()
+
     def kill(self) -> None:
-        self.process.kill()
+        self.stop_now()
         self.collect()
 
     def collect(self) -> None:
-        """Collect a killed or dead process (blocks for at most 5 s)."""
+        """Collect a killed or dead process and its helper (blocks for at most 5 s each)."""
         self.process.join(timeout=5)
+        if self.helper is not None:
+            self.helper.kill()  # a worker that died on its own leaves its helper waiting
+            self.helper.join(timeout=5)
         self.conn.close()
 
 
@@ -171,6 +200,7 @@ class WorkerPool:
         self._idle: asyncio.Queue[Worker] | None = None
         self._in_flight = 0
         self._busy = 0
+        self.busy_shared = self._context.RawValue("i", 0)  # _busy, as the workers read it
         self._restarts = 0
         self._background: set[asyncio.Task] = set()
         self.workers: list[Worker] = []
@@ -178,7 +208,7 @@ class WorkerPool:
 
     async def start(self) -> None:
         self._idle = asyncio.Queue()
-        started = [Worker(self._context, self.work_budget_s) for _ in range(self.size)]
+        started = [self._worker() for _ in range(self.size)]
         await asyncio.gather(*(asyncio.to_thread(w.wait_ready) for w in started))
         for worker in started:
             self.workers.append(worker)
@@ -194,6 +224,9 @@ class WorkerPool:
             worker.kill()
         self.workers.clear()
 
+    def _worker(self) -> Worker:
+        return Worker(self._context, self.work_budget_s, self.busy_shared, self.size)
+
     def _spawn(self, coroutine) -> None:
         task = asyncio.ensure_future(coroutine)
         self._background.add(task)
@@ -201,7 +234,7 @@ class WorkerPool:
 
     def _retire(self, worker: Worker, reason: str) -> None:
         """Take `worker` out of service now; a fresh one joins the idle queue when warm."""
-        worker.process.kill()  # at once, so a stop() before the replacement leaves no orphan
+        worker.stop_now()  # at once, so a stop() before the replacement leaves no orphan
         self.workers.remove(worker)
         self._restarts += 1
         self.on_restart(reason)
@@ -209,7 +242,7 @@ class WorkerPool:
 
     async def _replace(self, worker: Worker) -> None:
         await asyncio.to_thread(worker.collect)
-        fresh = Worker(self._context, self.work_budget_s)
+        fresh = self._worker()
         try:
             await asyncio.to_thread(fresh.wait_ready)
         except asyncio.CancelledError:
@@ -293,10 +326,12 @@ class WorkerPool:
             except TimeoutError:
                 raise Timeout() from None
             self._busy += 1
+            self.busy_shared.value = self._busy
             try:
                 return await self._on(worker, message, deadline - loop.time())
             finally:
                 self._busy -= 1
+                self.busy_shared.value = self._busy
         finally:
             self._in_flight -= 1
 
