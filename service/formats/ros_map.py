@@ -406,9 +406,13 @@ def cover(mask: np.ndarray) -> np.ndarray:
     of the rectangle that covers its cell, so each corner (of the four kinds, by flipping the
     grid) takes the maximal rectangle anchored there that covers the most cells not yet covered,
     corners with the fewest choices first; cells no corner's rectangle reached are partitioned
-    by `rectangles`; the row runs of `rectangles` alone if they are fewer. 2293 for
-    bench/warehouse.py's map, where row runs made 2919."""
+    by `rectangles`; the row runs of `rectangles` alone if they are fewer or already at the
+    lower bound (`least_pieces`). 2293 for bench/warehouse.py's map, where row runs made 2919,
+    in 0.3-0.7 s; up to about 20 us a corner (3.2 s for 160 000 corners)."""
     mask = np.asarray(mask, dtype=bool)
+    runs = rectangles(mask)
+    if len(runs) <= least_pieces(mask):  # already the fewest (say, apart rectangles)
+        return runs
     height, width = mask.shape
     covered = np.zeros_like(mask)
     tasks = []
@@ -432,7 +436,6 @@ def cover(mask: np.ndarray) -> np.ndarray:
         out.append((c0, r0, c0 + w, r0 + h))
     found = np.vstack([np.array(out, dtype=np.int64).reshape(-1, 4),
                        rectangles(mask & ~covered)])
-    runs = rectangles(mask)
     return runs if len(runs) <= len(found) else found
 
 

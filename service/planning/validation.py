@@ -1,9 +1,11 @@
 """A request's MuJoCo validations, two at a time while another worker of the pool is idle.
 
 The validations of a request's controllers are independent runs and most of a validated
-request's time. MuJoCo's Python bindings hold the GIL in mj_step (two threads stepping two
-models took 1.04x and 0.80x the time of one after the other: bench/service.py --gil), so the
-second lane is a process: each worker of a pool of two or more has a helper process of its own
+request's time. MuJoCo's bindings release the GIL inside mj_step (their documentation says so),
+but sim/validate.py steps 2 at a time with Python around every call (the contacts, the clearance
+probe, the policy): even bare 2-step calls on two models in two threads ran only 1.04-1.06x
+faster than one after the other (bench/service.py --gil, a busy machine). So the second lane is
+a process: each worker of a pool of two or more has a helper process of its own
 (service/planning/pool.py starts it beside the worker), warm, fed one validation at a time over
 a pipe. The helper is used only while the pool's count of busy workers, which the pool keeps in
 shared memory, says another worker is idle: its core is then free, and a loaded pool runs every
