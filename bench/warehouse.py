@@ -253,24 +253,26 @@ def conversions(grid: ros_map.OccupancyMap) -> dict[str, tuple]:
 
 def compare_pieces(grid: ros_map.OccupancyMap, footprint: Footprint, plans: int,
                    seed: int) -> None:
-    """Plans in process on each conversion: its pieces, World, first plan and warm plans."""
-    pairs = None
+    """Plans in process on each conversion, taking turns pair by pair (the same load on each):
+    its pieces, World, first plan and warm plans."""
+    worlds, build = {}, {}
     for name, obstacles in conversions(grid).items():
         began = time.perf_counter()
-        world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint,
-                      CLEARANCE + MARGIN)
-        build_s = time.perf_counter() - began
-        pairs = pairs or queries(world, plans, seed + 1)
-        times, lengths = [], []
-        for a, b in pairs:
+        worlds[name] = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint,
+                             CLEARANCE + MARGIN)
+        build[name] = time.perf_counter() - began
+    times = {name: [] for name in worlds}
+    lengths = {name: 0.0 for name in worlds}
+    for a, b in queries(worlds["cover"], plans, seed + 1):
+        for name, world in worlds.items():
             began = time.perf_counter()
             path = plan(world, a, b)
-            times.append(time.perf_counter() - began)
-            lengths.append(path.polyline.length)
-        print(f"{name}: {len(obstacles)} obstacles, {len(world.pieces)} pieces; World "
-              f"{build_s:.3f} s; first plan {times[0]:.3f} s; warm plans median "
-              f"{statistics.median(times[1:]):.3f} s, max {max(times[1:]):.3f} s; "
-              f"length sum {sum(lengths):.2f} m")
+            times[name].append(time.perf_counter() - began)
+            lengths[name] += path.polyline.length
+    for name, world in worlds.items():
+        print(f"{name}: {len(world.pieces)} pieces; World {build[name]:.3f} s; first plan "
+              f"{times[name][0]:.3f} s; warm plans median {statistics.median(times[name][1:]):.3f}"
+              f" s, max {max(times[name][1:]):.3f} s; length sum {lengths[name]:.2f} m")
 
 
 def main() -> None:
