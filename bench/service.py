@@ -12,7 +12,8 @@ start and goal are moved by up to JITTER_M in x and y, drawn from --seed, so tha
 a repeat of another. The 1- and 2-worker runs are side by side in one run, so their ratio is
 meaningful on a noisy machine. With --against, the service of git revision REV (unpacked, run
 with this tree's environment) runs beside this tree's, requests alternating between the two
-(each pair the same jittered request), so their ratio holds too.
+(each pair the same jittered request) and the throughput batches taken in the order A B B A,
+so their ratio holds too.
 
 --gil: whether MuJoCo's mj_step lets two threads run at once (two models stepped in two threads
 against one after the other), the reason validations run in processes.
@@ -149,9 +150,12 @@ def measure(trees: dict[str, Path], rng: np.random.Generator, rounds: int) -> No
                     sent = jittered(body, rng)
                     for name, (_, url) in servers.items():  # taking turns: the same load
                         times[case, name].append(latency(url, sent))
-            batch = [jittered(FULL, rng) for _ in range(12)]
-            for name, (_, url) in servers.items():
-                rates[name, workers] = throughput(url, batch, 4)
+            batch = [jittered(FULL, rng) for _ in range(8)]
+            turns = [*servers.items(), *reversed(servers.items())]  # A B B A: the same load
+            for name in trees:
+                rates[name, workers] = 0.0
+            for name, (_, url) in turns:
+                rates[name, workers] += throughput(url, batch, 4) / 2
         finally:
             for process, _ in servers.values():
                 process.terminate()

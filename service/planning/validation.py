@@ -34,6 +34,10 @@ from sim import neighbourhood
 from sim.closed_loop import validate_motion
 from sim.validate import SimResult
 
+# A closed-loop run (the policy asked every period) per simulated second against a replayed
+# schedule's: 0.047 s against 0.024 and 0.030 on the README example (mpc; decomposition, direct).
+CLOSED_LOOP_COST = 2.0
+
 
 @dataclass(frozen=True)
 class Check:
@@ -49,6 +53,12 @@ class Check:
     def portable(self) -> bool:
         """Whether it is cheap to send: its world is simulated whole."""
         return neighbourhood.near_pieces(self.world, self.path.points) is None
+
+    def cost(self) -> float:
+        """What the run costs, for the order: the simulated seconds, closed loop dearer."""
+        closed = self.mode == "closed_loop" or (self.mode is None
+                                                 and self.motion.feedback is not None)
+        return self.motion.schedule.duration * (CLOSED_LOOP_COST if closed else 1.0)
 
     def run(self) -> SimResult:
         return validate_motion(self.motion, self.world, self.robot, self.path, self.mode,
@@ -85,11 +95,11 @@ def attach(conn: Connection | None, busy, workers: int) -> None:
 
 
 def validate_all(checks: list[Check]) -> list[SimResult]:
-    """Each check's result, in order: the longest schedules first, the next one to the helper
+    """Each check's result, in order: the costliest runs first, the next one to the helper
     whenever it is free and another worker idle, the rest here; one after another without."""
     results: list[SimResult | None] = [None] * len(checks)
     errors: dict[int, MecaplanError] = {}
-    order = deque(sorted(range(len(checks)), key=lambda i: -checks[i].motion.schedule.duration))
+    order = deque(sorted(range(len(checks)), key=lambda i: -checks[i].cost()))
     away = None  # the index the helper is running
     while order or away is not None:
         if (away is None and len(order) > 1 and _lane is not None and _lane.free()
