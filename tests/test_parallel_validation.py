@@ -8,7 +8,7 @@ import multiprocessing
 import pytest
 
 from service.contract.plan_request import PlanRequest
-from service.planning import pipeline, validation
+from service.planning import pipeline, pool, validation
 
 README = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
           "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
@@ -23,7 +23,7 @@ def helper():
     """A warm helper process, as pool.py starts one beside each worker."""
     context = multiprocessing.get_context("spawn")
     ours, theirs = context.Pipe()
-    process = context.Process(target=validation.serve_helper, args=(theirs,), daemon=True)
+    process = context.Process(target=pool._help, args=(theirs,), daemon=True)
     process.start()
     theirs.close()
     assert ours.poll(timeout=300)  # warm: its "ready" is waiting (read by the first request)

@@ -123,6 +123,15 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             conn.send(("error", traceback.format_exc(limit=5)))
 
 
+def _help(conn: Connection) -> None:
+    """A validation helper's main: warm up as a worker does, then serve its worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from service.planning import pipeline, validation
+
+    pipeline.warm_up()
+    validation.serve_helper(conn)
+
+
 @contextmanager
 def _environment(values: dict[str, str]):
     """os.environ with `values` set, for a child spawned inside; restored afterwards."""
@@ -142,13 +151,11 @@ class Worker:
     def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1):
         """A worker process; with `busy` (the pool's shared count of busy workers) and
         `workers` > 1, its validation helper too."""
-        from service.planning.validation import serve_helper
-
         self.conn, child = context.Pipe()
         self.helper, ends = None, (None, None)
         if busy is not None and workers > 1:
             ends = context.Pipe()
-            self.helper = context.Process(target=serve_helper, args=(ends[1],), daemon=True)
+            self.helper = context.Process(target=_help, args=(ends[1],), daemon=True)
         self.process = context.Process(target=_serve, args=(
             child, work_budget_s, ends[0], busy, workers), daemon=True)
         with _environment(SINGLE_THREADED):

@@ -19,7 +19,6 @@ sent: a warehouse map's World pickles to 2.2 MB in 0.18 s and loads in 0.20 s.
 
 from __future__ import annotations
 
-import signal
 import traceback
 from collections import deque
 from dataclasses import dataclass
@@ -146,12 +145,8 @@ def _receive() -> SimResult | None:
 
 
 def serve_helper(conn: Connection) -> None:
-    """The helper process: warm up as a worker does, then run the checks its worker sends
-    until the pipe closes (its worker stopped or was killed)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from service.planning import pipeline
-
-    pipeline.warm_up()
+    """The helper process's loop (pool.py starts it warm): say so, then run the checks its
+    worker sends until the pipe closes (its worker stopped or was killed)."""
     conn.send(("ready", None))
     while True:
         try:
