@@ -276,10 +276,17 @@ def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.n
     bands = Bands.of(tracks, side)
     lo = np.zeros(len(tracks))
     hi = np.full(len(tracks), math.dist(world.bounds_min, world.bounds_max))
+    # Widths whose answer is known without a test: up to `sure` every band is clear, beyond
+    # `most` one leaves the bounds. Skipping their tests keeps every answer as the full
+    # bisection's, and most rounds need tests of few edges only.
+    most = bands.bounds_limit(world)
+    sure = np.minimum(bands.sure_width(world), most)
     todo = bands.clear(world, lo)
     while np.any(todo):
         mid = (lo + hi) / 2
-        ok = bands.clear(world, mid, todo)
+        known = (mid <= sure) | (mid > most)
+        ok = mid <= sure
+        ok[todo & ~known] = bands.clear(world, mid, todo & ~known)[todo & ~known]
         lo = np.where(todo & ok, mid, lo)
         hi = np.where(todo & ~ok, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
@@ -353,6 +360,39 @@ class Bands:
                 segment.append(np.zeros(len(c), dtype=bool))
         return cls(np.concatenate(base), np.concatenate(offset), np.concatenate(owner),
                    np.concatenate(segment), len(tracks))
+
+    def bounds_limit(self, world: World) -> np.ndarray:
+        """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
+        track itself leaves them)."""
+        limits = []
+        for axis, (low, high) in enumerate(zip(world.bounds_min, world.bounds_max,
+                                               strict=True)):
+            base, off = self.base[:, :, axis], self.offset[:, :, axis]
+            inside = (base >= low) & (base <= high)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(off > 0, (high - base) / off,
+                                np.where(off < 0, (low - base) / off, np.inf))
+            limits.append(np.where(inside, room, -np.inf).min(axis=1))
+        most = np.full(self.count, np.inf)
+        np.minimum.at(most, self.owner, np.minimum(*limits))
+        return most
+
+    def sure_width(self, world: World) -> np.ndarray:
+        """Per track, a width up to which its band surely keeps the clearance (the bounds are
+        `bounds_limit`'s): no point of a band of width w is farther than w (a bend's mitre:
+        w / cos 22.5 degrees) from the track, and the body only translates, so its clearance
+        drops by at most that much from the track's own. -inf where the track itself does not
+        keep the clearance."""
+        if not len(world.radii):
+            return np.full(self.count, np.inf)
+        rect = self.segment
+        gaps = world.segments_clearance(self.base[rect, 0], self.base[rect, 1])
+        own = np.full(self.count, np.inf)
+        np.minimum.at(own, self.owner[rect], gaps)
+        bends = np.zeros(self.count, dtype=bool)
+        bends[self.owner[~rect]] = True
+        free = (own - world.clearance) * np.where(bends, math.cos(math.pi / 8), 1.0) - 1e-9
+        return np.where(own >= world.clearance, free, -np.inf)
 
     def clear(self, world: World, width: np.ndarray, chosen: np.ndarray | None = None
               ) -> np.ndarray:
