@@ -1,0 +1,393 @@
+"""The exact shortest path with the heading held: bitangents and boundary arcs, searched by A*.
+
+Every configuration-space piece is a convex core (point, segment or polygon) grown by a radius
+R = its radius + the clearance, so its boundary is the offset edges and, at each core vertex,
+an arc of the circle (vertex, R) over the vertex's normal cone. A shortest path among such
+pieces runs along straight segments tangent to these circles (an offset edge is one too: the
+outer bitangent of two neighbouring vertices) and along the circles' arcs between tangent
+points. So the graph is built in bulk:
+
+- circles: every core vertex with its cone; those whose whole cone arc lies deep inside other
+  pieces are dropped (proven: each sample of the arc is inside another piece by more than the
+  arc's distance to the next sample);
+- tangents: the four oriented bitangents of every pair of circles (numpy), kept when each
+  tangent point lies in its vertex's cone (the line touches the piece from outside) and in
+  the bounds; the survivors are checked exactly by the World in one vectorised query;
+- arcs: on each circle, per turning sense, consecutive tangent points are chained by the arc
+  between them, checked at points no more than ARC_SAMPLE_M apart (the returned polyline is
+  then checked exactly, and an arc it cannot clear is removed and the search repeated).
+
+A* with the straight-line heuristic searches it. The geodesic's length is the optimum; the
+returned polyline circumscribes each arc with the fewest tangent segments whose extra length
+keeps the whole path within LENGTH_TARGET of it, so it stays outside every circle it wraps and
+is checked exactly by the World. A search that exhausts the graph proves start and goal lie in
+different components of the free space (up to the arcs' sampling).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from planners.geometry.world import World
+
+LENGTH_TARGET = 1.0005  # the polyline may be this much longer than the geodesic
+ARC_SAMPLE_M = 0.02  # arcs between tangent points are checked at points this far apart
+COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
+CONE_TOLERANCE = 1e-9  # radians: a tangent along an offset edge lies on both cones' borders
+PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
+REPAIRS = 20  # times a polyline that fails the exact check is mended before giving up
+MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
+TWO_PI = 2 * math.pi
+
+
+@dataclass(frozen=True)
+class Geodesic:
+    """The shortest path found: its length, and the polyline that circumscribes its arcs."""
+
+    length: float
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class Circles:
+    """Core vertices as circles: centre (N, 2), radius, normal cone (start angle, ccw span)."""
+
+    centre: np.ndarray
+    radius: np.ndarray
+    cone_start: np.ndarray
+    cone_span: np.ndarray
+
+
+def _vertex_circles(world: World) -> Circles:
+    """Every vertex of every grown piece's core, with its normal cone."""
+    centres, radii, starts, spans = [], [], [], []
+    clearance = world.clearance
+    for core, radius in zip(world.cores, world.radii, strict=True):
+        points = shapely.get_coordinates(core)
+        if core.geom_type == "Polygon":
+            points = points[:-1]
+            x, y = points[:, 0], points[:, 1]
+            if np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y) < 0:
+                points = points[::-1]  # counter-clockwise
+        big = radius + clearance
+        if len(points) == 1:
+            centres.append(points)
+            radii.append([big])
+            starts.append([0.0])
+            spans.append([TWO_PI])
+            continue
+        edge = np.roll(points, -1, axis=0) - points  # edge i runs from vertex i to i + 1
+        normal = np.arctan2(-edge[:, 0], edge[:, 1])  # outward for a ccw ring (and a 2-gon)
+        before = np.roll(normal, 1)  # vertex i's cone runs from edge i-1's normal to edge i's
+        centres.append(points)
+        radii.append(np.full(len(points), big))
+        starts.append(before)
+        spans.append(np.mod(normal - before, TWO_PI))
+    if not centres:
+        return Circles(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
+    return Circles(np.concatenate(centres), np.concatenate(radii), np.concatenate(starts),
+                   np.concatenate(spans))
+
+
+def _depth(world: World, points: np.ndarray) -> np.ndarray:
+    """How deep each point lies inside the grown pieces (negative outside: minus its gap)."""
+    gaps = np.full(len(points), np.inf)
+    if not len(world.radii) or not len(points):
+        return -gaps
+    geoms = shapely.points(points)
+    which, piece = world.tree.query(geoms, predicate="dwithin",
+                                    distance=world.max_radius + world.clearance)
+    gap = shapely.distance(geoms[which], world.cores[piece]) - world.radii[piece] - world.clearance
+    np.minimum.at(gaps, which, gap)
+    return -gaps
+
+
+def _exposed(world: World, circles: Circles) -> np.ndarray:
+    """False for the circles whose cone arc is proven to lie inside other pieces."""
+    arc = circles.radius * circles.cone_span
+    counts = np.maximum(2, np.ceil(arc / COVER_SAMPLE_M).astype(int) + 1)
+    owner = np.repeat(np.arange(len(arc)), counts)
+    step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    angle = circles.cone_start[owner] + circles.cone_span[owner] * step / (counts[owner] - 1)
+    points = circles.centre[owner] + circles.radius[owner, None] * np.stack(
+        [np.cos(angle), np.sin(angle)], axis=1)
+    # an arc point is within half the spacing of a sample (plus a hair for rounding)
+    need = arc[owner] / (counts[owner] - 1) / 2 + 1e-9
+    covered = _depth(world, points) > need
+    exposed = np.zeros(len(arc), dtype=bool)
+    exposed[owner[~covered]] = True
+    return exposed
+
+
+def _in_cone(angle: np.ndarray, start: np.ndarray, span: np.ndarray) -> np.ndarray:
+    return np.mod(angle - start + CONE_TOLERANCE, TWO_PI) <= span + 2 * CONE_TOLERANCE
+
+
+@dataclass(frozen=True)
+class Tangents:
+    """Oriented bitangents: circle a (sense sa, +1 ccw) to circle b (sense sb), tangent points
+    pa, pb, and their angles on their circles."""
+
+    a: np.ndarray
+    b: np.ndarray
+    sa: np.ndarray
+    sb: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    angle_a: np.ndarray
+    angle_b: np.ndarray
+
+
+def _tangents(centre, radius, start, span, a, b, sa, sb, lo, hi) -> Tangents:
+    """The bitangent leaving circle a with sense sa and reaching b with sense sb, per row,
+    kept if it exists, touches both cones and stays in the bounds."""
+    d = centre[b] - centre[a]
+    dist = np.hypot(d[:, 0], d[:, 1])
+    delta = sa * radius[a] - sb * radius[b]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = delta / dist
+        sin = -np.sqrt(1.0 - cos * cos)
+        ux, uy = d[:, 0] / dist, d[:, 1] / dist
+    # m: the right-hand normal of the direction of travel (the travel is m turned by +90 deg)
+    mx, my = cos * ux - sin * uy, cos * uy + sin * ux
+    na, nb = np.arctan2(sa * my, sa * mx), np.arctan2(sb * my, sb * mx)
+    ok = (dist > 0) & (np.abs(cos) <= 1.0)
+    ok &= _in_cone(na, start[a], span[a]) & _in_cone(nb, start[b], span[b])
+    m = np.stack([mx, my], axis=1)
+    pa = centre[a] + (sa * radius[a])[:, None] * m
+    pb = centre[b] + (sb * radius[b])[:, None] * m
+    ok &= np.all((pa >= lo) & (pa <= hi) & (pb >= lo) & (pb <= hi), axis=1)
+    return Tangents(a[ok], b[ok], sa[ok], sb[ok], pa[ok], pb[ok], na[ok], nb[ok])
+
+
+def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents, Circles]:
+    """Circles 0 (start) and n-1 (goal) are points; the rest are the exposed vertex circles.
+    The clear tangents between them, start and goal with one sense only."""
+    keep = _exposed(world, circles)
+    centre = np.vstack([start, circles.centre[keep], goal])
+    radius = np.concatenate([[0.0], circles.radius[keep], [0.0]])
+    cone_start = np.concatenate([[0.0], circles.cone_start[keep], [0.0]])
+    cone_span = np.concatenate([[TWO_PI], circles.cone_span[keep], [TWO_PI]])
+    every = Circles(centre, radius, cone_start, cone_span)
+    n = len(centre)
+    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+    i, j = np.triu_indices(n, k=1)
+    i, j = i[1:], j[1:]  # not start-goal: the straight line was tried first
+    parts = []
+    for first in range(0, len(i), PAIR_CHUNK):
+        a, b = i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK]
+        for sa in (1.0, -1.0):
+            for sb in (1.0, -1.0):
+                rows = np.ones(len(a), dtype=bool)
+                if sa < 0:
+                    rows &= a != 0
+                if sb < 0:
+                    rows &= b != n - 1
+                ra, rb = a[rows], b[rows]
+                parts.append(_tangents(centre, radius, cone_start, cone_span, ra, rb,
+                                       np.full(len(ra), sa), np.full(len(ra), sb), lo, hi))
+    found = Tangents(*(np.concatenate([getattr(p, f) for p in parts])
+                       for f in Tangents.__dataclass_fields__))
+    clear = world.segments_clear(found.pa, found.pb)
+    return Tangents(*(getattr(found, f)[clear] for f in Tangents.__dataclass_fields__)), every
+
+
+class Graph:
+    """Nodes: each tangent end in each sense (4 per tangent: 4t + 2 end + flipped). Edges: the
+    tangent itself (both ways) and the arcs between consecutive nodes of a circle and sense."""
+
+    def __init__(self, world: World, tangents: Tangents, circles: Circles):
+        self.world, self.tangents, self.circles = world, tangents, circles
+        count = len(tangents.a)
+        self.size = 4 * count
+        self.circle = np.empty(self.size, dtype=int)
+        self.sense = np.empty(self.size)
+        self.angle = np.empty(self.size)
+        self.point = np.empty((self.size, 2))
+        for end, (c, s, ang, p) in enumerate(((tangents.a, tangents.sa, tangents.angle_a,
+                                               tangents.pa),
+                                              (tangents.b, tangents.sb, tangents.angle_b,
+                                               tangents.pb))):
+            for flip in (0, 1):
+                rows = 4 * np.arange(count) + 2 * end + flip
+                self.circle[rows], self.angle[rows], self.point[rows] = c, ang, p
+                self.sense[rows] = -s if flip else s
+        self.length = np.linalg.norm(tangents.pb - tangents.pa, axis=1)
+        self.next_on_arc = np.full(self.size, -1)
+        self.arc_length = np.zeros(self.size)
+        self._chain()
+        self.blocked: set[int] = set()  # arcs (by their first node) the exact check refused
+        self.checked: dict[int, bool] = {}
+
+    def _chain(self) -> None:
+        """next_on_arc[u]: the node after u on its circle in its sense (-1 past the cone)."""
+        circles = self.circles
+        inner = (self.circle != 0) & (self.circle != len(circles.radius) - 1)
+        nodes = np.flatnonzero(inner)
+        rel = np.mod(self.angle[nodes] - circles.cone_start[self.circle[nodes]] + CONE_TOLERANCE,
+                     TWO_PI)
+        order = np.lexsort((rel * self.sense[nodes], self.sense[nodes], self.circle[nodes]))
+        nodes, rel = nodes[order], rel[order]
+        same = (self.circle[nodes[:-1]] == self.circle[nodes[1:]]) & (
+            self.sense[nodes[:-1]] == self.sense[nodes[1:]])
+        src, dst = nodes[:-1][same], nodes[1:][same]
+        step = np.abs(rel[1:][same] - rel[:-1][same])
+        self.next_on_arc[src] = dst
+        self.arc_length[src] = circles.radius[self.circle[src]] * step
+        full = circles.cone_span[self.circle[nodes]] >= TWO_PI - 1e-12
+        # full circles (point cores) wrap: the last node of a circle and sense leads to its first
+        last = np.flatnonzero(np.concatenate([~same, [True]]) & full)
+        begin = np.concatenate([[0], np.flatnonzero(~same) + 1])
+        first_of = np.repeat(begin, np.diff(np.concatenate([begin, [len(nodes)]])))
+        for k in last:
+            f = first_of[k]
+            if f != k:
+                self.next_on_arc[nodes[k]] = nodes[f]
+                self.arc_length[nodes[k]] = circles.radius[self.circle[nodes[k]]] * (
+                    TWO_PI - abs(rel[k] - rel[f]))
+
+    def arc_points(self, u: int, v: int, spacing: float) -> np.ndarray:
+        """Points on the arc from node u to node v of one circle, in u's sense."""
+        c = self.circle[u]
+        centre, radius = self.circles.centre[c], self.circles.radius[c]
+        sweep = self.sense[u] * np.mod(self.sense[u] * (self.angle[v] - self.angle[u]), TWO_PI)
+        count = max(2, math.ceil(abs(sweep) * radius / spacing) + 1)
+        angle = self.angle[u] + sweep * np.linspace(0.0, 1.0, count)
+        return centre + radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+    def arc_clear(self, u: int) -> bool:
+        if u in self.blocked:
+            return False
+        if u not in self.checked:
+            points = self.arc_points(u, int(self.next_on_arc[u]), ARC_SAMPLE_M)[1:-1]
+            world = self.world
+            inside = np.all((points >= world.bounds_min) & (points <= world.bounds_max))
+            self.checked[u] = bool(inside and np.all(world.segments_clear(points, points)))
+        return self.checked[u]
+
+    def search(self, goal: np.ndarray) -> list[int] | None:
+        """A* from the start's tangents to any tangent reaching the goal; the node sequence."""
+        t = self.tangents
+        goal_circle = len(self.circles.radius) - 1
+        g = np.full(self.size, np.inf)
+        previous = np.full(self.size, -1)
+        heap = []
+        for k in np.flatnonzero(t.a == 0):
+            u = 4 * int(k) + 2  # the tangent's far end, reached from the start
+            g[u] = self.length[k]
+            heap.append((g[u] + float(np.hypot(*(self.point[u] - goal))), u))
+        heapq.heapify(heap)
+        closed = np.zeros(self.size, dtype=bool)
+        while heap:
+            _, u = heapq.heappop(heap)
+            if closed[u]:
+                continue
+            closed[u] = True
+            if self.circle[u] == goal_circle:
+                return self._trace(previous, u)
+            moves = []
+            v = int(self.next_on_arc[u])
+            if v >= 0 and self.arc_clear(u):
+                moves.append((v, self.arc_length[u]))
+            if u % 4 in (0, 3):  # u departs along its tangent (forward from a, back from b)
+                k = u // 4
+                moves.append((4 * k + 2 if u % 4 == 0 else 4 * k + 1, self.length[k]))
+            for v, w in moves:
+                if g[u] + w < g[v]:
+                    g[v] = g[u] + w
+                    previous[v] = u
+                    heapq.heappush(heap, (g[v] + float(np.hypot(*(self.point[v] - goal))), v))
+        return None
+
+    @staticmethod
+    def _trace(previous: np.ndarray, u: int) -> list[int]:
+        order = [u]
+        while previous[order[-1]] >= 0:
+            order.append(int(previous[order[-1]]))
+        return order[::-1]
+
+
+def _circumscribed(graph: Graph, runs: list[tuple[int, int]], slack: float,
+                   refine: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Per arc (entry node, exit node): the fewest segments whose total extra length over the
+    arcs stays within `slack` (at least `refine` times the fewest possible), then the polygon
+    corners outside each arc, one per segment."""
+    entry = np.array([u for u, _ in runs], dtype=int)
+    exit_ = np.array([v for _, v in runs], dtype=int)
+    sense = graph.sense[entry]
+    sweeps = np.where(entry == exit_, 0.0,
+                      np.mod(sense * (graph.angle[exit_] - graph.angle[entry]), TWO_PI))
+    radii = graph.circles.radius[graph.circle[entry]]
+
+    def extra(n):
+        return radii * (2 * n * np.tan(sweeps / (2 * n)) - sweeps)
+
+    counts = (np.floor(sweeps / (0.9 * math.pi)).astype(int) + 1) * refine
+    while len(counts) and float(np.sum(extra(counts))) > slack:
+        counts[int(np.argmax(extra(counts) - extra(counts + 1)))] += 1
+    corners = []
+    for u, sweep, radius, n in zip(entry, sweeps, radii, counts, strict=True):
+        half = sweep / (2 * n)
+        angle = graph.angle[u] + graph.sense[u] * (2 * np.arange(n) + 1) * half
+        corners.append(graph.circles.centre[graph.circle[u]] + radius / math.cos(half)
+                       * np.stack([np.cos(angle), np.sin(angle)], axis=1))
+    return counts, corners
+
+
+class Unmended(Exception):
+    """The polyline round the geodesic could not be made clear (no proof of anything)."""
+
+
+def geodesic(world: World, start, goal, check=None) -> Geodesic | None:
+    """The shortest path from start to goal (free points, not joined by a clear line) and a
+    clear polyline within LENGTH_TARGET of it; None when the graph joins them by nothing (a
+    proof that they lie in different components); Unmended if no clear polyline was found."""
+    start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    tangents, circles = _all_tangents(world, _vertex_circles(world), start, goal)
+    graph = Graph(world, tangents, circles)
+    refine: dict[tuple[int, int], int] = {}
+    for _ in range(REPAIRS):
+        if check is not None:
+            check()
+        nodes = graph.search(goal)
+        if nodes is None:
+            return None
+        length, runs, entry = float(graph.length[nodes[0] // 4]), [], nodes[0]
+        for u, v in zip(nodes[:-1], nodes[1:], strict=True):
+            if u // 4 == v // 4:  # along a tangent
+                runs.append((entry, u))
+                length += graph.length[v // 4]
+                entry = v
+            else:
+                length += graph.arc_length[u]
+        counts, corners = _circumscribed(graph, runs, (LENGTH_TARGET - 1) * length,
+                                         np.array([refine.get(r, 1) for r in runs], dtype=int))
+        points = np.vstack([start, *corners, goal])
+        bad = _blocked_arcs(world, points, counts)
+        if not bad:
+            return Geodesic(length, points)
+        for index in bad:
+            run = runs[index]
+            if refine.get(run, 1) >= MAX_REFINE:
+                first, last = nodes.index(run[0]), nodes.index(run[1])
+                graph.blocked.update(nodes[first:max(last, first + 1)])
+            else:
+                refine[run] = refine.get(run, 1) * 2
+    raise Unmended(f"no clear polyline round the geodesic after {REPAIRS} repairs")
+
+
+def _blocked_arcs(world: World, points: np.ndarray, counts: np.ndarray) -> set[int]:
+    """The arcs next to a segment of the polyline that breaks the clearance or a corner that
+    leaves the bounds."""
+    owner = np.repeat(np.arange(len(counts)), counts)  # corner c is point c + 1
+    bad_segments = np.flatnonzero(~world.segments_clear(points[:-1], points[1:]))
+    outside = np.flatnonzero(~np.all((points >= world.bounds_min)
+                                     & (points <= world.bounds_max), axis=1))
+    corners = np.concatenate([bad_segments - 1, bad_segments, outside - 1])
+    corners = corners[(corners >= 0) & (corners < len(owner))]
+    return {int(a) for a in owner[corners]}
