@@ -38,6 +38,7 @@ from planners.geometry.world import World
 LENGTH_TARGET = 1.0005  # the polyline may be this much longer than the geodesic
 ARC_SAMPLE_M = 0.02  # arcs between tangent points are checked at points this far apart
 COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
+INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
 CONE_TOLERANCE = 1e-9  # radians: a tangent along an offset edge lies on both cones' borders
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 REPAIRS = 20  # times a polyline that fails the exact check is mended before giving up
@@ -94,31 +95,36 @@ def _vertex_circles(world: World) -> Circles:
                    np.concatenate(spans))
 
 
-def _depth(world: World, points: np.ndarray) -> np.ndarray:
-    """How deep each point lies inside the grown pieces (negative outside: minus its gap)."""
-    gaps = np.full(len(points), np.inf)
-    if not len(world.radii) or not len(points):
-        return -gaps
-    geoms = shapely.points(points)
-    which, piece = world.tree.query(geoms, predicate="dwithin",
-                                    distance=world.max_radius + world.clearance)
-    gap = shapely.distance(geoms[which], world.cores[piece]) - world.radii[piece] - world.clearance
-    np.minimum.at(gaps, which, gap)
-    return -gaps
+def _inner(world: World) -> tuple:
+    """The union of the grown pieces drawn a hair *inside* their true outline (a chord of a
+    GEOS buffer lies inside its arc), and that union eroded by COVER_SAMPLE_M: a point in the
+    first is surely blocked, a sample in the second has its whole COVER_SAMPLE_M disc
+    blocked. Both prepared, memoised per clearance."""
+    key = ("inner", world.clearance)
+    if key not in world.memo:
+        if not len(world.radii):
+            world.memo[key] = (shapely.Polygon(), shapely.Polygon())
+        else:
+            reach = np.maximum(world.radii + world.clearance - INSIDE_M, 0.0)
+            union = shapely.union_all(shapely.buffer(world.cores, reach, quad_segs=INNER_QUAD))
+            eroded = union.buffer(-COVER_SAMPLE_M, quad_segs=INNER_QUAD)
+            shapely.prepare(union)
+            shapely.prepare(eroded)
+            world.memo[key] = (union, eroded)
+    return world.memo[key]
 
 
 def _exposed(world: World, circles: Circles) -> np.ndarray:
-    """False for the circles whose cone arc is proven to lie inside other pieces."""
+    """False for the circles whose cone arc is proven to lie inside the pieces' union: every
+    sample of it (at most COVER_SAMPLE_M apart) is that far inside (_inner)."""
     arc = circles.radius * circles.cone_span
     counts = np.maximum(2, np.ceil(arc / COVER_SAMPLE_M).astype(int) + 1)
     owner = np.repeat(np.arange(len(arc)), counts)
     step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
     angle = circles.cone_start[owner] + circles.cone_span[owner] * step / (counts[owner] - 1)
-    points = circles.centre[owner] + circles.radius[owner, None] * np.stack(
-        [np.cos(angle), np.sin(angle)], axis=1)
-    # an arc point is within half the spacing of a sample (plus a hair for rounding)
-    need = arc[owner] / (counts[owner] - 1) / 2 + 1e-9
-    covered = _depth(world, points) > need
+    x = circles.centre[owner, 0] + circles.radius[owner] * np.cos(angle)
+    y = circles.centre[owner, 1] + circles.radius[owner] * np.sin(angle)
+    covered = shapely.contains_xy(_inner(world)[1], x, y)
     exposed = np.zeros(len(arc), dtype=bool)
     exposed[owner[~covered]] = True
     return exposed
@@ -193,7 +199,14 @@ def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents
                                        np.full(len(ra), sa), np.full(len(ra), sb), lo, hi))
     found = Tangents(*(np.concatenate([getattr(p, f) for p in parts])
                        for f in Tangents.__dataclass_fields__))
-    clear = world.segments_clear(found.pa, found.pb)
+    union = _inner(world)[0]
+    clear = ~shapely.contains_xy(union, found.pa[:, 0], found.pa[:, 1])
+    clear &= ~shapely.contains_xy(union, found.pb[:, 0], found.pb[:, 1])
+    rows = np.flatnonzero(clear)
+    lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
+    rows = rows[~shapely.intersects(union, lines)]
+    clear[:] = False
+    clear[rows[world.segments_clear(found.pa[rows], found.pb[rows])]] = True
     return Tangents(*(getattr(found, f)[clear] for f in Tangents.__dataclass_fields__)), every
 
 
