@@ -9,11 +9,14 @@ class MecaplanError(ValueError):
     code = "INVALID_REQUEST"
 
     def __init__(self, detail: str, field: str | None = None, code: str | None = None,
-                 errors: tuple[dict, ...] = ()):
+                 errors: tuple[dict, ...] = (), reason: str | None = None):
         super().__init__(detail)
         self.detail = detail
         self.field = field
         self.errors = errors  # every {field, message} at fault when several checks failed
+        # why, where a code has several causes a client acts on differently (NO_VALID_PATH:
+        # "disconnected", proven, or "budget", a search that ran out)
+        self.reason = reason
         if code is not None:
             self.code = code
 

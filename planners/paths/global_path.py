@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -20,7 +21,7 @@ from planners.errors import InvalidParameter, MecaplanError, PlanningError
 from planners.geometry.polyline import Polyline, path_length
 from planners.geometry.world import World
 from planners.paths.grid_route import cell_size, grid_routes
-from planners.paths.roadmap import obstacle_boxes, roadmap_path
+from planners.paths.tangent_graph import Unmended, geodesic
 from planners.paths.tightening import shortcut, tighten
 from planners.paths.vertex_merge import merge_vertices
 
@@ -39,8 +40,9 @@ OPTIMIZING = {"rrtstar", "informedrrtstar", "bitstar", "aorrtc", "prmstar", "fmt
 # Planners stop after an iteration budget only (one termination check is about one sampling
 # iteration), so a seed gives one path on any machine under any load. Defaults: at most about
 # 0.3 s on the test maze on this machine kind; FMT* stops at its own sample count first; for
-# auto the budget is the random samples added to its corner roadmap (planners/paths/roadmap.py).
-DEFAULT_ITERATIONS = {"auto": 50, "rrtconnect": 5000, "rrtstar": 2500,
+# auto the budget is the searches of its tangent graph (planners/paths/tangent_graph.py: one,
+# and one more each time the polyline round the geodesic had to be mended).
+DEFAULT_ITERATIONS = {"auto": 20, "rrtconnect": 5000, "rrtstar": 2500,
                       "informedrrtstar": 2000, "bitstar": 15000, "aorrtc": 5000,
                       "fmt": 100000, "prmstar": 0}
 # PRM* checks motions in a second thread that needs the GIL solve() holds: a Python termination
@@ -49,14 +51,10 @@ DEFAULT_ITERATIONS = {"auto": 50, "rrtconnect": 5000, "rrtstar": 2500,
 TIMED_IN_CPP = {"prmstar": 0.5}
 SIMPLIFY_CHECKS = 2000  # termination checks OMPL's path simplifier may spend (a count, not a clock)
 DEFAULT_TIME_LIMIT_S = 10.0  # the deadline: passing it is a TIMEOUT, never a different answer
-# auto searches the box around start, goal and the obstacles near the straight line, grown by
-# this share of the start-goal distance (at least FOCUS_MIN_MARGIN_M); if no path is found there,
-# it searches the whole world (so at most AUTO_LEVELS searches, which the work estimate counts).
-FOCUS_MARGIN_SHARE, FOCUS_MIN_MARGIN_M, AUTO_LEVELS = 0.25, 0.5, 2
 # Above this many obstacle pieces auto picks the route on a grid of the free space
-# (planners/paths/grid_route.py) instead of the corner roadmap, whose edge checks grow with the
-# square of the corners (2 s at 300 racks; past the 10 s deadline on bench/warehouse.py's 3695
-# pieces). The grid may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
+# (planners/paths/grid_route.py) and tightens it, instead of the exact tangent graph, whose
+# tangents grow with the square of the core vertices. The grid may miss a passage narrower
+# than a few cells: then NO_VALID_PATH says so.
 GRID_ABOVE_PIECES = 500
 ROUTE_PULLED_SLACK = 1.02
 
@@ -67,6 +65,9 @@ class PlannedPath:
     min_clearance: float
     planner: str
     planning_time_s: float
+    # The exact shortest path's length where auto found it (never above the polyline's); None
+    # when no geodesic was computed (a named OMPL planner, the grid route, a fallback).
+    optimum_length: float | None = None
 
     @property
     def length(self) -> float:
@@ -204,60 +205,39 @@ def plan(world: World, start, goal, algorithm: str = "auto",
     budget = DEFAULT_ITERATIONS[algorithm] if iterations is None else int(iterations)
     deadline = Deadline(time_limit)
     began = time.perf_counter()
+    optimum = None
     if algorithm == "auto":
-        points, used = _auto(world, start, goal, budget, seed, deadline)
+        points, used, optimum = _auto(world, start, goal, budget, seed, deadline)
     else:
         points = ompl_path(world, start, goal, algorithm, budget, seed, deadline)
         used = algorithm
     if points is None:
         raise PlanningError(f"no exact path found within {budget} iterations", "goal",
-                            "NO_VALID_PATH")
+                            "NO_VALID_PATH", reason="budget")
     points = _drop_repeats(points)
     clearance = world.polyline_clearance(points)
     if clearance < world.clearance - 1e-6:  # the motion validator is exact; this is a guard
         raise PlanningError("planner returned a path that breaks the clearance", "goal",
                             "NO_VALID_PATH")
-    return PlannedPath(Polyline(points), clearance, used, time.perf_counter() - began)
+    polyline = Polyline(points)
+    if optimum is not None:
+        optimum = min(optimum, polyline.length)
+    return PlannedPath(polyline, clearance, used, time.perf_counter() - began, optimum)
 
 
-def focus_worlds(world: World, start, goal):
-    """The world around start, goal and the obstacles near the straight line, then `world`
-    itself (if larger). Obstacles that cannot come within the influence of the box are left
-    out, so the answer depends on the obstacles that matter, not on how large the bounds are."""
-    lo_world, hi_world = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-    boxes = obstacle_boxes(world.obstacles)
-    margin = max(FOCUS_MARGIN_SHARE * float(np.linalg.norm(goal - start)), FOCUS_MIN_MARGIN_M,
-                 2 * world.influence)
-    line_lo, line_hi = np.minimum(start, goal), np.maximum(start, goal)
-    near = _overlapping(boxes, line_lo - margin, line_hi + margin)
-    lo = np.minimum(line_lo, boxes[near, :2].min(axis=0, initial=np.inf)) - margin
-    hi = np.maximum(line_hi, boxes[near, 2:].max(axis=0, initial=-np.inf)) + margin
-    lo, hi = np.maximum(lo, lo_world), np.minimum(hi, hi_world)
-    if np.any(lo > lo_world) or np.any(hi < hi_world):
-        keep = _overlapping(boxes, lo - world.influence, hi + world.influence)
-        yield World(tuple(lo), tuple(hi), tuple(o for o, k in zip(world.obstacles, keep,
-                                                                  strict=True) if k),
-                    world.footprint, world.clearance, world.heading)
-    yield world
-
-
-def _overlapping(boxes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.all(boxes[:, :2] <= hi, axis=1) & np.all(boxes[:, 2:] >= lo, axis=1)
-
-
-def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline):
-    """Straight line if clear; else, in the smallest focus world that has a path, a seeded
-    roadmap picks the homotopy and tightening makes it taut (RRT-Connect when the roadmap
-    misses a narrow passage). Measured on bench/planning.py: see docs/benchmarks.md."""
+def _auto(world: World, start, goal, searches: int, seed: int, deadline: Deadline):
+    """Straight line if clear; else the exact geodesic (planners/paths/tangent_graph.py) and
+    the polyline round it, or on large worlds the grid route tightened. (points, planner name,
+    optimum length or None.) Measured on bench/planning.py: see docs/benchmarks.md."""
     if world.segment_clear(start, goal):
-        return np.array([start, goal]), "straight"
+        return np.array([start, goal]), "straight", float(np.linalg.norm(goal - start))
     if len(world.pieces) > GRID_ABOVE_PIECES:
         routes = grid_routes(world, start, goal)
         if not routes:
             raise PlanningError(f"no route on the free-space grid of {len(world.pieces)} pieces "
                                 f"(cells of {cell_size(world):.3g} m may close a narrower "
                                 "passage; planner.algorithm rrtconnect searches it)", "goal",
-                                "NO_VALID_PATH")
+                                "NO_VALID_PATH", reason="budget")
         # Tightening is the costly part: only routes whose string-pulled length is near the
         # shortest one's are tightened (a taut path is rarely 2 % shorter than its shortcut).
         pulled = [shortcut(world, route) for route in routes]
@@ -265,16 +245,38 @@ def _auto(world: World, start, goal, samples: int, seed: int, deadline: Deadline
         taut = [merge_vertices(world, tighten(world, p, deadline.check))
                 for p, length in zip(pulled, short, strict=True)
                 if length <= ROUTE_PULLED_SLACK * min(short)]
-        return min(taut, key=path_length), "auto:grid+tighten"
-    for focus in focus_worlds(world, start, goal):
-        search, used = roadmap_path(focus, start, goal, samples, seed, deadline.check), "roadmap"
-        if search is None:
-            search, used = ompl_path(focus, start, goal, "rrtconnect",
-                                     DEFAULT_ITERATIONS["rrtconnect"], seed, deadline), "rrtconnect"
-        if search is not None:
-            taut = merge_vertices(focus, tighten(focus, search, deadline.check))
-            return taut, f"auto:{used}+tighten"
-    return None, "auto"
+        return min(taut, key=path_length), "auto:grid+tighten", None
+    try:
+        found = geodesic(world, start, goal, searches, deadline.check)
+    except Unmended:
+        proven = False
+    else:
+        if found is not None:
+            return found.points, "auto:tangent", found.length
+        proven = not _touches_bounds(world)
+    if proven:
+        raise PlanningError("start and goal lie in different components of the free space "
+                            "(the exact tangent graph joins them by nothing)", "goal",
+                            "NO_VALID_PATH", reason="disconnected")
+    # No proof: the polyline could not be mended, or a piece reaches the bounds, along which
+    # the graph does not run. A sampling planner, tightened, then has the last word.
+    search = ompl_path(world, start, goal, "rrtconnect", DEFAULT_ITERATIONS["rrtconnect"], seed,
+                       deadline)
+    if search is None:
+        return None, "auto", None
+    taut = merge_vertices(world, tighten(world, search, deadline.check))
+    return taut, "auto:rrtconnect+tighten", None
+
+
+def _touches_bounds(world: World) -> bool:
+    """Whether some grown piece reaches the bounds (a shortest path may then bend where a
+    bound meets a piece's outline, which the tangent graph does not model)."""
+    if not len(world.radii):
+        return False
+    box = shapely.bounds(world.cores).reshape(-1, 4)
+    grow = (world.radii + world.clearance)[:, None]
+    lo, hi = box[:, :2] - grow, box[:, 2:] + grow
+    return bool(np.any(lo <= world.bounds_min) or np.any(hi >= world.bounds_max))
 
 
 def _drop_repeats(points: np.ndarray) -> np.ndarray:

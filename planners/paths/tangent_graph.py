@@ -41,7 +41,6 @@ COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are dee
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
 CONE_TOLERANCE = 1e-9  # radians: a tangent along an offset edge lies on both cones' borders
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
-REPAIRS = 20  # times a polyline that fails the exact check is mended before giving up
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
 
@@ -183,7 +182,8 @@ def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents
     n = len(centre)
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     i, j = np.triu_indices(n, k=1)
-    i, j = i[1:], j[1:]  # not start-goal: the straight line was tried first
+    keep = (i != 0) | (j != n - 1)  # not start-goal: the straight line was tried first
+    i, j = i[keep], j[keep]
     parts = []
     for first in range(0, len(i), PAIR_CHUNK):
         a, b = i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK]
@@ -280,7 +280,8 @@ class Graph:
             points = self.arc_points(u, int(self.next_on_arc[u]), ARC_SAMPLE_M)[1:-1]
             world = self.world
             inside = np.all((points >= world.bounds_min) & (points <= world.bounds_max))
-            self.checked[u] = bool(inside and np.all(world.segments_clear(points, points)))
+            self.checked[u] = bool(inside) and not np.any(shapely.contains_xy(
+                _inner(world)[0], points[:, 0], points[:, 1]))
         return self.checked[u]
 
     def search(self, goal: np.ndarray) -> list[int] | None:
@@ -356,15 +357,16 @@ class Unmended(Exception):
     """The polyline round the geodesic could not be made clear (no proof of anything)."""
 
 
-def geodesic(world: World, start, goal, check=None) -> Geodesic | None:
+def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic | None:
     """The shortest path from start to goal (free points, not joined by a clear line) and a
     clear polyline within LENGTH_TARGET of it; None when the graph joins them by nothing (a
-    proof that they lie in different components); Unmended if no clear polyline was found."""
+    proof that they lie in different components); Unmended if no clear polyline was found
+    within `searches` searches (each after mending the last polyline)."""
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     tangents, circles = _all_tangents(world, _vertex_circles(world), start, goal)
     graph = Graph(world, tangents, circles)
     refine: dict[tuple[int, int], int] = {}
-    for _ in range(REPAIRS):
+    for _ in range(max(1, searches)):
         if check is not None:
             check()
         nodes = graph.search(goal)
@@ -391,7 +393,7 @@ def geodesic(world: World, start, goal, check=None) -> Geodesic | None:
                 graph.blocked.update(nodes[first:max(last, first + 1)])
             else:
                 refine[run] = refine.get(run, 1) * 2
-    raise Unmended(f"no clear polyline round the geodesic after {REPAIRS} repairs")
+    raise Unmended(f"no clear polyline round the geodesic in {searches} searches")
 
 
 def _blocked_arcs(world: World, points: np.ndarray, counts: np.ndarray) -> set[int]:

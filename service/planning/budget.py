@@ -17,12 +17,7 @@ import math
 from dataclasses import replace
 
 from planners.errors import MecaplanError
-from planners.paths.global_path import (
-    AUTO_LEVELS,
-    DEFAULT_ITERATIONS,
-    GRID_ABOVE_PIECES,
-    TIMED_IN_CPP,
-)
+from planners.paths.global_path import DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
 from sim.model import TIMESTEP
@@ -42,9 +37,7 @@ INTERVAL_S = 3e-5
 # Planner seconds per iteration: A + B x obstacle pieces, the larger of two measurements of
 # each coefficient: every algorithm's default budget on random worlds of 10 and 200 pieces
 # (20 m x 20 m, circles and squares), and a walled-in goal with 1 and 101 pieces (no path, so
-# the whole budget runs). auto's cost is per piece squared (its corner roadmap has nodes ~
-# pieces): 1.0 s at 200 pieces, 2.0 s on a 300-rack warehouse, 1.2-1.8 s on 200 dense circles
-# with 2000 samples; it may search twice (AUTO_LEVELS), so the estimate counts both.
+# the whole budget runs).
 PLANNER_S_PER_ITERATION = {  # (A, B)
     "rrtconnect": (3.2e-5, 1.3e-6), "rrtstar": (1e-4, 8e-6), "informedrrtstar": (8e-5, 9e-6),
     "bitstar": (8e-6, 3e-7), "aorrtc": (2.6e-5, 8e-7), "fmt": (3e-5, 5e-7),
@@ -53,20 +46,19 @@ PLANNER_S_PER_ITERATION = {  # (A, B)
 # 17.8 us per iteration at 200000 on the test maze against 7.6 at 5000, AORRTC passed the
 # 10 s deadline at 100000; the estimate scales by sqrt(iterations / GROWTH_FROM) beyond it.
 GROWTH_FROM = 5000
-AUTO_S_PER_PIECE_SQUARED = 2.5e-5
+# auto's tangent graph (planners/paths/tangent_graph.py): its tangents grow with the square of
+# the exposed core vertices, so A + B x pieces squared per search (bench/budget.py, issue 21).
+AUTO_S_PER_SEARCH, AUTO_S_PER_PIECE_SQUARED = 5e-3, 2e-6
 # Above GRID_ABOVE_PIECES auto routes on a grid (planners/paths/grid_route.py): building the World's
 # grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint;
 # today's map has 2919 pieces and a worker keeps its World and grid: a 7 m plan on it took 0.75 s,
 # a 109 m one 1.1 s, tightening included (bench/budget.py).
 AUTO_GRID_S_PER_PIECE = 3e-4
-# Each random sample auto adds to its roadmap: 52-75 us on the case study (20000-100000
-# samples), 164 us on the 4-obstacle test maze (20000).
-AUTO_S_PER_SAMPLE, AUTO_S_PER_SAMPLE_PIECE = 1.2e-4, 1e-5
 # Merging, triangulating and indexing the request's own obstacles (a map's World is built once
 # per worker and kept): 1.3-1.6e-4 s a vertex on combs of 1000 and 2000 vertices, each making
 # about one triangle, its body cores, grown outlines and tree entries (bench/budget.py).
 WORLD_S_PER_VERTEX = 1.5e-4
-# Tightening (planners/paths/tightening.py) a path that does not run straight: its QPs keep a
+# Tightening (planners/paths/tightening.py) the grid route or auto's fallback: its QPs keep a
 # half-plane per leg and nearby piece, so they grow with the pieces near the way (Work.near_pieces,
 # near the straight line before planning): 6e-3 s a piece round one comb of 996 triangles,
 # 3.5e-3 round two (bench/budget.py).
@@ -111,12 +103,11 @@ def planning_s(work: Work) -> float:
     iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
     if work.algorithm == "auto" and work.pieces > GRID_ABOVE_PIECES:
         return world + AUTO_GRID_S_PER_PIECE * work.pieces
-    if work.algorithm == "auto":  # a focus world, then the whole one if that has no path
+    if work.algorithm == "auto":  # the graph's searches, and the fallback if none is proven
         rrtconnect = PLANNER_S_PER_ITERATION["rrtconnect"]
-        level = AUTO_S_PER_PIECE_SQUARED * work.pieces ** 2 + iterations * (
-            AUTO_S_PER_SAMPLE + AUTO_S_PER_SAMPLE_PIECE * work.pieces) + DEFAULT_ITERATIONS[
-            "rrtconnect"] * (rrtconnect[0] + rrtconnect[1] * work.pieces)
-        return world + AUTO_LEVELS * level
+        return world + iterations * AUTO_S_PER_SEARCH + AUTO_S_PER_PIECE_SQUARED * (
+            work.pieces ** 2) + DEFAULT_ITERATIONS["rrtconnect"] * (
+            rrtconnect[0] + rrtconnect[1] * work.pieces)
     a, b = PLANNER_S_PER_ITERATION[work.algorithm]
     growth = math.sqrt(max(1.0, iterations / GROWTH_FROM))
     return world + iterations * (a + b * work.pieces) * growth
