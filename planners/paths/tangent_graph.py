@@ -35,7 +35,8 @@ import shapely
 
 from planners.geometry.world import World
 
-LENGTH_TARGET = 1.0005  # the polyline may be this much longer than the geodesic
+LENGTH_TARGET = 1.00095  # the polyline may be this much longer than the geodesic (the old
+# auto's vertex merge allowed 1e-3 on its tightened path: as few vertices, never longer)
 ARC_SAMPLE_M = 0.02  # arcs between tangent points are checked at points this far apart
 COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
@@ -64,34 +65,35 @@ class Circles:
 
 
 def _vertex_circles(world: World) -> Circles:
-    """Every vertex of every grown piece's core, with its normal cone."""
-    centres, radii, starts, spans = [], [], [], []
-    clearance = world.clearance
-    for core, radius in zip(world.cores, world.radii, strict=True):
-        points = shapely.get_coordinates(core)
-        if core.geom_type == "Polygon":
-            points = points[:-1]
-            x, y = points[:, 0], points[:, 1]
-            if np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y) < 0:
-                points = points[::-1]  # counter-clockwise
-        big = radius + clearance
-        if len(points) == 1:
-            centres.append(points)
-            radii.append([big])
-            starts.append([0.0])
-            spans.append([TWO_PI])
-            continue
-        edge = np.roll(points, -1, axis=0) - points  # edge i runs from vertex i to i + 1
-        normal = np.arctan2(-edge[:, 0], edge[:, 1])  # outward for a ccw ring (and a 2-gon)
-        before = np.roll(normal, 1)  # vertex i's cone runs from edge i-1's normal to edge i's
-        centres.append(points)
-        radii.append(np.full(len(points), big))
-        starts.append(before)
-        spans.append(np.mod(normal - before, TWO_PI))
-    if not centres:
+    """Every vertex of every grown piece's core, with its normal cone (vectorised over all
+    cores: a ring's closing point dropped, clockwise rings reversed)."""
+    cores = world.cores
+    if not len(cores):
         return Circles(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
-    return Circles(np.concatenate(centres), np.concatenate(radii), np.concatenate(starts),
-                   np.concatenate(spans))
+    coords, owner = shapely.get_coordinates(cores, return_index=True)
+    polygon = shapely.get_type_id(cores) == 3
+    counts = np.bincount(owner, minlength=len(cores))
+    first = np.cumsum(counts) - counts
+    keep = ~(polygon[owner] & (np.arange(len(owner)) == (first + counts - 1)[owner]))
+    coords, owner = coords[keep], owner[keep]
+    counts = counts - polygon
+    first = np.cumsum(counts) - counts
+    rank = np.arange(len(owner)) - first[owner]
+    clockwise = np.zeros(len(cores), dtype=bool)
+    clockwise[polygon] = ~shapely.is_ccw(shapely.get_exterior_ring(cores[polygon]))
+    rank = np.where(clockwise[owner], counts[owner] - 1 - rank, rank)
+    points = np.empty_like(coords)
+    points[first[owner] + rank] = coords  # every ring counter-clockwise (groups stay put)
+    rank = np.arange(len(owner)) - first[owner]
+    size = counts[owner]
+    after = first[owner] + np.mod(rank + 1, size)
+    edge = points[after] - points  # edge k runs from vertex k to the next one
+    normal = np.arctan2(-edge[:, 0], edge[:, 1])  # outward for a ccw ring (and a 2-gon)
+    before = normal[first[owner] + np.mod(rank - 1, size)]
+    single = size == 1
+    start = np.where(single, 0.0, before)
+    span = np.where(single, TWO_PI, np.mod(normal - before, TWO_PI))
+    return Circles(points, (world.radii + world.clearance)[owner], start, span)
 
 
 def _inner(world: World) -> tuple:

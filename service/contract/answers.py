@@ -46,6 +46,10 @@ class Problem(Body):
     detail: str = _f("what went wrong in this request")
     code: str = _f("stable; every code is listed in docs/integration.md")
     errors: list[FieldError] = []
+    reason: Literal["disconnected", "budget"] | None = _f(
+        "NO_VALID_PATH only: \"disconnected\" when start and goal are proven to lie in "
+        "different components of the free space (more iterations cannot help), \"budget\" "
+        "when a search ran out", default=None)
 
 
 class Health(Body):
@@ -91,8 +95,12 @@ class PlannedPath(Body):
     length: float = _f("m")
     min_clearance: float | None = _f("m: least distance between the footprint and any "
                                      "obstacle along the polyline; null without obstacles")
-    planner: str = _f("the planner that found it, e.g. \"bitstar\" or \"auto:roadmap+tighten\"")
+    planner: str = _f("the planner that found it, e.g. \"bitstar\" or \"auto:tangent\"")
     planning_time_s: float = _f("s of wall time")
+    optimum_length_m: float | None = _f(
+        "m: the exact shortest path's length (the geodesic along bitangents and arcs) where "
+        "auto computed it, never above `length`; null for the named planners and auto's grid "
+        "route", default=None)
     bounds: PathBounds
 
 

@@ -217,7 +217,7 @@ class PlannerIn(Strict):
         "What stops the planner: termination checks (about one per sampling iteration), so the "
         "same request gives the same path under any load. Default per algorithm: "
         + ", ".join(f"{k} {v}" for k, v in DEFAULT_ITERATIONS.items() if k not in TIMED_IN_CPP)
-        + " (auto: random samples added to its corner roadmap). prmstar is the one exception: "
+        + " (auto: searches of its exact tangent graph). prmstar is the one exception: "
         "OMPL runs it on its own timer in a second thread, for "
         + ", ".join(f"{v:g} s" for v in TIMED_IN_CPP.values())
         + ", so its path depends on machine speed and it ignores this field. Large budgets may "

@@ -62,11 +62,13 @@ DOMAIN_CODES = ("START_OCCUPIED", "GOAL_OCCUPIED", "START_OUTSIDE_BOUNDS", "GOAL
                 "NO_VALID_PATH", "WORK_TOO_LARGE", "STAIRCASE_BLOCKED")
 
 
-def problem_body(code: str, detail: str, errors: list[dict] | None = None) -> Problem:
+def problem_body(code: str, detail: str, errors: list[dict] | None = None,
+                 reason: str | None = None) -> Problem:
     """RFC 9457 problem details with a stable code; an unknown code is INVALID_REQUEST."""
     code = code if code in TITLES else "INVALID_REQUEST"
     return Problem(type=f"urn:mecaplan:problem:{code}", title=TITLES[code],
-                   status=STATUS.get(code, 422), detail=detail, code=code, errors=errors or [])
+                   status=STATUS.get(code, 422), detail=detail, code=code, errors=errors or [],
+                   reason=reason)
 
 
 def field_of(error: dict) -> str:

@@ -32,14 +32,15 @@ HTTP_CODES = {400: "BAD_REQUEST", 404: "NOT_FOUND", 405: "METHOD_NOT_ALLOWED"}
 
 
 def problem(code: str, detail: str, errors: list[dict] | None = None,
-            headers: dict[str, str] | None = None) -> JSONResponse:
-    """The one builder of error answers: RFC 9457 problem+json with a stable code."""
-    body = problem_body(code, detail, errors)
+            headers: dict[str, str] | None = None, reason: str | None = None) -> JSONResponse:
+    """The one builder of error answers: RFC 9457 problem+json with a stable code (and a
+    reason where the code has one)."""
+    body = problem_body(code, detail, errors, reason)
     headers = dict(headers or {})
     if body.status == 503:
         headers["Retry-After"] = str(RETRY_AFTER_S)
-    return JSONResponse(body.model_dump(), status_code=body.status, media_type=PROBLEM_JSON,
-                        headers=headers)
+    return JSONResponse(body.model_dump(exclude_none=True), status_code=body.status,
+                        media_type=PROBLEM_JSON, headers=headers)
 
 
 def methods(app, path: str) -> list[str]:

@@ -208,6 +208,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
             "min_clearance": path.min_clearance if math.isfinite(path.min_clearance) else None,
             "planner": path.planner,
             "planning_time_s": path.planning_time_s,
+            "optimum_length_m": path.optimum_length,
             "bounds": {"min": list(world.bounds_min), "max": list(world.bounds_max)},
         },
         "legs": legs,

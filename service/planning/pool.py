@@ -57,6 +57,7 @@ class DomainFailure:
     detail: str
     field: str | None
     errors: tuple[dict, ...] = ()  # every field at fault, when there are several
+    reason: str | None = None  # MecaplanError.reason (NO_VALID_PATH: disconnected or budget)
 
     def problem_errors(self) -> list[dict]:
         """The problem's errors[]: each field at fault, or the one the failure names."""
@@ -111,7 +112,7 @@ def _serve(conn: Connection, work_budget_s: float) -> None:
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
         except MecaplanError as error:
             conn.send(("domain", DomainFailure(error.code, error.detail, error.field,
-                                               error.errors)))
+                                               error.errors, error.reason)))
         except Exception:  # a bug, not bad input: reported as such, the worker lives on
             conn.send(("error", traceback.format_exc(limit=5)))
 

@@ -90,7 +90,8 @@ async def compute(http: Request, request: PlanRequest, map_data=None) -> dict | 
         return pool_problem(error, http, pool, "pipeline")
     if isinstance(result, DomainFailure):
         return problem(result.code, result.detail, [{"field": result.field or "body",
-                                                     "message": result.detail}])
+                                                     "message": result.detail}],
+                       reason=result.reason)
     http.app.state.metrics.observe_payload(result)
     return result
 
