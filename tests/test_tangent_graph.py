@@ -124,7 +124,7 @@ def test_the_problem_says_disconnected_over_http(url):
             "bounds": {"min": [0, 0], "max": [10, 10]},
             "obstacles": [{"type": "rectangle", "min": list(r.min), "max": list(r.max)}
                           for r in WALLED],
-            "controllers": [], "validate": False}
+            "controllers": ["decomposition"], "validate": False}
     reply = httpx.post(f"{url}/v1/plans", json=body, timeout=60)
     assert reply.status_code == 422
     problem = reply.json()
@@ -134,7 +134,7 @@ def test_the_problem_says_disconnected_over_http(url):
 def test_the_answer_carries_the_optimum(url):
     body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
             "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
-            "clearance": 0.25, "controllers": [], "validate": False}
+            "clearance": 0.25, "controllers": ["decomposition"], "validate": False}
     reply = httpx.post(f"{url}/v1/plans", json=body, timeout=60)
     assert reply.status_code == 200
     path = reply.json()["path"]
