@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.planning [--worlds 50] [--first-seed 0] [--kind suite|aisles]
         [--footprint disc|body] [--algorithms auto bitstar ...] [--iterations N]
-        [--baseline REV] [--durations] [--walled] [--dense N]
+        [--baseline REV] [--durations] [--walled] [--dense N] [--fit]
 
 Planners stop on their iteration budget (each algorithm's default unless --iterations), so the
 lengths do not depend on the machine's load; only the times do. Worlds: `suite` is
@@ -16,7 +16,8 @@ revision REV (e.g. main) in the same invocation, one after the other on the same
 two are compared side by side. --durations adds each auto path's `direct` and `optimal`
 durations (planners/control). --walled plans, per world, to a goal walled in by four
 rectangles (no path: the refusal's time and reason). --dense N: auto and the named planners on
-N worlds of 200 random circles (10 m x 10 m), auto's length against its own geodesic.
+N worlds of 200 random circles (10 m x 10 m), auto's length against its own geodesic. --fit:
+auto's CPU time against the obstacle pieces, fitted for service/planning/budget.py.
 
 Prints, per algorithm: success rate, median and p95 of length / optimum, median and p95 planning
 time, median vertex count, and the least clearance margin seen (never below -1e-6).
@@ -34,6 +35,7 @@ import time
 
 import numpy as np
 import shapely
+from scipy.optimize import nnls
 
 from bench.common import ROOT, parser, unpacked
 from bench.worlds import CLEARANCE, FOOTPRINT, Case, shortest_path_length, suite
@@ -228,6 +230,39 @@ def dense(args) -> None:
           + (f"; auto / best named median {np.median(against):.4f}" if against else ""))
 
 
+def fit() -> None:
+    """auto's CPU time against the obstacle pieces, for service/planning/budget.py: random
+    circles and squares in 20 m x 20 m with the body, corner to corner, fitted by
+    A + B x pieces + C x pieces squared (non-negative least squares, then scaled to cover every
+    measurement)."""
+    body, rows = Robot().outline, []
+    for count in (10, 25, 50, 100, 200, 300, 400, 500):
+        for seed in range(2):
+            rng = np.random.default_rng(seed)
+            obstacles = []
+            for _ in range(count):
+                c, r = rng.uniform(1.5, 18.5, size=2), float(rng.uniform(0.1, 0.4))
+                obstacles.append(Circle(tuple(c), r) if rng.random() < 0.5 else
+                                 Rectangle(tuple(c - r), tuple(c + r)))
+            world = World((0.0, 0.0), (20.0, 20.0), tuple(obstacles), body, CLEARANCE)
+            began = time.process_time()
+            try:
+                path = plan(world, (0.6, 0.6), (19.4, 19.4))
+                name = path.planner
+            except PlanningError as error:
+                name = f"{error.code}/{error.reason}"
+            rows.append((len(world.pieces), time.process_time() - began))
+            print(f"{len(world.pieces):>5} pieces: {1000 * rows[-1][1]:8.1f} ms CPU  {name}",
+                  flush=True)
+    pieces, seconds = np.array(rows).T
+    design = np.stack([np.ones_like(pieces), pieces, pieces ** 2], axis=1)
+    coefficients, _ = nnls(design, seconds)
+    cover = float(np.max(seconds / np.maximum(design @ coefficients, 1e-9)))
+    a, b, c = coefficients * cover
+    print(f"fit x {cover:.2f} (covers every run): A = {a:.3g} s, B = {b:.3g} s a piece, "
+          f"C = {c:.3g} s a piece squared")
+
+
 def main() -> None:
     options = parser(__doc__, worlds=50)
     options.add_argument("--iterations", type=int, default=None,
@@ -244,7 +279,12 @@ def main() -> None:
                          help="direct and optimal durations of each auto path")
     options.add_argument("--walled", action="store_true",
                          help="time the refusal of a walled-in goal on every world")
+    options.add_argument("--fit", action="store_true",
+                         help="auto's CPU time against the pieces, for the work budget")
     args = options.parse_args()
+    if args.fit:
+        fit()
+        return
     if args.dense:
         dense(args)
         return

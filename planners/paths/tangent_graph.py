@@ -37,7 +37,9 @@ from planners.geometry.world import World
 
 LENGTH_TARGET = 1.00095  # the polyline may be this much longer than the geodesic (the old
 # auto's vertex merge allowed 1e-3 on its tightened path: as few vertices, never longer)
-ARC_SAMPLE_M = 0.02  # arcs between tangent points are checked at points this far apart
+# arcs between tangent points are checked at points this far apart (at most ARC_SAMPLES): a
+# screen only, the polyline round them is checked exactly
+ARC_SAMPLE_M, ARC_SAMPLES = 0.05, 24
 COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
 CONE_TOLERANCE = 1e-9  # radians: a tangent along an offset edge lies on both cones' borders
@@ -131,8 +133,21 @@ def _exposed(world: World, circles: Circles) -> np.ndarray:
     return exposed
 
 
-def _in_cone(angle: np.ndarray, start: np.ndarray, span: np.ndarray) -> np.ndarray:
-    return np.mod(angle - start + CONE_TOLERANCE, TWO_PI) <= span + 2 * CONE_TOLERANCE
+def _cone_edges(circles: Circles) -> np.ndarray:
+    """(N, 4): per circle the unit vectors of its cone's first and last direction."""
+    start, end = circles.cone_start, circles.cone_start + circles.cone_span
+    return np.stack([np.cos(start), np.sin(start), np.cos(end), np.sin(end)], axis=1)
+
+
+def _in_cone(nx, ny, circles: Circles, edges: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Whether each unit vector (nx, ny) lies in the cone of circle `which`, by two cross
+    products (a cone over pi: the complement of the reflex wedge); CONE_TOLERANCE admits the
+    cone's borders."""
+    e, span = edges[which], circles.cone_span[which]
+    after_start = e[:, 0] * ny - e[:, 1] * nx >= -CONE_TOLERANCE
+    before_end = nx * e[:, 3] - ny * e[:, 2] >= -CONE_TOLERANCE
+    return np.where(span <= math.pi, after_start & before_end,
+                    after_start | before_end | (span >= TWO_PI - 1e-12))
 
 
 @dataclass(frozen=True)
@@ -150,43 +165,46 @@ class Tangents:
     angle_b: np.ndarray
 
 
-def _tangents(centre, radius, start, span, a, b, sa, sb, lo, hi) -> Tangents:
+def _tangents(circles: Circles, edges: np.ndarray, a, b, sa, sb, lo, hi) -> Tangents:
     """The bitangent leaving circle a with sense sa and reaching b with sense sb, per row,
-    kept if it exists, touches both cones and stays in the bounds."""
+    kept if it exists, touches both cones and stays in the bounds (cheapest tests first)."""
+    centre, radius = circles.centre, circles.radius
     d = centre[b] - centre[a]
     dist = np.hypot(d[:, 0], d[:, 1])
-    delta = sa * radius[a] - sb * radius[b]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = delta / dist
-        sin = -np.sqrt(1.0 - cos * cos)
-        ux, uy = d[:, 0] / dist, d[:, 1] / dist
+    cos = (sa * radius[a] - sb * radius[b]) / np.where(dist > 0, dist, np.inf)
+    keep = (dist > 0) & (np.abs(cos) <= 1.0)
+    a, b, sa, sb, d, dist, cos = (x[keep] for x in (a, b, sa, sb, d, dist, cos))
+    sin = -np.sqrt(1.0 - cos * cos)
+    ux, uy = d[:, 0] / dist, d[:, 1] / dist
     # m: the right-hand normal of the direction of travel (the travel is m turned by +90 deg)
     mx, my = cos * ux - sin * uy, cos * uy + sin * ux
-    na, nb = np.arctan2(sa * my, sa * mx), np.arctan2(sb * my, sb * mx)
-    ok = (dist > 0) & (np.abs(cos) <= 1.0)
-    ok &= _in_cone(na, start[a], span[a]) & _in_cone(nb, start[b], span[b])
+    keep = _in_cone(sa * mx, sa * my, circles, edges, a)
+    a, b, sa, sb, mx, my = (x[keep] for x in (a, b, sa, sb, mx, my))
+    keep = _in_cone(sb * mx, sb * my, circles, edges, b)
+    a, b, sa, sb, mx, my = (x[keep] for x in (a, b, sa, sb, mx, my))
     m = np.stack([mx, my], axis=1)
     pa = centre[a] + (sa * radius[a])[:, None] * m
     pb = centre[b] + (sb * radius[b])[:, None] * m
-    ok &= np.all((pa >= lo) & (pa <= hi) & (pb >= lo) & (pb <= hi), axis=1)
-    return Tangents(a[ok], b[ok], sa[ok], sb[ok], pa[ok], pb[ok], na[ok], nb[ok])
+    ok = np.all((pa >= lo) & (pa <= hi) & (pb >= lo) & (pb <= hi), axis=1)
+    return Tangents(a[ok], b[ok], sa[ok], sb[ok], pa[ok], pb[ok],
+                    np.arctan2(sa[ok] * my[ok], sa[ok] * mx[ok]),
+                    np.arctan2(sb[ok] * my[ok], sb[ok] * mx[ok]))
 
 
 def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents, Circles]:
     """Circles 0 (start) and n-1 (goal) are points; the rest are the exposed vertex circles.
     The clear tangents between them, start and goal with one sense only."""
     keep = _exposed(world, circles)
-    centre = np.vstack([start, circles.centre[keep], goal])
-    radius = np.concatenate([[0.0], circles.radius[keep], [0.0]])
-    cone_start = np.concatenate([[0.0], circles.cone_start[keep], [0.0]])
-    cone_span = np.concatenate([[TWO_PI], circles.cone_span[keep], [TWO_PI]])
-    every = Circles(centre, radius, cone_start, cone_span)
-    n = len(centre)
+    every = Circles(np.vstack([start, circles.centre[keep], goal]),
+                    np.concatenate([[0.0], circles.radius[keep], [0.0]]),
+                    np.concatenate([[0.0], circles.cone_start[keep], [0.0]]),
+                    np.concatenate([[TWO_PI], circles.cone_span[keep], [TWO_PI]]))
+    n = len(every.radius)
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     i, j = np.triu_indices(n, k=1)
     keep = (i != 0) | (j != n - 1)  # not start-goal: the straight line was tried first
     i, j = i[keep], j[keep]
-    parts = []
+    parts, edges = [], _cone_edges(every)
     for first in range(0, len(i), PAIR_CHUNK):
         a, b = i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK]
         for sa in (1.0, -1.0):
@@ -196,9 +214,8 @@ def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents
                     rows &= a != 0
                 if sb < 0:
                     rows &= b != n - 1
-                ra, rb = a[rows], b[rows]
-                parts.append(_tangents(centre, radius, cone_start, cone_span, ra, rb,
-                                       np.full(len(ra), sa), np.full(len(ra), sb), lo, hi))
+                parts.append(_tangents(every, edges, a[rows], b[rows], np.full(int(rows.sum()), sa),
+                                       np.full(int(rows.sum()), sb), lo, hi))
     found = Tangents(*(np.concatenate([getattr(p, f) for p in parts])
                        for f in Tangents.__dataclass_fields__))
     union = _inner(world)[0]
@@ -271,7 +288,7 @@ class Graph:
         c = self.circle[u]
         centre, radius = self.circles.centre[c], self.circles.radius[c]
         sweep = self.sense[u] * np.mod(self.sense[u] * (self.angle[v] - self.angle[u]), TWO_PI)
-        count = max(2, math.ceil(abs(sweep) * radius / spacing) + 1)
+        count = min(ARC_SAMPLES, max(2, math.ceil(abs(sweep) * radius / spacing) + 1))
         angle = self.angle[u] + sweep * np.linspace(0.0, 1.0, count)
         return centre + radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
