@@ -165,30 +165,45 @@ class Tangents:
     angle_b: np.ndarray
 
 
-def _tangents(circles: Circles, edges: np.ndarray, a, b, sa, sb, lo, hi) -> Tangents:
-    """The bitangent leaving circle a with sense sa and reaching b with sense sb, per row,
+def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi) -> list[Tangents]:
+    """For each pair (a, b) and each pair of senses (start and goal, the first and last
+    circle, ccw only), the bitangent leaving a with sense sa and reaching b with sense sb,
     kept if it exists, touches both cones and stays in the bounds (cheapest tests first)."""
     centre, radius = circles.centre, circles.radius
+    last = len(radius) - 1
     d = centre[b] - centre[a]
     dist = np.hypot(d[:, 0], d[:, 1])
-    cos = (sa * radius[a] - sb * radius[b]) / np.where(dist > 0, dist, np.inf)
-    keep = (dist > 0) & (np.abs(cos) <= 1.0)
-    a, b, sa, sb, d, dist, cos = (x[keep] for x in (a, b, sa, sb, d, dist, cos))
-    sin = -np.sqrt(1.0 - cos * cos)
+    a, b, d, dist = a[dist > 0], b[dist > 0], d[dist > 0], dist[dist > 0]
     ux, uy = d[:, 0] / dist, d[:, 1] / dist
-    # m: the right-hand normal of the direction of travel (the travel is m turned by +90 deg)
-    mx, my = cos * ux - sin * uy, cos * uy + sin * ux
-    keep = _in_cone(sa * mx, sa * my, circles, edges, a)
-    a, b, sa, sb, mx, my = (x[keep] for x in (a, b, sa, sb, mx, my))
-    keep = _in_cone(sb * mx, sb * my, circles, edges, b)
-    a, b, sa, sb, mx, my = (x[keep] for x in (a, b, sa, sb, mx, my))
-    m = np.stack([mx, my], axis=1)
-    pa = centre[a] + (sa * radius[a])[:, None] * m
-    pb = centre[b] + (sb * radius[b])[:, None] * m
-    ok = np.all((pa >= lo) & (pa <= hi) & (pb >= lo) & (pb <= hi), axis=1)
-    return Tangents(a[ok], b[ok], sa[ok], sb[ok], pa[ok], pb[ok],
-                    np.arctan2(sa[ok] * my[ok], sa[ok] * mx[ok]),
-                    np.arctan2(sb[ok] * my[ok], sb[ok] * mx[ok]))
+    ra, rb = radius[a], radius[b]
+    out = []
+    for sa in (1.0, -1.0):
+        for sb in (1.0, -1.0):
+            cos = (sa * ra - sb * rb) / dist
+            keep = np.abs(cos) <= 1.0
+            if sa < 0:
+                keep &= a != 0
+            if sb < 0:
+                keep &= b != last
+            rows = np.flatnonzero(keep)
+            cos = cos[rows]
+            sin = -np.sqrt(1.0 - cos * cos)
+            # m: the right-hand normal of the direction of travel (the travel is m turned +90)
+            mx = cos * ux[rows] - sin * uy[rows]
+            my = cos * uy[rows] + sin * ux[rows]
+            keep = _in_cone(sa * mx, sa * my, circles, edges, a[rows])
+            rows, mx, my = rows[keep], mx[keep], my[keep]
+            keep = _in_cone(sb * mx, sb * my, circles, edges, b[rows])
+            rows, mx, my = rows[keep], mx[keep], my[keep]
+            m = np.stack([mx, my], axis=1)
+            pa = centre[a[rows]] + (sa * ra[rows])[:, None] * m
+            pb = centre[b[rows]] + (sb * rb[rows])[:, None] * m
+            ok = np.all((pa >= lo) & (pa <= hi) & (pb >= lo) & (pb <= hi), axis=1)
+            rows, mx, my = rows[ok], mx[ok], my[ok]
+            out.append(Tangents(a[rows], b[rows], np.full(len(rows), sa), np.full(len(rows), sb),
+                                pa[ok], pb[ok], np.arctan2(sa * my, sa * mx),
+                                np.arctan2(sb * my, sb * mx)))
+    return out
 
 
 def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents, Circles]:
@@ -206,16 +221,8 @@ def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents
     i, j = i[keep], j[keep]
     parts, edges = [], _cone_edges(every)
     for first in range(0, len(i), PAIR_CHUNK):
-        a, b = i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK]
-        for sa in (1.0, -1.0):
-            for sb in (1.0, -1.0):
-                rows = np.ones(len(a), dtype=bool)
-                if sa < 0:
-                    rows &= a != 0
-                if sb < 0:
-                    rows &= b != n - 1
-                parts.append(_tangents(every, edges, a[rows], b[rows], np.full(int(rows.sum()), sa),
-                                       np.full(int(rows.sum()), sb), lo, hi))
+        parts += _tangents(every, edges, i[first:first + PAIR_CHUNK],
+                           j[first:first + PAIR_CHUNK], lo, hi)
     found = Tangents(*(np.concatenate([getattr(p, f) for p in parts])
                        for f in Tangents.__dataclass_fields__))
     union = _inner(world)[0]
