@@ -46,9 +46,12 @@ PLANNER_S_PER_ITERATION = {  # (A, B)
 # 17.8 us per iteration at 200000 on the test maze against 7.6 at 5000, AORRTC passed the
 # 10 s deadline at 100000; the estimate scales by sqrt(iterations / GROWTH_FROM) beyond it.
 GROWTH_FROM = 5000
-# auto's tangent graph (planners/paths/tangent_graph.py): its tangents grow with the square of
-# the exposed core vertices, so A + B x pieces squared per search (bench/budget.py, issue 21).
-AUTO_S_PER_SEARCH, AUTO_S_PER_PIECE_SQUARED = 5e-3, 2e-6
+# auto's exact tangent graph (planners/paths/tangent_graph.py), with the body: `bench.planning
+# --fit` (random circles and squares, 20 m x 20 m, corner to corner, CPU time) fitted 0.25 s +
+# 3.2e-3 s a piece (the square term came out 0 up to 500 pieces), scaled by 1.68 to cover every
+# run: 13.6 ms at 10 pieces, 0.37-0.44 s at 100, 0.88 s at 200, 0.78-0.98 s at 300-500. Each
+# further search (planner.iterations; one more per mended polyline) repeats A* and the mend.
+AUTO_S, AUTO_S_PER_PIECE, AUTO_S_PER_SEARCH = 0.25, 3.2e-3, 1e-2
 # Above GRID_ABOVE_PIECES auto routes on a grid (planners/paths/grid_route.py): building the World's
 # grid and one plan took 1.5 s for bench/warehouse.py's 3695 pieces with the body footprint;
 # today's map has 2919 pieces and a worker keeps its World and grid: a 7 m plan on it took 0.75 s,
@@ -103,10 +106,10 @@ def planning_s(work: Work) -> float:
     iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
     if work.algorithm == "auto" and work.pieces > GRID_ABOVE_PIECES:
         return world + AUTO_GRID_S_PER_PIECE * work.pieces
-    if work.algorithm == "auto":  # the graph's searches, and the fallback if none is proven
+    if work.algorithm == "auto":  # the graph and its searches, and the RRT-Connect fallback
         rrtconnect = PLANNER_S_PER_ITERATION["rrtconnect"]
-        return world + iterations * AUTO_S_PER_SEARCH + AUTO_S_PER_PIECE_SQUARED * (
-            work.pieces ** 2) + DEFAULT_ITERATIONS["rrtconnect"] * (
+        return world + AUTO_S + AUTO_S_PER_PIECE * work.pieces + iterations * (
+            AUTO_S_PER_SEARCH) + DEFAULT_ITERATIONS["rrtconnect"] * (
             rrtconnect[0] + rrtconnect[1] * work.pieces)
     a, b = PLANNER_S_PER_ITERATION[work.algorithm]
     growth = math.sqrt(max(1.0, iterations / GROWTH_FROM))
