@@ -591,7 +591,11 @@ def test_readme_answers_are_identical(tmp_path):
     contract, not a snapshot of whatever the code does. Only an issue that changes the
     contract may replace it, saying so, with the matching lines in allowlist.txt. Replaced
     since: issue 22 added metrics.time_bound_ratio to every controller; the new file was
-    checked to equal the old one with that key removed, everywhere.
+    checked to equal the old one with that key removed, everywhere. Issue 21 replaced auto's
+    planner by the exact tangent graph: the example's path is now the polyline round the exact
+    geodesic (6 vertices, 1.70054 m, within 0.081 % of the optimum 1.69916 m; it was 5 vertices,
+    1.70131 m, 0.127 % long), so every schedule and trajectory changed, and path.optimum_length_m
+    was added (the only key added or removed).
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -19,9 +19,10 @@ points. So the graph is built in bulk:
 
 A* with the straight-line heuristic searches it. The geodesic's length is the optimum; the
 returned polyline circumscribes each arc with the fewest tangent segments whose extra length
-keeps the whole path within LENGTH_TARGET of it, so it stays outside every circle it wraps and
-is checked exactly by the World. A search that exhausts the graph proves start and goal lie in
-different components of the free space (up to the arcs' sampling).
+keeps the whole path within ARC_TARGET of it, so it stays outside every circle it wraps and
+is checked exactly by the World; then corners are merged while it stays within LENGTH_TARGET.
+A search that exhausts the graph proves start and goal lie in different components of the free
+space (up to the arcs' sampling).
 """
 
 from __future__ import annotations
@@ -33,10 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from planners.geometry.polyline import path_length
 from planners.geometry.world import World
+from planners.paths.vertex_merge import merge_vertices
 
-LENGTH_TARGET = 1.00095  # the polyline may be this much longer than the geodesic (the old
-# auto's vertex merge allowed 1e-3 on its tightened path: as few vertices, never longer)
+# The polyline may be this much longer than the geodesic (the old auto's vertex merge allowed
+# 1e-3 on its tightened path): the arcs are circumscribed within ARC_TARGET, then neighbouring
+# corners merged (planners/paths/vertex_merge.py) while the whole stays within LENGTH_TARGET.
+LENGTH_TARGET, ARC_TARGET = 1.00095, 1.0004
 # arcs between tangent points are checked at points this far apart (at most ARC_SAMPLES): a
 # screen only, the polyline round them is checked exactly
 ARC_SAMPLE_M, ARC_SAMPLES = 0.05, 24
@@ -406,12 +411,13 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
                 entry = v
             else:
                 length += graph.arc_length[u]
-        counts, corners = _circumscribed(graph, runs, (LENGTH_TARGET - 1) * length,
+        counts, corners = _circumscribed(graph, runs, (ARC_TARGET - 1) * length,
                                          np.array([refine.get(r, 1) for r in runs], dtype=int))
         points = np.vstack([start, *corners, goal])
         bad = _blocked_arcs(world, points, counts)
         if not bad:
-            return Geodesic(length, points)
+            slack = LENGTH_TARGET * length / path_length(points) - 1
+            return Geodesic(length, merge_vertices(world, points, max(slack, 0.0)))
         for index in bad:
             run = runs[index]
             if refine.get(run, 1) >= MAX_REFINE:
