@@ -12,7 +12,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -253,30 +252,19 @@ def _auto(world: World, start, goal, searches: int, seed: int, deadline: Deadlin
     else:
         if found is not None:
             return found.points, "auto:tangent", found.length
-        proven = not _touches_bounds(world)
+        proven = True
     if proven:
         raise PlanningError("start and goal lie in different components of the free space "
                             "(the exact tangent graph joins them by nothing)", "goal",
                             "NO_VALID_PATH", reason="disconnected")
-    # No proof: the polyline could not be mended, or a piece reaches the bounds, along which
-    # the graph does not run. A sampling planner, tightened, then has the last word.
+    # No proof: the polyline round the geodesic could not be mended. A sampling planner,
+    # tightened, then has the last word.
     search = ompl_path(world, start, goal, "rrtconnect", DEFAULT_ITERATIONS["rrtconnect"], seed,
                        deadline)
     if search is None:
         return None, "auto", None
     taut = merge_vertices(world, tighten(world, search, deadline.check))
     return taut, "auto:rrtconnect+tighten", None
-
-
-def _touches_bounds(world: World) -> bool:
-    """Whether some grown piece reaches the bounds (a shortest path may then bend where a
-    bound meets a piece's outline, which the tangent graph does not model)."""
-    if not len(world.radii):
-        return False
-    box = shapely.bounds(world.cores).reshape(-1, 4)
-    grow = (world.radii + world.clearance)[:, None]
-    lo, hi = box[:, :2] - grow, box[:, 2:] + grow
-    return bool(np.any(lo <= world.bounds_min) or np.any(hi >= world.bounds_max))
 
 
 def _drop_repeats(points: np.ndarray) -> np.ndarray:
