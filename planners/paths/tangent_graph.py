@@ -37,7 +37,7 @@ import numpy as np
 import shapely
 
 from planners.geometry.polyline import path_length
-from planners.geometry.world import World
+from planners.geometry.world import CLEAR_TOLERANCE, World
 from planners.paths.roadmap import grown_union
 from planners.paths.vertex_merge import merge_vertices
 
@@ -159,6 +159,29 @@ def apart(world: World, start, goal) -> bool:
     return bool(len(inside[0]) and len(inside[1]) and not set(inside[0]) & set(inside[1]))
 
 
+def _clear(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """World.segments_clear's exact test (no core closer than its radius plus the clearance,
+    less CLEAR_TOLERANCE) with the candidates from a tree of each grown piece's own box, so a
+    segment meets only the pieces whose box it crosses (memoised per clearance)."""
+    key = ("grown boxes", world.clearance)
+    if key not in world.memo:
+        box = shapely.bounds(world.cores).reshape(-1, 4)
+        grow = world.radii + world.clearance
+        world.memo[key] = shapely.STRtree(shapely.box(box[:, 0] - grow, box[:, 1] - grow,
+                                                      box[:, 2] + grow, box[:, 3] + grow))
+    clear = np.ones(len(a), dtype=bool)
+    if not len(world.radii) or not len(a):
+        return clear
+    lines = shapely.linestrings(np.stack([a, b], axis=1))
+    same = np.all(a == b, axis=1)
+    lines[same] = shapely.points(a[same])
+    which, piece = world.memo[key].query(lines)
+    limit = world.clearance - CLEAR_TOLERANCE
+    reach = np.maximum(np.nextafter(limit + world.radii[piece], -np.inf), 0.0)
+    clear[which[shapely.dwithin(lines[which], world.cores[piece], reach)]] = False
+    return clear
+
+
 def _exposed(world: World, circles: Circles) -> np.ndarray:
     """False for the circles whose cone arc is proven to lie inside the pieces' union: every
     sample of it (at most COVER_SAMPLE_M apart) is that far inside (_inner)."""
@@ -277,7 +300,7 @@ def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     rows = rows[~shapely.intersects(union, lines)]
     clear[:] = False
-    clear[rows[world.segments_clear(found.pa[rows], found.pb[rows])]] = True
+    clear[rows[_clear(world, found.pa[rows], found.pb[rows])]] = True
     return Tangents(*(getattr(found, f)[clear] for f in Tangents.__dataclass_fields__)), every
 
 
