@@ -328,6 +328,9 @@ class Graph:
         self.next_on_arc = np.full(self.size, -1)
         self.arc_length = np.zeros(self.size)
         self._chain()
+        order = np.argsort(self.circle, kind="stable")
+        cut = np.searchsorted(self.circle[order], np.arange(len(circles.radius) + 1))
+        self.on_circle = [order[cut[c]:cut[c + 1]] for c in range(len(circles.radius))]
         self.blocked: set[int] = set()  # arcs (by their first node) the exact check refused
         self.checked: dict[int, bool] = {}
 
@@ -358,65 +361,80 @@ class Graph:
                 self.arc_length[nodes[k]] = circles.radius[self.circle[nodes[k]]] * (
                     TWO_PI - abs(rel[k] - rel[f]))
 
-    def arc_points(self, u: int, v: int, spacing: float) -> np.ndarray:
-        """Points on the arc from node u to node v of one circle, in u's sense."""
-        c = self.circle[u]
-        centre, radius = self.circles.centre[c], self.circles.radius[c]
-        sweep = self.sense[u] * np.mod(self.sense[u] * (self.angle[v] - self.angle[u]), TWO_PI)
-        count = min(ARC_SAMPLES, max(2, math.ceil(abs(sweep) * radius / spacing) + 1))
-        angle = self.angle[u] + sweep * np.linspace(0.0, 1.0, count)
-        return centre + radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    def _check_circle(self, c: int) -> None:
+        """Screen every arc of circle c at once (samples inside the bounds and outside the
+        union drawn inside the pieces); the polyline is checked exactly later."""
+        nodes = self.on_circle[c]
+        nodes = nodes[self.next_on_arc[nodes] >= 0]
+        if not len(nodes):
+            return
+        ends = self.next_on_arc[nodes]
+        radius, centre = self.circles.radius[c], self.circles.centre[c]
+        sense = self.sense[nodes]
+        sweep = sense * np.mod(sense * (self.angle[ends] - self.angle[nodes]), TWO_PI)
+        count = np.clip(np.ceil(np.abs(sweep) * radius / ARC_SAMPLE_M).astype(int) + 1, 2,
+                        ARC_SAMPLES)
+        owner = np.repeat(np.arange(len(nodes)), count)
+        step = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
+        angle = self.angle[nodes][owner] + sweep[owner] * step / (count[owner] - 1)
+        x, y = centre[0] + radius * np.cos(angle), centre[1] + radius * np.sin(angle)
+        world = self.world
+        bad = shapely.contains_xy(_inner(world)[0], x, y)
+        bad |= (x < world.bounds_min[0]) | (x > world.bounds_max[0])
+        bad |= (y < world.bounds_min[1]) | (y > world.bounds_max[1])
+        ok = np.ones(len(nodes), dtype=bool)
+        ok[owner[bad]] = False
+        self.checked.update(zip(nodes.tolist(), ok.tolist(), strict=True))
 
     def arc_clear(self, u: int) -> bool:
         if u in self.blocked:
             return False
         if u not in self.checked:
-            points = self.arc_points(u, int(self.next_on_arc[u]), ARC_SAMPLE_M)[1:-1]
-            world = self.world
-            inside = np.all((points >= world.bounds_min) & (points <= world.bounds_max))
-            self.checked[u] = bool(inside) and not np.any(shapely.contains_xy(
-                _inner(world)[0], points[:, 0], points[:, 1]))
+            self._check_circle(int(self.circle[u]))
         return self.checked[u]
 
     def search(self, goal: np.ndarray) -> list[int] | None:
         """A* from the start's tangents to any tangent reaching the goal; the node sequence."""
         t = self.tangents
         goal_circle = len(self.circles.radius) - 1
-        g = np.full(self.size, np.inf)
-        previous = np.full(self.size, -1)
+        ahead = np.hypot(*(self.point - goal).T).tolist()  # the heuristic, per node
+        circle, after = self.circle.tolist(), self.next_on_arc.tolist()
+        arc, length = self.arc_length.tolist(), self.length.tolist()
+        g = [math.inf] * self.size
+        previous = [-1] * self.size
         heap = []
-        for k in np.flatnonzero(t.a == 0):
-            u = 4 * int(k) + 2  # the tangent's far end, reached from the start
-            g[u] = self.length[k]
-            heap.append((g[u] + float(np.hypot(*(self.point[u] - goal))), u))
+        for k in np.flatnonzero(t.a == 0).tolist():
+            u = 4 * k + 2  # the tangent's far end, reached from the start
+            g[u] = length[k]
+            heap.append((g[u] + ahead[u], u))
         heapq.heapify(heap)
-        closed = np.zeros(self.size, dtype=bool)
+        closed = bytearray(self.size)
         while heap:
             _, u = heapq.heappop(heap)
             if closed[u]:
                 continue
-            closed[u] = True
-            if self.circle[u] == goal_circle:
+            closed[u] = 1
+            if circle[u] == goal_circle:
                 return self._trace(previous, u)
-            moves = []
-            v = int(self.next_on_arc[u])
-            if v >= 0 and self.arc_clear(u):
-                moves.append((v, self.arc_length[u]))
+            v = after[u]
+            if v >= 0 and g[u] + arc[u] < g[v] and self.arc_clear(u):
+                g[v] = g[u] + arc[u]
+                previous[v] = u
+                heapq.heappush(heap, (g[v] + ahead[v], v))
             if u % 4 in (0, 3):  # u departs along its tangent (forward from a, back from b)
                 k = u // 4
-                moves.append((4 * k + 2 if u % 4 == 0 else 4 * k + 1, self.length[k]))
-            for v, w in moves:
-                if g[u] + w < g[v]:
-                    g[v] = g[u] + w
+                v = 4 * k + 2 if u % 4 == 0 else 4 * k + 1
+                if g[u] + length[k] < g[v]:
+                    g[v] = g[u] + length[k]
                     previous[v] = u
-                    heapq.heappush(heap, (g[v] + float(np.hypot(*(self.point[v] - goal))), v))
+                    heapq.heappush(heap, (g[v] + ahead[v], v))
         return None
 
     @staticmethod
-    def _trace(previous: np.ndarray, u: int) -> list[int]:
+    def _trace(previous: list[int], u: int) -> list[int]:
         order = [u]
         while previous[order[-1]] >= 0:
-            order.append(int(previous[order[-1]]))
+            order.append(previous[order[-1]])
         return order[::-1]
 
 
