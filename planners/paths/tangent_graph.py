@@ -175,7 +175,7 @@ def _clear(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     lines = shapely.linestrings(np.stack([a, b], axis=1))
     same = np.all(a == b, axis=1)
     lines[same] = shapely.points(a[same])
-    which, piece = world.memo[key].query(lines)
+    which, piece = world.memo[key].query(lines, predicate="intersects")
     limit = world.clearance - CLEAR_TOLERANCE
     reach = np.maximum(np.nextafter(limit + world.radii[piece], -np.inf), 0.0)
     clear[which[shapely.dwithin(lines[which], world.cores[piece], reach)]] = False
