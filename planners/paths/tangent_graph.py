@@ -21,10 +21,11 @@ A* with the straight-line heuristic searches it. The geodesic's length is the op
 returned polyline circumscribes each arc with the fewest tangent segments whose extra length
 keeps the whole path within ARC_TARGET of it, so it stays outside every circle it wraps and
 is checked exactly by the World; then corners are merged while it stays within LENGTH_TARGET.
-Where a piece reaches the bounds, the points where the bounds cross the pieces' outline (drawn a
-hair outside) join the graph too: a path may bend there or run along a bound. A search that
-exhausts the graph proves start and goal lie in different components of the free space (up to
-the arcs' sampling, and, along the bounds, up to that hair).
+The bounds are convex, so where they cross a piece the free space has a convex corner, never a
+bend of a shortest path; tangents and arcs are only kept inside the bounds. A search that
+exhausts the graph proves start and goal lie in different components of the free space, up to
+the arcs' sampling and one case left out: a passage between a piece and a bound too narrow for
+the straight tangents, where the path would have to run along the bound.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ import shapely
 
 from planners.geometry.polyline import path_length
 from planners.geometry.world import CLEAR_TOLERANCE, World
-from planners.paths.roadmap import grown_union
 from planners.paths.vertex_merge import merge_vertices
 
 # The polyline may be this much longer than the geodesic (the old auto's vertex merge allowed
@@ -123,22 +123,6 @@ def _inner(world: World) -> tuple:
             shapely.prepare(eroded)
             world.memo[key] = (union, eroded)
     return world.memo[key]
-
-
-def _bound_points(world: World) -> np.ndarray:
-    """Where the bounds meet the pieces' outline (drawn a hair outside the true one, so the
-    points are free): a shortest path may bend there, or run along a bound between two. Only
-    when some piece reaches the bounds (else none)."""
-    if not len(world.radii):
-        return np.zeros((0, 2))
-    box = shapely.bounds(world.cores).reshape(-1, 4)
-    grow = (world.radii + world.clearance)[:, None]
-    if not (np.any(box[:, :2] - grow <= world.bounds_min)
-            or np.any(box[:, 2:] + grow >= world.bounds_max)):
-        return np.zeros((0, 2))
-    edge = shapely.box(*world.bounds_min, *world.bounds_max).exterior
-    points = shapely.get_coordinates(shapely.intersection(edge, grown_union(world).boundary))
-    return np.unique(points, axis=0).reshape(-1, 2)
 
 
 def apart(world: World, start, goal) -> bool:
@@ -272,16 +256,13 @@ def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi) -> list[Tangent
 
 
 def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents, Circles]:
-    """Circles 0 (start) and n-1 (goal) are points, then the points where the bounds meet the
-    pieces (_bound_points), then the exposed vertex circles. The clear tangents between them,
-    start and goal with one sense only."""
+    """Circles 0 (start) and n-1 (goal) are points; the rest are the exposed vertex circles.
+    The clear tangents between them, start and goal with one sense only."""
     keep = _exposed(world, circles)
-    bound = _bound_points(world)
-    nothing, full = np.zeros(len(bound)), np.full(len(bound), TWO_PI)
-    every = Circles(np.vstack([start, bound, circles.centre[keep], goal]),
-                    np.concatenate([[0.0], nothing, circles.radius[keep], [0.0]]),
-                    np.concatenate([[0.0], nothing, circles.cone_start[keep], [0.0]]),
-                    np.concatenate([[TWO_PI], full, circles.cone_span[keep], [TWO_PI]]))
+    every = Circles(np.vstack([start, circles.centre[keep], goal]),
+                    np.concatenate([[0.0], circles.radius[keep], [0.0]]),
+                    np.concatenate([[0.0], circles.cone_start[keep], [0.0]]),
+                    np.concatenate([[TWO_PI], circles.cone_span[keep], [TWO_PI]]))
     n = len(every.radius)
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     i, j = np.triu_indices(n, k=1)
