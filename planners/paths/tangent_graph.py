@@ -7,15 +7,19 @@ pieces runs along straight segments tangent to these circles (an offset edge is 
 outer bitangent of two neighbouring vertices) and along the circles' arcs between tangent
 points. So the graph is built in bulk:
 
-- circles: every core vertex with its cone; those whose whole cone arc lies deep inside other
-  pieces are dropped (proven: each sample of the arc is inside another piece by more than the
-  arc's distance to the next sample);
+- circles: every core vertex with its cone; those whose whole cone arc lies inside the pieces'
+  union are dropped (proven: samples of the arc at most COVER_SAMPLE_M apart all lie in the
+  union, drawn inside the true outline, eroded by COVER_SAMPLE_M);
 - tangents: the four oriented bitangents of every pair of circles (numpy), kept when each
   tangent point lies in its vertex's cone (the line touches the piece from outside) and in
-  the bounds; the survivors are checked exactly by the World in one vectorised query;
+  the bounds; those that meet the union drawn inside are blocked for sure, the rest get the
+  World's exact clearance test (_clear), all in bulk;
 - arcs: on each circle, per turning sense, consecutive tangent points are chained by the arc
-  between them, checked at points no more than ARC_SAMPLE_M apart (the returned polyline is
+  between them, screened at points no more than ARC_SAMPLE_M apart (the returned polyline is
   then checked exactly, and an arc it cannot clear is removed and the search repeated).
+
+Start and goal in different parts of the bounds minus the union drawn inside are refused
+before any of this (`apart`): that region holds the whole free space.
 
 A* with the straight-line heuristic searches it. The geodesic's length is the optimum; the
 returned polyline circumscribes each arc with the fewest tangent segments whose extra length
@@ -50,7 +54,7 @@ LENGTH_TARGET, ARC_TARGET = 1.00095, 1.0004
 ARC_SAMPLE_M, ARC_SAMPLES = 0.05, 24
 COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
-CONE_TOLERANCE = 1e-9  # radians: a tangent along an offset edge lies on both cones' borders
+CONE_TOLERANCE = 1e-9  # (a sine) a tangent along an offset edge lies on both cones' borders
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
