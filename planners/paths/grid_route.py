@@ -1,4 +1,4 @@
-"""Which aisles: a grid search over the free space, for worlds too large for the corner roadmap.
+"""Which aisles: a grid search over the free space, for worlds too large for the tangent graph.
 
 The configuration-space pieces grown by the clearance (roadmap.grown_union: drawn a hair
 outside the true curve) are rasterised onto square cells, filled, outlined and dilated by one

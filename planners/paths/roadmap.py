@@ -14,7 +14,7 @@ import shapely
 
 from planners.geometry.world import World, bounding_box
 
-QUAD_SEGMENTS = 8  # per quarter circle of a grown outline: nodes lie at most 1.1 % further out
+QUAD_SEGMENTS = 8  # per quarter circle of a grown outline: at most 1.1 % further out
 
 
 def obstacle_boxes(obstacles) -> np.ndarray:
