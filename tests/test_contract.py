@@ -595,7 +595,11 @@ def test_readme_answers_are_identical(tmp_path):
     path.margin_relaxed (empty for the README example), checked the same way. Issue 23 (item 6)
     added footprint.source and made each order edge's length its NURBS's arc length and each
     node's allowedDeviationXY fit the corridors beside it; the new file was checked to equal the
-    old one with those three keys removed, everywhere.
+    old one with those three keys removed, everywhere. Issue 21 replaced auto's
+    planner by the exact tangent graph: the example's path is now the polyline round the exact
+    geodesic (6 vertices, 1.70054 m, within 0.081 % of the optimum 1.69916 m; it was 5 vertices,
+    1.70131 m, 0.127 % long), so every schedule and trajectory changed, and path.optimum_length_m
+    was added (the only key added or removed).
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

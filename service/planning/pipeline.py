@@ -220,6 +220,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
             "planner": path.planner,
             "planning_time_s": path.planning_time_s,
             "margin_relaxed": [asdict(r) for r in relaxed],
+            "optimum_length_m": path.optimum_length,
             "bounds": {"min": list(world.bounds_min), "max": list(world.bounds_max)},
         },
         "legs": legs,
