@@ -10,8 +10,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
-from planners.control.base import WheelSchedule, rollout
+from planners.control.base import WheelSchedule, rollout, twist_displacement
+from planners.geometry.footprint import core_geometry
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot import kinematics
@@ -20,6 +22,10 @@ from planners.robot.motion_profile import rest_to_rest_time
 
 DIRECTION_CHANGE_DEG = 5.0  # a turn of the travel direction larger than this counts as a change
 SAMPLE_SPACING_M = 0.005  # spacing of the points at which deviation from the polyline is measured
+# A turning motion's clearance is measured at poses between which no point of the body moves
+# more than this; half of it is what can hide between two of them, so the certified bound is
+# within 1 mm of the truth.
+TURN_SAMPLE_M = 0.002
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,59 @@ def time_bounds(robot: Robot, start, goal, heading: float,
         rest_to_rest_time(float(np.linalg.norm(displacement)) + robot.k * turn, speed, accel))
 
 
+def certified_clearance(world: World, schedule: WheelSchedule, robot: Robot) -> float:
+    """A lower bound of the body's least distance to the obstacles along a motion that turns,
+    at most TURN_SAMPLE_M / 2 below the truth; inf without obstacles.
+
+    Within an interval the body twist is constant, so every point q of the outline moves at the
+    constant speed |v + w x q| <= |v| + |w| reach: the poses are sampled so that no point moves
+    more than TURN_SAMPLE_M between two, and as every point has covered the same share of its
+    path at any instant, a pose in between is within TURN_SAMPLE_M / 2 of one of them for all
+    points at once. The exact part-to-piece distances at the samples (a GEOS distance of each
+    turned convex core, minus the radii), less that half, bound the clearance from below, and
+    their least is at most TURN_SAMPLE_M / 2 above it.
+    """
+    if not len(world.pieces):
+        return math.inf
+    roll = rollout(schedule, robot)
+    twist = kinematics.forward(robot, schedule.speeds)
+    reach = world.footprint.reach
+    travel = np.linalg.norm(twist[:, :2], axis=1) + np.abs(twist[:, 2]) * reach
+    counts = np.maximum(1, np.ceil(travel * schedule.durations / TURN_SAMPLE_M)).astype(int)
+    which = np.repeat(np.arange(len(counts)), counts)
+    tau = (np.concatenate([np.arange(c) for c in counts]) / counts[which]) * schedule.durations[
+        which]
+    local = twist_displacement(twist[which], tau)
+    theta = roll.headings[which]
+    c, s = np.cos(theta), np.sin(theta)
+    x = roll.positions[which] + np.column_stack([c * local[:, 0] - s * local[:, 1],
+                                                 s * local[:, 0] + c * local[:, 1]])
+    yaw = theta + twist[which, 2] * tau
+    x, yaw = np.vstack([x, roll.positions[-1]]), np.append(yaw, roll.headings[-1])
+    pieces = np.asarray([core_geometry(piece.core) for piece in world.pieces])
+    piece_radii = np.array([piece.radius for piece in world.pieces])
+    tree = shapely.STRtree(pieces)
+    best = math.inf
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    for part in world.footprint.parts:
+        core = np.asarray(part.core, dtype=float)
+        pts = np.stack([cy[:, None] * core[:, 0] - sy[:, None] * core[:, 1] + x[:, 0:1],
+                        sy[:, None] * core[:, 0] + cy[:, None] * core[:, 1] + x[:, 1:2]], axis=2)
+        if len(core) == 1:
+            bodies = shapely.points(pts[:, 0])
+        elif len(core) == 2:
+            bodies = shapely.linestrings(pts)
+        else:
+            bodies = shapely.polygons(shapely.linearrings(pts))
+        limit = world.clearance + part.radius + float(piece_radii.max()) + 1.0
+        body, piece = tree.query(bodies, predicate="dwithin", distance=limit)
+        if len(body):
+            gaps = (shapely.distance(bodies[body], pieces[piece]) - part.radius
+                    - piece_radii[piece])
+            best = min(best, float(gaps.min()))
+    return best - 0.5 * TURN_SAMPLE_M
+
+
 def densify(positions: np.ndarray, spacing: float = SAMPLE_SPACING_M) -> np.ndarray:
     """Points along a piecewise-straight trajectory no further apart than spacing."""
     out = [positions[:1]]
@@ -115,20 +174,23 @@ def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World 
 
     With the heading held every interval is a straight move of the body, so the clearance along
     the motion is exact: the world's configuration-space distance of each move between
-    consecutive interval boundaries. A controller that states its clearance (a turning motion's
-    lower bound, Motion.stated_clearance) is reported with what it states.
+    consecutive interval boundaries. A motion that turns is reported with its certified lower
+    bound (certified_clearance), or with what its controller states it to be (the same bound,
+    Motion.stated_clearance, so it is not computed twice).
     """
     roll = rollout(schedule, robot)
     steps = np.linalg.norm(np.diff(roll.positions, axis=0), axis=1)
     clearance = keeps = None
-    # The world's pieces are for the held heading: a turning motion's clearance is its
-    # controller's to state (planners/control/optimal.py bounds it), not measured here.
-    if world is not None and np.max(np.abs(roll.headings - world.heading)) <= 1e-9:
-        clearance = float(np.min(world.segments_clearance(roll.positions[:-1],
-                                                          roll.positions[1:])))
-        keeps = bool(clearance >= world.clearance - 1e-9)
     if stated_clearance is not None:
         clearance, keeps = stated_clearance
+    elif world is not None:
+        # The world's pieces are for the held heading: a turning motion gets its bound.
+        if np.max(np.abs(roll.headings - world.heading)) <= 1e-9:
+            clearance = float(np.min(world.segments_clearance(roll.positions[:-1],
+                                                              roll.positions[1:])))
+        else:
+            clearance = certified_clearance(world, schedule, robot)
+        keeps = bool(clearance >= world.clearance - 1e-9)
     return ScheduleMetrics(
         duration_s=schedule.duration,
         distance_m=float(np.sum(steps)),

@@ -36,6 +36,7 @@ is slower, or the returned motion does not keep the clearance (checked exactly o
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import time
@@ -52,11 +53,11 @@ from planners.control.base import (
     WheelSchedule,
     downsample,
     rollout,
-    twist_displacement,
 )
 from planners.control.direct import DirectController, diamond_limits, least_time
+from planners.control.metrics import TURN_SAMPLE_M, certified_clearance
 from planners.errors import InvalidParameter
-from planners.geometry.footprint import Footprint, core_geometry
+from planners.geometry.footprint import Footprint
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import CLEAR_TOLERANCE, World
 from planners.paths.tightening import separating_halfplanes
@@ -69,15 +70,24 @@ MIN_WIDTH_M = 0.02  # a region thinner than this has its leg split
 SPLITS = 1
 INTERVALS_PER_LEG = 4  # measured on 20 suite paths (docs/benchmarks.md): 3 failed on 7, 4 on
 # none at the same durations as 6 and 8 (8 failed once), and fatrop converges far more often
-FREE_INTERVAL_S = 0.15  # free heading: about this long per interval (the yaw turns within one)
-H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 0.25
+FREE_INTERVAL_S = 0.3  # turning: about this long per interval (short ones where it turns: the
+# sagitta bound keeps h |w| <= sqrt(8 SAGITTA_M / reach), 0.15 rad for the default body)
+H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 0.6
 ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share solvers
 CACHE_SIZE = 16
-TURN_SAMPLE_M = 0.002
-GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
 REGION_MARGIN_M = 1e-5  # regions shrunk by this, so solver tolerance cannot cost clearance
+SAGITTA_M = 4e-3  # turning: how far an interval's arc may bulge past the chord of its ends
+TURN_SAMPLES = 33  # headings at which a vertex row is tried against its region
+TURN_RANGE = math.pi / 4  # turning, the heading stays within this of the held one (and of the
+# goal heading): a body axis lines up with any direction within 45 degrees
+TURN_MARGIN_M = SAGITTA_M + 0.5 * TURN_SAMPLE_M + REGION_MARGIN_M
+SMOOTH = 1e-2  # |x| as sqrt(x^2 + SMOOTH^2) in the sagitta: above it, and well conditioned
+TIE_WEIGHT = 1e-4  # s per rad^2 of final turn, when the final heading is free
+GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
 LIMIT_MARGIN = 1e-5  # wheel limits likewise (1e-7 let IPOPT overshoot the speed cap once)
 SAME_TIME = 1e-6  # relative: an optimum this close to direct's time is direct's (solver tol)
+SAME_TIME_S = 1e-4  # two motions this close in duration are equally fast (the tie-break cost)
+FINAL_HEADINGS = ("goal", "free")
 SOLVER_CHAINS = {"ipopt": ("ipopt",), "fatrop": ("fatrop",), "auto": ("fatrop", "ipopt")}
 FATROP_MAX_ITER = 150  # fatrop converged within ~60 iterations whenever it converged
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
@@ -86,6 +96,9 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
+TURNING_SOLVER = "fatrop"  # turning, by default: IPOPT took 10-45 s where fatrop stopped at its
+# cap on cluttered suite worlds (a busy machine), so a failed turning solve costs fatrop's cap
+TURNING_GUESSES = ("legs", "held")  # the warm starts tried, in order, until one is used
 
 
 @dataclass(frozen=True)
@@ -105,19 +118,28 @@ class OptimalStats:
     duration_s: float  # of the returned motion
     direct_duration_s: float
     min_clearance_m: float | None  # of the returned motion (a lower bound when it turns)
+    final_heading: str = "goal"  # asked for: "goal" (goal.theta, else the start's) or "free"
+    final_heading_rad: float = 0.0  # where the returned motion ends
+    heading_reason: str | None = None  # turning asked for, the held optimum returned: why
+    warm_start: str = "direct"  # what the returned motion was solved from
 
 
 @dataclass(frozen=True)
 class Corridor:
-    """One convex region per leg of `points` (the path, thin legs split): n . p >= offset for
-    each of its (padded) rows."""
+    """One convex region per leg of `points` (the path, thin legs split):
+    n . p + alpha cos(theta) + beta sin(theta) >= offset for each of its (padded) rows. With
+    the heading held alpha = beta = 0 (a row of the reference point); turning, a row is one
+    vertex q of one body part, alpha = n . q and beta = n x q, so the term is n . R(theta) q."""
 
     normals: np.ndarray  # (J, R, 2)
     offsets: np.ndarray  # (J, R)
     points: np.ndarray  # (J + 1, 2)
+    alpha: np.ndarray  # (J, R)
+    beta: np.ndarray  # (J, R)
 
 
-def corridor(world: World | None, path: Polyline) -> Corridor:
+def corridor(world: World | None, path: Polyline,
+             turn: tuple[float, float] | None = None) -> Corridor:
     """Per leg, the separating half-planes of every piece that could reach its box, and the box.
 
     A point of the box is within sqrt(2) BOX_M of the leg, so pieces further than the clearance
@@ -127,7 +149,9 @@ def corridor(world: World | None, path: Polyline) -> Corridor:
     that crosses between two pieces (touching one at each end, an S-bend of a taut path) lies on
     two opposite rows, a region of zero width. Each end third lies on one of the rows, on its
     own side, and the middle third is clear of both, so its region spans the line and overlaps
-    both neighbours (halves would meet only on the line).
+    both neighbours (halves would meet only on the line). `turn` (the lowest and highest heading
+    from the held one): the rows of the body's vertices at any heading in it (_turning_rows),
+    the legs split as for the held heading.
     """
     rows, points = [], [path.points[0]]
     pending = [(a, b, 0) for a, b in path.legs][::-1]
@@ -138,37 +162,41 @@ def corridor(world: World | None, path: Polyline) -> Corridor:
             cuts = a + np.linspace(0.0, 1.0, 4)[:, None] * (b - a)
             pending += [(cuts[i], cuts[i + 1], depth + 1) for i in (2, 1, 0)]
             continue
-        rows.append(leg)
+        rows.append(_turning_rows(world, a, b, turn) if turn is not None else [
+            (n, off, 0.0, 0.0) for n, off in leg])
         points.append(b)
     width = ROW_QUANTUM * math.ceil(max(len(r) for r in rows) / ROW_QUANTUM)
     normals = np.zeros((len(rows), width, 2))
     offsets = np.full((len(rows), width), -1.0)  # padding: 0 >= -1
+    alpha, beta = np.zeros((len(rows), width)), np.zeros((len(rows), width))
     for j, leg in enumerate(rows):
-        for i, (n, off) in enumerate(leg):
-            normals[j, i], offsets[j, i] = n, off
-    return Corridor(normals, offsets, np.array(points))
+        for i, (n, off, al, be) in enumerate(leg):
+            normals[j, i], offsets[j, i], alpha[j, i], beta[j, i] = n, off, al, be
+    return Corridor(normals, offsets, np.array(points), alpha, beta)
+
+
+def _box(a: np.ndarray, b: np.ndarray):
+    """The rows of the box around a leg and its corners."""
+    unit = (b - a) / np.linalg.norm(b - a)
+    side = np.array([-unit[1], unit[0]])
+    box = [(unit, unit @ a - BOX_M), (-unit, -unit @ b - BOX_M),
+           (side, side @ a - BOX_M), (-side, -side @ a - BOX_M)]
+    corners = np.array([np.linalg.solve(np.array([box[i][0], box[j][0]]),
+                                        [box[i][1], box[j][1]])
+                        for i, j in ((0, 2), (2, 1), (1, 3), (3, 0))])
+    return box, corners
 
 
 def _leg_rows(world: World | None, a: np.ndarray, b: np.ndarray):
     """(rows, region) of one leg: the box and the touching separating half-planes; region is
     the polygon they cut out (the box without a world), None when that is empty."""
-    unit = (b - a) / np.linalg.norm(b - a)
-    side = np.array([-unit[1], unit[0]])
-    box = [(unit, unit @ a - BOX_M), (-unit, -unit @ b - BOX_M),
-           (side, side @ a - BOX_M), (-side, -side @ a - BOX_M)]
-    corners = [np.linalg.solve(np.array([box[i][0], box[j][0]]), [box[i][1], box[j][1]])
-               for i, j in ((0, 2), (2, 1), (1, 3), (3, 0))]
+    box, corners = _box(a, b)
     region = shapely.Polygon(corners)
     if world is None or not len(world.radii):
         return box, region
     reach = world.clearance + math.sqrt(2.0) * BOX_M
     planes = [(n, off) for _, n, off in separating_halfplanes(world, np.array([a, b]), reach)]
-    span = 4.0 * BOX_M + float(np.max(np.abs(corners)))
-    for n, off in planes:
-        foot, along = n * off, np.array([-n[1], n[0]]) * span
-        half = shapely.Polygon([foot - along, foot + along, foot + along + n * 2 * span,
-                                foot - along + n * 2 * span])
-        region = region.intersection(half)
+    region = _cut(region, planes, corners)
     if region.is_empty:  # the leg is not clear: keep every row, the solve will fail
         return box + planes, None
     vertices = shapely.get_coordinates(region)
@@ -180,11 +208,85 @@ def _leg_rows(world: World | None, a: np.ndarray, b: np.ndarray):
     return kept, region
 
 
-def _shrunk(lanes: Corridor, path: Polyline) -> np.ndarray:
+def _cut(region, planes, corners: np.ndarray):
+    """The polygon `region` cut by the half-planes n . p >= off."""
+    span = 4.0 * BOX_M + float(np.max(np.abs(corners)))
+    for n, off in planes:
+        foot, along = n * off, np.array([-n[1], n[0]]) * span
+        half = shapely.Polygon([foot - along, foot + along, foot + along + n * 2 * span,
+                                foot - along + n * 2 * span])
+        region = region.intersection(half)
+    return region
+
+
+def _turning_rows(world: World | None, a: np.ndarray, b: np.ndarray,
+                  turn: tuple[float, float]) -> list:
+    """The box (rows of the reference point) and, per body part and nearby obstacle piece, the
+    half-plane that separates them with the heading held, as a row per vertex of the part.
+
+    A separating row n . p >= off of the part's configuration-space piece at the held heading
+    is the obstacle's supporting line pushed out by the radii and the clearance; the part at any
+    pose keeps that distance when each of its core's vertices q does: n . (p + R(theta) q) >=
+    off + min_q n . R(theta0) q. With the heading in `turn` (radians from the held one, lowest
+    and highest) a vertex moves at most rho = 2 |q| sin(max |turn| / 2), so pieces are taken
+    that much further out, and at any heading the reference point stays in the held region with
+    its rows let out by the largest rho: a vertex row that every corner of that polygon meets
+    at every heading in range cannot bind and is left out."""
+    box, corners = _box(a, b)
+    rows = [(n, off, 0.0, 0.0) for n, off in box]
+    if world is None or not len(world.radii):
+        return rows
+    widest = max(abs(turn[0]), abs(turn[1]))
+    sizes = [float(np.max(np.linalg.norm(np.asarray(p.core, dtype=float), axis=1)))
+             for p in world.footprint.parts]
+    rho = 2.0 * max(sizes) * math.sin(min(widest, math.pi) / 2)
+    held_reach = world.clearance + math.sqrt(2.0) * BOX_M + rho + TURN_MARGIN_M
+    planes = [(n, off - rho) for _, n, off in separating_halfplanes(world, np.array([a, b]),
+                                                                   held_reach)]
+    outer = _cut(shapely.Polygon(corners), planes, corners)
+    if outer.is_empty:
+        return rows
+    vertices = shapely.get_coordinates(outer)
+    angles = world.heading + np.linspace(turn[0], turn[1], TURN_SAMPLES)
+    step = (turn[1] - turn[0]) / (TURN_SAMPLES - 1)
+    for k, part in enumerate(world.footprint.parts):
+        core = np.asarray(part.core, dtype=float)
+        reach = world.clearance + math.sqrt(2.0) * BOX_M + rho + TURN_MARGIN_M
+        held = part.turned(world.heading)
+        for _, n, off in separating_halfplanes(_part_world(world, k), np.array([a, b]), reach):
+            offset = off + float(np.min(held @ n))
+            for q in core:
+                alpha, beta = float(n @ q), float(n[1] * q[0] - n[0] * q[1])
+                # min over the range of alpha cos + beta sin, sampled, less what hides between
+                least = float(np.min(alpha * np.cos(angles) + beta * np.sin(angles)))
+                least -= np.hypot(alpha, beta) * step * step / 8
+                if np.min(vertices @ n) + least >= offset + TURN_MARGIN_M:
+                    continue
+                rows.append((n, offset, alpha, beta))
+    return rows
+
+
+@functools.lru_cache(maxsize=16)
+def _part_world(world: World, part: int) -> World:
+    """The world's configuration-space pieces of one body part (they are stored part by part
+    for each obstacle piece), for the separating rows of that part alone."""
+    parts = world.footprint.parts
+    one = copy.copy(world)
+    object.__setattr__(one, "footprint", Footprint(world.footprint.kind, (parts[part],)))
+    object.__setattr__(one, "cores", world.cores[part::len(parts)])
+    object.__setattr__(one, "radii", world.radii[part::len(parts)])
+    one._index()
+    return one
+
+
+def _shrunk(lanes: Corridor, path: Polyline, turning: bool) -> np.ndarray:
     """The offsets raised by REGION_MARGIN_M, but not past the ends of the region's own leg (a
     taut path's start, goal and corners lie on rows, and where two regions meet only at the
     corner, shrinking both would leave no way through); never lowered, which would give up
-    the clearance."""
+    the clearance. Turning, raised by TURN_MARGIN_M in full: what an interval's arc may bulge
+    past its ends' chord, and the certification's half sample."""
+    if turning:
+        return lanes.offsets + TURN_MARGIN_M
     ends = np.minimum(np.einsum("jrd,jd->jr", lanes.normals, path.points[:-1]),
                       np.einsum("jrd,jd->jr", lanes.normals, path.points[1:]))
     return np.maximum(lanes.offsets, np.minimum(lanes.offsets + REGION_MARGIN_M, ends))
@@ -199,6 +301,7 @@ class Shape:
     rows: int
     solver: str
     max_iter: int
+    final_free: bool = False  # turning: the final heading is left to the solve
 
 
 @dataclass(frozen=True)
@@ -229,6 +332,15 @@ def _step(free: bool, x, u):
     return ca.vertcat(p + move, theta + turn, twist + h * accel)
 
 
+def _sagitta(x, u, reach):
+    """How far the arc of any point of the body in one interval (its midpoint twist held) can
+    bulge past the chord of its ends: rho (1 - cos(phi / 2)) <= h^2 |w| (|v| + |w| reach) / 8
+    for the arc of radius rho = speed / |w| and angle phi = h |w| (smoothed at zero)."""
+    mid, h = x[3:6] + 0.5 * u[3] * u[0:3], u[3]
+    turn = ca.sqrt(mid[2] * mid[2] + SMOOTH ** 2)
+    return h * h * turn * (ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2) + turn * reach) / 8
+
+
 def sizes(free: bool) -> tuple[int, int, int]:
     """State, control and velocity sizes: (p, v), (a, h) held; (p, yaw, twist), (accel, h) free."""
     return (6, 4, 3) if free else (4, 3, 2)
@@ -240,7 +352,12 @@ def build(shape: Shape) -> Nlp:
 
     Parameters: start and goal states (fixed by constraints, not bounds: fatrop treats equal
     bounds as two inequalities), the regions' rows and the wheel maps divided by the speed and
-    the acceleration limit (so the wheel rows are bounded by +-1).
+    the acceleration limit (so the wheel rows are bounded by +-1); turning, the rows' heading
+    terms and the body's reach too. Turning, every node but the fixed two keeps each vertex row
+    of the regions of both intervals it ends and starts, and every interval's sagitta is at
+    most SAGITTA_M, so each body point's arc stays within SAGITTA_M of its region: the rows are
+    raised by that (_shrunk). A free final heading is drawn toward the start's by a small cost
+    (TIE_WEIGHT), so that of two equally fast ends the one that turns less is taken.
     """
     began = time.perf_counter()
     nx, nu, nv = sizes(shape.free)
@@ -249,15 +366,20 @@ def build(shape: Shape) -> Nlp:
     start, goal = ca.SX.sym("start", nx), ca.SX.sym("goal", nx)
     normals = ca.SX.sym("normals", regions * shape.rows, 2)
     offsets = ca.SX.sym("offsets", regions * shape.rows)
+    turns = ca.SX.sym("turns", regions * shape.rows, 2 if shape.free else 0)
+    reach = ca.SX.sym("reach", 1 if shape.free else 0)
     # Held, the rear wheels repeat the front ones (RL = FR, RR = FL): duplicate active rows
     # break IPOPT's constraint qualification, so only the two distinct rows are kept.
     wheels = 4 if shape.free else 2
     speed_map = ca.SX.sym("speed_map", wheels, nv)
     accel_map = ca.SX.sym("accel_map", wheels, nv)
 
-    def inside(j, point):
+    def inside(j, x):
         rows = slice(int(j) * shape.rows, (int(j) + 1) * shape.rows)
-        return ca.mtimes(normals[rows, :], point) - offsets[rows]
+        value = ca.mtimes(normals[rows, :], x[0:2]) - offsets[rows]
+        if shape.free:
+            value += ca.mtimes(turns[rows, :], ca.vertcat(ca.cos(x[2]), ca.sin(x[2])))
+        return value
 
     xs = [ca.SX.sym(f"x{k}", nx) for k in range(n + 1)]
     us = [ca.SX.sym(f"u{k}", nu) for k in range(n)]
@@ -275,22 +397,28 @@ def build(shape: Shape) -> Nlp:
         if k == 0:
             add(x - start, 0.0, 0.0)
         else:
-            add(inside(phase[k - 1], x[0:2]), 0.0, ca.inf)
+            add(inside(phase[k - 1], x), 0.0, ca.inf)
             add(ca.mtimes(speed_map, x[nx - nv:]), -1.0, 1.0)
             if phase[k] != phase[k - 1]:
-                add(inside(phase[k], x[0:2]), 0.0, ca.inf)
+                add(inside(phase[k], x), 0.0, ca.inf)
         # The arc's middle control point; not for k = 0, where it is the fixed start (as the
         # last node is the fixed goal, with no row either): a row on a fixed point repeats the
         # equality's gradient, and a taut path's start and goal lie on rows.
         if not shape.free and k > 0:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
+        if shape.free:
+            add(_sagitta(x, u, reach), -ca.inf, SAGITTA_M)
         add(ca.mtimes(accel_map, u[:nv]), -1.0, 1.0)
         cost += u[nu - 1]
-    add(xs[n] - goal, 0.0, 0.0)
+    if shape.final_free:
+        add(ca.vertcat(xs[n][0:2] - goal[0:2], xs[n][3:] - goal[3:]), 0.0, 0.0)
+        cost += TIE_WEIGHT * (xs[n][2] - start[2]) ** 2
+    else:
+        add(xs[n] - goal, 0.0, 0.0)
     variables = [v for k in range(n) for v in (xs[k], us[k])] + [xs[n]]
     nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*g),
-           "p": ca.vertcat(start, goal, ca.vec(normals), offsets, ca.vec(speed_map),
-                           ca.vec(accel_map))}
+           "p": ca.vertcat(start, goal, ca.vec(normals), offsets, ca.vec(turns), reach,
+                           ca.vec(speed_map), ca.vec(accel_map))}
     if shape.solver == "ipopt":
         options = {"print_time": False, "error_on_fail": False,
                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": shape.max_iter,
@@ -302,13 +430,6 @@ def build(shape: Shape) -> Nlp:
                    "fatrop": {"print_level": 0, "max_iter": shape.max_iter, **FATROP_OPTIONS}}
     solver = ca.nlpsol("optimal", shape.solver, nlp, options)
     return Nlp(solver, np.array(lbg), np.array(ubg), 1000.0 * (time.perf_counter() - began))
-
-
-@functools.lru_cache(maxsize=8)
-def turning_world(world: World) -> World:
-    """The same obstacles for the disc that holds the body at every yaw."""
-    return World(world.bounds_min, world.bounds_max, world.obstacles,
-                 Footprint.circle(world.footprint.reach), world.clearance)
 
 
 def _leg_times(path: Polyline, robot: Robot, heading: float) -> np.ndarray:
@@ -351,55 +472,85 @@ def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[i
     return np.array(p), np.array(v), np.array(a), np.array(h)
 
 
-def _warm_start(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
-                free: bool, goal_heading: float) -> np.ndarray:
-    """Direct's motion as the NLP's variables, in stage order."""
+def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
+    """Direct's motion as the held NLP's variables, in stage order."""
     p, v, a, h = _direct_stages(path, robot, heading, counts)
-    if free:
-        times = np.concatenate([[0.0], np.cumsum(h)])
-        theta = np.interp(times, [0.0, times[-1]], [heading, goal_heading])
-        theta += _axis_offset(path, heading) * np.sin(np.pi * times / times[-1])
-        c, s = np.cos(theta), np.sin(theta)
-        body = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]])
-        twist = np.column_stack([body, np.gradient(theta, times)])
-        twist[0] = twist[-1] = 0.0
-        states, accel = np.column_stack([p, theta, twist]), np.diff(twist, axis=0) / h[:, None]
-    else:
-        states, accel = np.column_stack([p, v]), a
-    controls = np.column_stack([accel, h])
-    return np.concatenate([np.concatenate([s, c]) for s, c in zip(states, controls, strict=False)]
+    return _stacked(np.column_stack([p, v]), np.column_stack([a, h]))
+
+
+def _stacked(states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    return np.concatenate([np.concatenate([s, c]) for s, c in zip(states, controls,
+                                                                   strict=False)]
                           + [states[-1]])
 
 
-def _axis_offset(path: Polyline, heading: float) -> float:
-    """The turn (within +-45 degrees) that lines a body axis up with the start-goal chord.
-
-    A guess that turns breaks the symmetry between turning either way, at which the solver
-    would otherwise stay with the heading held."""
-    chord = path.points[-1] - path.points[0]
-    angle = math.atan2(chord[1], chord[0]) - heading
-    return float((angle + math.pi / 4) % (math.pi / 2) - math.pi / 4)
+def _held_stages(solution: np.ndarray):
+    """A held solution's node positions, velocities, interval accelerations and durations."""
+    stages = solution[:-4].reshape(-1, 7)
+    p = np.vstack([stages[:, 0:2], solution[-4:-2]])
+    v = np.vstack([stages[:, 2:4], solution[-2:]])
+    return p, v, stages[:, 4:6], stages[:, 6]
 
 
-def _variable_bounds(world: World | None, counts, free: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Positions in the world's bounds, durations in range."""
+def _turning_guesses(base, path: Polyline, heading: float, goal_heading: float | None,
+                     counts: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """The turning NLP's warm starts: the held motion `base` (node positions, velocities,
+    interval accelerations and durations, INTERVALS_PER_LEG intervals per region) resampled at
+    each region's own intervals, with the heading held ("held", turning to the goal heading at
+    a steady rate when it differs) and with the heading that lines a body axis up with each leg
+    at the leg's middle ("legs": the body is fastest along its axes). goal_heading None: free,
+    the guess ends where it is headed."""
+    p, v, a, h = base
+    node_t = np.concatenate([[0.0], np.cumsum(h)])
+    edges = node_t[::INTERVALS_PER_LEG]
+    times = np.concatenate([[0.0]] + [np.linspace(t0, t1, c + 1)[1:] for t0, t1, c in zip(
+        edges[:-1], edges[1:], counts, strict=True)])
+    k = np.clip(np.searchsorted(node_t, times, side="right") - 1, 0, len(h) - 1)
+    tau = (times - node_t[k])[:, None]
+    pos, vel = p[k] + tau * v[k] + 0.5 * tau * tau * a[k], v[k] + tau * a[k]
+    pos[-1], vel[-1] = p[-1], 0.0
+    aligned = [heading + float((math.atan2(*(end - start)[::-1]) - heading + math.pi / 4)
+                               % (math.pi / 2) - math.pi / 4) for start, end in path.legs]
+    middles = 0.5 * (edges[:-1] + edges[1:])
+    end_held = heading if goal_heading is None else goal_heading
+    end_legs = aligned[-1] if goal_heading is None else goal_heading
+    knots = {"held": ([0.0, times[-1]], [heading, end_held]),
+             "legs": ([0.0, *middles, times[-1]], [heading, *aligned, end_legs])}
+    guesses = {}
+    for name, (knot_t, knot_theta) in knots.items():
+        theta = np.interp(times, knot_t, knot_theta)
+        c, s = np.cos(theta), np.sin(theta)
+        twist = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1],
+                                 np.gradient(theta, times)])
+        twist[0] = twist[-1] = 0.0
+        step = np.diff(times)
+        guesses[name] = _stacked(np.column_stack([pos, theta, twist]),
+                                 np.column_stack([np.diff(twist, axis=0) / step[:, None], step]))
+    return guesses
+
+
+def _variable_bounds(world: World | None, counts, free: bool,
+                     headings: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions in the world's bounds, headings in the corridor's range, durations in range."""
     nx, nu, _ = sizes(free)
     stage_lo, stage_hi = np.full(nx + nu, -np.inf), np.full(nx + nu, np.inf)
     if world is not None:
         stage_lo[0:2], stage_hi[0:2] = world.bounds_min, world.bounds_max
+    if headings is not None:
+        stage_lo[2], stage_hi[2] = headings
     stage_lo[-1], stage_hi[-1] = H_MIN, H_MAX_FREE if free else H_MAX_HELD
     n = sum(counts)
     return (np.concatenate([np.tile(stage_lo, n), stage_lo[:nx]]),
             np.concatenate([np.tile(stage_hi, n), stage_hi[:nx]]))
 
 
-def _held_schedule(solution: np.ndarray, n: int, robot: Robot, heading: float,
+def _held_schedule(solution: np.ndarray, robot: Robot, heading: float,
                    start: np.ndarray) -> WheelSchedule:
     """Each interval cut into ramp pieces at their midpoint speeds: the arc's points, exactly."""
-    stages = solution[:-4].reshape(n, 7)
+    _, vs, accels, hs = _held_stages(solution)
     wheel = kinematics.inverse(robot, np.eye(3)[:2]).T @ kinematics.rotation(-heading)
     durations, velocities = [], []
-    for v, a, h in zip(stages[:, 2:4], stages[:, 4:6], stages[:, 6], strict=True):
+    for v, a, h in zip(vs, accels, hs, strict=False):
         count = 1 if np.max(np.abs(wheel @ a)) * h < 1e-9 else math.ceil(h / RAMP_STEP_S)
         step = h / count
         durations += [step] * count
@@ -409,62 +560,33 @@ def _held_schedule(solution: np.ndarray, n: int, robot: Robot, heading: float,
                          heading=heading)
 
 
-def _free_schedule(solution: np.ndarray, n: int, robot: Robot, heading: float,
+def _free_schedule(solution: np.ndarray, robot: Robot, heading: float,
                    start: np.ndarray) -> WheelSchedule:
     """Each interval at its midpoint twist, which the NLP integrated on SE(2)."""
-    stages = solution[:-6].reshape(n, 10)
+    stages = solution[:-6].reshape(-1, 10)
     h = stages[:, 9]
     twist = stages[:, 3:6] + 0.5 * h[:, None] * stages[:, 6:9]
     return WheelSchedule(times=np.concatenate([[0.0], np.cumsum(h)]),
                          speeds=kinematics.inverse(robot, twist), start=start, heading=heading)
 
 
-def turning_clearance(world: World, schedule: WheelSchedule, robot: Robot) -> float:
-    """A lower bound of the body's least distance to the obstacles along a turning motion.
+@dataclass(frozen=True)
+class Attempt:
+    """One NLP solve and what came of it: the motion (None when the solver failed) and why it
+    cannot be used (None: it can)."""
 
-    Exact part-to-piece distances at poses between which no point of the body moves more than
-    TURN_SAMPLE_M, minus half of that; inf without obstacles.
-    """
-    if not len(world.pieces):
-        return math.inf
-    roll = rollout(schedule, robot)
-    twist = kinematics.forward(robot, schedule.speeds)
-    reach = world.footprint.reach
-    travel = (np.linalg.norm(twist[:, :2], axis=1) + np.abs(twist[:, 2]) * reach)
-    counts = np.maximum(1, np.ceil(travel * schedule.durations / TURN_SAMPLE_M)).astype(int)
-    which = np.repeat(np.arange(len(counts)), counts)
-    tau = (np.concatenate([np.arange(c) for c in counts]) / counts[which]) * schedule.durations[
-        which]
-    turn = twist[which, 2] * tau
-    local = twist_displacement(twist[which], tau)
-    theta = roll.headings[which]
-    c, s = np.cos(theta), np.sin(theta)
-    x = roll.positions[which] + np.column_stack([c * local[:, 0] - s * local[:, 1],
-                                                 s * local[:, 0] + c * local[:, 1]])
-    yaw = theta + turn
-    x, yaw = np.vstack([x, roll.positions[-1]]), np.append(yaw, roll.headings[-1])
-    pieces = [core_geometry(piece.core) for piece in world.pieces]
-    piece_radii = np.array([piece.radius for piece in world.pieces])
-    tree = shapely.STRtree(pieces)
-    best = math.inf
-    for part in world.footprint.parts:
-        core = np.asarray(part.core, dtype=float)
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        pts = np.stack([cy[:, None] * core[:, 0] - sy[:, None] * core[:, 1] + x[:, 0:1],
-                        sy[:, None] * core[:, 0] + cy[:, None] * core[:, 1] + x[:, 1:2]], axis=2)
-        if len(core) == 1:
-            bodies = shapely.points(pts[:, 0])
-        elif len(core) == 2:
-            bodies = shapely.linestrings(pts)
-        else:
-            bodies = shapely.polygons(shapely.linearrings(pts))
-        limit = world.clearance + part.radius + float(piece_radii.max()) + 1.0
-        body, piece = tree.query(bodies, predicate="dwithin", distance=limit)
-        if len(body):
-            gaps = (shapely.distance(bodies[body], np.asarray(pieces)[piece]) - part.radius
-                    - piece_radii[piece])
-            best = min(best, float(gaps.min()))
-    return best - 0.5 * TURN_SAMPLE_M
+    motion: WheelSchedule | None
+    reason: str | None
+    clearance: float | None
+    solution: np.ndarray | None
+    solver: str
+    iterations: int | None
+    status: str
+    solve_ms: float
+    build_ms: float
+    intervals: int
+    regions: int
+    guess: str
 
 
 @dataclass(frozen=True)
@@ -472,18 +594,23 @@ class OptimalController:
     """Minimum-time motion in the corridor around the path; see the module docstring.
 
     heading: "held" (the body keeps its heading) or "free" (it may turn; it ends at
-    goal_heading, or at the start heading when that is None).
+    goal_heading, or at the start heading when that is None, or, final_heading "free", at
+    whatever heading is fastest).
     """
 
     heading_mode: str = "held"
     goal_heading: float | None = None
     solver: str = DEFAULT_SOLVER
     max_iter: int = 300  # converged solves on the bench took <= 177 iterations (IPOPT)
+    final_heading: str = "goal"
     name = "optimal"
 
     def __post_init__(self) -> None:
         if self.heading_mode not in ("held", "free"):
             raise InvalidParameter("optimal.heading must be 'held' or 'free'", "optimal.heading")
+        if self.final_heading not in FINAL_HEADINGS:
+            raise InvalidParameter("optimal.final_heading must be 'goal' or 'free'",
+                                   "optimal.final_heading")
         if self.solver not in SOLVER_CHAINS:
             raise InvalidParameter(f"optimal.solver must be one of {sorted(SOLVER_CHAINS)}",
                                    "optimal.solver")
@@ -496,8 +623,8 @@ class OptimalController:
     def motion(self, path: Polyline, robot: Robot, world: World,
                goal: Goal | None = None) -> Motion:
         """The controller protocol, ending at `goal.theta` when given (else goal_heading). A
-        turning motion's clearance is the solve's lower bound (exact distances at poses 2 mm
-        apart, less the most that can hide between them), stated with the motion."""
+        turning motion's clearance is its certified lower bound (metrics.certified_clearance),
+        stated with the motion."""
         controller = self if goal is None or goal.theta is None else replace(
             self, goal_heading=goal.theta)
         schedule, stats = controller.run(path, robot, world.heading, world)
@@ -513,47 +640,100 @@ class OptimalController:
             world: World | None = None) -> tuple[WheelSchedule, OptimalStats]:
         """(schedule, stats); without a world the corridor is the boxes around the legs.
 
-        With the heading free and the goal heading the start's, the held optimum is solved too
-        and the faster motion returned: turning is allowed, not required."""
-        free = self.heading_mode == "free"
-        goal_heading = heading if self.goal_heading is None or not free else self.goal_heading
-        if free and math.isclose(math.remainder(goal_heading - heading, 2 * math.pi), 0.0,
-                                 abs_tol=1e-12):
-            held = replace(self, heading_mode="held").run(path, robot, heading, world)
-            turning = self._solve(path, robot, heading, world, goal_heading)
-            return min(held, turning, key=lambda result: result[0].duration)
-        return self._solve(path, robot, heading, world, goal_heading)
-
-    def _solve(self, path: Polyline, robot: Robot, heading: float, world: World | None,
-               goal_heading: float) -> tuple[WheelSchedule, OptimalStats]:
-        free = self.heading_mode == "free"
+        With the heading free the held optimum is solved first: it warm-starts the turning
+        solve, and it is returned (flagged, stats.heading_reason) when turning fails or is not
+        faster. It stands in for a goal heading other than the start's only when turning
+        fails, and says so."""
         direct = DirectController().schedule(path, robot, heading)
-        region_world = turning_world(world) if free and world is not None else world
-        lanes = corridor(region_world, path)
+        lanes = corridor(world, path)
+        counts = _counts(_leg_times(Polyline(lanes.points), robot, heading), False)
+        held = self._solve(False, lanes, robot, heading, world, heading,
+                           _held_guess(Polyline(lanes.points), robot, heading, counts), "direct",
+                           direct.duration)
+        attempts, used, why = [held], held, None
+        final_free = self.heading_mode == "free" and self.final_heading == "free"
+        if self.heading_mode == "free":
+            change = 0.0 if self.goal_heading is None or final_free else math.remainder(
+                self.goal_heading - heading, 2 * math.pi)
+            goal_heading = heading + change
+            turns = not math.isclose(change, 0.0, abs_tol=1e-12)
+            turn = (min(0.0, change) - TURN_RANGE, max(0.0, change) + TURN_RANGE)
+            turning = corridor(world, path, turn)
+            free_counts = _counts(_leg_times(Polyline(turning.points), robot, heading), True)
+            base = (_held_stages(held.solution) if held.solution is not None
+                    else _direct_stages(Polyline(lanes.points), robot, heading, counts))
+            guesses = _turning_guesses(base, Polyline(turning.points), heading,
+                                       None if final_free else goal_heading, free_counts)
+            frees = []
+            for name in TURNING_GUESSES:  # the next only when the one before could not be used
+                frees.append(self._solve(True, turning, robot, heading, world, goal_heading,
+                                         guesses[name], name, direct.duration, final_free, turn))
+                if frees[-1].reason is None:
+                    break
+            attempts += frees
+            good = [a for a in frees if a.reason is None]
+            best = min(good, key=lambda a: (round(a.motion.duration / SAME_TIME_S),
+                                            abs(_final(a.motion, robot) - heading)), default=None)
+            held_s = held.motion.duration if held.reason is None else direct.duration
+            if best is not None and (turns or best.motion.duration < held_s - SAME_TIME_S):
+                used = best
+            elif best is not None:
+                why = (f"not faster than the held optimum ({best.motion.duration:.3f} s >= "
+                       f"{held_s:.3f} s)")
+            else:
+                why = "; ".join(f"{a.guess}: {a.reason}" for a in frees)
+                if turns:
+                    why += "; the held optimum keeps the start heading, not the goal heading"
+        motion, clearance, reason = used.motion, used.clearance, used.reason
+        fallback = reason is not None
+        if fallback:
+            motion, moves = direct, rollout(direct, robot).positions
+            clearance = None if world is None else float(np.min(world.segments_clearance(
+                moves[:-1], moves[1:])))
+        stats = OptimalStats(
+            solver=used.solver, heading="free" if used is not held else "held",
+            intervals=used.intervals, regions=used.regions, iterations=used.iterations,
+            solve_time_ms=sum(a.solve_ms for a in attempts),
+            build_time_ms=sum(a.build_ms for a in attempts), status=used.status,
+            fallback=fallback, reason=reason, duration_s=motion.duration,
+            direct_duration_s=direct.duration, min_clearance_m=clearance,
+            final_heading=self.final_heading if self.heading_mode == "free" else "goal",
+            final_heading_rad=_final(motion, robot),
+            heading_reason=why, warm_start=used.guess)
+        return motion, stats
+
+    def _solve(self, free: bool, lanes: Corridor, robot: Robot, heading: float,
+               world: World | None, goal_heading: float, guess: np.ndarray, guess_name: str,
+               direct_s: float, final_free: bool = False,
+               turn: tuple[float, float] | None = None) -> Attempt:
+        """One solve from `guess` through the solver chain, and its motion checked."""
         path = Polyline(lanes.points)  # the legs the regions belong to
-        leg_times = _leg_times(path, robot, heading)
-        counts = _counts(leg_times, free)
+        counts = _counts(_leg_times(path, robot, heading), free)
         ik = kinematics.inverse(robot, np.eye(3)).T  # (4, 3): wheels per unit body twist
         if free:
             wheel = ik
             start = np.concatenate([path.points[0], [heading], np.zeros(3)])
             goal = np.concatenate([path.points[-1], [goal_heading], np.zeros(3)])
+            turns = [lanes.alpha.ravel(), lanes.beta.ravel(), [robot.outline.reach]]
         else:
             wheel = (ik[:, :2] @ kinematics.rotation(-heading))[:2]
             start = np.concatenate([path.points[0], np.zeros(2)])
             goal = np.concatenate([path.points[-1], np.zeros(2)])
+            turns = []
         params = np.concatenate([
             start, goal, lanes.normals.reshape(-1, 2).T.ravel(),
-            _shrunk(lanes, path).ravel(),
+            _shrunk(lanes, path, free).ravel(), *turns,
             (wheel / (robot.max_wheel_speed * (1 - LIMIT_MARGIN))).T.ravel(),
             (wheel / (robot.max_wheel_accel * (1 - LIMIT_MARGIN))).T.ravel()])
-        lbx, ubx = _variable_bounds(world, counts, free)
-        guess = _warm_start(path, robot, heading, counts, free, goal_heading)
+        lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
+            heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
-        for name in SOLVER_CHAINS[self.solver]:  # the next only when the one before failed
+        chain = SOLVER_CHAINS[self.solver] if not free or self.solver != DEFAULT_SOLVER else (
+            TURNING_SOLVER,)
+        for name in chain:  # the next only when the one before failed
             limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
             misses = build.cache_info().misses
-            nlp = build(Shape(free, counts, lanes.normals.shape[1], name, limit))
+            nlp = build(Shape(free, counts, lanes.normals.shape[1], name, limit, final_free))
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
             began = time.perf_counter()
             try:
@@ -565,44 +745,34 @@ class OptimalController:
             solve_ms += 1000.0 * (time.perf_counter() - began)
             if info.get("success", False) and np.all(np.isfinite(solution)):
                 break
-        n = sum(counts)
-        motion, reason, clearance = None, None, None
+        motion = clearance = None
         if not info.get("success", False) or not np.all(np.isfinite(solution)):
-            reason = f"solver: {info.get('return_status', 'failed')}"
+            reason, solution = f"solver: {info.get('return_status', 'failed')}", None
         else:
             build_schedule = _free_schedule if free else _held_schedule
-            motion = build_schedule(solution, n, robot, heading, path.points[0])
-            reason, clearance = self._check(motion, robot, path, world, direct.duration)
-        fallback = reason is not None
-        if fallback:
-            motion, moves = direct, rollout(direct, robot).positions
-            clearance = None if world is None else float(np.min(world.segments_clearance(
-                moves[:-1], moves[1:])))
-            if free and not math.isclose(goal_heading, heading):
-                reason += "; direct holds the start heading, not the goal heading"
-        stats = OptimalStats(
-            solver=name, heading=self.heading_mode, intervals=n, regions=len(counts),
-            iterations=info.get("iter_count"), solve_time_ms=solve_ms, build_time_ms=built,
-            status=str(info.get("return_status", "")), fallback=fallback, reason=reason,
-            duration_s=motion.duration, direct_duration_s=direct.duration,
-            min_clearance_m=clearance)
-        return motion, stats
+            motion = build_schedule(solution, robot, heading, path.points[0])
+            reason, clearance = self._check(motion, robot, path, world, direct_s, free)
+        return Attempt(motion, reason, clearance, solution, name, info.get("iter_count"),
+                       str(info.get("return_status", "")), solve_ms, built, sum(counts),
+                       len(counts), guess_name)
 
-    def _check(self, motion: WheelSchedule, robot: Robot, path: Polyline, world: World | None,
-               direct_s: float) -> tuple[str | None, float | None]:
-        """(why the motion cannot be used or None, its least clearance)."""
+    @staticmethod
+    def _check(motion: WheelSchedule, robot: Robot, path: Polyline, world: World | None,
+               direct_s: float, free: bool) -> tuple[str | None, float | None]:
+        """(why the motion cannot be used or None, its least clearance: exact when held, the
+        certified lower bound when it turns)."""
         roll = rollout(motion, robot)
         miss = float(np.linalg.norm(roll.positions[-1] - path.points[-1]))
         if miss > GOAL_TOLERANCE_M:
             return f"ends {miss:.2e} m from the goal", None
         if np.max(np.abs(motion.speeds)) > robot.max_wheel_speed * (1 + 1e-9):
             return "exceeds the wheel speed limit", None
-        if motion.duration > direct_s * (1 + SAME_TIME):
+        if not free and motion.duration > direct_s * (1 + SAME_TIME):
             return f"slower than direct ({motion.duration:.3f} s > {direct_s:.3f} s)", None
         if world is None:
             return None, None
-        if self.heading_mode == "free":
-            clearance = turning_clearance(world, motion, robot)
+        if free:
+            clearance = certified_clearance(world, motion, robot)
         else:
             clearance = float(np.min(world.segments_clearance(roll.positions[:-1],
                                                               roll.positions[1:])))
@@ -610,3 +780,9 @@ class OptimalController:
         if clearance < world.clearance - CLEAR_TOLERANCE or not inside:
             return f"clearance {clearance:.4f} m < {world.clearance} m or out of bounds", clearance
         return None, clearance
+
+
+def _final(schedule: WheelSchedule, robot: Robot) -> float:
+    """The heading a schedule ends at."""
+    return float(schedule.heading + np.sum(kinematics.forward(robot, schedule.speeds)[:, 2]
+                                           * schedule.durations))
