@@ -14,12 +14,18 @@ still). The planners keep the nominal wheel radius; the calibration is the simul
 as a real one's lives in its drive. The fit is of whatever model sim/model.py builds: at its
 4 ms PGS step it gives gain 0.99523 and loss 0.746 mm/s against 0.99531 and 0.760 at 2 ms
 with Newton, and calibrated 8-10 m runs end as close (bench/sim.py).
+
+A turn loses in the same way, by another amount (the rollers slip sideways as the wheels sweep
+round the centre): two turns in place, at a quarter of and at the top wheel speed, fit a turn
+gain and loss alike, and the twist's turn rate is sent scaled by (|w| + loss) / (gain |w|).
+Uncalibrated in rotation, a free-heading optimal motion ended 1.2 degrees off in MuJoCo.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -39,57 +45,84 @@ TOP_WHEEL_SPEED = 16.0
 # from the sizes it was tuned for): the drive is then left as it is, and the payload says so.
 GAIN_RANGE = (0.9, 1.1)
 MOVING_M_S = 1e-6  # below this the travel has no direction to correct: a turn in place
+TURNING_RAD_S = 1e-3  # below this a turn's loss is not corrected (it would multiply a trace)
 
 
 @dataclass(frozen=True)
 class Calibration:
-    """Robot speed = gain x commanded - loss; Calibration(1.0, 0.0) drives the raw model."""
+    """Robot speed = gain x commanded - loss, turn rate = turn_gain x commanded - turn_loss;
+    Calibration(1.0, 0.0) drives the raw model."""
 
     gain: float  # travelled / commanded, in the limit of high speed
     loss: float  # m/s of commanded body speed that moves nothing
+    turn_gain: float = 1.0  # turned / commanded, in the limit of a fast turn
+    turn_loss: float = 0.0  # rad/s of commanded turn rate that turns nothing
 
     def command(self, speeds: np.ndarray, robot: Robot) -> np.ndarray:
-        """The wheel commands (4,) that make the robot move as `speeds` say. The loss is a
-        speed of travel, so only the twist's travel is corrected for it; its turn rate is
-        scaled by the gain alone. (Scaling all four wheels by the travel's factor, as this
-        did, multiplied a turn in place with a trace of travel by up to thousands: a turning
-        optimal motion spun 1 rad off in MuJoCo.) With the heading held, the two agree."""
+        """The wheel commands (4,) that make the robot move as `speeds` say: the twist's travel
+        and its turn rate each corrected by their own fit. (Scaling all four wheels by the
+        travel's factor, as this once did, multiplied a turn in place with a trace of travel
+        by up to thousands.) With the heading held, only the travel's applies."""
         twist = forward(robot, speeds)
-        speed = float(np.hypot(twist[0], twist[1]))
+        speed, rate = float(np.hypot(twist[0], twist[1])), abs(float(twist[2]))
         travel = (speed + self.loss) / (self.gain * speed) if speed > MOVING_M_S else 1 / self.gain
+        turn = ((rate + self.turn_loss) / (self.turn_gain * rate) if rate > TURNING_RAD_S
+                else 1 / self.turn_gain)
         return inverse(robot, np.array([twist[0] * travel, twist[1] * travel,
-                                        twist[2] / self.gain]))
+                                        twist[2] * turn]))
 
 
-def _travel_ratio(robot: Robot, speed: float) -> float:
-    """Distance travelled straight ahead at body speed `speed` over what the commands say."""
+def _ratio(robot: Robot, twist: np.ndarray) -> float:
+    """What the body does under a constant commanded twist (straight ahead, or a turn in
+    place) over what the commands say: distance along x, or the angle turned."""
     model = compiled(robot)
     data = mujoco.MjData(model)
     data.qpos[2] = chassis_height(robot)
     mujoco.mj_forward(model, data)
     chassis = model.body("chassis").id
     mujoco.mj_step(model, data, nstep=round(SETTLE_S / TIMESTEP))
-    data.ctrl[[model.actuator(name).id for name in WHEEL_ORDER]] = inverse(
-        robot, np.array([speed, 0.0, 0.0]))
+    data.ctrl[[model.actuator(name).id for name in WHEEL_ORDER]] = inverse(robot, twist)
     mujoco.mj_step(model, data, nstep=round(SPIN_UP_S / TIMESTEP))
-    start = float(data.xpos[chassis][0])
-    steps = round(MEASURE_S / TIMESTEP)
-    mujoco.mj_step(model, data, nstep=steps)
-    return (float(data.xpos[chassis][0]) - start) / (speed * steps * TIMESTEP)
+    turning = twist[2] != 0.0
+
+    def where() -> float:
+        if turning:
+            w, _, _, z = data.xquat[chassis]
+            return 2.0 * math.atan2(z, w)
+        return float(data.xpos[chassis][0])
+
+    steps, moved, last = round(MEASURE_S / TIMESTEP), 0.0, where()
+    for _ in range(steps):  # step by step, so a turn is unwrapped
+        mujoco.mj_step(model, data)
+        now = where()
+        moved += math.remainder(now - last, 2 * math.pi) if turning else now - last
+        last = now
+    commanded = twist[2] if turning else twist[0]
+    return moved / (commanded * steps * TIMESTEP)
+
+
+def _fit(slow: float, fast: float, ratio_slow: float, ratio_fast: float):
+    """(gain, loss) from moved / commanded = gain - loss / speed at two speeds, or None when
+    that is not a calibration."""
+    loss = (ratio_fast - ratio_slow) / (1 / slow - 1 / fast)
+    gain = ratio_fast + loss / fast
+    if not (np.isfinite(loss) and GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]
+            and abs(loss) <= (1 - GAIN_RANGE[0]) * fast):
+        return None
+    return gain, loss
 
 
 @functools.lru_cache(maxsize=8)
 def _calibrate(robot: Robot) -> Calibration:
     fast = robot.wheel_radius * min(robot.max_wheel_speed, TOP_WHEEL_SPEED)
     slow = fast / 4
-    # travelled / commanded = gain - loss / v at each speed: two equations, two unknowns
-    ratio_slow, ratio_fast = _travel_ratio(robot, slow), _travel_ratio(robot, fast)
-    loss = (ratio_fast - ratio_slow) / (1 / slow - 1 / fast)
-    gain = ratio_fast + loss / fast
-    if not (np.isfinite(loss) and GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]
-            and abs(loss) <= (1 - GAIN_RANGE[0]) * fast):
+    # moved / commanded = gain - loss / v at each speed: two equations, two unknowns
+    travel = _fit(slow, fast, *(_ratio(robot, np.array([v, 0.0, 0.0])) for v in (slow, fast)))
+    if travel is None:
         return Calibration(1.0, 0.0)
-    return Calibration(gain=gain, loss=loss)
+    rates = (slow / robot.k, fast / robot.k)  # the same wheel speeds, turning in place
+    turn = _fit(*rates, *(_ratio(robot, np.array([0.0, 0.0, w])) for w in rates))
+    return Calibration(*travel) if turn is None else Calibration(*travel, *turn)
 
 
 def calibration(robot: Robot) -> Calibration:

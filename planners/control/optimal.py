@@ -96,8 +96,8 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
-TURNING_SOLVER = "fatrop"  # turning, by default: IPOPT took 10-45 s where fatrop stopped at its
-# cap on cluttered suite worlds (a busy machine), so a failed turning solve costs fatrop's cap
+TURNING_SOLVER = "ipopt"  # turning, by default: fatrop stopped at its cap on every cluttered
+# suite world tried (0.3-1.8 s spent), IPOPT converged (198 iterations, 5.5 s on a busy machine)
 TURNING_GUESSES = ("legs", "held")  # the warm starts tried, in order, until one is used
 
 
@@ -338,7 +338,8 @@ def _sagitta(x, u, reach):
     for the arc of radius rho = speed / |w| and angle phi = h |w| (smoothed at zero)."""
     mid, h = x[3:6] + 0.5 * u[3] * u[0:3], u[3]
     turn = ca.sqrt(mid[2] * mid[2] + SMOOTH ** 2)
-    return h * h * turn * (ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2) + turn * reach) / 8
+    speed = ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2)
+    return h * h * turn * (speed + turn * reach) / 8
 
 
 def sizes(free: bool) -> tuple[int, int, int]:
