@@ -46,13 +46,14 @@ class OptiStep:
         self.a = self.opti.variable(size)
         self.g, self.lba, self.uba = (self.opti.parameter(size), self.opti.parameter(rows),
                                       self.opti.parameter(rows))
-        self.opti.minimize(0.5 * ca.mtimes([self.a.T, qp.H_dm, self.a]) + ca.dot(self.g, self.a))
+        self.h = self.opti.parameter(size, size)
+        self.opti.minimize(0.5 * ca.mtimes([self.a.T, self.h, self.a]) + ca.dot(self.g, self.a))
         self.opti.subject_to(self.opti.bounded(self.lba, ca.mtimes(qp.A_dm, self.a), self.uba))
         self.opti.solver("ipopt", {"print_time": False},
                          {"print_level": 0, "sb": "yes", "warm_start_init_point": "yes"})
 
-    def __call__(self, g, lba, uba, guess):
-        for param, value in ((self.g, g), (self.lba, lba), (self.uba, uba)):
+    def __call__(self, g, lba, uba, guess, h):
+        for param, value in ((self.g, g), (self.lba, lba), (self.uba, uba), (self.h, h)):
             self.opti.set_value(param, value)
         self.opti.set_initial(self.a, guess)
         try:

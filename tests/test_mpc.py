@@ -82,7 +82,7 @@ def test_at_the_full_limits_the_wheel_constraints_are_active_and_counted():
 def test_a_turned_body_is_turned_back():
     path = ell(0.0)
     controller = MpcController()
-    tracker = controller.policy(ROBOT, controller.tracked(path, ROBOT, 0.0), 0.0)
+    tracker = controller.policy(ROBOT, controller.tracked(path, ROBOT, 0.0))
     pose, twist = np.array([0.0, 0.0, 0.15]), np.zeros(3)  # knocked 8.6 degrees off
     dt, headings = tracker.period_s, []
     for step in range(60):

@@ -2,21 +2,27 @@
 in closed loop on a measured state.
 
 At every step the QP is posed in the body frame at the measured heading theta0: the state is
-the position (x, y) relative to the body and the heading error psi = theta - heading, the input
-the body acceleration (ax, ay, az) with the yaw rate a state, so a disturbance that turns the
-body is corrected. The wheels are w = M (vx, vy, wz), M the inverse kinematics; positions and
-velocities are linear in the accelerations over the horizon (the body's turn within the horizon
-is neglected: it is the error being driven to zero), so each step is a small dense QP
+the position (x, y) relative to the body and the heading turned since, the input the body
+acceleration (ax, ay, az) with the yaw rate a state, so a disturbance that turns the body is
+corrected. The wheels are w = M (vx, vy, wz), M the inverse kinematics. The reference carries
+a heading at every time (held: constant; a turning optimal motion: its own); over the horizon
+the body is taken to turn as the reference does (linearised about theta0 + theta_r(t + i dt) -
+theta_r(t)), so step i's body velocity is turned into the frame by that angle. Positions and
+velocities are then linear in the accelerations over the horizon, so each step is a small
+dense QP
 
     min  sum_k q |p_k - r_k|^2 + q_h psi_k^2 + q_v (|v_k - rv_k|^2 + k^2 wz_k^2) + r_a |a_k|^2
     s.t. |M v_k| <= max_wheel_speed,   |M a_k| <= max_wheel_accel        (wheelwise)
 
 with k the wheels' lever arm (a yaw rate weighs as the wheel speed it takes).
-In this frame the QP's matrices are constant: built once per robot and settings and solved by
+Where the reference holds its heading the QP's matrices are constant: built once per robot and
+settings; where it turns, the position maps and the Hessian are rebuilt per step from the
+reference's turn over the horizon (bench/mpc.py compares the step times). The QP is solved by
 CasADi's conic interface (daqp by default, chosen by measurement in bench/mpc.py), warm-started
 from the shifted last solution. The reference is another controller's motion (`direct`, the
-default, or `optimal`'s with its heading held), slowed in time by `speed_fraction`: its speeds
-at that fraction of the limits, its accelerations at its square, leaving the rest for feedback.
+default, or `optimal`'s, turning when its heading is free), slowed in time by
+`speed_fraction`: its speeds at that fraction of the limits, its accelerations at its square,
+leaving the rest for feedback.
 Planning runs the loop on the model itself to give the schedule; `policy` gives the same loop
 for the simulator to run on the measured chassis (sim/closed_loop.py). There the first step's
 wheel acceleration is bounded from the last command rather than the measured wheel speed: the
@@ -95,7 +101,8 @@ def wheel_map(robot: Robot) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Condensed:
-    """The horizon's linear maps: v_{1..N} = Vv v0 + Sv a, p_{1..N} = p0 + Tp v0 + Sp a."""
+    """The horizon's linear maps: v_{1..N} = Vv v0 + Sv a, p_{1..N} = p0 + Tp v0 + Sp a, with
+    the heading held over the horizon (a turning reference's Sp and Tp are per step)."""
 
     Sv: np.ndarray
     Vv: np.ndarray
@@ -106,6 +113,23 @@ class Condensed:
     H_dm: ca.DM
     A_dm: ca.DM  # constraint rows: wheel speeds at interval ends, then wheel accelerations
     solver: ca.Function
+    H_rest: np.ndarray  # the Hessian's part that does not turn: velocities and inputs
+
+
+def position_maps(turns: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Sp, Tp) for a horizon whose step i moves at the body velocity turned by turns[i] into
+    the frame of the first step: p_{k+1} = p_0 + dt sum_{i<=k} R_i (v_i + dt a_i / 2), with
+    v_i = v_0 + dt sum_{j<i} a_j. All turns zero give the constant maps."""
+    n = len(turns)
+    rb = np.zeros((n, DIMS, DIMS))
+    rb[:, 0, 0] = rb[:, 1, 1] = np.cos(turns)
+    rb[:, 1, 0], rb[:, 0, 1] = np.sin(turns), -np.sin(turns)
+    rb[:, 2, 2] = 1.0
+    cum = np.cumsum(rb, axis=0)
+    blocks = cum[:, None] - cum[None, :] + 0.5 * rb[None, :]  # (k, j): j <= k only
+    blocks *= np.tril(np.ones((n, n)))[:, :, None, None]
+    sp = dt * dt * blocks.transpose(0, 2, 1, 3).reshape(n * DIMS, n * DIMS)
+    return sp, dt * cum.reshape(n * DIMS, DIMS)
 
 
 @functools.lru_cache(maxsize=16)
@@ -116,17 +140,13 @@ def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
     lower = np.tril(np.ones((n, n)))  # v_{k+1} = v0 + dt sum_{j<=k} a_j
     sv = dt * np.kron(lower, eye)
     vv = np.kron(np.ones((n, 1)), eye)
-    # p_{k+1} = p0 + dt sum_{j<=k} (v_j + dt a_j / 2), v_j = v0 + dt sum_{i<j} a_i
-    strict = np.tril(np.ones((n, n)), -1)
-    sp = dt * np.kron(lower, eye) @ (dt * np.kron(strict, eye)) + 0.5 * dt * dt * np.kron(
-        lower, eye)
-    tp = dt * np.kron(np.arange(1, n + 1)[:, None], eye)
+    sp, tp = position_maps(np.zeros(n), dt)
     qp_w = np.tile([settings.position_weight] * 2 + [settings.heading_weight], n)
     qv_w = np.tile(settings.velocity_weight * np.array([1.0, 1.0, robot.k ** 2]), n)
     m = np.kron(np.eye(n), wheel_map(robot))
     a = np.vstack([m @ sv, m])
-    h = 2.0 * (sp.T @ (qp_w[:, None] * sp) + sv.T @ (qv_w[:, None] * sv)
-               + settings.accel_weight * np.eye(DIMS * n))
+    rest = 2.0 * (sv.T @ (qv_w[:, None] * sv) + settings.accel_weight * np.eye(DIMS * n))
+    h = 2.0 * sp.T @ (qp_w[:, None] * sp) + rest
     options = {"error_on_fail": False}
     if settings.solver == "qrqp":
         options.update(print_iter=False, print_header=False, print_info=False,
@@ -138,18 +158,29 @@ def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
     h_dm, a_dm = ca.DM(h), ca.DM(a)  # converted once, passed as they are at every step
     solver = ca.conic("mpc", settings.solver, {"h": h_dm.sparsity(), "a": a_dm.sparsity()},
                       options)
-    return Condensed(sv, vv, sp, tp, qp_w, qv_w, h_dm, a_dm, solver)
+    return Condensed(sv, vv, sp, tp, qp_w, qv_w, h_dm, a_dm, solver, rest)
+
+
+REFERENCE_STEP_S = 0.02  # a turning interval of the reference is cut into pieces this long
 
 
 @dataclass(frozen=True)
 class Reference:
-    """Position and velocity along the reference motion as functions of time (world frame)."""
+    """Position, velocity, heading and yaw rate along the reference motion as functions of time
+    (world frame): pieces of constant velocity and yaw rate."""
 
     times: np.ndarray  # (K + 1,) piece boundaries
     starts: np.ndarray  # (K, 2) position at each piece start
     velocities: np.ndarray  # (K, 2) constant velocity of each piece
     source: str = DirectController.name
     note: SolveNote | None = None  # what the reference's own controller reported
+    headings: np.ndarray | None = None  # (K,) at each piece start; None: all 0
+    rates: np.ndarray | None = None  # (K,) yaw rate of each piece; None: all 0
+
+    def __post_init__(self) -> None:
+        for name in ("headings", "rates"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.zeros(len(self.starts)))
 
     @property
     def duration(self) -> float:
@@ -159,27 +190,50 @@ class Reference:
     def goal(self) -> np.ndarray:
         return self.starts[-1] + (self.times[-1] - self.times[-2]) * self.velocities[-1]
 
-    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def goal_heading(self) -> float:
+        return float(self.headings[-1] + (self.times[-1] - self.times[-2]) * self.rates[-1])
+
+    def at(self, t: np.ndarray):
+        """(positions, velocities, headings, yaw rates) at the times t."""
         t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
         i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.starts) - 1)
-        offset = (t - self.times[i])[:, None]
-        moving = (t < self.duration)[:, None]
-        return self.starts[i] + offset * self.velocities[i], self.velocities[i] * moving
+        offset = t - self.times[i]
+        moving = t < self.duration
+        return (self.starts[i] + offset[:, None] * self.velocities[i],
+                self.velocities[i] * moving[:, None], self.headings[i] + offset * self.rates[i],
+                self.rates[i] * moving)
 
 
 def slowed(schedule: WheelSchedule, robot: Robot, fraction: float, source: str,
            note: SolveNote | None = None) -> Reference:
-    """A held-heading schedule's motion run `fraction` as fast: each piece is a straight move at
-    constant velocity, so its positions are exact between the boundaries."""
+    """A schedule's motion run `fraction` as fast: a held-heading interval is a straight move at
+    constant velocity (its positions exact between the boundaries); a turning one is cut into
+    REFERENCE_STEP_S pieces, each the chord between exact poses of its arc."""
     roll = rollout(schedule, robot)
-    return Reference(schedule.times / fraction, roll.positions[:-1],
-                     roll.world_velocities * fraction, source, note)
+    twist = kinematics.forward(robot, schedule.speeds)
+    counts = np.where(np.abs(twist[:, 2]) > 1e-12,
+                      np.ceil(schedule.durations / REFERENCE_STEP_S), 1).astype(int)
+    which = np.repeat(np.arange(len(counts)), counts)
+    share = np.concatenate([np.arange(c) for c in counts]) / counts[which]
+    tau = share * schedule.durations[which]
+    theta = roll.headings[which]
+    c, s = np.cos(theta), np.sin(theta)
+    local = twist_displacement(twist[which], tau)
+    starts = roll.positions[which] + np.column_stack([c * local[:, 0] - s * local[:, 1],
+                                                      s * local[:, 0] + c * local[:, 1]])
+    times = np.append(schedule.times[which] + tau, schedule.duration)
+    ends = np.vstack([starts[1:], roll.positions[-1]])
+    velocities = (ends - starts) / np.diff(times)[:, None]
+    return Reference(times / fraction, starts, velocities * fraction, source, note,
+                     theta + twist[which, 2] * tau, twist[which, 2] * fraction)
 
 
 class ConicStep:
     """One warm-started solve of the step QP with the cached CasADi conic solver.
 
-    Called as step(g, lba, uba, guess) -> (x or None on failure, iterations or None).
+    Called as step(g, lba, uba, guess, h) -> (x or None on failure, iterations or None); h is
+    the step's Hessian (qp.H_dm while the reference holds its heading).
     """
 
     def __init__(self, qp: Condensed):
@@ -187,9 +241,9 @@ class ConicStep:
         self.lam_x = np.zeros(qp.H_dm.size1())
         self.lam_a = np.zeros(qp.A_dm.size1())
 
-    def __call__(self, g, lba, uba, guess):
+    def __call__(self, g, lba, uba, guess, h):
         qp = self.qp
-        sol = qp.solver(h=qp.H_dm, a=qp.A_dm, g=g, lba=lba, uba=uba, x0=guess,
+        sol = qp.solver(h=h, a=qp.A_dm, g=g, lba=lba, uba=uba, x0=guess,
                         lam_x0=self.lam_x, lam_a0=self.lam_a)
         stats = qp.solver.stats()
         iterations = stats["iter_count"] if stats.get("iter_count", -1) >= 0 else None
@@ -204,10 +258,10 @@ class Tracker:
     """The MPC loop's state between steps: one QP per call, from the measured pose and velocity,
     and the solve statistics. Also the FeedbackPolicy the simulator runs (period_s = dt)."""
 
-    def __init__(self, robot: Robot, settings: MpcSettings, ref: Reference, heading: float,
+    def __init__(self, robot: Robot, settings: MpcSettings, ref: Reference,
                  step_solver=None, goal_tolerance: float = GOAL_TOLERANCE_M,
                  rest_speed: float = REST_WHEEL_SPEED, settle_steps: int = SETTLE_STEPS):
-        self.robot, self.settings, self.ref, self.heading = robot, settings, ref, heading
+        self.robot, self.settings, self.ref = robot, settings, ref
         self.qp = condensed(robot, settings)
         self.solve = (step_solver or ConicStep)(self.qp)
         self.m = wheel_map(robot)
@@ -222,8 +276,11 @@ class Tracker:
     def done(self, t: float, pose: np.ndarray, body_velocity: np.ndarray) -> bool:
         if len(self.times) >= self.steps_max:
             return True
+        # The heading within the angle that moves the wheels' corners by the tolerance.
+        turned = abs(math.remainder(float(pose[2]) - self.ref.goal_heading, 2 * math.pi))
         return bool(t >= self.ref.duration
                     and np.linalg.norm(pose[:2] - self.ref.goal) <= self.goal_tolerance
+                    and turned * self.robot.k <= self.goal_tolerance
                     and np.max(np.abs(self.m @ body_velocity)) <= self.rest_speed)
 
     def step(self, t: float, pose: np.ndarray, velocity: np.ndarray):
@@ -240,16 +297,26 @@ class Tracker:
         over = np.max(np.abs(self.m @ v)) / self.robot.max_wheel_speed
         if over > 1.0:
             v = v / over
-        r, rv = self.ref.at(t + dt * np.arange(1, n + 1))
-        target = np.zeros((n, DIMS))
-        target[:, :2] = (r - pose[:2]) @ to_body.T
-        target_v = np.zeros((n, DIMS))
-        target_v[:, :2] = rv @ to_body.T
-        psi = math.remainder(float(pose[2]) - self.heading, 2 * math.pi)
-        start = np.array([0.0, 0.0, psi])
-        free_p = np.tile(start, n) + qp.Tp @ v - target.ravel()
+        r, rv, rh, rw = self.ref.at(t + dt * np.arange(1, n + 1))
+        now = float(self.ref.at(np.array([t]))[2][0])
+        # Over the horizon the body turns as the reference does, from the measured heading.
+        turns = self.ref.at(t + dt * (np.arange(n) + 0.5))[2] - now
+        target = np.column_stack([(r - pose[:2]) @ to_body.T,
+                                  np.remainder(rh - float(pose[2]) + math.pi, 2 * math.pi)
+                                  - math.pi])
+        ahead = rh - now
+        c, s = np.cos(ahead), np.sin(ahead)
+        body_rv = rv @ to_body.T
+        target_v = np.column_stack([c * body_rv[:, 0] + s * body_rv[:, 1],
+                                    -s * body_rv[:, 0] + c * body_rv[:, 1], rw])
+        if np.max(np.abs(turns)) <= 1e-12:
+            sp, tp, hessian = qp.Sp, qp.Tp, qp.H_dm
+        else:
+            sp, tp = position_maps(turns, dt)
+            hessian = ca.DM(2.0 * sp.T @ (qp.Qp[:, None] * sp) + qp.H_rest)
+        free_p = tp @ v - target.ravel()
         free_v = qp.Vv @ v - target_v.ravel()
-        g = 2.0 * (qp.Sp.T @ (qp.Qp * free_p) + qp.Sv.T @ (qp.Qv * free_v))
+        g = 2.0 * (sp.T @ (qp.Qp * free_p) + qp.Sv.T @ (qp.Qv * free_v))
         alpha, w_max = self.robot.max_wheel_accel, self.robot.max_wheel_speed
         speed_now = np.tile(m @ v, n)
         lba = np.concatenate([-w_max - speed_now, np.full(4 * n, -alpha)])
@@ -262,7 +329,7 @@ class Tracker:
             lba[4 * n:4 * n + 4] += lag
             uba[4 * n:4 * n + 4] += lag
         began = time.perf_counter()
-        x, iterations = self.solve(g, lba, uba, self.guess)
+        x, iterations = self.solve(g, lba, uba, self.guess, hessian)
         self.times.append(1000.0 * (time.perf_counter() - began))
         if iterations is not None:
             self.iters.append(int(iterations))
@@ -320,13 +387,13 @@ class MpcController:
                                    "mpc.speed_fraction")
 
     def tracked(self, path: Polyline, robot: Robot, heading: float,
-                world: World | None = None) -> Reference:
+                world: World | None = None, goal: Goal | None = None) -> Reference:
         """The reference controller's motion (with what its solve notes, such as optimal's
         fallback to direct), slowed by speed_fraction."""
         if world is None:
             world = World(*bounding_box(list(path.points), (), OPEN_WORLD_MARGIN_M),
                           heading=heading)
-        motion = self.reference.motion(path, robot, world)
+        motion = self.reference.motion(path, robot, world, goal)
         return slowed(motion.schedule, robot, self.speed_fraction, self.reference.name,
                       motion.note)
 
@@ -336,7 +403,7 @@ class MpcController:
         `step_solver(qp)` builds another solver for the same QP (bench/mpc.py times Opti +
         IPOPT this way); default: ConicStep."""
         ref = self.tracked(path, robot, heading, world) if ref is None else ref
-        tracker = Tracker(robot, self.settings, ref, heading, step_solver)
+        tracker = Tracker(robot, self.settings, ref, step_solver)
         dt = self.settings.dt
         pose = np.array([*path.points[0], heading], dtype=float)
         velocity = np.zeros(3)
@@ -356,17 +423,17 @@ class MpcController:
     def schedule(self, path: Polyline, robot: Robot, heading: float = 0.0) -> WheelSchedule:
         return self.run(path, robot, heading)[0]
 
-    def policy(self, robot: Robot, ref: Reference, heading: float, **limits) -> Tracker:
+    def policy(self, robot: Robot, ref: Reference, **limits) -> Tracker:
         """A fresh closed-loop run of the same loop, for the simulator."""
-        return Tracker(robot, self.settings, ref, heading, **limits)
+        return Tracker(robot, self.settings, ref, **limits)
 
     def motion(self, path: Polyline, robot: Robot, world: World,
                goal: Goal | None = None) -> Motion:
         """The controller protocol: the schedule from the loop on the model, its rollout, the
         solve statistics with the reference and fraction tracked, and the feedback policy."""
-        ref = self.tracked(path, robot, world.heading, world)
+        ref = self.tracked(path, robot, world.heading, world, goal)
         schedule, stats = self.run(path, robot, world.heading, world=world, ref=ref)
-        feedback = functools.partial(self.policy, robot, ref, world.heading, **CLOSED_LOOP)
+        feedback = functools.partial(self.policy, robot, ref, **CLOSED_LOOP)
         return Motion(schedule, downsample(rollout(schedule, robot).positions),
                       MpcStats(stats, ref.source, self.speed_fraction, ref.duration,
                                self.settings.horizon, self.settings.dt, ref.note),
@@ -393,4 +460,4 @@ def tracking_policy(motion: Motion, robot: Robot, settings: MpcSettings = MpcSet
     tracking the motion's own schedule at its own pace, as a process that only holds an order
     runs it."""
     ref = slowed(motion.schedule, robot, 1.0, "motion")
-    return Tracker(robot, settings, ref, motion.schedule.heading, **limits)
+    return Tracker(robot, settings, ref, **limits)
