@@ -45,7 +45,8 @@ TOP_WHEEL_SPEED = 16.0
 # from the sizes it was tuned for): the drive is then left as it is, and the payload says so.
 GAIN_RANGE = (0.9, 1.1)
 MOVING_M_S = 1e-6  # below this the travel has no direction to correct: a turn in place
-TURNING_RAD_S = 1e-3  # below this a turn's loss is not corrected (it would multiply a trace)
+TURNING_RAD_S = 1e-3  # below this a turn rate is a trace (held heading: rounding), not a turn:
+# scaled by the travel's gain as before, so a held-heading motion is driven as it was
 
 
 @dataclass(frozen=True)
@@ -62,14 +63,13 @@ class Calibration:
         """The wheel commands (4,) that make the robot move as `speeds` say: the twist's travel
         and its turn rate each corrected by their own fit. (Scaling all four wheels by the
         travel's factor, as this once did, multiplied a turn in place with a trace of travel
-        by up to thousands.) With the heading held, only the travel's applies."""
+        by up to thousands.)"""
         twist = forward(robot, speeds)
         speed, rate = float(np.hypot(twist[0], twist[1])), abs(float(twist[2]))
         travel = (speed + self.loss) / (self.gain * speed) if speed > MOVING_M_S else 1 / self.gain
-        turn = ((rate + self.turn_loss) / (self.turn_gain * rate) if rate > TURNING_RAD_S
-                else 1 / self.turn_gain)
-        return inverse(robot, np.array([twist[0] * travel, twist[1] * travel,
-                                        twist[2] * turn]))
+        turned = (twist[2] * (rate + self.turn_loss) / (self.turn_gain * rate)
+                  if rate > TURNING_RAD_S else twist[2] / self.gain)
+        return inverse(robot, np.array([twist[0] * travel, twist[1] * travel, turned]))
 
 
 def _ratio(robot: Robot, twist: np.ndarray) -> float:
@@ -83,22 +83,23 @@ def _ratio(robot: Robot, twist: np.ndarray) -> float:
     mujoco.mj_step(model, data, nstep=round(SETTLE_S / TIMESTEP))
     data.ctrl[[model.actuator(name).id for name in WHEEL_ORDER]] = inverse(robot, twist)
     mujoco.mj_step(model, data, nstep=round(SPIN_UP_S / TIMESTEP))
-    turning = twist[2] != 0.0
+    steps = round(MEASURE_S / TIMESTEP)
+    if twist[2] == 0.0:
+        start = float(data.xpos[chassis][0])
+        mujoco.mj_step(model, data, nstep=steps)
+        return (float(data.xpos[chassis][0]) - start) / (twist[0] * steps * TIMESTEP)
 
-    def where() -> float:
-        if turning:
-            w, _, _, z = data.xquat[chassis]
-            return 2.0 * math.atan2(z, w)
-        return float(data.xpos[chassis][0])
+    def yaw() -> float:
+        w, _, _, z = data.xquat[chassis]
+        return 2.0 * math.atan2(z, w)
 
-    steps, moved, last = round(MEASURE_S / TIMESTEP), 0.0, where()
-    for _ in range(steps):  # step by step, so a turn is unwrapped
+    turned, last = 0.0, yaw()
+    for _ in range(steps):  # step by step, so the turn is unwrapped
         mujoco.mj_step(model, data)
-        now = where()
-        moved += math.remainder(now - last, 2 * math.pi) if turning else now - last
+        now = yaw()
+        turned += math.remainder(now - last, 2 * math.pi)
         last = now
-    commanded = twist[2] if turning else twist[0]
-    return moved / (commanded * steps * TIMESTEP)
+    return turned / (twist[2] * steps * TIMESTEP)
 
 
 def _fit(slow: float, fast: float, ratio_slow: float, ratio_fast: float):

@@ -591,7 +591,9 @@ def test_readme_answers_are_identical(tmp_path):
     contract, not a snapshot of whatever the code does. Only an issue that changes the
     contract may replace it, saying so, with the matching lines in allowlist.txt. Replaced
     since: issue 22 added metrics.time_bound_ratio to every controller; the new file was
-    checked to equal the old one with that key removed, everywhere.
+    checked to equal the old one with that key removed, everywhere. Issue 22 again added
+    metrics.optimal's final_heading, final_heading_rad, heading_reason and warm_start; checked
+    likewise with those four keys removed.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -113,7 +113,7 @@ class Condensed:
     H_dm: ca.DM
     A_dm: ca.DM  # constraint rows: wheel speeds at interval ends, then wheel accelerations
     solver: ca.Function
-    H_rest: np.ndarray  # the Hessian's part that does not turn: velocities and inputs
+    H_rest: np.ndarray  # the Hessian's part that does not turn (velocities, inputs), halved
 
 
 def position_maps(turns: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -121,15 +121,16 @@ def position_maps(turns: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
     the frame of the first step: p_{k+1} = p_0 + dt sum_{i<=k} R_i (v_i + dt a_i / 2), with
     v_i = v_0 + dt sum_{j<i} a_j. All turns zero give the constant maps."""
     n = len(turns)
-    rb = np.zeros((n, DIMS, DIMS))
-    rb[:, 0, 0] = rb[:, 1, 1] = np.cos(turns)
-    rb[:, 1, 0], rb[:, 0, 1] = np.sin(turns), -np.sin(turns)
-    rb[:, 2, 2] = 1.0
-    cum = np.cumsum(rb, axis=0)
-    blocks = cum[:, None] - cum[None, :] + 0.5 * rb[None, :]  # (k, j): j <= k only
-    blocks *= np.tril(np.ones((n, n)))[:, :, None, None]
-    sp = dt * dt * blocks.transpose(0, 2, 1, 3).reshape(n * DIMS, n * DIMS)
-    return sp, dt * cum.reshape(n * DIMS, DIMS)
+    blocks = np.zeros((n, DIMS, DIMS))
+    blocks[:, 0, 0] = blocks[:, 1, 1] = np.cos(turns)
+    blocks[:, 1, 0], blocks[:, 0, 1] = np.sin(turns), -np.sin(turns)
+    blocks[:, 2, 2] = 1.0
+    # turned[k, i] = R_i for i <= k: the sum over the steps so far, each at its own turn
+    turned = np.kron(np.tril(np.ones((n, n))), np.ones((DIMS, DIMS))) * np.tile(
+        np.hstack(list(blocks)), (n, 1))
+    strict = np.kron(np.tril(np.ones((n, n)), -1), np.eye(DIMS))
+    sp = (dt * turned) @ (dt * strict) + 0.5 * dt * dt * turned
+    return sp, dt * (turned @ np.kron(np.ones((n, 1)), np.eye(DIMS)))
 
 
 @functools.lru_cache(maxsize=16)
@@ -145,8 +146,8 @@ def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
     qv_w = np.tile(settings.velocity_weight * np.array([1.0, 1.0, robot.k ** 2]), n)
     m = np.kron(np.eye(n), wheel_map(robot))
     a = np.vstack([m @ sv, m])
-    rest = 2.0 * (sv.T @ (qv_w[:, None] * sv) + settings.accel_weight * np.eye(DIMS * n))
-    h = 2.0 * sp.T @ (qp_w[:, None] * sp) + rest
+    velocities, inputs = sv.T @ (qv_w[:, None] * sv), settings.accel_weight * np.eye(DIMS * n)
+    h = 2.0 * (sp.T @ (qp_w[:, None] * sp) + velocities + inputs)
     options = {"error_on_fail": False}
     if settings.solver == "qrqp":
         options.update(print_iter=False, print_header=False, print_info=False,
@@ -158,7 +159,7 @@ def condensed(robot: Robot, settings: MpcSettings) -> Condensed:
     h_dm, a_dm = ca.DM(h), ca.DM(a)  # converted once, passed as they are at every step
     solver = ca.conic("mpc", settings.solver, {"h": h_dm.sparsity(), "a": a_dm.sparsity()},
                       options)
-    return Condensed(sv, vv, sp, tp, qp_w, qv_w, h_dm, a_dm, solver, rest)
+    return Condensed(sv, vv, sp, tp, qp_w, qv_w, h_dm, a_dm, solver, velocities + inputs)
 
 
 REFERENCE_STEP_S = 0.02  # a turning interval of the reference is cut into pieces this long
@@ -212,8 +213,8 @@ def slowed(schedule: WheelSchedule, robot: Robot, fraction: float, source: str,
     REFERENCE_STEP_S pieces, each the chord between exact poses of its arc."""
     roll = rollout(schedule, robot)
     twist = kinematics.forward(robot, schedule.speeds)
-    counts = np.where(np.abs(twist[:, 2]) > 1e-12,
-                      np.ceil(schedule.durations / REFERENCE_STEP_S), 1).astype(int)
+    turning = np.abs(twist[:, 2]) > 1e-12
+    counts = np.where(turning, np.ceil(schedule.durations / REFERENCE_STEP_S), 1).astype(int)
     which = np.repeat(np.arange(len(counts)), counts)
     share = np.concatenate([np.arange(c) for c in counts]) / counts[which]
     tau = share * schedule.durations[which]
@@ -224,9 +225,14 @@ def slowed(schedule: WheelSchedule, robot: Robot, fraction: float, source: str,
                                                       s * local[:, 0] + c * local[:, 1]])
     times = np.append(schedule.times[which] + tau, schedule.duration)
     ends = np.vstack([starts[1:], roll.positions[-1]])
-    velocities = (ends - starts) / np.diff(times)[:, None]
-    return Reference(times / fraction, starts, velocities * fraction, source, note,
-                     theta + twist[which, 2] * tau, twist[which, 2] * fraction)
+    velocities = np.where(turning[which, None], (ends - starts) / np.diff(times)[:, None],
+                          roll.world_velocities[which])
+    # The heading from the pieces that turn alone: a held one's rounding (1e-17 rad/s from the
+    # forward kinematics) is no turn.
+    rates = np.where(turning[which], twist[which, 2], 0.0)
+    headings = schedule.heading + np.concatenate([[0.0], np.cumsum(rates * np.diff(times))[:-1]])
+    return Reference(times / fraction, starts, velocities * fraction, source, note, headings,
+                     rates * fraction)
 
 
 class ConicStep:
@@ -301,9 +307,9 @@ class Tracker:
         now = float(self.ref.at(np.array([t]))[2][0])
         # Over the horizon the body turns as the reference does, from the measured heading.
         turns = self.ref.at(t + dt * (np.arange(n) + 0.5))[2] - now
-        target = np.column_stack([(r - pose[:2]) @ to_body.T,
-                                  np.remainder(rh - float(pose[2]) + math.pi, 2 * math.pi)
-                                  - math.pi])
+        behind = float(pose[2]) - rh
+        behind -= 2 * math.pi * np.round(behind / (2 * math.pi))
+        target = np.column_stack([(r - pose[:2]) @ to_body.T, -behind])
         ahead = rh - now
         c, s = np.cos(ahead), np.sin(ahead)
         body_rv = rv @ to_body.T
@@ -313,7 +319,7 @@ class Tracker:
             sp, tp, hessian = qp.Sp, qp.Tp, qp.H_dm
         else:
             sp, tp = position_maps(turns, dt)
-            hessian = ca.DM(2.0 * sp.T @ (qp.Qp[:, None] * sp) + qp.H_rest)
+            hessian = ca.DM(2.0 * (sp.T @ (qp.Qp[:, None] * sp) + qp.H_rest))
         free_p = tp @ v - target.ravel()
         free_v = qp.Vv @ v - target_v.ravel()
         g = 2.0 * (sp.T @ (qp.Qp * free_p) + qp.Sv.T @ (qp.Qv * free_v))

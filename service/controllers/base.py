@@ -101,10 +101,6 @@ class ControllerPlugin:
         """The domain controller for this request."""
         raise NotImplementedError
 
-    def reference(self) -> Controller:
-        """The controller whose motion another one tracks (trackable plugins only)."""
-        raise NotImplementedError
-
     def work_options(self, options: Any, max_wheel_speed: float, distance: float) -> Any:
         """Its options as the estimate needs them, resolved against the robot and the distance
         (the request's, and the defaults' for comparison)."""

@@ -15,6 +15,3 @@ class DirectPlugin(ControllerPlugin):
 
     def build(self, request, robot, registry):
         return DirectController()
-
-    def reference(self):
-        return DirectController()

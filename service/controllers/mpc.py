@@ -72,8 +72,9 @@ def _models(references: tuple[str, ...]) -> tuple[type, type]:
     class MpcIn(Strict):
         reference: refs = Field(first, description=(
             "the motion the MPC tracks: direct's (legs rest to rest at the diamond limit) or "
-            "optimal's minimum-time motion with the heading held (its fallback to direct "
-            "reported under metrics.mpc.reference_solve)"))
+            "optimal's minimum-time motion as the optimal section asks for it (turning with "
+            "optimal.heading free; its fallback to direct reported under "
+            "metrics.mpc.reference_solve)"))
         speed_fraction: Annotated[float, Field(allow_inf_nan=False, ge=SPEED_FRACTION_RANGE[0],
                                                le=SPEED_FRACTION_RANGE[1], description=(
             "0.5-1: the reference is slowed in time by this, so it runs at this share of the "
@@ -105,7 +106,9 @@ class MpcPlugin(ControllerPlugin):
         return _models(registry.trackable())[0]
 
     def build(self, request, robot, registry):
-        return MpcController(reference=registry.get(request.mpc.reference).reference(),
+        # The tracked controller as the request configures it (optimal's heading included).
+        tracked = registry.get(request.mpc.reference).build(request, robot, registry)
+        return MpcController(reference=tracked,
                              speed_fraction=request.mpc.speed_fraction)
 
     def work_options(self, options, max_wheel_speed, distance):

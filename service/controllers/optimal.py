@@ -3,24 +3,41 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 from pydantic import Field
 
 from planners.control.optimal import OptimalController
-from service.controllers.base import ControllerPlugin
+from service.controllers.base import ControllerPlugin, Work, legs_at_rest
 from service.controllers.wire import Body, Strict, described
 
 # The optimal controller's NLP (planners/control/optimal.py, bench/optimal.py): IPOPT took
 # 0.7-1.5 s on 8-leg paths and up to 2.5 s at its 300-iteration cap, so about 0.3 s per leg
 # at worst.
 OPTIMAL_S_PER_LEG = 0.3
+# Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
+# duration (one per FREE_INTERVAL_S of direct's time per leg): IPOPT took up to TURNING_S_PER_S
+# seconds per second of the least duration on bench/optimal.py's suite (a busy machine).
+TURNING_S_PER_S = 0.6
+
+
+@dataclass(frozen=True)
+class OptimalWork:
+    heading: str
 
 
 class OptimalIn(Strict):
     heading: Literal["held", "free"] = Field("held", description=(
-        "held: the body keeps the start heading; free: it may turn when that is faster (ending "
-        "at goal.theta, else the start heading), its clearance then a stated lower bound"))
+        "held: the body keeps the start heading; free: it may turn when that is faster (the "
+        "locally fastest motion around the path planned for the held heading, the real body "
+        "keeping the clearance at every instant, its metrics.min_clearance_m a certified lower "
+        "bound within 1 mm of the truth), else the held optimum, flagged in "
+        "metrics.optimal.heading_reason"))
+    final_heading: Literal["goal", "free"] = Field("goal", description=(
+        "with heading free: goal ends at goal.theta (absent: the start heading); free ends at "
+        "whatever heading is fastest (ties toward the start heading), reported in "
+        "metrics.optimal.final_heading_rad; needs heading free and no goal.theta"))
 
 
 class OptimalStats(Body):
@@ -40,6 +57,14 @@ class OptimalStats(Body):
     direct_duration_s: float = described("s: direct's, for comparison")
     min_clearance_m: float | None = described("m: of the returned motion (a lower bound when it "
                                        "turns); null without obstacles")
+    final_heading: Literal["goal", "free"] = described("the final heading asked for")
+    final_heading_rad: float = described("rad: where the returned motion ends")
+    heading_reason: str | None = described(
+        "heading free but the held optimum returned: why (the turning solve failed, or was "
+        "not faster); null otherwise")
+    warm_start: str = described("what the returned motion was solved from: direct (held), "
+                                "held or legs (turning: the held optimum with the heading held, "
+                                "or lined up with each leg)")
 
 
 class OptimalPlugin(ControllerPlugin):
@@ -52,14 +77,34 @@ class OptimalPlugin(ControllerPlugin):
     def options(self, registry):
         return OptimalIn
 
+    def cross_field_errors(self, request) -> list[dict]:
+        spec = request.optimal
+        if spec.final_heading == "free" and spec.heading != "free":
+            return [{"field": "optimal.final_heading",
+                     "message": "final_heading free needs optimal.heading free"}]
+        if spec.final_heading == "free" and request.goal.theta is not None:
+            return [{"field": "optimal.final_heading",
+                     "message": "final_heading free leaves the heading open: goal.theta is "
+                                "given"}]
+        return []
+
     def build(self, request, robot, registry):
-        return OptimalController(request.optimal.heading)
+        return OptimalController(request.optimal.heading,
+                                 final_heading=request.optimal.final_heading)
 
-    def reference(self):
-        return OptimalController()  # the held heading: what the MPC tracks
+    budget_fields = {"heading": "optimal.heading"}
 
-    def reference_s(self, work) -> float:
-        return OPTIMAL_S_PER_LEG * work.legs  # never slower than direct: the same bound
+    def work_options(self, options, max_wheel_speed, distance):
+        return OptimalWork(options.heading)
+
+    def reference_s(self, work: Work) -> float:
+        """The held solve per leg; turning, the turning NLP per second of the least duration
+        (never slower than direct: direct's bound)."""
+        seconds = OPTIMAL_S_PER_LEG * work.legs
+        own = work.of(self.name)
+        if own is not None and own.heading == "free":
+            seconds += TURNING_S_PER_S * legs_at_rest(work)
+        return seconds
 
     def compute_s(self, work, own, duration, registry) -> float:
         return self.reference_s(work)
