@@ -63,25 +63,75 @@ def run(controller: OptimalController, path: Polyline, robot: Robot, world: Worl
     return sched, stats, first.build_time_ms
 
 
+BANDS = ((0.0, 15.0), (15.0, 30.0), (30.0, 45.01))  # start-goal bearing from the nearest axis
+
+
+def turning(cases, paths, robot: Robot, bounds) -> None:
+    """The turning optimum against direct and the held optimum, per bearing band; its
+    fallbacks among the cases where the obstacle-free free bound is at least 2 % below the
+    held duration, and the solve times (held alone, and held + turning)."""
+    print("\nHeading free (the held optimum kept, flagged, when turning fails or is not "
+          "faster); per case:")
+    print(f"{'seed':>5}{'legs':>5}{'bearing':>8}{'held/dir':>9}{'free/dir':>9}{'free/held':>10}"
+          f"{'used':>6}{'held ms':>9}{'total ms':>10}{'clear (m)':>11}  heading_reason")
+    rows = []
+    for case, path, (_, free_bound) in zip(cases, paths, bounds, strict=True):
+        held_sched, held = OptimalController().run(path, robot, 0.0, case.world)
+        _, free = OptimalController("free").run(path, robot, 0.0, case.world)
+        chord = path.points[-1] - path.points[0]
+        bearing = abs((np.degrees(np.arctan2(chord[1], chord[0])) + 45.0) % 90.0 - 45.0)
+        rows.append((bearing, held, free, free_bound))
+        print(f"{case.seed:>5}{len(path.legs):>5}{bearing:>8.1f}"
+              f"{held.duration_s / held.direct_duration_s:>9.3f}"
+              f"{free.duration_s / free.direct_duration_s:>9.3f}"
+              f"{free.duration_s / held.duration_s:>10.3f}{free.heading:>6}"
+              f"{held.solve_time_ms:>9.0f}{free.solve_time_ms:>10.0f}"
+              f"{free.min_clearance_m or np.inf:>11.4f}  {free.heading_reason or ''}")
+    print(f"\n{'bearing band':<14}{'cases':>6}{'free/dir median':>16}{'slower than held':>18}"
+          f"{'eligible':>9}{'fallbacks':>10}")
+    for low, high in BANDS:
+        band = [r for r in rows if low <= r[0] < high]
+        if not band:
+            continue
+        eligible = [r for r in band if r[3] <= 0.98 * r[1].duration_s]
+        print(f"{f'{low:.0f}-{min(high, 45):.0f} deg':<14}{len(band):>6}"
+              f"{np.median([r[2].duration_s / r[2].direct_duration_s for r in band]):>16.3f}"
+              f"{sum(r[2].duration_s > r[1].duration_s * (1 + 1e-9) for r in band):>18}"
+              f"{len(eligible):>9}{sum(r[2].heading == 'held' for r in eligible):>10}")
+    held_ms = [r[1].solve_time_ms for r in rows]
+    total_ms = [r[2].solve_time_ms for r in rows]
+    ratios = [r[2].duration_s / r[2].direct_duration_s for r in rows]
+    print(f"all: free/direct median {np.median(ratios):.3f}; "
+          f"solve ms held p50 {np.median(held_ms):.0f} p95 {np.percentile(held_ms, 95):.0f}, "
+          f"held + turning p50 {np.median(total_ms):.0f} p95 {np.percentile(total_ms, 95):.0f}; "
+          f"least certified clearance {min(r[2].min_clearance_m or np.inf for r in rows):.4f} m")
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("cases", nargs="?", type=int, default=20)
-    count = options.parse_args().cases
+    options.add_argument("--first-seed", type=int, default=0, help="the suite's first seed")
+    options.add_argument("--turning-only", action="store_true",
+                         help="only the heading-free table")
+    args = options.parse_args()
     robot = Robot()
     began = time.perf_counter()
-    cases = suite(count, footprint=robot.outline)
+    cases = suite(args.cases, first_seed=args.first_seed, footprint=robot.outline)
     paths = [plan(case.world, case.start, case.goal, "auto").polyline for case in cases]
     print(f"{len(cases)} worlds (suite, body footprint, clearance {CLEARANCE} m), paths by "
           f"plan(auto), {time.perf_counter() - began:.0f} s to set up")
     print(f"legs per path: median {np.median([len(p.legs) for p in paths]):.0f}, "
           f"range {min(len(p.legs) for p in paths)}-{max(len(p.legs) for p in paths)}")
+    bounds = [lower_bounds(path, robot, case.world.heading) for case, path in zip(cases, paths,
+                                                                                 strict=True)]
+    if args.turning_only:
+        turning(cases, paths, robot, bounds)
+        return
 
     print("\nHeading held, per case (ratio = optimal / direct duration; clearance exact):")
     columns = "".join(f"{s + ' ratio':>14}{'ms':>7}{'it':>5}" for s in SOLVER_CHAINS)
     print(f"{'seed':>5}{'legs':>5}{'direct':>9}{'bound':>7}{columns}{'share':>7}{'clear (m)':>11}"
           "  fallback")
-    bounds = [lower_bounds(path, robot, case.world.heading) for case, path in zip(cases, paths,
-                                                                                 strict=True)]
     table = {solver: [] for solver in SOLVER_CHAINS}
     for case, path, (bound, _) in zip(cases, paths, bounds, strict=True):
         line = ""
@@ -124,17 +174,7 @@ def main() -> None:
               f"{np.median([r[2] for r in rows]):>10.0f}"
               f"{np.median([r[0].iterations or 0 for r in rows]):>7.0f}{kept:>13}/{len(rows)}")
 
-    print("\nHeading free (auto; held optimum kept when turning is not faster):")
-    free_ratios, free_turned, free_clear, free_fallbacks = [], 0, [], 0
-    for case, path in zip(cases, paths, strict=True):
-        _, stats, _ = run(OptimalController("free"), path, robot, case.world)
-        free_ratios.append(stats.duration_s / stats.direct_duration_s)
-        free_fallbacks += stats.fallback
-        free_turned += stats.heading == "free" and not stats.fallback
-        free_clear.append(np.inf if stats.min_clearance_m is None else stats.min_clearance_m)
-    print(f"median ratio {np.median(free_ratios):.3f}; the turning motion won on {free_turned}/"
-          f"{len(cases)}; fallbacks {free_fallbacks}; least clearance (exact held, lower bound "
-          f"turned) {min(free_clear):.4f} m")
+    turning(cases, paths, robot, bounds)
 
     world, path = slalom(robot)
     print(f"\n10-leg slalom ({path.length:.1f} m, a post inside each corner), 5 solves each:")

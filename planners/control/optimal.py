@@ -121,7 +121,7 @@ class OptimalStats:
     final_heading: str = "goal"  # asked for: "goal" (goal.theta, else the start's) or "free"
     final_heading_rad: float = 0.0  # where the returned motion ends
     heading_reason: str | None = None  # turning asked for, the held optimum returned: why
-    warm_start: str = "direct"  # what the returned motion was solved from
+    warm_start: str = DirectController.name  # what the returned motion was solved from
 
 
 @dataclass(frozen=True)
@@ -499,7 +499,8 @@ def _turning_guesses(base, path: Polyline, heading: float, goal_heading: float |
     interval accelerations and durations, INTERVALS_PER_LEG intervals per region) resampled at
     each region's own intervals, with the heading held ("held", turning to the goal heading at
     a steady rate when it differs) and with the heading that lines a body axis up with each leg
-    at the leg's middle ("legs": the body is fastest along its axes). goal_heading None: free,
+    at the leg's middle ("legs": the body is fastest along its axes; at 45 degrees its x axis,
+    the default body's longer, so narrower across the leg). goal_heading None: free,
     the guess ends where it is headed."""
     p, v, a, h = base
     node_t = np.concatenate([[0.0], np.cumsum(h)])
@@ -510,8 +511,11 @@ def _turning_guesses(base, path: Polyline, heading: float, goal_heading: float |
     tau = (times - node_t[k])[:, None]
     pos, vel = p[k] + tau * v[k] + 0.5 * tau * tau * a[k], v[k] + tau * a[k]
     pos[-1], vel[-1] = p[-1], 0.0
-    aligned = [heading + float((math.atan2(*(end - start)[::-1]) - heading + math.pi / 4)
-                               % (math.pi / 2) - math.pi / 4) for start, end in path.legs]
+    aligned = []
+    for start, end in path.legs:  # the x axis along the leg, else the y axis (ties: x)
+        offset = math.remainder(math.atan2(*(end - start)[::-1]) - heading, math.pi)
+        aligned.append(heading + (offset if abs(offset) <= math.pi / 4
+                                  else offset - math.copysign(math.pi / 2, offset)))
     middles = 0.5 * (edges[:-1] + edges[1:])
     end_held = heading if goal_heading is None else goal_heading
     end_legs = aligned[-1] if goal_heading is None else goal_heading
@@ -648,9 +652,9 @@ class OptimalController:
         direct = DirectController().schedule(path, robot, heading)
         lanes = corridor(world, path)
         counts = _counts(_leg_times(Polyline(lanes.points), robot, heading), False)
-        held = self._solve(False, lanes, robot, heading, world, heading,
-                           _held_guess(Polyline(lanes.points), robot, heading, counts), "direct",
-                           direct.duration)
+        guess = _held_guess(Polyline(lanes.points), robot, heading, counts)
+        held = self._solve(False, lanes, robot, heading, world, heading, guess,
+                           DirectController.name, direct.duration)
         attempts, used, why = [held], held, None
         final_free = self.heading_mode == "free" and self.final_heading == "free"
         if self.heading_mode == "free":

@@ -1,0 +1,161 @@
+"""The turning robot (issue 22): the free-heading optimum with the real body in the NLP, its
+certified clearance, its final heading and fallback, the rotation's drive calibration, and the
+MPC following a turning reference in MuJoCo."""
+
+import math
+
+import httpx
+import numpy as np
+import pytest
+import shapely
+
+from planners.control import base as schedule
+from planners.control.base import Goal
+from planners.control.metrics import TURN_SAMPLE_M, measure
+from planners.control.mpc import MpcController
+from planners.control.optimal import OptimalController
+from planners.geometry.polyline import Polyline
+from planners.geometry.world import PolygonObstacle, World
+from planners.robot import kinematics
+from planners.robot.body import Robot
+from sim.calibration import GAIN_RANGE, calibration
+from sim.closed_loop import closed_loop
+from sim.validate import validate
+from tests.test_optimal import ARC_ERROR, poses_along
+
+ROBOT = Robot()
+CLEARANCE = 0.05
+DENSE_M = 1e-4  # the independent check's sampling: no point of the body moves more between
+
+
+def aisle(half_width: float, length: float = 3.0) -> tuple[World, Polyline]:
+    """A straight aisle at 45 degrees, walls `half_width` from its centre line, and the path
+    along that line. The body at heading 0 reaches 0.315 m across it, its disc 0.325 m."""
+    along, across = np.array([1.0, 1.0]) / math.sqrt(2), np.array([-1.0, 1.0]) / math.sqrt(2)
+    walls = []
+    for side in (1, -1):
+        inner = side * half_width * across
+        outer = side * (half_width + 0.2) * across
+        ends = (-0.5 * along, (length + 0.5) * along)
+        walls.append(PolygonObstacle(tuple(map(tuple, [ends[0] + inner, ends[1] + inner,
+                                                       ends[1] + outer, ends[0] + outer]))))
+    world = World((-1.5, -1.5), (3.5, 3.5), tuple(walls), ROBOT.outline, CLEARANCE)
+    return world, Polyline(np.array([[0.0, 0.0], length * along]))
+
+
+# 2 cm wider than the held body needs, 3 mm too narrow for the disc that holds it at any yaw.
+AISLE, AISLE_PATH = aisle(0.315 + CLEARANCE + 0.007)
+
+
+def dense_clearance(sched: schedule.WheelSchedule, world: World) -> float:
+    """Independent of the controller and the metrics: the outline as a fine polygon at poses
+    integrated in closed form, no point of the body moving more than DENSE_M between two."""
+    twists = kinematics.forward(ROBOT, sched.speeds)
+    travel = (np.hypot(twists[:, 0], twists[:, 1]) + np.abs(twists[:, 2]) * ROBOT.outline.reach)
+    per_interval = int(np.ceil(np.max(travel * sched.durations) / DENSE_M))
+    walls = shapely.union_all([shapely.Polygon(o.points) for o in world.obstacles])
+    bodies = [ROBOT.outline.shape(tuple(pose), quad_segs=64)
+              for pose in poses_along(sched, per_interval)]
+    return float(np.min(shapely.distance(np.asarray(bodies), walls)))
+
+
+@pytest.fixture(scope="module")
+def aisle_runs():
+    held = OptimalController().run(AISLE_PATH, ROBOT, 0.0, AISLE)
+    free = OptimalController("free").run(AISLE_PATH, ROBOT, 0.0, AISLE)
+    return held, free
+
+
+def test_in_an_aisle_too_narrow_for_the_disc_the_real_body_turns_and_is_faster(aisle_runs):
+    (held, held_stats), (free, stats) = aisle_runs
+    assert stats.heading == "free" and not stats.fallback and stats.heading_reason is None
+    assert free.duration < held.duration
+    roll = schedule.rollout(free, ROBOT)
+    assert np.max(np.abs(roll.headings)) > math.radians(10)  # it turned in the aisle
+    assert roll.headings[-1] == pytest.approx(0.0, abs=1e-6)  # and back to the start heading
+    assert np.allclose(roll.positions[-1], AISLE_PATH.points[-1], atol=1e-5)
+    assert np.max(np.abs(free.speeds)) <= ROBOT.max_wheel_speed * (1 + 1e-6)
+
+
+def test_the_certified_clearance_is_within_a_millimetre_below_the_truth(aisle_runs):
+    _, (free, stats) = aisle_runs
+    truth = dense_clearance(free, AISLE)  # within DENSE_M / 2 above the true least distance
+    bound = stats.min_clearance_m
+    assert bound >= CLEARANCE  # enforced in the NLP, kept at every instant
+    assert bound <= truth + ARC_ERROR
+    assert truth - 0.5 * DENSE_M <= bound + 0.5 * TURN_SAMPLE_M + ARC_ERROR
+    metrics = measure(free, ROBOT, AISLE_PATH, AISLE)  # the metrics certify it the same way
+    assert metrics.min_clearance_m == pytest.approx(bound) and metrics.keeps_clearance
+
+
+def test_a_free_final_heading_ends_where_it_says_and_no_slower():
+    sched, stats = OptimalController("free", final_heading="free").run(AISLE_PATH, ROBOT, 0.0,
+                                                                       AISLE)
+    back, _ = OptimalController("free").run(AISLE_PATH, ROBOT, 0.0, AISLE)
+    end = schedule.rollout(sched, ROBOT).headings[-1]
+    assert stats.final_heading == "free" and stats.heading == "free"
+    assert end == pytest.approx(stats.final_heading_rad, abs=1e-9)
+    assert abs(end) > math.radians(10)  # it stays turned: lined up with the aisle
+    assert sched.duration <= back.duration
+    assert measure(sched, ROBOT, AISLE_PATH, AISLE).keeps_clearance
+
+
+def test_the_held_optimum_is_returned_and_flagged_when_turning_is_not_faster():
+    along_x = Polyline(np.array([[0.0, 0.0], [2.0, 0.0]]))  # a body axis already lines up
+    held, held_stats = OptimalController().run(along_x, ROBOT, 0.0)
+    sched, stats = OptimalController("free").run(along_x, ROBOT, 0.0)
+    assert stats.heading == "held" and stats.heading_reason.startswith("not faster")
+    assert sched.duration == held.duration
+    assert np.max(np.abs(schedule.rollout(sched, ROBOT).headings)) <= 1e-12  # rounding
+
+
+def test_the_drive_calibrates_its_rotation():
+    drive = calibration(ROBOT)
+    assert GAIN_RANGE[0] <= drive.turn_gain <= GAIN_RANGE[1]
+    assert (drive.turn_gain, drive.turn_loss) != (1.0, 0.0)
+
+
+def test_a_turn_of_more_than_45_degrees_passes_in_mujoco_open_and_closed_loop():
+    """The optimum turning to a goal heading past 45 degrees, driven open loop, and the MPC
+    following it (its reference heading at each time) open and closed loop."""
+    path = Polyline(np.array([[0.0, 0.0], [2.0, 1.0]]))
+    world = World((-1.0, -1.0), (3.5, 2.5), (), ROBOT.outline, CLEARANCE)
+    goal = Goal(2.0, 1.0, 0.9)
+    optimal = OptimalController("free").motion(path, ROBOT, world, goal)
+    tracked = MpcController(reference=OptimalController("free")).motion(path, ROBOT, world,
+                                                                        goal)
+    for motion in (optimal, tracked):
+        roll = schedule.rollout(motion.schedule, ROBOT)
+        assert roll.headings[-1] == pytest.approx(0.9, abs=1e-3) and 0.9 > math.radians(45)
+    runs = [validate(optimal.schedule, world, ROBOT, path),
+            validate(tracked.schedule, world, ROBOT, path),
+            closed_loop(tracked.feedback(), tracked.schedule, world, ROBOT, path)]
+    for run in runs:
+        assert run.passed, run.failures
+        assert run.yaw_drift_rad <= math.radians(1.0)
+    assert runs[2].mode == "closed_loop"
+
+
+def test_final_heading_free_is_refused_with_a_goal_heading_or_a_held_heading(url):
+    base = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.0, "y": 1.0, "theta": 0.3},
+            "controllers": ["optimal"], "validate": False}
+    for optimal in ({"heading": "free", "final_heading": "free"}, {"final_heading": "free"}):
+        reply = httpx.post(f"{url}/v1/plans", json=base | {"optimal": optimal}, timeout=120)
+        assert reply.status_code == 422
+        assert "optimal.final_heading" in [e["field"] for e in reply.json()["errors"]]
+
+
+def test_the_service_reports_the_turning_solve(url):
+    body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": 1.5},
+            "controllers": ["optimal", "mpc"], "validate": False,
+            "optimal": {"heading": "free", "final_heading": "free"},
+            "mpc": {"reference": "optimal"}}
+    reply = httpx.post(f"{url}/v1/plans", json=body, timeout=300)
+    assert reply.status_code == 200, reply.text
+    controllers = reply.json()["controllers"]
+    stats = controllers["optimal"]["metrics"]["optimal"]
+    assert stats["heading"] == "free" and stats["final_heading"] == "free"
+    assert stats["heading_reason"] is None and stats["warm_start"] in ("held", "legs")
+    # the MPC follows the turning optimum, not the held one
+    mpc = controllers["mpc"]["metrics"]["mpc"]
+    assert mpc["reference_duration_s"] == pytest.approx(stats["duration_s"])
