@@ -18,20 +18,26 @@ schedule cuts each interval into ramp pieces run at their midpoint speeds, whose
 join points of the arc: positions exact, motion inside the region, clearance exact.
 
 With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz); each interval runs
-at its midpoint twist, integrated exactly on SE(2). The regions are then built for the disc
-that holds the body at any yaw, and the returned motion is checked on the turned body: exact
-part-to-piece distances at poses so close that no point of the body moves more than
-TURN_SAMPLE_M between them, minus half of that (a lower bound of the true clearance).
-
-With the heading free and the goal heading the start's, the held optimum is solved as well and
-the faster of the two returned: turning is allowed, not required.
+at its midpoint twist, integrated exactly on SE(2). The held optimum is solved first; the
+turning NLP is then the locally fastest motion in (x, y, theta) around the same path (planned
+for the held heading: passages only a turned body fits are not searched). Its rows are the real
+body's: each separating half-plane of a body part at the held heading becomes one row per
+vertex q of that part, n . (p + R(theta) q) >= offset, at every node but the fixed two; every
+interval's sagitta (how far any body point's arc bulges past the chord of its ends) is at most
+SAGITTA_M, and the rows are raised by that and by the certification's half sample, so the body
+keeps the clearance at every instant and its certified bound (metrics.certified_clearance) is at
+least the clearance. The heading stays within TURN_RANGE of the start and goal headings. It is
+warm-started from the held optimum with the heading lined up with each leg, then held, and the
+held optimum is returned, flagged (heading_reason), when the turning solve fails or is not
+faster. A free final heading (final_heading "free") is drawn toward the start's by a small cost.
 
 The NLP is built once per shape (regions, intervals, rows, solver) in a bounded cache; the
 world, robot and limits are parameters. It is warm-started from the direct controller's motion
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
-solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table). It
-falls back to direct's motion, flagged with the reason, whenever the solvers fail, the result
-is slower, or the returned motion does not keep the clearance (checked exactly on its rollout).
+solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
+turning NLP by IPOPT alone, TURNING_SOLVER). It falls back to direct's motion, flagged with the
+reason, whenever the held solve fails, its result is slower, or the returned motion does not
+keep the clearance (checked exactly on its rollout; turning, by its certified bound).
 """
 
 from __future__ import annotations
