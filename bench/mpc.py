@@ -18,10 +18,12 @@ import numpy as np
 
 from bench.common import parser
 from planners import paper
+from planners.control.base import rollout
 from planners.control.decomposition import DecompositionController
 from planners.control.direct import DirectController
 from planners.control.metrics import measure
 from planners.control.mpc import DIMS, MpcController, MpcSettings, wheel_map
+from planners.control.optimal import OptimalController
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import World
 from planners.robot.body import Robot
@@ -95,7 +97,7 @@ def do_mpc_run(path: Polyline, robot: Robot, settings: MpcSettings):
     clock = {"t": 0.0}
 
     def tvp(_):
-        pos, vel = ref.at(clock["t"] + dt * np.arange(n + 1))
+        pos, vel, _, _ = ref.at(clock["t"] + dt * np.arange(n + 1))
         for k in range(n + 1):
             template["_tvp", k, "r"] = [*(pos[k] - path.points[0]), 0.0]
             template["_tvp", k, "rv"] = [*vel[k], 0.0]
@@ -148,10 +150,42 @@ def references(robot: Robot) -> None:
           f"{np.percentile(every, 95):.3f} ms over {len(every)} steps")
 
 
+def turning(robot: Robot) -> None:
+    """The MPC following optimal's held and free-heading motions: step times (a turning
+    reference rebuilds the position maps and the Hessian at each step) and where it ends."""
+    print("\nTracking optimal held against free heading (step ms; final heading error):")
+    print(f"{'problem':<9}{'optimal':<9}{'ref s':>7}{'turned':>8}{'steps':>7}{'median':>8}"
+          f"{'p95':>7}{'final mm':>9}{'yaw err':>9}")
+    steps = {"held": [], "free": []}
+    for name, path in PROBLEMS.items():
+        world = World(tuple(path.points.min(axis=0) - 2.0), tuple(path.points.max(axis=0) + 2.0))
+        for mode in steps:
+            controller = MpcController(reference=OptimalController(mode))
+            tracked = controller.tracked(path, robot, 0.0, world)
+            sched, stats = controller.run(path, robot, world=world, ref=tracked)
+            times = np.array(stats.solve_times_ms)
+            steps[mode].append(times)
+            roll = rollout(sched, robot)
+            print(f"{name:<9}{mode:<9}{tracked.duration:>7.2f}"
+                  f"{np.degrees(np.max(np.abs(tracked.headings))):>7.1f}d{len(times):>7}"
+                  f"{np.median(times):>8.3f}{np.percentile(times, 95):>7.3f}"
+                  f"{1000 * np.linalg.norm(roll.positions[-1] - path.points[-1]):>9.2f}"
+                  f"{np.degrees(abs(roll.headings[-1] - tracked.goal_heading)):>8.3f}d")
+    for mode, runs in steps.items():
+        every = np.concatenate(runs)
+        print(f"{mode}: every step median {np.median(every):.3f} ms, p95 "
+              f"{np.percentile(every, 95):.3f} ms over {len(every)} steps")
+
+
 def main() -> None:
-    parser(__doc__).parse_args()
+    options = parser(__doc__)
+    options.add_argument("--turning-only", action="store_true",
+                         help="only the held/free optimal reference table")
     warnings.filterwarnings("ignore")
     robot, settings = Robot(), MpcSettings()
+    if options.parse_args().turning_only:
+        turning(robot)
+        return
     print(f"horizon N = {settings.horizon}, dt = {settings.dt} s; "
           f"wheel limits {robot.max_wheel_speed} rad/s, {robot.max_wheel_accel} rad/s^2")
     print("\nPer-step solve time (ms), cross-track (max deviation) and final error (mm):")
@@ -185,6 +219,7 @@ def main() -> None:
           + ", ".join(f"{k} {np.median(v):.1f}x" for k, v in ratios.items()))
 
     references(robot)
+    turning(robot)
 
     print("\nThe three controllers on the same paths (mpc: direct's reference at 0.95):")
     print(f"{'problem':<9}{'controller':<15}{'duration':>9}{'distance':>10}{'max dev':>9}"
