@@ -592,8 +592,9 @@ def test_readme_answers_are_identical(tmp_path):
     contract may replace it, saying so, with the matching lines in allowlist.txt. Replaced
     since: issue 22 added metrics.time_bound_ratio to every controller; the new file was
     checked to equal the old one with that key removed, everywhere. Issue 22 again added
-    metrics.optimal's final_heading, final_heading_rad, heading_reason and warm_start; checked
-    likewise with those four keys removed.
+    metrics.optimal's final_heading, final_heading_rad, heading_reason and warm_start, and
+    validation.drive_calibration's turn_gain and turn_loss_rad_s; checked likewise with those
+    keys removed.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -193,6 +193,8 @@ class ValidationFailure(Body):
 class DriveCalibration(Body):
     gain: float = _f("travelled over commanded speed at high speed (dimensionless)")
     loss_m_s: float = _f("m/s lost at any speed")
+    turn_gain: float = _f("turned over commanded turn rate at a fast turn (dimensionless)")
+    turn_loss_rad_s: float = _f("rad/s of turn rate lost at any rate")
 
 
 class ValidationTolerances(Body):
