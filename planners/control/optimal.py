@@ -104,6 +104,8 @@ FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) conv
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
 TURNING_SOLVER = "ipopt"  # turning, by default: fatrop stopped at its cap on every cluttered
 # suite world tried (0.3-1.8 s spent), IPOPT converged (198 iterations, 5.5 s on a busy machine)
+TURNING_ITER_FACTOR = 2  # turning, the iteration cap is this many times max_iter: on suite
+# seeds 112 and 119 IPOPT stopped at 300 and converged at 333 and 426 (17.4 s against 19.2 held)
 TURNING_GUESSES = ("legs", "held")  # the warm starts tried, in order, until one is used
 
 
@@ -743,6 +745,7 @@ class OptimalController:
             TURNING_SOLVER,)
         for name in chain:  # the next only when the one before failed
             limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
+            limit *= TURNING_ITER_FACTOR if free else 1
             misses = build.cache_info().misses
             nlp = build(Shape(free, counts, lanes.normals.shape[1], name, limit, final_free))
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
