@@ -17,8 +17,10 @@ from service.controllers.wire import Body, Strict, described
 # at worst.
 OPTIMAL_S_PER_LEG = 0.3
 # Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
-# duration (one per FREE_INTERVAL_S of direct's time per leg): IPOPT took up to TURNING_S_PER_S
-# seconds per second of the least duration on bench/optimal.py's suite (a busy machine).
+# duration (one per FREE_INTERVAL_S of direct's time per leg): on bench/optimal.py's suite
+# (seeds 100-111, 20-23 s motions, a busy machine) held + turning took a median 11 s, about
+# 0.6 s per second of direct's duration; the cases where IPOPT hits its cap took up to 73 s,
+# which this does not cover (the default budget would refuse every free-heading request).
 TURNING_S_PER_S = 0.6
 
 
