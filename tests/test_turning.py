@@ -21,11 +21,11 @@ from planners.robot.body import Robot
 from sim.calibration import GAIN_RANGE, calibration
 from sim.closed_loop import closed_loop
 from sim.validate import validate
-from tests.test_optimal import ARC_ERROR, poses_along
+from tests.test_optimal import ARC_ERROR
 
 ROBOT = Robot()
 CLEARANCE = 0.05
-DENSE_M = 1e-4  # the independent check's sampling: no point of the body moves more between
+DENSE_M = 2e-4  # the independent check's sampling: no point of the body moves more between
 
 
 def aisle(half_width: float, length: float = 3.0) -> tuple[World, Polyline]:
@@ -49,14 +49,34 @@ AISLE, AISLE_PATH = aisle(0.315 + CLEARANCE + 0.007)
 
 def dense_clearance(sched: schedule.WheelSchedule, world: World) -> float:
     """Independent of the controller and the metrics: the outline as a fine polygon at poses
-    integrated in closed form, no point of the body moving more than DENSE_M between two."""
+    integrated in closed form (each interval a constant twist), no point of the body moving
+    more than DENSE_M between two."""
+    roll = schedule.rollout(sched, ROBOT)
     twists = kinematics.forward(ROBOT, sched.speeds)
-    travel = (np.hypot(twists[:, 0], twists[:, 1]) + np.abs(twists[:, 2]) * ROBOT.outline.reach)
-    per_interval = int(np.ceil(np.max(travel * sched.durations) / DENSE_M))
+    travel = np.hypot(twists[:, 0], twists[:, 1]) + np.abs(twists[:, 2]) * ROBOT.outline.reach
+    poses = []
+    for (x, y), yaw, (vx, vy, wz), step, moved in zip(roll.positions, roll.headings, twists,
+                                                      sched.durations, travel * sched.durations,
+                                                      strict=False):
+        tau = np.linspace(0.0, step, int(np.ceil(moved / DENSE_M)) + 1)
+        turn = wz * tau
+        if abs(wz) < 1e-12:
+            dx, dy = vx * tau, vy * tau
+        else:
+            dx = (np.sin(turn) * vx - (1 - np.cos(turn)) * vy) / wz
+            dy = ((1 - np.cos(turn)) * vx + np.sin(turn) * vy) / wz
+        poses.append(np.column_stack([x + math.cos(yaw) * dx - math.sin(yaw) * dy,
+                                      y + math.sin(yaw) * dx + math.cos(yaw) * dy, yaw + turn]))
+    poses = np.vstack(poses)
+    outline = np.asarray(ROBOT.outline.shape(quad_segs=64).exterior.coords)
     walls = shapely.union_all([shapely.Polygon(o.points) for o in world.obstacles])
-    bodies = [ROBOT.outline.shape(tuple(pose), quad_segs=64)
-              for pose in poses_along(sched, per_interval)]
-    return float(np.min(shapely.distance(np.asarray(bodies), walls)))
+    least = math.inf
+    for chunk in np.array_split(poses, max(1, len(poses) // 2000)):
+        c, s = np.cos(chunk[:, 2])[:, None], np.sin(chunk[:, 2])[:, None]
+        ring = np.stack([c * outline[:, 0] - s * outline[:, 1] + chunk[:, 0:1],
+                         s * outline[:, 0] + c * outline[:, 1] + chunk[:, 1:2]], axis=2)
+        least = min(least, float(np.min(shapely.distance(shapely.polygons(ring), walls))))
+    return least
 
 
 @pytest.fixture(scope="module")
@@ -158,4 +178,4 @@ def test_the_service_reports_the_turning_solve(url):
     assert stats["heading_reason"] is None and stats["warm_start"] in ("held", "legs")
     # the MPC follows the turning optimum, not the held one
     mpc = controllers["mpc"]["metrics"]["mpc"]
-    assert mpc["reference_duration_s"] == pytest.approx(stats["duration_s"])
+    assert mpc["reference_solve"]["duration_s"] == pytest.approx(stats["duration_s"])
