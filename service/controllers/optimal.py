@@ -18,9 +18,10 @@ from service.controllers.wire import Body, Strict, described
 OPTIMAL_S_PER_LEG = 0.3
 # Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
 # duration (one per FREE_INTERVAL_S of direct's time per leg): on bench/optimal.py's suite
-# (seeds 100-111, 20-23 s motions, a busy machine) held + turning took a median 11 s, about
-# 0.6 s per second of direct's duration; the cases where IPOPT hits its cap took up to 73 s,
-# which this does not cover (the default budget would refuse every free-heading request).
+# (seeds 100-111, 20-23 s motions, a busy shared machine) held + turning took a median 10.6 s,
+# about 0.5 s per second of direct's duration, and up to 20.7 s (1 s per s): counted at 0.6,
+# which a quiet machine's solves should stay under (at 1.0 the default budget would refuse a
+# free-heading request on every suite world).
 TURNING_S_PER_S = 0.6
 
 
