@@ -35,10 +35,9 @@ The NLP is built once per shape (regions, intervals, rows, solver) in a bounded 
 world, robot and limits are parameters. It is warm-started from the direct controller's motion
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
 solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
-turning NLP with its own fatrop options, TURNING_FATROP). It falls back to direct's motion,
-flagged with the reason, whenever the held solve fails, its result is slower, or the returned
-motion does not keep the clearance (checked exactly on its rollout; turning, by its certified
-bound).
+turning NLP by IPOPT alone, TURNING_SOLVER). It falls back to direct's motion, flagged with the
+reason, whenever the held solve fails, its result is slower, or the returned motion does not
+keep the clearance (checked exactly on its rollout; turning, by its certified bound).
 """
 
 from __future__ import annotations
@@ -103,9 +102,8 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
-TURNING_FATROP = {"tol": 1e-6, "mu_init": 0.1}, 500  # turning: fatrop's options and cap; on
-# suite seeds 100, 105, 107 it converged in 102-360 iterations (0.1-0.8 s) at IPOPT's durations
-# or better, where IPOPT took 1.3-5.4 s (a busy machine); with mu_init 1.0 it took up to 1635
+TURNING_SOLVER = "ipopt"  # turning, by default: fatrop stopped at its cap on every cluttered
+# suite world tried (0.3-1.8 s spent), IPOPT converged (198 iterations, 5.5 s on a busy machine)
 TURNING_ITER_FACTOR = 2  # turning, the iteration cap is this many times max_iter: on suite
 # seeds 112 and 119 IPOPT stopped at 300 and converged at 333 and 426 (17.4 s against 19.2 held)
 TURNING_GUESSES = ("legs", "held")  # the warm starts tried, in order, until one is used
@@ -438,8 +436,7 @@ def build(shape: Shape) -> Nlp:
         options = {"print_time": False, "error_on_fail": False, "structure_detection": "auto",
                    "equality": [lo == hi for lo, hi in zip(lbg, ubg, strict=True)],
                    "expand": True,
-                   "fatrop": {"print_level": 0, "max_iter": shape.max_iter,
-                              **(TURNING_FATROP[0] if shape.free else FATROP_OPTIONS)}}
+                   "fatrop": {"print_level": 0, "max_iter": shape.max_iter, **FATROP_OPTIONS}}
     solver = ca.nlpsol("optimal", shape.solver, nlp, options)
     return Nlp(solver, np.array(lbg), np.array(ubg), 1000.0 * (time.perf_counter() - began))
 
@@ -744,10 +741,11 @@ class OptimalController:
         lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
             heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
-        for name in SOLVER_CHAINS[self.solver]:  # the next only when the one before failed
-            cap = TURNING_FATROP[1] if free else FATROP_MAX_ITER
-            limit = (self.max_iter * (TURNING_ITER_FACTOR if free else 1) if name == "ipopt"
-                     else min(self.max_iter * (TURNING_ITER_FACTOR if free else 1), cap))
+        chain = SOLVER_CHAINS[self.solver] if not free or self.solver != DEFAULT_SOLVER else (
+            TURNING_SOLVER,)
+        for name in chain:  # the next only when the one before failed
+            limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
+            limit *= TURNING_ITER_FACTOR if free else 1
             misses = build.cache_info().misses
             nlp = build(Shape(free, counts, lanes.normals.shape[1], name, limit, final_free))
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
