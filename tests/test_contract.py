@@ -599,7 +599,10 @@ def test_readme_answers_are_identical(tmp_path):
     planner by the exact tangent graph: the example's path is now the polyline round the exact
     geodesic (6 vertices, 1.70054 m, within 0.081 % of the optimum 1.69916 m; it was 5 vertices,
     1.70131 m, 0.127 % long), so every schedule and trajectory changed, and path.optimum_length_m
-    was added (the only key added or removed).
+    was added (the only key added or removed). Issue 22 again added
+    metrics.optimal's final_heading, final_heading_rad, heading_reason and warm_start, and
+    validation.drive_calibration's turn_gain and turn_loss_rad_s; checked likewise with those
+    keys removed.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))
