@@ -51,6 +51,11 @@ UNIONS = {"anyOf", "oneOf", "allOf", "prefixItems"}
 DATA = {"default", "example", "value", "const"}
 
 
+# A field that was not required in the old document may not become required: a client written
+# against v1 does not send it, and a plan stored before it was added does not hold it.
+REQUIRED_ADDED = "made required after v1: old clients and stored answers lack it"
+
+
 @dataclass(frozen=True)
 class Difference:
     kind: str  # removed, added, changed, retyped
@@ -197,8 +202,9 @@ class Differ:
                 self.add("removed", (*tokens, k), False)
         for k in sorted(a.keys() - b.keys()):
             retyped = k in TYPE_KEYS and not _any_items(k, a[k])
-            self.add("retyped" if retyped else "added", (*tokens, k), retyped,
-                     f"{k} now {short(a[k])}" if retyped else "")
+            required = k == "required" and bool(a[k]) and isinstance(a[k], list)
+            self.add("retyped" if retyped else "added", (*tokens, k), retyped or required,
+                     f"{k} now {short(a[k])}" if retyped else REQUIRED_ADDED if required else "")
         for k in sorted(b.keys() & a.keys()):
             self.node(b[k], a[k], (*tokens, k), k)
 
@@ -209,8 +215,9 @@ class Differ:
             b_values, a_values = {label(v) for v in b}, {label(v) for v in a}
             for value in sorted(b_values - a_values):
                 self.add("removed", (*tokens, value), True, f"{key} value")
-            for value in sorted(a_values - b_values):
-                self.add("added", (*tokens, value), False)
+            for value in sorted(a_values - b_values):  # a field made required: forbidden
+                self.add("added", (*tokens, value), key == "required", REQUIRED_ADDED
+                         if key == "required" else "")
         elif key == "parameters":
             self.parameters(b, a, tokens)
         elif key in UNIONS:
@@ -429,6 +436,20 @@ def test_differ_forbids_retyping():
     assert kinds(differences(document({**PLAN, "end": {"type": "array", "items": {}}}), bare)) \
         == {("retyped", "/components/schemas/Plan/properties/end/type", True),
             ("removed", "/components/schemas/Plan/properties/end/items", False)}
+
+
+def test_differ_forbids_a_field_made_required():
+    """An added property is allowed; making it, or an old one, required is not."""
+    before = document({**PLAN, "footprint": {"type": "object"}})
+    after = document({**PLAN, "footprint": {"type": "object"}})
+    before["components"]["schemas"]["Plan"]["required"] = ["id"]
+    after["components"]["schemas"]["Plan"]["required"] = ["id", "footprint"]
+    assert kinds(differences(before, after)) == {
+        ("added", "/components/schemas/Plan/required/footprint", True)}
+    bare, said = document({"id": PLAN["id"]}), document({"id": PLAN["id"]})
+    said["components"]["schemas"]["Plan"]["required"] = ["id"]
+    assert kinds(differences(bare, said)) == {
+        ("added", "/components/schemas/Plan/required", True)}
 
 
 def test_differ_lists_additions_and_changes_for_the_allowlist():

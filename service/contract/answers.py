@@ -77,9 +77,10 @@ class PlanFootprint(Body):
     """The outline kept clear of obstacles: the union of the parts (exact)."""
 
     type: Literal["body", "circle", "polygon"] = _f("as the request named it")
-    source: str = _f("where the outline came from: \"body\" (the chassis and wheels), "
-                     "\"request\" (robot.footprint), or the factsheet's field, e.g. its "
-                     "agvGeometry.envelopes2d set and why that set")
+    source: str | None = _f("where the outline came from: \"body\" (the chassis and wheels), "
+                            "\"request\" (robot.footprint), or the factsheet's field, e.g. "
+                            "its agvGeometry.envelopes2d set and why that set (absent in "
+                            "plans stored before issue 23)", default=None)
     reach_m: float = _f("m: the farthest point of the outline from the robot's centre")
     outline: list[Point] = _f("robot frame, m: the union as one polygon, arcs as chords "
                               "(for drawing); empty for a point robot")
@@ -217,8 +218,11 @@ class ValidationFailure(Body):
 class DriveCalibration(Body):
     gain: float = _f("travelled over commanded speed at high speed (dimensionless)")
     loss_m_s: float = _f("m/s lost at any speed")
-    turn_gain: float = _f("turned over commanded turn rate at a fast turn (dimensionless)")
-    turn_loss_rad_s: float = _f("rad/s of turn rate lost at any rate")
+    # Added after v1 (issue 22): optional, so that a plan stored before still answers as its
+    # schema says (always given now).
+    turn_gain: float | None = _f("turned over commanded turn rate at a fast turn "
+                                 "(dimensionless)", default=None)
+    turn_loss_rad_s: float | None = _f("rad/s of turn rate lost at any rate", default=None)
 
 
 class ValidationTolerances(Body):

@@ -60,14 +60,18 @@ class OptimalStats(Body):
     direct_duration_s: float = described("s: direct's, for comparison")
     min_clearance_m: float | None = described("m: of the returned motion (a lower bound when it "
                                        "turns); null without obstacles")
-    final_heading: Literal["goal", "free"] = described("the final heading asked for")
-    final_heading_rad: float = described("rad: where the returned motion ends")
+    # Added after v1 (issue 22): optional, so that a plan stored before still answers as its
+    # schema says (they are always given now).
+    final_heading: Literal["goal", "free"] | None = described(
+        "the final heading asked for", default=None)
+    final_heading_rad: float | None = described("rad: where the returned motion ends",
+                                                default=None)
     heading_reason: str | None = described(
         "heading free but the held optimum returned: why (the turning solve failed, or was "
-        "not faster); null otherwise")
-    warm_start: str = described("what the returned motion was solved from: direct (held), "
-                                "held or legs (turning: the held optimum with the heading held, "
-                                "or lined up with each leg)")
+        "not faster); null otherwise", default=None)
+    warm_start: str | None = described(
+        "what the returned motion was solved from: direct (held), held or legs (turning: the "
+        "held optimum with the heading held, or lined up with each leg)", default=None)
 
 
 class OptimalPlugin(ControllerPlugin):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -12,6 +13,7 @@ from dataclasses import replace
 import httpx
 
 from service import server as service_server
+from service.fleet.settings import FleetSettings
 
 
 def free_port() -> int:
@@ -42,6 +44,8 @@ def serve(settings: service_server.ServerSettings | None = None, **app_settings)
     """
     port = free_port()
     settings = replace(settings or service_server.ServerSettings(grace_period_s=1.0), port=port)
+    if "fleet_settings" not in app_settings:  # a store of its own, never the checkout's data/
+        app_settings["fleet_settings"] = FleetSettings(data_dir=tempfile.mkdtemp(prefix="serve-"))
     server = service_server.build(settings, **app_settings)
     app = server.config.app
     thread = threading.Thread(target=server.run, daemon=True)
