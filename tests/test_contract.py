@@ -623,7 +623,9 @@ def test_readme_answers_are_identical(tmp_path):
     was added (the only key added or removed). Issue 22 again added
     metrics.optimal's final_heading, final_heading_rad, heading_reason and warm_start, and
     validation.drive_calibration's turn_gain and turn_loss_rad_s; checked likewise with those
-    keys removed.
+    keys removed. Issue 20 drew footprint.outline's arcs with half the chords (a drawing aid;
+    the README example's compact answer had grown past 40 kB with the exact planner's extra
+    leg); checked equal without `outline`.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

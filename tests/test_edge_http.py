@@ -258,7 +258,8 @@ def stored(service):
     map_id = f"head-{uuid.uuid4().hex[:8]}"
     version = httpx.put(f"{url}/v1/maps/{map_id}", json={"format": "obstacles", "obstacles": [
         {"type": "circle", "center": [1.0, 1.0], "radius": 0.2}]}).json()["version"]
-    return url, app, {"plan_id": plan, "job_id": job, "map_id": map_id, "version": version}
+    return url, app, {"plan_id": plan, "job_id": job, "map_id": map_id, "version": version,
+                      "manufacturer": "acme", "serial_number": "agv1", "dispatch_id": "none"}
 
 
 def get_routes(app) -> list[str]:
@@ -280,6 +281,10 @@ def test_head_answers_every_get_route_with_its_headers_and_no_body(stored, caplo
             target = url + path.format(**values) + (
                 "?controller=direct" if path.startswith("/v1/plans/{plan_id}/") else "")
             got, head = httpx.get(target, headers=plain), httpx.head(target, headers=plain)
+            if "{manufacturer}" in path:  # no vehicle reports here (no broker): its problem
+                assert got.status_code in (404, 503), (path, got.text[:300])
+                assert head.status_code == got.status_code and head.content == b"", path
+                continue
             assert got.status_code == 200, (path, got.text[:300])
             assert head.status_code == 200 and head.content == b"", path
             assert head.headers["content-type"] == got.headers["content-type"], path
@@ -292,7 +297,7 @@ def test_head_answers_every_get_route_with_its_headers_and_no_body(stored, caplo
         time.sleep(0.2)
     assert zipped.headers["content-encoding"] == "gzip" and zipped.content == b""
     heads = [r for r in caplog.records if getattr(r, "method", None) == "HEAD"]
-    assert len(heads) >= len(paths) and all(r.status == 200 for r in heads)
+    assert len(heads) >= len(paths) and all(r.status in (200, 404, 503) for r in heads)
     assert metric(url, 'mecaplan_requests_total{method="HEAD",route="/v1/plans/{plan_id}",'
                        'status="200"}') >= 1
 

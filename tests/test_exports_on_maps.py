@@ -40,8 +40,10 @@ def plan(url: str, body: dict) -> dict:
 
 
 def order(url: str, plan_id: str, controller: str, **params) -> dict:
+    """The order, sent as the worker wrote it (no gzip in the API process)."""
     answer = httpx.get(f"{url}/v1/plans/{plan_id}/vda5050/order", timeout=120,
-                       params={"controller": controller} | params)
+                       params={"controller": controller} | params,
+                       headers={"accept-encoding": "identity"})
     assert answer.status_code == 200, answer.text
     return answer.json()
 

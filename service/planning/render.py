@@ -62,9 +62,14 @@ def schedule_arrays(schedule: dict) -> dict:
                              for k, wheel in enumerate(schedule["wheel_order"])}}
 
 
+# The drawn ring's arcs: chords every 11.25 degrees (0.24 mm off a wheel's 5 cm rounding), a
+# drawing aid only (the parts are what is planned for), half the points of the default.
+OUTLINE_QUAD_SEGS = 8
+
+
 def footprint(outline: Footprint) -> dict:
     """The outline planned for: its parts, and their union as one ring for drawing."""
-    shape = outline.shape()
+    shape = outline.shape(quad_segs=OUTLINE_QUAD_SEGS)
     ring = [] if shape.geom_type != "Polygon" else np.asarray(
         shape.exterior.coords[:-1]).round(6).tolist()
     return {"type": outline.kind, "source": outline.source, "reach_m": outline.reach,
