@@ -3,15 +3,18 @@
 import time
 from dataclasses import replace
 
+import httpx
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from planners.errors import MecaplanError
 from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
+from service.fleet.settings import FleetSettings
 from service.planning import budget, pipeline
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
+from tests.support.server import serve
 
 
 def request(**change) -> PlanRequest:
@@ -183,3 +186,24 @@ def test_the_estimate_before_the_world_counts_what_the_world_will_hold():
                                                                  build_world(req, robot))
     assert early.pieces == late.pieces
     assert early.near_pieces >= late.near_pieces
+
+
+def test_an_export_over_the_budget_is_refused_naming_the_controller(tmp_path):
+    """An order of a long staircase is estimated before any geometry (its nodes, as kept, and
+    the obstacle pieces) and refused when that passes the worker's budget; the same plan's
+    order for a controller with few nodes is served."""
+    body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 1.6},
+            "obstacles": [{"type": "circle", "center": [2.0, 0.8], "radius": 0.1}],
+            "decomposition": {"segments": 1000}, "controllers": ["decomposition", "direct"],
+            "validate": False}
+    with serve(workers=1, work_budget_s=1.0,
+               fleet_settings=FleetSettings(data_dir=str(tmp_path))) as (url, _):
+        plan = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
+        assert plan.status_code == 200, plan.text
+        order = f"{url}/v1/plans/{plan.json()['id']}/vda5050/order"
+        refused = httpx.get(order, params={"controller": "decomposition"}, timeout=120)
+        assert refused.status_code == 422, refused.text
+        problem = refused.json()
+        assert problem["code"] == "WORK_TOO_LARGE"
+        assert [e["field"] for e in problem["errors"]] == ["controller"]
+        assert httpx.get(order, params={"controller": "direct"}, timeout=120).status_code == 200

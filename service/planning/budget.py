@@ -85,6 +85,19 @@ COMPILE_S_PER_PIECE_SQUARED = 6e-8
 COMPILE_S_PER_VERTEX = 5e-6
 
 
+# Exports run in a worker under the same budget (service/planning/exports.py). A VDA 5050
+# order's cost is its corridors: every edge's band bisected on exact tests against the obstacle
+# pieces the bands reach, so it grows with its nodes and with the pieces; a nav_msgs path or
+# trajectory costs its poses. bench/budget.py --exports (CPU time, warm, a test suite running
+# beside it): staircases of 81-3112 nodes among 1-1000 pieces took 0.28-3.2 ms a node, more
+# with more pieces (the bands' reach, not their count, sets it: the fit is within 2x on 7 of
+# the 9 cases); poses 5e-5 to 1e-4 s each. An order's nodes are counted as it keeps them (a
+# step under 1 mm merged), from the plan's own points.
+ORDER_S_PER_NODE = 9e-4
+ORDER_S_PER_NODE_PIECE = 1.2e-6
+POSE_S = 7e-5
+EXPORT_SETUP_S = 0.01  # the robot, the World (a map's is kept), the JSON
+
 # The request field each generic parameter of Work comes from; each controller names its own
 # (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
 # when no parameter is to blame.
@@ -201,3 +214,21 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
         return field
     bare = replace(work, pieces=0, vertices=0, near_pieces=0, near_vertices=0)
     return work.obstacles_field if base - total_s(bare, durations) > base / 2 else "goal"
+
+
+def export_s(kind: str, poses: int, pieces: int) -> float:
+    """Worker seconds of one export: an order of `poses` nodes among `pieces` obstacle pieces,
+    or a path or trajectory of `poses` poses."""
+    if kind == "order":
+        return EXPORT_SETUP_S + poses * (ORDER_S_PER_NODE + ORDER_S_PER_NODE_PIECE * pieces)
+    return EXPORT_SETUP_S + poses * POSE_S
+
+
+def check_export(kind: str, poses: int, pieces: int, budget_s: float, field: str) -> None:
+    """Raise WORK_TOO_LARGE naming `field` if the export's estimate exceeds the budget."""
+    seconds = export_s(kind, poses, pieces)
+    if seconds > budget_s:
+        raise MecaplanError(
+            f"the export would take about {seconds:.3g} s of work ({poses} "
+            f"{'nodes' if kind == 'order' else 'poses'}, {pieces} obstacle pieces), over the "
+            f"budget of {budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")

@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
+
+import numpy as np
 
 from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
 from service.formats.motion import PATH
-from service.formats.nav_path import nav_msgs_path, trajectory
-from service.formats.vda5050 import order_from_plan
+from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
+from service.formats.vda5050 import kept_nodes, order_from_plan
+from service.planning import budget
+from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
 from service.planning.map_data import MapData
 
@@ -54,12 +59,33 @@ def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
                          nodes_at_waypoints=nodes_at_waypoints(controller))
 
 
-def run_export(job: dict, map_data: MapData | None = None) -> bytes:
+def poses_of(plan: dict, controller: str, form: str, rate_hz: float = 0.0) -> int:
+    """How many nodes or poses the export writes, read off the plan before any is built: the
+    controller's own waypoints or the path's vertices, or a trajectory's samples."""
+    if form == "trajectory" and controller in plan["controllers"]:
+        duration = plan["controllers"][controller]["metrics"]["duration_s"]
+        return min(math.ceil(duration * rate_hz) + 1, MAX_SAMPLES)
+    own = nodes_at_waypoints(controller) and controller in plan["controllers"]
+    points = plan["controllers"][controller]["waypoints"] if own else plan["path"]["waypoints"]
+    return len(kept_nodes(np.asarray(points))) if form == "order" else len(points)
+
+
+def run_export(job: dict, map_data: MapData | None = None,
+               work_budget_s: float = DEFAULT_WORK_BUDGET_S) -> bytes:
     """One export job as the pool sends it (`kind` "order" or "path", the plan's stored
     request and payload as JSON text, the query's values): the answer's JSON, encoded as the
-    edge's JSONResponse would, so the API process only passes bytes on."""
+    edge's JSONResponse would, so the API process only passes bytes on. Refused with
+    WORK_TOO_LARGE before any geometry when its estimate (service/planning/budget.py
+    `export_s`) exceeds the worker's budget."""
     request = PlanRequest.model_validate_json(job["request"])
     plan = json.loads(job["plan"])
+    form = "order" if job["kind"] == "order" else job["format"]
+    poses = poses_of(plan, job["controller"], form, job.get("rate_hz", 0.0))
+    pieces = 0
+    if job["kind"] == "order":  # the pieces its corridors are measured against
+        pieces = len(request.obstacles) + (0 if map_data is None else map_data.pieces)
+    budget.check_export("order" if job["kind"] == "order" else "path", poses, pieces,
+                        work_budget_s, "rate_hz" if form == "trajectory" else "controller")
     if job["kind"] == "order":
         body = vda5050_order(
             plan, request, job["controller"], manufacturer=job["manufacturer"],

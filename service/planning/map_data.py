@@ -28,6 +28,11 @@ class MapData:
     circles: np.ndarray  # (K, 3): centre x, centre y, radius
     polygons: tuple[np.ndarray, ...]  # each (N, 2)
 
+    @property
+    def pieces(self) -> int:
+        """How many obstacles the map holds (what an export's estimate counts)."""
+        return len(self.rectangles) + len(self.circles) + len(self.polygons)
+
     def obstacles(self) -> tuple[Obstacle, ...]:
         """Circles, rectangles, polygons: the order of the pieces in the map's World."""
         return (tuple(Circle((c[0], c[1]), c[2]) for c in self.circles.tolist())

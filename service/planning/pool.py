@@ -111,7 +111,7 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             return
         try:
             if kind == "export":
-                conn.send(("ok", exports.run_export(job, map_data)))
+                conn.send(("ok", exports.run_export(job, map_data, work_budget_s)))
                 continue
             if kind == "map":
                 conn.send(("ok", map_upload.read_upload(Path(job).read_bytes())))

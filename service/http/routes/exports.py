@@ -42,7 +42,9 @@ EXPORT_ERRORS = (
           "run that controller"),
     (422, "INVALID_REQUEST: a malformed query; HEADING_NOT_HELD: the motion turns (optimal "
           "with a free heading); NO_SCHEDULE: a trajectory of the bare path; ORDER_TOO_LARGE, "
-          "TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz)"),
+          "TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz); WORK_TOO_LARGE: "
+          "the export's estimated work is over the worker's budget (its field: controller, or "
+          "rate_hz)"),
     (500, "WORKER_CRASHED: the worker writing the export died (native crash); the next "
           "request is served. INTERNAL_ERROR: a bug; it is logged with the request id"),
     (503, "OVERLOADED: every worker is busy and the queue is full (the export runs in the "
