@@ -1,9 +1,13 @@
-"""The session's running service, for the HTTP tests that share one; a broker per MQTT test."""
+"""Shared fixtures: the session's running service, the app in process per module, a broker per
+MQTT test."""
 
 from __future__ import annotations
 
 import pytest
+from fastapi.testclient import TestClient
 
+from service.app import create_app
+from service.fleet.settings import FleetSettings
 from tests.support.broker import Broker, broker_binary
 from tests.support.server import serve
 
@@ -17,6 +21,15 @@ def service():
 @pytest.fixture(scope="session")
 def url(service):
     return service[0]
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    """The app in process (httpx against ASGI, two workers), a store of the module's own."""
+    app = create_app(workers=2, queue_size=8, fleet_settings=FleetSettings(
+        data_dir=str(tmp_path_factory.mktemp("data"))))
+    with TestClient(app) as http:
+        yield http
 
 
 @pytest.fixture

@@ -55,14 +55,6 @@ WORLDS = {
 }
 
 
-@pytest.fixture(scope="module")
-def client(tmp_path_factory):
-    app = create_app(workers=2, queue_size=8, fleet_settings=FleetSettings(
-        data_dir=str(tmp_path_factory.mktemp("data"))))
-    with TestClient(app) as http:
-        yield http
-
-
 def post_plan(client, body: dict) -> dict:
     answer = client.post("/v1/plans", json=BASE | body)
     assert answer.status_code == 200, answer.text

@@ -105,16 +105,23 @@ def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     url, app = running
     long_run = BASE | {"goal": {"x": 4.0, "y": 1.6}, "bounds": {"min": [-1.0, -2.0],
                                                                  "max": [5.0, 3.0]},
-                       "obstacles": WALLS, "decomposition": {"segments": 200}}
+                       "obstacles": WALLS, "decomposition": {"segments": 200},
+                       "controllers": ["decomposition"]}
+    long_run.pop("robot")  # the body's five parts: more geometry per node, the same bytes
     made = plan(url, long_run)
     workers = app.state.pool.pids()
     worker_before = sum(cpu_seconds(pid) for pid in workers)
     api_before, began = time.process_time(), time.monotonic()
-    for _ in range(3):
-        document = order(url, made["id"], "decomposition")
-        assert len(document["nodes"]) > 200
+    bodies = []
+    for _ in range(3):  # the bytes only: parsing them is this test's work, not the API's
+        answer = httpx.get(f"{url}/v1/plans/{made['id']}/vda5050/order", timeout=120,
+                           params={"controller": "decomposition"},
+                           headers={"accept-encoding": "identity"})
+        assert answer.status_code == 200, answer.text
+        bodies.append(answer.content)
     worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     api = time.process_time() - api_before
+    assert all(len(json.loads(body)["nodes"]) > 200 for body in bodies)
     assert app.state.pool.pids() == workers  # the same workers served them
     assert worker > 0.3, (worker, time.monotonic() - began)
     assert api < worker / 4, (api, worker)

@@ -14,6 +14,7 @@ from planners.geometry.world import Circle, Rectangle, World
 from planners.robot import kinematics
 from planners.robot.body import Robot
 from planners.robot.motion_profile import rest_to_rest_time
+from tests.support.geometry import twist_step
 
 ROBOT = Robot()
 CORNER = Polyline(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
@@ -87,14 +88,9 @@ def poses_along(sched: schedule.WheelSchedule, per_interval: int) -> np.ndarray:
     for (x, y), yaw, (vx, vy, wz), step in zip(roll.positions, roll.headings, twists,
                                                sched.durations, strict=False):
         for tau in np.linspace(0.0, step, per_interval, endpoint=False):
-            turn = wz * tau
-            if abs(wz) < 1e-12:
-                dx, dy = vx * tau, vy * tau
-            else:
-                dx = (math.sin(turn) * vx - (1 - math.cos(turn)) * vy) / wz
-                dy = ((1 - math.cos(turn)) * vx + math.sin(turn) * vy) / wz
+            dx, dy = twist_step(vx, vy, wz, tau)
             c, s = math.cos(yaw), math.sin(yaw)
-            poses.append((x + c * dx - s * dy, y + s * dx + c * dy, yaw + turn))
+            poses.append((x + c * dx - s * dy, y + s * dx + c * dy, yaw + wz * tau))
     return np.array(poses + [(*roll.positions[-1], roll.headings[-1])])
 
 

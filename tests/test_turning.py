@@ -21,6 +21,7 @@ from planners.robot.body import Robot
 from sim.calibration import GAIN_RANGE, calibration
 from sim.closed_loop import closed_loop
 from sim.validate import validate
+from tests.support.geometry import twist_step
 from tests.test_optimal import ARC_ERROR
 
 ROBOT = Robot()
@@ -59,14 +60,9 @@ def dense_clearance(sched: schedule.WheelSchedule, world: World) -> float:
                                                       sched.durations, travel * sched.durations,
                                                       strict=False):
         tau = np.linspace(0.0, step, int(np.ceil(moved / DENSE_M)) + 1)
-        turn = wz * tau
-        if abs(wz) < 1e-12:
-            dx, dy = vx * tau, vy * tau
-        else:
-            dx = (np.sin(turn) * vx - (1 - np.cos(turn)) * vy) / wz
-            dy = ((1 - np.cos(turn)) * vx + np.sin(turn) * vy) / wz
+        dx, dy = twist_step(vx, vy, wz, tau)
         poses.append(np.column_stack([x + math.cos(yaw) * dx - math.sin(yaw) * dy,
-                                      y + math.sin(yaw) * dx + math.cos(yaw) * dy, yaw + turn]))
+                                      y + math.sin(yaw) * dx + math.cos(yaw) * dy, yaw + wz * tau]))
     poses = np.vstack(poses)
     outline = np.asarray(ROBOT.outline.shape(quad_segs=64).exterior.coords)
     walls = shapely.union_all([shapely.Polygon(o.points) for o in world.obstacles])

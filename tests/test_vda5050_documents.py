@@ -18,12 +18,9 @@ import jsonschema
 import numpy as np
 import pytest
 import shapely
-from fastapi.testclient import TestClient
 
 from planners.geometry.world import CLEAR_TOLERANCE
-from service.app import create_app
 from service.contract.plan_request import PlanRequest
-from service.fleet.settings import FleetSettings
 from service.planning import convert
 from tests.support.geometry import nurbs_arc_length
 from tests.test_exports import WORLDS as EXPORT_WORLDS
@@ -49,14 +46,6 @@ MM = 1e-3
 
 def official(name: str) -> dict:
     return json.loads((OFFICIAL / f"{name}.schema").read_text())
-
-
-@pytest.fixture(scope="module")
-def client(tmp_path_factory):
-    app = create_app(workers=2, queue_size=8, fleet_settings=FleetSettings(
-        data_dir=str(tmp_path_factory.mktemp("data"))))
-    with TestClient(app) as http:
-        yield http
 
 
 def post_plan(client, body: dict) -> dict:

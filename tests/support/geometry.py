@@ -33,3 +33,13 @@ def nurbs_arc_length(curve: dict) -> float:
     points = BSpline(knots, control, curve["degree"])(
         np.union1d(np.linspace(0.0, 1.0, 20_001), knots))
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def twist_step(vx, vy, wz, tau):
+    """The robot-frame displacement after `tau` (a number or an array) under a constant twist
+    (vx, vy, wz): the exact arc, a straight move when wz is 0."""
+    if abs(wz) < 1e-12:
+        return vx * tau, vy * tau
+    turn = wz * tau
+    return ((np.sin(turn) * vx - (1 - np.cos(turn)) * vy) / wz,
+            ((1 - np.cos(turn)) * vx + np.sin(turn) * vy) / wz)
