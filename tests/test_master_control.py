@@ -276,7 +276,7 @@ def test_a_replan_changes_only_the_horizon(live):
         answer = httpx.post(f"{live[0]}/v1/vehicles/acme/replanned/orders/"
                             f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
         assert answer.status_code == 202, answer.text
-        assert answer.json()["order_update_id"] == 1
+        assert (answer.json()["order_update_id"], answer.json()["replan"]) == (1, "horizon")
         update = until(lambda: [o for o in fake.orders() if o["orderUpdateId"] == 1],
                        "the replanned update")[0]
         known = merged(first, update)  # stitched at the base's last node, the base as sent

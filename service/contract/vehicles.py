@@ -38,7 +38,9 @@ class OrderRequest(BaseModel):
 
 
 class ReplanRequest(BaseModel):
-    """A new goal for a running dispatch: planned from the last node of its base."""
+    """A new goal for a running dispatch: planned from the last node of its base (a new
+    horizon), or, when the new path would leave the released base, from the vehicle's
+    position after a cancelOrder (a new order)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -61,6 +63,14 @@ class Dispatch(BaseModel):
     errors: list[dict[str, Any]] = Field(description="the vehicle's errors that rejected it")
     created: datetime
     updated: datetime
+    replaces: str | None = Field(None, description=(
+        "the dispatch a replan cancelled to send this one (its base had to change)"))
+    replaced_by: str | None = Field(None, description=(
+        "the dispatch a replan sent after cancelling this one (its base had to change)"))
+    replan: Literal["horizon", "base"] | None = Field(None, description=(
+        "only in a replan's answer: horizon (this dispatch, its horizon replaced by an order "
+        "update) or base (cancelOrder sent and finished; this is the new order from the "
+        "vehicle's position, `replaces` names the old one)"))
 
 
 class Vehicle(BaseModel):

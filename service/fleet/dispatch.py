@@ -5,7 +5,9 @@ its own: whether a plan may go to a vehicle at all (`refusal`), which part of th
 an update sends (`update_message`: the base released, the rest as horizon, an update stitched
 at the previous base's last node), and what the vehicle's last state says of the dispatch
 (`advance`: accepted, rejected with its errors, finished, cancelled, the base to extend, or the
-update to send again), and a replan that changes only the horizon (`replanned`).
+update to send again), whether a replan to a new goal must change the base (`base_change`:
+then cancelOrder and a new order from the vehicle's position), and a replan that changes only
+the horizon (`replanned`).
 """
 
 from __future__ import annotations
@@ -179,6 +181,36 @@ def rejections(state: dict, order_id: str, ours: bool) -> list[dict]:
         if named == order_id or (named is None and not ours):
             found.append(error)
     return found
+
+
+def base_change(dispatch: Dispatch, state: dict | None, goal: dict) -> str | None:
+    """Why a replan to `goal` cannot keep the released base (the vehicle may drive all of it:
+    VDA 5050 lets only the horizon change), or None when a new horizon from the base's last
+    node is enough. The base must change when the whole order is released (no horizon is
+    left), or when the goal lies on the base still ahead of the vehicle: within the
+    allowedDeviationXY of the straight line through its released nodes (a curved edge is
+    taken as its chord), so the vehicle should stop inside the base rather than drive it."""
+    nodes = dispatch.order["nodes"]
+    if dispatch.released == len(nodes):
+        return f"all {len(nodes)} nodes of order {dispatch.id} are released: no horizon is left"
+    ahead = nodes[_node_index(nodes, state or {}):dispatch.released]
+    for a, b in list(zip(ahead, ahead[1:], strict=False)) or [(n, n) for n in ahead]:
+        off = _off_segment(goal, a["nodePosition"], b["nodePosition"])
+        if off <= max(a["nodePosition"]["allowedDeviationXY"],
+                      b["nodePosition"]["allowedDeviationXY"]):
+            return (f"the goal is {off:.3f} m from the released base between nodes "
+                    f"{a['nodeId']} and {b['nodeId']}, ahead of the vehicle: the new path "
+                    "ends inside the base")
+    return None
+
+
+def _off_segment(point: dict, a: dict, b: dict) -> float:
+    """The distance from `point` to the segment a-b (each with x and y)."""
+    dx, dy = b["x"] - a["x"], b["y"] - a["y"]
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((point["x"] - a["x"]) * dx
+                                                    + (point["y"] - a["y"]) * dy) / length2))
+    return math.hypot(point["x"] - a["x"] - t * dx, point["y"] - a["y"] - t * dy)
 
 
 def replanned(dispatch: Dispatch, order: dict) -> dict:

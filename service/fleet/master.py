@@ -57,6 +57,7 @@ class MasterSettings:
     poll_s: float = 0.5  # a vehicle's state wakes the loop at once
     base_ahead: int = 3  # nodes released ahead of the vehicle's last node
     resend_s: float = 2.0  # an unacknowledged update is sent again after this
+    cancel_wait_s: float = 30.0  # a base-changing replan waits this for its cancelOrder
 
 
 @dataclass

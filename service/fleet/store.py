@@ -54,7 +54,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.exc import IntegrityError
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 ACTIVE = ("sent", "accepted")  # a dispatch master control still drives
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -133,6 +133,8 @@ dispatches = Table(
     Column("errors", Text, nullable=False),  # JSON: the vehicle's errors on a rejection
     Column("cancel_action", String(64)),  # the cancelOrder's actionId, once sent
     Column("sent_at", Float),  # the current update's last publication
+    Column("replaces", String(36)),  # the dispatch a base-changing replan cancelled for this
+    Column("replaced_by", String(36)),  # the dispatch sent after this one was cancelled so
     Column("created", Float, nullable=False),
     Column("updated", Float, nullable=False),
     Index("ix_dispatches_active", "status"),
@@ -170,7 +172,16 @@ def _migrate_3_to_4(conn: Connection, retention_s: float) -> None:
     vehicle_leases.create(conn, checkfirst=True)
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
+def _migrate_4_to_5(conn: Connection, retention_s: float) -> None:
+    """v5 links a dispatch cancelled by a replan that changed its base to the one sent
+    instead (dispatches.replaces, replaced_by; empty for older dispatches)."""
+    present = {column["name"] for column in inspect(conn).get_columns("dispatches")}
+    for name in ("replaces", "replaced_by"):  # a v4 table made by v5's code has them
+        if name not in present:
+            conn.execute(text(f"ALTER TABLE dispatches ADD COLUMN {name} VARCHAR(36)"))
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5}
 
 
 @dataclass(frozen=True)
@@ -207,6 +218,8 @@ class Dispatch:
     sent_at: float | None
     created: float
     updated: float
+    replaces: str | None = None
+    replaced_by: str | None = None
 
 
 @dataclass(frozen=True)
@@ -352,7 +365,8 @@ class Store:
     # dispatches (service/fleet/master.py)
 
     def create_dispatch(self, owner: str, manufacturer: str, serial_number: str, plan_id: str,
-                        controller: str, order: dict, released: int) -> Dispatch | None:
+                        controller: str, order: dict, released: int,
+                        replaces: str | None = None) -> Dispatch | None:
         """A new dispatch, status sent; None when the vehicle has one still active (looked up
         and inserted in one transaction: SQLite's writers are serialised, PostgreSQL's take
         an advisory lock per vehicle)."""
@@ -369,7 +383,8 @@ class Store:
                       "serial_number": serial_number, "plan_id": plan_id,
                       "controller": controller, "order_json": json.dumps(order),
                       "status": "sent", "order_update_id": 0, "base_from": 0,
-                      "released": released, "errors": "[]", "created": now, "updated": now}
+                      "released": released, "errors": "[]", "replaces": replaces,
+                      "created": now, "updated": now}
             conn.execute(insert(dispatches).values(**values))
             return _dispatch(conn.execute(select(dispatches).where(
                 dispatches.c.id == values["id"])).first())
@@ -643,7 +658,8 @@ def _dispatch(row) -> Dispatch:
     return Dispatch(row.id, row.owner, row.manufacturer, row.serial_number, row.plan_id,
                     row.controller, json.loads(row.order_json), row.status,
                     row.order_update_id, row.base_from, row.released, json.loads(row.errors),
-                    row.cancel_action, row.sent_at, row.created, row.updated)
+                    row.cancel_action, row.sent_at, row.created, row.updated, row.replaces,
+                    row.replaced_by)
 
 
 def _map_version(row) -> MapVersion:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import json
+import time
 import uuid
 from typing import Annotated
 
@@ -38,6 +39,7 @@ from service.fleet import maps
 from service.fleet.context import Fleet
 from service.fleet.master import BrokerUnavailable, MasterControl
 from service.fleet.master import Vehicle as Heard
+from service.fleet.store import ACTIVE
 from service.fleet.store import Dispatch as Stored
 from service.http.deps import StrictJsonRoute, owner
 from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
@@ -61,6 +63,7 @@ ORDER_ERRORS = documented(
           "the plan's map version; the plan and export codes (goal: the plan request's)"),
     (504, "TIMEOUT: planning or rendering passed its deadline"))
 ORDER_ERRORS[503]["headers"] = RETRY
+CANCEL_POLL_S = 0.1  # how often a base-changing replan looks whether its cancel finished
 ACTION_ERRORS = documented(*VEHICLE_ERRORS, *SENDING_ERRORS)
 ACTION_ERRORS[503]["headers"] = RETRY
 
@@ -86,14 +89,15 @@ def _vehicle(heard: Heard) -> Vehicle:
                    received=dt.datetime.fromtimestamp(heard.received, dt.UTC))
 
 
-def _dispatch(stored: Stored) -> JSONResponse:
+def _dispatch(stored: Stored, replan: str | None = None) -> JSONResponse:
     body = Dispatch(
         id=stored.id, manufacturer=stored.manufacturer, serial_number=stored.serial_number,
         plan_id=stored.plan_id, controller=stored.controller, status=stored.status,
         order_update_id=stored.order_update_id, released_nodes=stored.released,
         nodes=len(stored.order["nodes"]), errors=stored.errors,
         created=dt.datetime.fromtimestamp(stored.created, dt.UTC),
-        updated=dt.datetime.fromtimestamp(stored.updated, dt.UTC))
+        updated=dt.datetime.fromtimestamp(stored.updated, dt.UTC),
+        replaces=stored.replaces, replaced_by=stored.replaced_by, replan=replan)
     return JSONResponse(body.model_dump(mode="json"), headers={
         "Location": f"/v1/vehicles/{stored.manufacturer}/{stored.serial_number}/orders/"
                     f"{stored.id}"})
@@ -146,24 +150,38 @@ async def send_order(manufacturer: Name, serial_number: Name, body: OrderRequest
     if state is None:
         return problem("NOT_FOUND", f"no state from {manufacturer}/{serial_number} yet: its "
                                     "position and maps are needed")
-    fleet: Fleet = http.app.state.fleet
-    who = owner(http)
     plan_id = body.plan_id
     if plan_id is None:
         planned = await _plan_from_vehicle(http, body, state, heard.reports.get("factsheet"))
         if isinstance(planned, Response):
             return planned
         plan_id = planned
+    stored = await _send_plan(http, master, heard, plan_id, body.controller)
+    if isinstance(stored, Response):
+        return stored
+    response = _dispatch(stored)
+    response.status_code = 202
+    return response
+
+
+async def _send_plan(http: Request, master: MasterControl, heard: Heard, plan_id: str,
+                     controller: str, replaces: str | None = None) -> Stored | Response:
+    """The stored plan checked against the vehicle's last state and factsheet, rendered as a
+    new order (a new orderId, orderUpdateId 0) and stored as a dispatch for master control to
+    publish; or the problem."""
+    fleet: Fleet = http.app.state.fleet
+    who = owner(http)
+    state, factsheet = heard.reports.get("state"), heard.reports.get("factsheet")
+    manufacturer, serial_number = heard.manufacturer, heard.serial_number
     found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if found is None:
         return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
             "field": "plan_id", "message": "not stored (plans are kept for the retention)"}])
-    refusal = await asyncio.to_thread(_plan_refusal, *found, state,
-                                      heard.reports.get("factsheet"))
+    refusal = await asyncio.to_thread(_plan_refusal, *found, state, factsheet)
     if refusal is not None:
         return _refused(refusal)
     rendered = await render(http, plan_id, {
-        "kind": "order", "controller": body.controller, "manufacturer": manufacturer,
+        "kind": "order", "controller": controller, "manufacturer": manufacturer,
         "serial_number": serial_number, "order_id": str(uuid.uuid4()), "order_update_id": 0,
         "map_id": None, "timestamp": dt.datetime.now(dt.UTC).isoformat()}, on_map=True)
     if isinstance(rendered, Response):
@@ -173,15 +191,13 @@ async def send_order(manufacturer: Name, serial_number: Name, body: OrderRequest
     if refusal is not None:
         return _refused(refusal)
     stored = await asyncio.to_thread(
-        fleet.store.create_dispatch, who, manufacturer, serial_number, plan_id,
-        body.controller, order, rules.first_base(order, master.settings.base_ahead))
+        fleet.store.create_dispatch, who, manufacturer, serial_number, plan_id, controller,
+        order, rules.first_base(order, master.settings.base_ahead), replaces)
     if stored is None:
         return problem("VEHICLE_BUSY", f"{manufacturer}/{serial_number} has an order still "
                                        "running: cancel it (instant action cancelOrder) first")
     master.wake()
-    response = _dispatch(stored)
-    response.status_code = 202
-    return response
+    return stored
 
 
 def _plan_refusal(request: str, plan: str, state: dict, factsheet: dict | None
@@ -262,19 +278,25 @@ async def get_order(manufacturer: Name, serial_number: Name, dispatch_id: str, h
 @router.post("/v1/vehicles/{manufacturer}/{serial_number}/orders/{dispatch_id}/replan",
              status_code=202, response_model=Dispatch, responses=documented(
                  *VEHICLE_ERRORS, *SENDING_ERRORS,
-                 (409, "VEHICLE_BUSY: the dispatch has ended, its whole order is already "
-                       "released (a new base: cancelOrder and a new order), or its base grew "
-                       "meanwhile (retry)"),
-                 (422, "the plan request's codes, for the new goal")))
+                 (409, "VEHICLE_BUSY: the dispatch has ended, or its base grew meanwhile "
+                       "(retry)"),
+                 (422, "the plan request's codes, for the new goal; after a base change, "
+                       "the order codes (START_NOT_AT_VEHICLE, ...) for the new order"),
+                 (504, "TIMEOUT: planning or rendering passed its deadline, or the vehicle "
+                       "did not report the cancelOrder of a base change finished")))
 async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
                  body: ReplanRequest, http: Request):
-    """Replaces the running dispatch's horizon by a plan from its base's last node to a new
-    goal (the plan's robot, map version and settings, the dispatch's controller): an order
-    update that keeps the base as sent."""
+    """A new goal for the running dispatch. If a path from its base's last node will do, the
+    horizon is replaced by an order update that keeps the base as sent (`replan`: horizon).
+    If the base must change (the whole order is released, or the goal lies back along the
+    base: service/fleet/dispatch.py base_change), master control sends cancelOrder, waits for
+    the vehicle's state to show it finished, and sends a new order planned from the vehicle's
+    agvPosition (`replan`: base; the answer is the new dispatch, which `replaces` the old,
+    and the old, cancelled, is `replaced_by` it)."""
     found = _heard(http, manufacturer, serial_number)
     if isinstance(found, Response):
         return found
-    master = found[0]
+    master, heard = found
     if not master.connected:
         return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
     fleet: Fleet = http.app.state.fleet
@@ -284,30 +306,20 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
                                                                         serial_number):
         return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
                                     f"{serial_number} for this API key")
-    if stored.status not in ("sent", "accepted") or stored.released == len(
-            stored.order["nodes"]):
-        return problem("VEHICLE_BUSY", f"order {dispatch_id} is {stored.status} with "
-                       f"{stored.released} of {len(stored.order['nodes'])} nodes released: "
-                       "only a horizon can be replanned (cancelOrder, then a new order)")
+    if stored.status not in ACTIVE:
+        return problem("VEHICLE_BUSY", f"order {dispatch_id} is {stored.status}: send a new "
+                                       "order")
     texts = await asyncio.to_thread(fleet.store.get_plan_and_request, stored.plan_id, who)
     if texts is None:
         return problem("NOT_FOUND", f"the plan {stored.plan_id} of the order has expired")
+    state = None if heard is None else heard.reports.get("state")
+    if rules.base_change(stored, state, body.goal.model_dump()) is not None:
+        return await _change_base(http, master, stored, texts, body)
     stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
-    request = PlanRequest.model_validate_json(texts[0])
-    plan_map = json.loads(texts[1]).get("map")
-    request = request.model_copy(update={
-        "start": Pose(x=stitch["x"], y=stitch["y"], theta=stitch["theta"]),
-        "goal": body.goal, "validate_": False,
-        "map": None if plan_map is None else MapRef(**plan_map)})
-    try:
-        map_data = await maps.resolve(fleet.store, who, request.map)
-    except MecaplanError as error:
-        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
-    result = await compute(http, request, map_data)
-    if isinstance(result, Response):
-        return result
-    plan_id = await asyncio.to_thread(fleet.store.put_plan, who,
-                                      request.model_dump_json(by_alias=True), result)
+    plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
+                                              theta=stitch["theta"]), body)
+    if isinstance(plan_id, Response):
+        return plan_id
     rendered = await render(http, plan_id, {
         "kind": "order", "controller": stored.controller, "manufacturer": manufacturer,
         "serial_number": serial_number, "order_id": stored.id, "order_update_id": 0,
@@ -322,7 +334,68 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
         return problem("VEHICLE_BUSY", f"order {dispatch_id} changed meanwhile (its base grew "
                                        "or it ended): retry")
     master.wake()
-    response = _dispatch(await asyncio.to_thread(fleet.store.get_dispatch, stored.id))
+    response = _dispatch(await asyncio.to_thread(fleet.store.get_dispatch, stored.id),
+                         "horizon")
+    response.status_code = 202
+    return response
+
+
+async def _replan(http: Request, texts: tuple[str, str], start: Pose, body: ReplanRequest
+                  ) -> str | Response:
+    """The dispatch's plan request (its robot, map version and settings) from `start` to the
+    new goal, planned in the pool and stored: its id, or the problem."""
+    fleet: Fleet = http.app.state.fleet
+    plan_map = json.loads(texts[1]).get("map")
+    request = PlanRequest.model_validate_json(texts[0]).model_copy(update={
+        "start": start, "goal": body.goal, "validate_": False,
+        "map": None if plan_map is None else MapRef(**plan_map)})
+    try:
+        map_data = await maps.resolve(fleet.store, owner(http), request.map)
+    except MecaplanError as error:
+        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
+    result = await compute(http, request, map_data)
+    if isinstance(result, Response):
+        return result
+    return await asyncio.to_thread(fleet.store.put_plan, owner(http),
+                                   request.model_dump_json(by_alias=True), result)
+
+
+async def _change_base(http: Request, master: MasterControl, stored: Stored,
+                       texts: tuple[str, str], body: ReplanRequest) -> Response:
+    """cancelOrder, the vehicle's state showing it finished (or the order ended otherwise),
+    then a new order from where the vehicle stopped; the old dispatch points to it."""
+    fleet: Fleet = http.app.state.fleet
+    vehicle = (stored.manufacturer, stored.serial_number)
+    try:
+        sent = await asyncio.to_thread(master.instant_action, *vehicle, "cancelOrder", {})
+    except BrokerUnavailable:
+        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+    deadline = time.monotonic() + master.settings.cancel_wait_s
+    ended = stored
+    while ended.status in ACTIVE:
+        if time.monotonic() > deadline:
+            return problem("TIMEOUT", f"the replan changes the base of order {stored.id}: "
+                           f"cancelOrder {sent['actions'][0]['actionId']} was sent, but the "
+                           f"vehicle has not reported it finished within "
+                           f"{master.settings.cancel_wait_s:g} s; the order becomes cancelled "
+                           "when it does, then send a new order")
+        await asyncio.sleep(CANCEL_POLL_S)
+        ended = await asyncio.to_thread(fleet.store.get_dispatch, stored.id)
+    heard = master.vehicle(*vehicle)
+    position = heard.reports["state"].get("agvPosition")
+    if position is None or not position.get("positionInitialized", False):
+        return _refused(rules.Refusal("START_NOT_AT_VEHICLE", "the order was cancelled, but "
+                                      "the vehicle reports no initialized agvPosition to "
+                                      "plan from", "goal"))
+    plan_id = await _replan(http, texts, Pose(x=position["x"], y=position["y"],
+                                              theta=position["theta"]), body)
+    if isinstance(plan_id, Response):
+        return plan_id
+    new = await _send_plan(http, master, heard, plan_id, stored.controller, stored.id)
+    if isinstance(new, Response):
+        return new
+    await asyncio.to_thread(fleet.store.update_dispatch, ended, replaced_by=new.id)
+    response = _dispatch(new, "base")
     response.status_code = 202
     return response
 
