@@ -5,7 +5,9 @@ last published (this replica's copy: every replica subscribes). POST .../orders 
 plan (or one planned now from the vehicle's position) against the vehicle's last state and
 factsheet, renders the order in the worker pool (the export job of service/http/routes/
 exports.py) and stores the dispatch; master control (service/fleet/master.py) publishes it,
-releases its base and follows it. POST .../instant-actions publishes one instant action.
+releases its base and follows it. POST .../replan replaces the horizon, or, when the base
+must change, cancels the order and sends a new one from the vehicle's position.
+POST .../instant-actions publishes one instant action.
 A key sees only the vehicles the operator assigned to it (service/fleet/assignments.py).
 Without --mqtt there are no vehicles: the list is empty and every vehicle is 404.
 """
