@@ -6,6 +6,7 @@ against the official 2.1.0 schemas)."""
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import httpx
 import pytest
@@ -110,6 +111,37 @@ def test_a_replan_of_a_wholly_released_order_cancels_and_orders_anew(live):
         _old_not_extended(live, fake, known, new, order)
 
 
+def test_a_cancel_the_vehicle_does_not_finish_is_a_timeout_and_nothing_new_is_sent(live):
+    master = live[1].state.fleet.master
+    kept = master.settings
+    master.settings = replace(kept, cancel_wait_s=1.0)
+    try:
+        with vehicle(live, "stubborn") as fake:
+            fake.state()
+            dispatched = dispatch(live, "stubborn").json()
+            first = until(fake.orders, "the order")[0]
+            fake.at(first, 0)
+            until(lambda: status(live, "stubborn", dispatched["id"])["status"] == "accepted",
+                  "accepted")
+            goal = first["nodes"][1]["nodePosition"]
+            answer = httpx.post(f"{live[0]}/v1/vehicles/acme/stubborn/orders/"
+                                f"{dispatched['id']}/replan",
+                                json={"goal": {"x": goal["x"], "y": goal["y"]}}, timeout=120)
+            assert (answer.status_code, answer.json()["code"]) == (504, "TIMEOUT")
+            cancel = [a["actions"][0]["actionId"] for a in fake.actions()
+                      if a["actions"][0]["actionType"] == "cancelOrder"]
+            assert len(cancel) == 1 and cancel[0] in answer.json()["detail"]
+            assert status(live, "stubborn", dispatched["id"])["status"] == "accepted"
+            assert {o["orderId"] for o in fake.orders()} == {dispatched["id"]}
+            fake.at(first, 0, action_states=[{"actionId": cancel[0],
+                                              "actionType": "cancelOrder",
+                                              "actionStatus": "FINISHED"}])
+            until(lambda: status(live, "stubborn", dispatched["id"])["status"] == "cancelled",
+                  "cancelled once the vehicle says so")
+    finally:
+        master.settings = kept
+
+
 def test_a_replan_of_an_ended_order_is_refused(live):
     with vehicle(live, "ended") as fake:
         fake.state()
@@ -140,6 +172,19 @@ def test_which_goals_keep_the_base_and_which_change_it():
     assert "o-n2" in rules.base_change(three, at["n2"], {"x": 2.05, "y": 0.0})
     whole = _stored(order={"nodes": nodes, "edges": []}, released=5)
     assert "all 5 nodes" in rules.base_change(whole, at["n0"], {"x": 9.0, "y": 0.0})
+
+
+def test_a_base_is_not_extended_while_a_cancel_is_pending():
+    nodes = [{"nodeId": f"o-n{i}", "sequenceId": 2 * i} for i in range(5)]
+    at_end = {"orderId": "o", "orderUpdateId": 0, "lastNodeId": "o-n1",
+              "lastNodeSequenceId": 2, "nodeStates": [{}]}
+    going = rules.advance(_stored("accepted", order={"nodes": nodes, "edges": []}), at_end,
+                          1.0, 2, 5.0)
+    assert (going.publish, going.values["released"]) == (True, 4)
+    pending = _stored("accepted", order={"nodes": nodes, "edges": []}, cancel_action="c")
+    assert rules.advance(pending, at_end, 1.0, 2, 5.0) == rules.Advance({})
+    failed = at_end | {"actionStates": [{"actionId": "c", "actionStatus": "FAILED"}]}
+    assert rules.advance(pending, failed, 1.0, 2, 5.0).values["released"] == 4  # goes on
 
 
 def test_a_version_4_database_gains_the_replan_links(tmp_path):

@@ -136,7 +136,7 @@ def advance(dispatch: Dispatch, state: dict | None, now: float, ahead: int,
         return Advance({"status": "finished"})
     at = _node_index(nodes, state)
     wanted = min(len(nodes), at + 1 + ahead)
-    if wanted > dispatch.released:  # the vehicle went on: the base grows by an update
+    if wanted > dispatch.released and not cancelling(dispatch, state):  # the base grows
         return Advance({"status": "accepted", "order_update_id": dispatch.order_update_id + 1,
                         "base_from": dispatch.released - 1, "released": wanted,
                         "sent_at": now}, publish=True)
@@ -151,6 +151,15 @@ def cancelled(state: dict, action_id: str, ours: bool) -> bool:
         return True
     return not ours and (status.get(action_id) == "FAILED" or any(
         e.get("errorType") == "noOrderToCancel" for e in state.get("errors", [])))
+
+
+def cancelling(dispatch: Dispatch, state: dict) -> bool:
+    """Whether a cancelOrder went out for the dispatch and the vehicle has not reported it
+    FAILED: its base is not extended meanwhile (a replan that changes the base waits for it)."""
+    if dispatch.cancel_action is None:
+        return False
+    return not any(a.get("actionId") == dispatch.cancel_action
+                   and a.get("actionStatus") == "FAILED" for a in state.get("actionStates", []))
 
 
 def _resend(dispatch: Dispatch, now: float, resend_s: float) -> Advance:
