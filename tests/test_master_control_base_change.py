@@ -131,6 +131,7 @@ def test_a_cancel_the_vehicle_does_not_finish_is_a_timeout_and_nothing_new_is_se
             cancel = [a["actions"][0]["actionId"] for a in fake.actions()
                       if a["actions"][0]["actionType"] == "cancelOrder"]
             assert len(cancel) == 1 and cancel[0] in answer.json()["detail"]
+            assert "ends inside the base" in answer.json()["detail"]  # why the base changes
             assert status(live, "stubborn", dispatched["id"])["status"] == "accepted"
             assert {o["orderId"] for o in fake.orders()} == {dispatched["id"]}
             fake.at(first, 0, action_states=[{"actionId": cancel[0],

@@ -315,8 +315,9 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     if texts is None:
         return problem("NOT_FOUND", f"the plan {stored.plan_id} of the order has expired")
     state = None if heard is None else heard.reports.get("state")
-    if rules.base_change(stored, state, body.goal.model_dump()) is not None:
-        return await _change_base(http, master, stored, texts, body)
+    reason = rules.base_change(stored, state, body.goal.model_dump())
+    if reason is not None:
+        return await _change_base(http, master, stored, texts, body, reason)
     stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
     plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
                                               theta=stitch["theta"]), body)
@@ -363,7 +364,7 @@ async def _replan(http: Request, texts: tuple[str, str], start: Pose, body: Repl
 
 
 async def _change_base(http: Request, master: MasterControl, stored: Stored,
-                       texts: tuple[str, str], body: ReplanRequest) -> Response:
+                       texts: tuple[str, str], body: ReplanRequest, reason: str) -> Response:
     """cancelOrder, the vehicle's state showing it finished (or the order ended otherwise),
     then a new order from where the vehicle stopped; the old dispatch points to it."""
     fleet: Fleet = http.app.state.fleet
@@ -376,9 +377,9 @@ async def _change_base(http: Request, master: MasterControl, stored: Stored,
     ended = stored
     while ended.status in ACTIVE:
         if time.monotonic() > deadline:
-            return problem("TIMEOUT", f"the replan changes the base of order {stored.id}: "
-                           f"cancelOrder {sent['actions'][0]['actionId']} was sent, but the "
-                           f"vehicle has not reported it finished within "
+            return problem("TIMEOUT", f"the replan changes the base of order {stored.id} "
+                           f"({reason}): cancelOrder {sent['actions'][0]['actionId']} was "
+                           "sent, but the vehicle has not reported it finished within "
                            f"{master.settings.cancel_wait_s:g} s; the order becomes cancelled "
                            "when it does, then send a new order")
         await asyncio.sleep(CANCEL_POLL_S)
