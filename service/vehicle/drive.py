@@ -27,9 +27,12 @@ from sim.validate import SETTLE_S, Run
 ARENA_M = 1000.0  # the floor around the start and the obstacles; the body has no bounds
 # The MPC's weights but a stiffer position: measured on a 1 m leg into a 90 degree corner at
 # 0.76 m/s (the servos lag their commands), the default 200 per m^2 overshot each stop by
-# 12 mm, 1000 by 5.9, 2000 by 3.9 and 5000 by 2.3 mm, each settling sooner (4.32 s -> 4.03 s
-# for a 3.75 s reference); the planner's closed-loop validation keeps the default.
-SETTINGS = MpcSettings(position_weight=5000.0)
+# 12 mm, 1000 by 5.9, 2000 by 3.9, 5000 by 2.3 and 20000 by 1.2 mm, each settling sooner
+# (4.32 s, 4.03 s, 3.84 s for a 3.75 s reference). 5000 left the final stop's overshoot at
+# 1.6-2.0 mm, at the 2 mm goal tolerance, so an order often took four more periods to settle
+# (bench/vehicle.py: gap 1.108x its schedule at 5000, 1.074x at 20000; 40000 gains nothing
+# more). The planner's closed-loop validation keeps the default.
+SETTINGS = MpcSettings(position_weight=20000.0)
 PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
 PERIOD_S = PERIOD_STEPS * TIMESTEP
 

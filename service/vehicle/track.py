@@ -11,10 +11,12 @@ wz = 0): each step's speed cap is the wheel cap over that factor, and its accele
 same for the wheel acceleration, both at the MPC's share of the limits (speeds at
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
 the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
-cannot turn the velocity instantly); a gentler bend limits the speed to what half the
-acceleration cap can turn along it. A forward and a backward pass give the fastest profile
-from the speed the vehicle has to rest at the end of the released base, so nodes that are not
-corners are passed at speed.
+cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
+cap can turn along it (the normal direction's wheel factor is the tangent's), and what the
+turn uses of the cap there, (v / bend cap)^2, is not available to speed up or brake. (Half
+the cap for every bend, as before, made `optimal`'s blended corners 1.14x its schedule.) A
+forward and a backward pass give the fastest profile from the speed the vehicle has to rest
+at the end of the released base, so nodes that are not corners are passed at speed.
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ from planners.robot.kinematics import rotation
 SAMPLES_PER_SPAN = 32
 STEP_M = 0.01  # the reference's resolution along the chain
 CORNER_RAD = math.radians(10.0)
-BEND_ACCEL_SHARE = 0.5
 SOURCE = "order"
 
 
@@ -108,11 +109,15 @@ class Chain:
         caps = np.r_[min(v0, speed_cap[0]), self.vertex_cap[i + 1:]]
         caps[1:-1] = np.minimum(caps[1:-1], np.minimum(speed_cap[:-1], speed_cap[1:]))
         caps[-1] = 0.0
+        bends = np.r_[math.inf, self.vertex_cap[i + 1:-1], math.inf]
+        bends = np.where(bends > 0, bends, math.inf)  # a corner is passed at rest: no turning
         v = caps.copy()
-        for k in range(len(steps)):  # forward: what the acceleration cap reaches
-            v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * accel_cap[k] * steps[k]))
+        for k in range(len(steps)):  # forward: what the acceleration left by the bend reaches
+            a = accel_cap[k] * max(0.0, 1.0 - (v[k] / bends[k]) ** 2)
+            v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * a * steps[k]))
         for k in range(len(steps) - 1, -1, -1):  # backward: what it can stop from
-            v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * accel_cap[k] * steps[k]))
+            a = accel_cap[k] * max(0.0, 1.0 - (v[k + 1] / bends[k + 1]) ** 2)
+            v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * a * steps[k]))
         mean = (v[:-1] + v[1:]) / 2
         durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
                              2 * np.sqrt(steps / accel_cap))
@@ -181,8 +186,7 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         turn = np.abs(np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
                                  np.sum(before * after, axis=1)))
         span = (length[:-1] + length[1:]) / 2
-        bend = np.sqrt(BEND_ACCEL_SHARE * np.minimum(accel_cap[:-1], accel_cap[1:]) * span
-                       / np.maximum(turn, 1e-12))
+        bend = np.sqrt(np.minimum(accel_cap[:-1], accel_cap[1:]) * span / np.maximum(turn, 1e-12))
         vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
                  accel_cap, vertex_cap)
