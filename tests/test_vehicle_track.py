@@ -19,7 +19,7 @@ from planners.robot.body import Robot
 from service.formats.vda5050_mqtt import Broker, Headers
 from service.vehicle import orders
 from service.vehicle.agent import ACTION_STATES, Identity, Vehicle
-from service.vehicle.drive import Driver
+from service.vehicle.drive import PERIOD_S, Driver
 from service.vehicle.orders import Rejected
 from service.vehicle.track import Edge, Unusable, chain, curve_points
 from tests.test_vehicle import straight
@@ -142,3 +142,22 @@ def test_the_state_keeps_the_newest_instant_action_states_only():
     vehicle.tick()
     ids = [a["actionId"] for a in vehicle.state()["actionStates"]]
     assert ids == [f"a{i}" for i in range(10, ACTION_STATES + 10)]
+
+
+def test_a_node_passed_at_speed_between_two_periods_is_reached_within_a_tight_margin():
+    """At speed one control period moves the body farther than a 5 mm node margin: the node
+    is judged by the period's move past it, not by the two poses either side."""
+    vehicle = Vehicle(Identity("acme", "v0", "uagv", "map", "1"), ROBOT,
+                      Broker("127.0.0.1", 1, False), np.zeros(3))  # never connected
+    order = straight("o", [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)])
+    order["nodes"][1]["nodePosition"]["allowedDeviationXY"] = 0.005
+    vehicle.inbox.put(("order", json.dumps(HEADERS.stamp("order", order))))
+    vehicle.tick()
+    top = 0.0
+    while vehicle.driving:
+        vehicle.tick()
+        top = max(top, float(np.linalg.norm(vehicle.body.state()[1][:2])))
+    state = vehicle.state()
+    assert top * PERIOD_S > 2 * 0.005  # the margin is narrower than a period's move
+    assert state["errors"] == [] and state["nodeStates"] == []
+    assert state["lastNodeId"] == "o-n2"

@@ -72,6 +72,7 @@ class Vehicle:
         self.current: Current | None = None
         self.driver: Driver | None = None
         self.reached_in_chain = 0
+        self.swept_from: np.ndarray | None = None  # (x, y) at the last period's start
         self.paused = self.failed = False
         self.last_node = ("", 0)  # without an order, or as initPosition set it
         # The state's errors, by what raised them: the last order message's refusal, the last
@@ -252,13 +253,15 @@ class Vehicle:
         """One control period of the body; whether a node was reached or the drive ended."""
         pose, velocity = self.body.state()
         if self.driver is None:
+            self.swept_from = None
             self.body.step(np.zeros(4))
             return self._settled()
         was_driving = self.driving
         wheels = self.driver.wheels(pose, velocity)
         changed = False
         if not self.failed:
-            changed = self._follow(pose)
+            changed = self._follow(pose, self.swept_from)
+        self.swept_from = pose[:2]
         self.body.step(wheels)
         return changed or was_driving != self.driving or self._settled()
 
@@ -270,8 +273,11 @@ class Vehicle:
         self.cancelling, self.driver = None, None
         return True
 
-    def _follow(self, pose: np.ndarray) -> bool:
-        """Nodes reached and corridors kept at the measured `pose`."""
+    def _follow(self, pose: np.ndarray, swept_from: np.ndarray | None) -> bool:
+        """Nodes reached and corridors kept at the measured `pose`. A node passed on the way
+        is judged by how near the period's move from `swept_from` came to it: at 0.8 m/s a
+        period is 38 mm, more than a taut node margin, so the two poses may both be off a
+        node the body passed within it."""
         driver, current = self.driver, self.current
         route = driver.chain
         driver.progress, offset = lateral(route, pose[:2], driver.progress)
@@ -288,9 +294,10 @@ class Vehicle:
             node = current.nodes[0]
             node_s = route.node_s[self.reached_in_chain]
             position = node["nodePosition"]
-            off = math.dist(pose[:2], (position["x"], position["y"]))
+            at = np.array([position["x"], position["y"]])
             allowed = orders.deviation_xy(node)
             last = self.reached_in_chain == len(route.edges) - 1
+            off = _nearest(at, pose[:2] if last or swept_from is None else swept_from, pose[:2])
             here = route.s[driver.progress] + STEP_M >= node_s
             arrived = driver.done and not driver.braking
             if off <= allowed and (arrived if last else here):
@@ -362,6 +369,7 @@ class Vehicle:
                 raise Rejected("actionError", f"map {values['mapId']!r} is not this vehicle's "
                                f"{self.identity.map_id!r}", refs)
             self.body.place(np.array([values["x"], values["y"], values["theta"]], dtype=float))
+            self.swept_from = None
             self.last_node = (str(values["lastNodeId"]), 0)
             if self.current is not None:
                 self.current = replace(self.current, last_node_id=self.last_node[0],
@@ -412,3 +420,10 @@ class Vehicle:
 
     def stop(self) -> None:
         self.stopping.set()
+
+
+def _nearest(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The distance from `point` to the segment from `a` to `b`."""
+    d = b - a
+    share = float(np.clip(np.dot(point - a, d) / max(float(np.dot(d, d)), 1e-24), 0.0, 1.0))
+    return float(np.linalg.norm(point - (a + share * d)))
