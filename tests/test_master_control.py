@@ -199,6 +199,17 @@ def status(live, serial: str, dispatch_id: str) -> dict:
     return answer.json()
 
 
+def accepted(live, fake, serial: str) -> tuple[dict, dict]:
+    """A plan dispatched to the fake vehicle, which reports it taken at its first node: the
+    dispatch and the order as received."""
+    fake.state()
+    dispatched = dispatch(live, serial).json()
+    first = until(fake.orders, "the order")[0]
+    fake.at(first, 0)
+    until(lambda: status(live, serial, dispatched["id"])["status"] == "accepted", "accepted")
+    return dispatched, first
+
+
 def merged(sent: dict, update: dict) -> dict:
     """What the vehicle knows of the order after `update`: the nodes and edges before the
     stitching node, then the update's."""
@@ -266,12 +277,7 @@ def test_a_stored_plan_goes_out_as_a_base_and_a_horizon_extended_by_stitched_upd
 
 def test_a_replan_changes_only_the_horizon(live):
     with vehicle(live, "replanned") as fake:
-        fake.state()
-        dispatched = dispatch(live, "replanned").json()
-        first = until(fake.orders, "the order")[0]
-        fake.at(first, 0)
-        until(lambda: status(live, "replanned", dispatched["id"])["status"] == "accepted",
-              "accepted")
+        dispatched, first = accepted(live, fake, "replanned")
         goal = {"x": 2.2, "y": -0.5}
         answer = httpx.post(f"{live[0]}/v1/vehicles/acme/replanned/orders/"
                             f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
@@ -421,12 +427,7 @@ def test_a_goal_is_planned_from_where_the_vehicle_is(live):
 def test_without_the_broker_sending_is_503_and_a_restart_loses_and_repeats_nothing(
         live, mosquitto):
     with vehicle(live, "survivor") as fake:
-        fake.state()
-        dispatched = dispatch(live, "survivor").json()
-        first = until(fake.orders, "the order")[0]
-        fake.at(first, 0)
-        until(lambda: status(live, "survivor", dispatched["id"])["status"] == "accepted",
-              "accepted")
+        dispatched, first = accepted(live, fake, "survivor")
         mosquitto.stop()
         refused = until(lambda: (a := httpx.post(
             f"{live[0]}/v1/vehicles/acme/survivor/instant-actions",

@@ -18,6 +18,7 @@ from tests import test_master_control as master_tests
 from tests.test_master_control import (
     CONTROLLER,
     _stored,
+    accepted,
     dispatch,
     drive,
     status,
@@ -81,12 +82,7 @@ def _old_not_extended(live, fake, known: dict, new: dict, order: dict) -> None:
 
 def test_a_goal_back_along_the_base_cancels_and_orders_anew_from_the_vehicle(live):
     with vehicle(live, "rebased") as fake:
-        fake.state()
-        dispatched = dispatch(live, "rebased").json()
-        first = until(fake.orders, "the order")[0]
-        fake.at(first, 0)
-        until(lambda: status(live, "rebased", dispatched["id"])["status"] == "accepted",
-              "accepted")
+        dispatched, first = accepted(live, fake, "rebased")
         base = [n["nodePosition"] for n in first["nodes"] if n["released"]]
         goal = {"x": base[1]["x"], "y": base[1]["y"]}  # a released node short of the base's end
         stop = {"x": (base[0]["x"] + base[1]["x"]) / 2, "y": (base[0]["y"] + base[1]["y"]) / 2}
@@ -96,12 +92,7 @@ def test_a_goal_back_along_the_base_cancels_and_orders_anew_from_the_vehicle(liv
 
 def test_a_replan_of_a_wholly_released_order_cancels_and_orders_anew(live):
     with vehicle(live, "released") as fake:
-        fake.state()
-        dispatched = dispatch(live, "released").json()
-        first = until(fake.orders, "the order")[0]
-        fake.at(first, 0)
-        until(lambda: status(live, "released", dispatched["id"])["status"] == "accepted",
-              "accepted")
+        dispatched, first = accepted(live, fake, "released")
         known = drive(fake, first)  # the whole order released, the vehicle at the last base
         at = max(i for i, n in enumerate(known["nodes"]) if n["released"]) - 1
         stop = known["nodes"][at]["nodePosition"]
@@ -117,12 +108,7 @@ def test_a_cancel_the_vehicle_does_not_finish_is_a_timeout_and_nothing_new_is_se
     master.settings = replace(kept, cancel_wait_s=1.0)
     try:
         with vehicle(live, "stubborn") as fake:
-            fake.state()
-            dispatched = dispatch(live, "stubborn").json()
-            first = until(fake.orders, "the order")[0]
-            fake.at(first, 0)
-            until(lambda: status(live, "stubborn", dispatched["id"])["status"] == "accepted",
-                  "accepted")
+            dispatched, first = accepted(live, fake, "stubborn")
             goal = first["nodes"][1]["nodePosition"]
             answer = httpx.post(f"{live[0]}/v1/vehicles/acme/stubborn/orders/"
                                 f"{dispatched['id']}/replan",

@@ -26,7 +26,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import MapRef, PlanRequest, Pose, RobotIn
+from service.contract.plan_request import PlanRequest, Pose, RobotIn
 from service.contract.vehicles import (
     Dispatch,
     InstantActionRequest,
@@ -249,16 +249,7 @@ async def _plan_from_vehicle(http: Request, body: OrderRequest, state: dict,
         first = error.errors()[0]
         return problem("INVALID_REQUEST", f"the vehicle's report cannot be planned from: "
                        f"{first['msg']}", [{"field": "goal", "message": first["msg"]}])
-    fleet: Fleet = http.app.state.fleet
-    try:
-        map_data = await maps.resolve(fleet.store, owner(http), request.map)
-    except MecaplanError as error:
-        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
-    result = await compute(http, request, map_data)
-    if isinstance(result, Response):
-        return result
-    return await asyncio.to_thread(fleet.store.put_plan, owner(http),
-                                   request.model_dump_json(by_alias=True), result)
+    return await _plan_and_store(http, request)
 
 
 @router.get("/v1/vehicles/{manufacturer}/{serial_number}/orders/{dispatch_id}",
@@ -345,22 +336,12 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
 
 async def _replan(http: Request, texts: tuple[str, str], start: Pose, body: ReplanRequest
                   ) -> str | Response:
-    """The dispatch's plan request (its robot, map version and settings) from `start` to the
-    new goal, planned in the pool and stored: its id, or the problem."""
-    fleet: Fleet = http.app.state.fleet
-    plan_map = json.loads(texts[1]).get("map")
+    """The dispatch's plan request (its robot, map version and settings: a stored request
+    names the map version it ran on) from `start` to the new goal, planned in the pool and
+    stored: its id, or the problem."""
     request = PlanRequest.model_validate_json(texts[0]).model_copy(update={
-        "start": start, "goal": body.goal, "validate_": False,
-        "map": None if plan_map is None else MapRef(**plan_map)})
-    try:
-        map_data = await maps.resolve(fleet.store, owner(http), request.map)
-    except MecaplanError as error:
-        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
-    result = await compute(http, request, map_data)
-    if isinstance(result, Response):
-        return result
-    return await asyncio.to_thread(fleet.store.put_plan, owner(http),
-                                   request.model_dump_json(by_alias=True), result)
+        "start": start, "goal": body.goal, "validate_": False})
+    return await _plan_and_store(http, request)
 
 
 async def _change_base(http: Request, master: MasterControl, stored: Stored,
@@ -421,3 +402,18 @@ async def send_instant_action(manufacturer: Name, serial_number: Name,
         return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
     return InstantActionSent(action_id=message["actions"][0]["actionId"],
                              header_id=message["headerId"], message=message)
+
+
+async def _plan_and_store(http: Request, request: PlanRequest) -> str | Response:
+    """Plan `request` (a goal for a vehicle, from where it stands) in the pool on the map it
+    names and store it: its plan id, or the problem (a map problem blamed on `goal`)."""
+    fleet: Fleet = http.app.state.fleet
+    try:
+        map_data = await maps.resolve(fleet.store, owner(http), request.map)
+    except MecaplanError as error:
+        return problem(error.code, error.detail, [{"field": "goal", "message": error.detail}])
+    result = await compute(http, request, map_data)
+    if isinstance(result, Response):
+        return result
+    return await asyncio.to_thread(fleet.store.put_plan, owner(http),
+                                   request.model_dump_json(by_alias=True), result)
