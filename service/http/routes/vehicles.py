@@ -70,16 +70,22 @@ ACTION_ERRORS = documented(*VEHICLE_ERRORS, *SENDING_ERRORS)
 ACTION_ERRORS[503]["headers"] = RETRY
 
 
-def _heard(http: Request, manufacturer: str, serial_number: str
+def _broker_away() -> Response:
+    return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+
+
+def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool = False
            ) -> tuple[MasterControl, Heard | None] | Response:
     """Master control and what the vehicle last sent (None if nothing yet), if this key has
-    the vehicle; else 404."""
+    the vehicle; else 404; 503 when `sending` and the broker is away."""
     fleet: Fleet = http.app.state.fleet
     if fleet.master is None or not fleet.vehicles.allows(owner(http), manufacturer,
                                                          serial_number):
         return problem("NOT_FOUND", f"no vehicle {manufacturer}/{serial_number} for this API "
                                     "key" + ("" if fleet.master else
                                              " (the service runs without --mqtt)"))
+    if sending and not fleet.master.connected:
+        return _broker_away()
     return fleet.master, fleet.master.vehicle(manufacturer, serial_number)
 
 
@@ -142,12 +148,10 @@ async def send_order(manufacturer: Name, serial_number: Name, body: OrderRequest
     agvPosition, as a VDA 5050 order: a base of a few nodes released, the rest as horizon,
     the base extended by order updates as the vehicle's state shows progress. 202 with the
     dispatch; its status follows the vehicle's state."""
-    found = _heard(http, manufacturer, serial_number)
+    found = _heard(http, manufacturer, serial_number, sending=True)
     if isinstance(found, Response):
         return found
     master, heard = found
-    if not master.connected:
-        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
     state = None if heard is None else heard.reports.get("state")
     if state is None:
         return problem("NOT_FOUND", f"no state from {manufacturer}/{serial_number} yet: its "
@@ -286,12 +290,10 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     the vehicle's state to show it finished, and sends a new order planned from the vehicle's
     agvPosition (`replan`: base; the answer is the new dispatch, which `replaces` the old,
     and the old, cancelled, is `replaced_by` it)."""
-    found = _heard(http, manufacturer, serial_number)
+    found = _heard(http, manufacturer, serial_number, sending=True)
     if isinstance(found, Response):
         return found
     master, heard = found
-    if not master.connected:
-        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
     fleet: Fleet = http.app.state.fleet
     who = owner(http)
     stored = await asyncio.to_thread(fleet.store.get_dispatch, dispatch_id, who)
@@ -353,7 +355,7 @@ async def _change_base(http: Request, master: MasterControl, stored: Stored,
     try:
         sent = await asyncio.to_thread(master.instant_action, *vehicle, "cancelOrder", {})
     except BrokerUnavailable:
-        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+        return _broker_away()
     deadline = time.monotonic() + master.settings.cancel_wait_s
     ended = stored
     while ended.status in ACTIVE:
@@ -399,7 +401,7 @@ async def send_instant_action(manufacturer: Name, serial_number: Name,
         message = await asyncio.to_thread(found[0].instant_action, manufacturer,
                                           serial_number, body.action_type, body.parameters)
     except BrokerUnavailable:
-        return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
+        return _broker_away()
     return InstantActionSent(action_id=message["actions"][0]["actionId"],
                              header_id=message["headerId"], message=message)
 
