@@ -394,9 +394,12 @@ def test_nodes_on_a_straight_line_are_passed_at_speed(master, vehicles):
                for v in master.of("vc", "visualization")]
     top = max(speed for _, speed in samples)
     assert top > 0.5  # it did speed up (the default robot's top speed is 0.8 m/s)
-    for x in (0.5, 1.0):  # and did not slow down for the inner nodes
-        near = [speed for at, speed in samples if abs(at - x) < 0.05]
-        assert near and min(near) > 0.8 * top
+    for x in (0.5, 1.0):  # and did not slow down for the inner nodes: the samples either
+        # side of each (how dense they are depends on the machine; a stop there would brake
+        # over about 0.3 m, so its neighbours would show it)
+        before = max((at, speed) for at, speed in samples if at < x)
+        after = min((at, speed) for at, speed in samples if at >= x)
+        assert min(before[1], after[1]) > 0.8 * top, (before, after, top)
     assert_all_valid(master)
 
 
