@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -166,8 +166,11 @@ def node_margins(world: World | None, points: np.ndarray,
 def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
     """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
     else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
-    left, right = (corridor_widths(world, tracks, side) for side in (+1.0, -1.0))
-    clear = Bands.of(tracks, 1.0).clear(world, np.zeros(len(tracks)))
+    bands = Bands.of(tracks)
+    clear = bands.clear(world, np.zeros(len(tracks)))  # the tracks themselves, either side's
+    sure = bands.sure_width(world)  # the same on both sides
+    left, right = (corridor_widths(world, side, sure, clear)
+                   for side in (bands, bands.mirrored()))
     out = []
     for lw, rw in zip(left, right, strict=True):
         if min(lw, rw) >= DEVIATION_XY_MIN_M:
@@ -269,19 +272,19 @@ def sampled(curve: dict) -> np.ndarray:
                       points[-1]])
 
 
-def corridor_widths(world: World, tracks: list[np.ndarray], side: float) -> np.ndarray:
-    """Per edge, the widest band on `side` (+1 left of the travel direction, -1 right) of its
-    track that keeps the clearance and the bounds, by bisection on exact band tests (all
-    edges at once, their pieces' frames built once)."""
-    bands = Bands.of(tracks, side)
-    lo = np.zeros(len(tracks))
-    hi = np.full(len(tracks), math.dist(world.bounds_min, world.bounds_max))
+def corridor_widths(world: World, bands: Bands, sure: np.ndarray, clear: np.ndarray
+                    ) -> np.ndarray:
+    """Per edge, the widest of `bands` (one side of every edge's track) that keeps the
+    clearance and the bounds, by bisection on exact band tests (all edges at once); `sure`
+    and `clear` are Bands.sure_width and the tracks' own test, which both sides share."""
+    lo = np.zeros(bands.count)
+    hi = np.full(bands.count, math.dist(world.bounds_min, world.bounds_max))
     # Widths whose answer is known without a test: up to `sure` every band is clear, beyond
     # `most` one leaves the bounds. Skipping their tests keeps every answer as the full
     # bisection's, and most rounds need tests of few edges only.
     most = bands.bounds_limit(world)
-    sure = np.minimum(bands.sure_width(world), most)
-    todo = bands.clear(world, lo)
+    sure = np.minimum(sure, most)
+    todo = clear.copy()
     while np.any(todo):
         mid = (lo + hi) / 2
         known = (mid <= sure) | (mid > most)
@@ -321,7 +324,8 @@ class Bands:
     count: int
 
     @classmethod
-    def of(cls, tracks: list[np.ndarray], side: float) -> Bands:
+    def of(cls, tracks: list[np.ndarray]) -> Bands:
+        """The bands left of each track's travel direction (`mirrored` gives the right)."""
         tracks = [_distinct(t) for t in tracks]
         sizes = np.array([len(t) for t in tracks])
         points = np.concatenate(tracks)
@@ -330,7 +334,7 @@ class Bands:
         index = np.flatnonzero(steps)
         a, b = points[index], points[index + 1]
         step = b - a
-        normal = side * np.stack([-step[:, 1], step[:, 0]], axis=1)
+        normal = np.stack([-step[:, 1], step[:, 0]], axis=1)  # to the left
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         track_of_step = np.repeat(np.arange(len(tracks)), sizes - 1)
         zero = np.zeros_like(a)
@@ -360,6 +364,10 @@ class Bands:
                 segment.append(np.zeros(len(c), dtype=bool))
         return cls(np.concatenate(base), np.concatenate(offset), np.concatenate(owner),
                    np.concatenate(segment), len(tracks))
+
+    def mirrored(self) -> Bands:
+        """The bands on the other side of the same tracks: every normal turned round."""
+        return replace(self, offset=-self.offset)
 
     def bounds_limit(self, world: World) -> np.ndarray:
         """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
