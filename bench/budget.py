@@ -1,6 +1,7 @@
 """The work budget against the work: estimate and measured worker CPU time, per request.
 
     .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--seed 0] [--only NAME]
+    .venv/bin/python -m bench.budget --exports [--repeat 3]
 
 For a calibration set (the README example, a validated 3 m plan, "comb" polygons of 1000
 vertices along a corridor and across the way, 1000 circles, the 300-rack warehouse and
@@ -34,7 +35,7 @@ from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
 from service.controllers.registry import REGISTRY
 from service.formats import ros_map
 from service.formats.obstacles import obstacle_json
-from service.planning import budget, pipeline
+from service.planning import budget, exports, pipeline
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
 from service.planning.map_data import map_data
@@ -264,14 +265,66 @@ def sweep(count: int, seed: int) -> None:
               f"{sum(r < 0.5 for r in served)} of {len(served)}")
 
 
+def staircase(segments: int, pieces: int) -> tuple[PlanRequest, dict]:
+    """A three-leg staircase of `segments` steps a leg round one circle, and `pieces` - 1 small
+    circles out of its way (at least 1.5 m off its line): planned, not validated."""
+    rng = np.random.default_rng(0)
+    obstacles = [{"type": "circle", "center": [2.0, 0.8], "radius": 0.1}]
+    while len(obstacles) < pieces:
+        x, y = rng.uniform([-10, -10], [14, 12])
+        if min(math.hypot(x, y), math.hypot(x - 4, y - 1.6)) > 0.8 \
+                and abs((1.6 * x - 4 * y) / 4.3) > 1.5:
+            obstacles.append({"type": "circle", "center": [float(x), float(y)], "radius": 0.05})
+    request = PlanRequest.model_validate({
+        "start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 1.6},
+        "decomposition": {"segments": segments}, "controllers": ["decomposition"],
+        "validate": False, "obstacles": obstacles,
+        "bounds": {"min": [-10, -10], "max": [14, 12]}})
+    return request, pipeline.run(request, math.inf)
+
+
+def exports_calibration(repeat: int) -> None:
+    """Each export's estimate (service/planning/budget.py export_s, as run_export checks it)
+    against its CPU time in this process, warm, the median of `repeat`: the orders and
+    trajectories of staircases of 20, 200 and 1000 steps a leg among 1, 300 and 1000 pieces."""
+    print(f"\nexports: estimate against CPU s, median of {repeat}\n")
+    print(f"{'export':<11}{'pieces':>7}{'poses':>7}{'estimate':>10}{'CPU':>8}{'ratio':>7}")
+    for pieces in (1, 300, 1000):
+        for segments in (20, 200, 1000):
+            request, plan = staircase(segments, pieces)
+            for form in ("order", "trajectory"):
+                kind = "order" if form == "order" else "path"
+                job = {"kind": kind, "request": request.model_dump_json(by_alias=True),
+                       "plan": json.dumps(plan), "controller": "decomposition",
+                       "manufacturer": "bench", "serial_number": "0", "order_id": "o",
+                       "order_update_id": 0, "map_id": "map",
+                       "timestamp": "2026-01-01T00:00:00+00:00", "format": form,
+                       "rate_hz": 20.0}
+                poses = exports.poses_of(plan, "decomposition", form, 20.0)
+                estimate = budget.export_s(kind, poses, pieces if kind == "order" else 0)
+                times = []
+                for _ in range(repeat):
+                    began = time.process_time()
+                    exports.run_export(job, None, math.inf)
+                    times.append(time.process_time() - began)
+                cpu = statistics.median(times)
+                print(f"{form:<11}{pieces:>7}{poses:>7}{estimate:>10.3f}{cpu:>8.3f}"
+                      f"{estimate / cpu:>7.2f}", flush=True)
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--repeat", type=int, default=3)
     options.add_argument("--sweep", type=int, default=300)
     options.add_argument("--seed", type=int, default=0)
     options.add_argument("--only", help="only the calibration cases whose name holds this")
+    options.add_argument("--exports", action="store_true",
+                         help="the exports' estimates against their CPU time instead")
     args = options.parse_args()
     pipeline.warm_up()
+    if args.exports:
+        exports_calibration(args.repeat)
+        return
     calibration(args.repeat, args.only)
     if args.sweep:
         sweep(args.sweep, args.seed)

@@ -88,11 +88,12 @@ COMPILE_S_PER_VERTEX = 5e-6
 # Exports run in a worker under the same budget (service/planning/exports.py). A VDA 5050
 # order's cost is its corridors: every edge's band bisected on exact tests against the obstacle
 # pieces the bands reach, so it grows with its nodes and with the pieces; a nav_msgs path or
-# trajectory costs its poses. bench/budget.py --exports (CPU time, warm, a test suite running
-# beside it): staircases of 81-3112 nodes among 1-1000 pieces took 0.28-3.2 ms a node, more
-# with more pieces (the bands' reach, not their count, sets it: the fit is within 2x on 7 of
-# the 9 cases); poses 5e-5 to 1e-4 s each. An order's nodes are counted as it keeps them (a
-# step under 1 mm merged), from the plan's own points.
+# trajectory costs its poses. `python -m bench.budget --exports` (CPU time, warm, idle):
+# staircases of 81-3112 nodes among 1-1000 pieces took 0.3-4.4 ms a node, more with more
+# pieces but set by how far the bands reach, not by their count (14 of 18 estimates within 2x:
+# 0.29x and 0.63x on orders among 300 pieces, 2.27x among 1000, 3.5x on a 121-node order of
+# 0.03 s); trajectories 5e-5 to 1.3e-4 s a pose. An order's nodes are counted as it keeps them
+# (a step under 1 mm merged), from the plan's own points.
 ORDER_S_PER_NODE = 9e-4
 ORDER_S_PER_NODE_PIECE = 1.2e-6
 POSE_S = 7e-5
