@@ -28,9 +28,12 @@ class ConfiguredBroker(MosquittoBroker):
 
     def start(self) -> ConfiguredBroker:
         conf = (ROOT / "docker/mosquitto/mosquitto.conf").read_text()
+        # the ACL copied beside the passwords: the broker, run as root, drops to its own user,
+        # who may not enter the checkout (a clone in a private temporary directory)
+        shutil.copyfile(ROOT / "docker/mosquitto/acl", self.directory / "acl")
         conf = (conf.replace("listener 1883 0.0.0.0", f"listener {self.port} 127.0.0.1")
                 .replace("/mosquitto/config/passwords", str(self.directory / "passwords"))
-                .replace("/mosquitto/config/acl", str(ROOT / "docker/mosquitto/acl"))
+                .replace("/mosquitto/config/acl", str(self.directory / "acl"))
                 .replace("persistence true", "persistence false")
                 .replace("persistence_location /mosquitto/data/\n", "")
                 .replace("log_dest stdout", f"log_dest file {self.directory / 'log'}"))
