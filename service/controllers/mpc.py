@@ -87,7 +87,8 @@ def _models(references: tuple[str, ...]) -> tuple[type, type]:
         reference=(refs, described("the motion tracked")),
         speed_fraction=(float, described("of the wheel limits the reference is slowed to (time "
                                          "scaled: speeds x f, accelerations x f^2)")),
-        reference_duration_s=(float, described("s: the reference before slowing")),
+        reference_duration_s=(float, described(
+            "s: the tracked reference's duration, slowed by speed_fraction")),
         horizon=(int, described("steps of the prediction horizon")),
         dt_s=(float, described("s: the control period")),
         reference_solve=(ReferenceSolve | None, described(
