@@ -144,3 +144,20 @@ def test_a_claim_handed_back_unrun_is_no_attempt(tmp_path):
     store.release("r1", again)
     [third] = store.claim("r1", 1, 30.0)
     assert third.attempts == 2
+
+
+def test_a_failed_item_says_why_as_a_synchronous_plan_does(one_worker):
+    """A goal walled in by four rectangles: the item's problem carries NO_VALID_PATH's
+    `reason`, so a client knows more iterations would not help."""
+    url, _ = one_worker
+    walls = [{"type": "rectangle", "min": lo, "max": hi} for lo, hi in (
+        ([6.0, 4.0], [8.0, 4.3]), ([6.0, 5.7], [8.0, 6.0]), ([6.0, 4.0], [6.3, 6.0]),
+        ([7.7, 4.0], [8.0, 6.0]))]
+    item = {"start": {"x": 1.0, "y": 1.0}, "goal": {"x": 7.0, "y": 5.0},
+            "bounds": {"min": [0, 0], "max": [10, 10]}, "obstacles": walls,
+            "controllers": ["direct"], "validate": False}
+    job_id = httpx.post(f"{url}/v1/jobs", json={"items": [item]}, timeout=30).json()["id"]
+    job = poll(url, job_id, finished, timeout=90)
+    problem = job["items"][0]["problem"]
+    assert (job["status"], problem["code"], problem["reason"]) == (
+        "failed", "NO_VALID_PATH", "disconnected")

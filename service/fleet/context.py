@@ -85,5 +85,5 @@ def job_resource(job: Job) -> JobResource:
                        problem=None if i.problem is None else problem_body(
                            i.problem["code"], i.problem["detail"],
                            [{"field": i.problem["field"] or "body",
-                             "message": i.problem["detail"]}]))
+                             "message": i.problem["detail"]}], i.problem.get("reason")))
                for i in job.items])

@@ -190,7 +190,7 @@ class JobRunner:
             problem = _problem(*pool_failure(error, self.pool.deadline_s, "item"))
         else:
             if isinstance(result, DomainFailure):
-                problem = _problem(result.code, result.detail, result.field)
+                problem = _problem(result.code, result.detail, result.field, result.reason)
             else:
                 response = result
         await asyncio.to_thread(self.store.finish, claim, replica, claim.request, response,
@@ -201,6 +201,8 @@ class JobRunner:
         await asyncio.to_thread(self.store.callback_done, job.id, delivered)
 
 
-def _problem(code: str, detail: str, field: str | None = None) -> dict:
-    """What the store keeps of an item's failure; the HTTP layer renders it as a Problem."""
-    return {"code": code, "detail": detail, "field": field}
+def _problem(code: str, detail: str, field: str | None = None, reason: str | None = None
+             ) -> dict:
+    """What the store keeps of an item's failure; the HTTP layer renders it as a Problem (with
+    NO_VALID_PATH's `reason`, as a synchronous plan answers it)."""
+    return {"code": code, "detail": detail, "field": field, "reason": reason}
