@@ -325,7 +325,7 @@ def test_a_version_1_database_is_migrated(tmp_path):
         db.execute("INSERT INTO job_items VALUES ('j', 0, '{}', 'queued', NULL, NULL, NULL, "
                    "NULL, ?)", (now,))
     store = Store(f"sqlite:///{path}", retention_s=2 * 86400)
-    assert store.version() == SCHEMA_VERSION == 5
+    assert store.version() == SCHEMA_VERSION == 6
     assert store.get_plan("old", "") == {"id": "old"}
     assert store.get_plan("older", "") is None  # past the retention, counted from created
     assert store.get_job("j", "").items[0].attempts == 0

@@ -334,7 +334,7 @@ def test_a_version_2_database_gains_the_maps_table(tmp_path):
         conn.execute(sa.text("UPDATE schema_version SET version = 2"))
     store.close()
     store = Store(url, retention_s=86400)
-    assert store.version() == SCHEMA_VERSION == 5
+    assert store.version() == SCHEMA_VERSION == 6
     stored = store.put_map("", "m", "obstacles", {"obstacles": 0}, "[]")
     assert (stored.version, store.get_map("", "m").obstacles) == (1, "[]")
 

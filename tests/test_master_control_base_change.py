@@ -184,7 +184,7 @@ def test_a_version_4_database_gains_the_replan_links(tmp_path):
         conn.execute(sa.text("UPDATE schema_version SET version = 4"))
     engine.dispose()
     store = Store(url, retention_s=86400)
-    assert store.version() == SCHEMA_VERSION == 5
+    assert store.version() == SCHEMA_VERSION == 6
     order = {"orderId": "o2", "nodes": [{"nodeId": "n0"}], "edges": []}
     made = store.create_dispatch("", "acme", "1", "p", CONTROLLER, order, 1, replaces="o1")
     assert (made.replaces, made.replaced_by) == ("o1", None)

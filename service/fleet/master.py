@@ -26,6 +26,7 @@ import uuid
 from dataclasses import dataclass, field
 
 import paho.mqtt.client as mqtt
+from sqlalchemy.exc import SQLAlchemyError
 
 from planners.errors import MecaplanError
 from service.fleet import dispatch as rules
@@ -79,7 +80,6 @@ class MasterControl:
         self.client.on_disconnect = self._on_disconnect
         self.client.on_message = self._on_message
         self._vehicles: dict[tuple[str, str], Vehicle] = {}
-        self._headers: dict[tuple[str, str], Headers] = {}
         self._lock = threading.Lock()
         self._connected = threading.Event()
         self._stopping = False
@@ -143,8 +143,12 @@ class MasterControl:
             vehicle.received = time.time()
         if (address.name == "connection" and body["connectionState"] == "ONLINE"
                 and "state" not in vehicle.reports):  # idle, it may wait 30 s to say it
-            with contextlib.suppress(BrokerUnavailable):
+            try:
                 self.instant_action(*key, "stateRequest", {})
+            except BrokerUnavailable:
+                pass
+            except SQLAlchemyError:  # no headerId to send it with; never kill paho's thread
+                log.exception("no stateRequest to %s/%s: the store is away", *key)
         if address.name == "state":
             with contextlib.suppress(RuntimeError):  # the loop is gone: we are stopping
                 self._event_loop.call_soon_threadsafe(self._wake.set)
@@ -165,13 +169,13 @@ class MasterControl:
     def publish(self, manufacturer: str, serial_number: str, name: str, body: dict) -> dict:
         """`body` stamped with the vehicle's next headerId for topic `name`, checked against
         the official schema, published at the topic's QoS; the message sent. Raises
-        BrokerUnavailable when not connected."""
+        BrokerUnavailable when not connected. The headerId is counted in the store, so that
+        it goes on increasing when another replica takes the vehicle's lease or is asked for
+        an instant action (the rest of the header as Headers makes it)."""
         if not self.connected:
             raise BrokerUnavailable()
-        with self._lock:
-            headers = self._headers.setdefault((manufacturer, serial_number),
-                                               Headers(manufacturer, serial_number))
-        message = headers.stamp(name, body)
+        message = Headers(manufacturer, serial_number).stamp(name, body) | {
+            "headerId": self.store.next_header_id(manufacturer, serial_number, name)}
         error = next(validator(name).iter_errors(message), None)
         if error is not None:  # our bug: never put on the wire
             raise MecaplanError(f"master control made an invalid {name}: {error.message}",

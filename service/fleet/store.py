@@ -16,7 +16,8 @@ mecaplan's obstacle objects); maps do not expire with the plans' retention.
 A dispatch is one VDA 5050 order sent to one vehicle (service/fleet/master.py): its whole order
 as rendered, how much of it is released, its orderUpdateId and status (kept for the retention
 once it ended). The replica that publishes a vehicle's orders holds that vehicle's lease
-(vehicle_leases), as a replica holds a job item's.
+(vehicle_leases), as a replica holds a job item's; the headerIds of what master control sends
+each vehicle are counted here too (header_ids), so that a replica taking over goes on counting.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.exc import IntegrityError
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 ACTIVE = ("sent", "accepted")  # a dispatch master control still drives
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -146,6 +147,13 @@ vehicle_leases = Table(
     Column("holder", String(128), nullable=False),
     Column("until", Float, nullable=False),
 )
+header_ids = Table(
+    "header_ids", metadata,  # the last headerId master control sent each vehicle per topic
+    Column("manufacturer", String(128), primary_key=True),
+    Column("serial_number", String(128), primary_key=True),
+    Column("topic", String(32), primary_key=True),
+    Column("header_id", Integer, nullable=False),
+)
 
 
 def _migrate_1_to_2(conn: Connection, retention_s: float) -> None:
@@ -181,7 +189,15 @@ def _migrate_4_to_5(conn: Connection, retention_s: float) -> None:
             conn.execute(text(f"ALTER TABLE dispatches ADD COLUMN {name} VARCHAR(36)"))
 
 
-MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5}
+def _migrate_5_to_6(conn: Connection, retention_s: float) -> None:
+    """v6 counts master control's headerIds per vehicle and topic in the store (header_ids),
+    so that they go on increasing when another replica takes a vehicle's lease; a vehicle's
+    count starts again from 0 once, at the upgrade."""
+    header_ids.create(conn, checkfirst=True)
+
+
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4, 4: _migrate_4_to_5,
+              5: _migrate_5_to_6}
 
 
 @dataclass(frozen=True)
@@ -448,6 +464,29 @@ class Store:
             return True
         except IntegrityError:  # another replica inserted it first
             return False
+
+    def next_header_id(self, manufacturer: str, serial_number: str, topic: str) -> int:
+        """The headerId of master control's next message to the vehicle on `topic`: one more
+        than the last any replica sent (0 first), counted in one transaction (the row's
+        update locks it on PostgreSQL; SQLite's writers are serialised)."""
+        where = (header_ids.c.manufacturer == manufacturer,
+                 header_ids.c.serial_number == serial_number, header_ids.c.topic == topic)
+        for _ in range(3):
+            with self.engine.begin() as conn:
+                counted = conn.execute(update(header_ids).where(*where).values(
+                    header_id=header_ids.c.header_id + 1).returning(header_ids.c.header_id))
+                header_id = counted.scalar()
+            if header_id is not None:
+                return header_id
+            try:
+                with self.engine.begin() as conn:
+                    conn.execute(insert(header_ids).values(
+                        manufacturer=manufacturer, serial_number=serial_number, topic=topic,
+                        header_id=0))
+                return 0
+            except IntegrityError:  # another replica counted its first one: count on from it
+                continue
+        raise RuntimeError(f"could not count a headerId for {manufacturer}/{serial_number}")
 
     def release_vehicle_leases(self, replica: str) -> None:
         with self.engine.begin() as conn:
