@@ -189,3 +189,111 @@ def test_a_version_4_database_gains_the_replan_links(tmp_path):
     made = store.create_dispatch("", "acme", "1", "p", CONTROLLER, order, 1, replaces="o1")
     assert (made.replaces, made.replaced_by) == ("o1", None)
     store.close()
+
+
+def _held_order(count: int = 5) -> dict:
+    """An order as the exporter names its parts: nodes o-nI (sequenceId 2I), edges o-eI."""
+    nodes = [{"nodeId": f"o-n{i}", "sequenceId": 2 * i, "released": True, "actions": [],
+              "nodePosition": {"x": float(i), "y": 0.0, "theta": 0.0,
+                               "allowedDeviationXY": 0.05}} for i in range(count)]
+    edges = [{"edgeId": f"o-e{i}", "sequenceId": 2 * i + 1, "released": True,
+              "startNodeId": f"o-n{i}", "endNodeId": f"o-n{i + 1}", "actions": [],
+              "trajectory": {"degree": 1, "knotVector": [0, 0, 1, 1], "controlPoints": [
+                  {"x": float(i), "y": 0.0}, {"x": i + 1.0, "y": 0.0}]}}
+             for i in range(count - 1)]
+    return {"orderId": "o", "nodes": nodes, "edges": edges}
+
+
+def _edited(order: dict, kind: str, index: int, **fields) -> dict:
+    parts = [dict(p) for p in order[kind]]
+    parts[index] = parts[index] | fields
+    return order | {kind: parts}
+
+
+def test_any_change_of_a_released_node_or_edge_the_vehicle_holds_changes_the_base():
+    held = _held_order()
+    three = _stored(order=held, released=3)  # n0..n2 and e0, e1 released
+    at_n0 = {"lastNodeId": "o-n0", "lastNodeSequenceId": 0}
+    horizon = _edited(_edited(held, "nodes", 4, nodePosition=held["nodes"][4]["nodePosition"]
+                              | {"y": 1.0}), "edges", 3, maxSpeed=0.2)
+    assert rules.base_difference(three, at_n0, horizon) is None
+    longer = held | {"nodes": held["nodes"] + [held["nodes"][-1] | {"nodeId": "o-n5"}]}
+    assert rules.base_difference(three, at_n0, longer) is None  # a horizon node more
+    middle = held["nodes"][1]
+    changes = {
+        "nodePosition.y": _edited(held, "nodes", 1, nodePosition=middle["nodePosition"]
+                                  | {"y": 0.01}),
+        "nodeId": _edited(held, "nodes", 1, nodeId="o-u1-n1"),
+        "sequenceId": _edited(held, "nodes", 1, sequenceId=3),
+        "actions": _edited(held, "nodes", 1, actions=[{"actionType": "pick"}]),
+        "maxSpeed": _edited(held, "edges", 0, maxSpeed=0.3),
+        "trajectory.controlPoints.1.y": _edited(held, "edges", 1, trajectory=held["edges"][1][
+            "trajectory"] | {"controlPoints": [{"x": 1.0, "y": 0.0}, {"x": 2.0, "y": 0.1}]}),
+    }
+    for field, candidate in changes.items():
+        reason = rules.base_difference(three, at_n0, candidate)
+        assert reason is not None and f"({field})" in reason, (field, reason)
+    assert "o-n1" in rules.base_difference(three, at_n0, changes["nodePosition.y"])
+    assert "o-e1" in rules.base_difference(three, at_n0, changes["trajectory.controlPoints.1.y"])
+    shorter = held | {"nodes": held["nodes"][:2], "edges": held["edges"][:1]}
+    assert "no node 2" in rules.base_difference(three, at_n0, shorter)
+    flag = _edited(held, "nodes", 1, released=False)  # the update's to set
+    assert rules.base_difference(three, at_n0, flag) is None
+    at_n1 = {"lastNodeId": "o-n1", "lastNodeSequenceId": 2}  # n0 and e0 are behind it
+    assert rules.base_difference(three, at_n1, changes["maxSpeed"]) is None
+    assert rules.base_difference(three, at_n1, changes["nodeId"]) is not None  # its last node
+
+
+def test_a_new_horizon_whose_first_edge_is_narrower_changes_the_stitching_node():
+    held = _held_order()
+    three = _stored(order=held, released=3)
+    horizon = _held_order(3)  # rendered from n2: its node 0 is the stitching node
+    for margin, changes in ((0.08, False), (0.05, False), (0.02, True)):
+        first = horizon["nodes"][0]
+        fresh = _edited(horizon, "nodes", 0, nodePosition=first["nodePosition"]
+                        | {"allowedDeviationXY": margin})
+        whole = rules.replanned(three, fresh)
+        stitch = whole["nodes"][2]
+        assert (stitch["nodeId"], stitch["sequenceId"]) == ("o-n2", 4)
+        assert stitch["nodePosition"]["allowedDeviationXY"] == min(margin, 0.05)
+        reason = rules.base_difference(three, None, whole)
+        assert (reason is not None) == changes, reason
+        assert not changes or "o-n2" in reason and "allowedDeviationXY" in reason
+
+
+def test_a_new_plan_that_keeps_the_base_is_an_update_one_that_changes_it_a_new_order(live):
+    with vehicle(live, "swapped") as fake:
+        dispatched, first = accepted(live, fake, "swapped")
+        url = f"{live[0]}/v1/vehicles/acme/swapped/orders/{dispatched['id']}/replan"
+        same = httpx.post(url, json={"plan_id": live[2]}, timeout=120)  # the base it holds
+        assert same.status_code == 202, same.text
+        assert (same.json()["replan"], same.json()["order_update_id"]) == ("horizon", 1)
+        update = until(lambda: [o for o in fake.orders() if o["orderUpdateId"] == 1],
+                       "the update")[0]
+        known = master_tests.merged(first, update)  # stitched, the base as it was sent
+        fake.at(known, 0)
+        mirrored = master_tests.PLAN | {"goal": {"x": 2.0, "y": -0.8}}  # turns off at once
+        other = httpx.post(f"{live[0]}/v1/plans", json=mirrored, timeout=120).json()["id"]
+        stop = first["nodes"][0]["nodePosition"]
+        with ThreadPoolExecutor(1) as pool:
+            replanned = pool.submit(httpx.post, url, json={"plan_id": other}, timeout=120)
+            cancel = until(lambda: [a["actions"][0] for a in fake.actions()
+                                    if a["actions"][0]["actionType"] == "cancelOrder"],
+                           "the cancelOrder")[0]
+            fake.at(known, 0, action_states=[{"actionId": cancel["actionId"],
+                                              "actionType": "cancelOrder",
+                                              "actionStatus": "FINISHED"}])
+            answer = replanned.result()
+        assert answer.status_code == 202, answer.text
+        new = answer.json()
+        assert (new["replan"], new["replaces"]) == ("base", dispatched["id"])
+        base = [n["nodeId"] for n in known["nodes"] if n["released"]]
+        named = [n for n in base if f"node {n} " in new["replan_reason"]]
+        # the same start, left the other way: the first change is inside the base
+        assert named and named[0] in base[1:-1], new["replan_reason"]
+        order = until(lambda: [o for o in fake.orders() if o["orderId"] == new["id"]],
+                      "the new order")[0]
+        start, end = order["nodes"][0]["nodePosition"], order["nodes"][-1]["nodePosition"]
+        assert (start["x"], start["y"]) == pytest.approx((stop["x"], stop["y"]), abs=1e-9)
+        assert (end["x"], end["y"]) == pytest.approx((2.0, -0.8), abs=1e-6)
+        assert status(live, "swapped", dispatched["id"])["replaced_by"] == new["id"]

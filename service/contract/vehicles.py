@@ -32,19 +32,34 @@ class OrderRequest(BaseModel):
 
     @model_validator(mode="after")
     def _one_of(self) -> OrderRequest:
-        if (self.plan_id is None) == (self.goal is None):
-            raise ValueError("give plan_id or goal, one of them")
-        return self
+        return _one_of(self, "plan_id", "goal")
 
 
 class ReplanRequest(BaseModel):
-    """A new goal for a running dispatch: planned from the last node of its base (a new
-    horizon), or, when the new path would leave the released base, from the vehicle's
-    position after a cancelOrder (a new order)."""
+    """A new goal for a running dispatch, planned from the last node of its base, or a new
+    stored plan for it; one of them. What keeps the released base the vehicle holds is sent
+    as a new horizon (an order update); what would change it, from the vehicle's position
+    after a cancelOrder (a new order)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    goal: Position
+    goal: Position | None = Field(None, description=(
+        "planned from the base's last node with the dispatch's plan's robot, map version and "
+        "settings"))
+    plan_id: Annotated[str | None, Field(min_length=1, max_length=36, description=(
+        "a stored plan of this API key, to replace the whole order: its base must be the one "
+        "the vehicle holds (node for node), or the base changes"))] = None
+
+    @model_validator(mode="after")
+    def _one_of(self) -> ReplanRequest:
+        return _one_of(self, "goal", "plan_id")
+
+
+def _one_of(body: BaseModel, first: str, second: str):
+    """`body`, if it gives exactly one of the two fields."""
+    if (getattr(body, first) is None) == (getattr(body, second) is None):
+        raise ValueError(f"give {first} or {second}, one of them")
+    return body
 
 
 class Dispatch(BaseModel):
@@ -71,6 +86,9 @@ class Dispatch(BaseModel):
         "only in a replan's answer: horizon (this dispatch, its horizon replaced by an order "
         "update) or base (cancelOrder sent and finished; this is the new order from the "
         "vehicle's position, `replaces` names the old one)"))
+    replan_reason: str | None = Field(None, description=(
+        "only in a replan's answer of replan base: why the base had to change (the node or "
+        "edge of the released base the new order would change, and which field)"))
 
 
 class Vehicle(BaseModel):

@@ -5,9 +5,10 @@ its own: whether a plan may go to a vehicle at all (`refusal`), which part of th
 an update sends (`update_message`: the base released, the rest as horizon, an update stitched
 at the previous base's last node), and what the vehicle's last state says of the dispatch
 (`advance`: accepted, rejected with its errors, finished, cancelled, the base to extend, or the
-update to send again), whether a replan to a new goal must change the base (`base_change`:
-then cancelOrder and a new order from the vehicle's position), and a replan that changes only
-the horizon (`replanned`).
+update to send again), whether a replan must change the base (`base_change` before planning,
+from the new goal; `base_difference` after, from the new whole order against the base the
+vehicle holds: then cancelOrder and a new order from the vehicle's position), and the whole
+order of a replan that keeps the base (`replanned`).
 """
 
 from __future__ import annotations
@@ -213,6 +214,52 @@ def base_change(dispatch: Dispatch, state: dict | None, goal: dict) -> str | Non
     return None
 
 
+def base_difference(dispatch: Dispatch, state: dict | None, candidate: dict) -> str | None:
+    """Why a replan's new whole order `candidate` changes the base the vehicle holds, or None
+    when it changes only the horizon (then an order update, stitched at the base's last
+    node, sends it). The vehicle holds the released nodes from its last node to the base's
+    end and the edges between them; any difference in one of them (its position, ids,
+    sequenceId, actions, corridor or any other content; a node or edge the candidate lacks)
+    is a change of the base, which VDA 5050 leaves to the vehicle: cancelOrder and a new
+    order."""
+    held = dispatch.order
+    at = _node_index(held["nodes"], state or {})
+    for kind, key, end in (("nodes", "nodeId", dispatch.released),
+                           ("edges", "edgeId", dispatch.released - 1)):
+        for i in range(at, end):
+            old = held[kind][i]
+            if i >= len(candidate[kind]):
+                return (f"the new order has no {kind[:-1]} {i}, where the released base has "
+                        f"{old[key]}")
+            field = _first_difference(old, candidate[kind][i])
+            if field is not None:
+                return (f"{kind[:-1]} {old[key]} of the released base would change "
+                        f"({field})")
+    return None
+
+
+def _first_difference(old, new, path: str = "") -> str | None:
+    """The first field (a dotted path) in which two JSON values differ, None when equal; a
+    node's or edge's `released` flag is the update's to set, not a content."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in sorted(old.keys() | new.keys()):
+            if path == "" and key == "released":
+                continue
+            if key not in old or key not in new:
+                return f"{path}{key}"
+            found = _first_difference(old[key], new[key], f"{path}{key}.")
+            if found is not None:
+                return found
+        return None
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        for i, (a, b) in enumerate(zip(old, new, strict=True)):
+            found = _first_difference(a, b, f"{path}{i}.")
+            if found is not None:
+                return found
+        return None
+    return None if old == new else path.rstrip(".") or "value"
+
+
 def _off_segment(point: dict, a: dict, b: dict) -> float:
     """The distance from `point` to the segment a-b (each with x and y)."""
     dx, dy = b["x"] - a["x"], b["y"] - a["y"]
@@ -224,11 +271,18 @@ def _off_segment(point: dict, a: dict, b: dict) -> float:
 
 def replanned(dispatch: Dispatch, order: dict) -> dict:
     """The whole order with its horizon replaced by `order` (rendered from a plan that starts
-    at the base's last node): the base is kept as sent, the new nodes and edges follow the
-    stitching node with ids and sequenceIds of their own (`{orderId}-u{update}-nI`)."""
+    at the base's last node): the base as sent, but for the stitching node's
+    allowedDeviationXY, which must also lie within the new first edge's corridor (the smaller
+    of the two; when it shrinks, base_difference says the base changes); the new nodes and
+    edges follow the stitching node with ids and sequenceIds of their own
+    (`{orderId}-u{update}-nI`)."""
     kept = dispatch.released
     old = dispatch.order
     stitch = old["nodes"][kept - 1]
+    held = stitch["nodePosition"]["allowedDeviationXY"]
+    narrower = min(held, order["nodes"][0]["nodePosition"]["allowedDeviationXY"])
+    stitched = stitch | {"nodePosition": stitch["nodePosition"] | {
+        "allowedDeviationXY": narrower}}
     tag = f"{dispatch.id}-u{dispatch.order_update_id + 1}"
     ids = [stitch["nodeId"]] + [f"{tag}-n{i}" for i in range(1, len(order["nodes"]))]
     nodes = [node | {"nodeId": ids[i], "sequenceId": stitch["sequenceId"] + 2 * i}
@@ -236,4 +290,5 @@ def replanned(dispatch: Dispatch, order: dict) -> dict:
     edges = [edge | {"edgeId": f"{tag}-e{i}", "sequenceId": stitch["sequenceId"] + 2 * i + 1,
                      "startNodeId": ids[i], "endNodeId": ids[i + 1]}
              for i, edge in enumerate(order["edges"])]
-    return old | {"nodes": old["nodes"][:kept] + nodes, "edges": old["edges"][:kept - 1] + edges}
+    return old | {"nodes": old["nodes"][:kept - 1] + [stitched] + nodes,
+                  "edges": old["edges"][:kept - 1] + edges}

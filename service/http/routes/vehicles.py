@@ -26,7 +26,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 
 from planners.errors import MecaplanError
-from service.contract.plan_request import PlanRequest, Pose, RobotIn
+from service.contract.plan_request import PlanRequest, Pose, Position, RobotIn
 from service.contract.vehicles import (
     Dispatch,
     InstantActionRequest,
@@ -97,7 +97,8 @@ def _vehicle(heard: Heard) -> Vehicle:
                    received=dt.datetime.fromtimestamp(heard.received, dt.UTC))
 
 
-def _dispatch(stored: Stored, replan: str | None = None) -> JSONResponse:
+def _dispatch(stored: Stored, replan: str | None = None, reason: str | None = None
+              ) -> JSONResponse:
     body = Dispatch(
         id=stored.id, manufacturer=stored.manufacturer, serial_number=stored.serial_number,
         plan_id=stored.plan_id, controller=stored.controller, status=stored.status,
@@ -105,7 +106,8 @@ def _dispatch(stored: Stored, replan: str | None = None) -> JSONResponse:
         nodes=len(stored.order["nodes"]), errors=stored.errors,
         created=dt.datetime.fromtimestamp(stored.created, dt.UTC),
         updated=dt.datetime.fromtimestamp(stored.updated, dt.UTC),
-        replaces=stored.replaces, replaced_by=stored.replaced_by, replan=replan)
+        replaces=stored.replaces, replaced_by=stored.replaced_by, replan=replan,
+        replan_reason=reason)
     return JSONResponse(body.model_dump(mode="json"), headers={
         "Location": f"/v1/vehicles/{stored.manufacturer}/{stored.serial_number}/orders/"
                     f"{stored.id}"})
@@ -277,19 +279,22 @@ async def get_order(manufacturer: Name, serial_number: Name, dispatch_id: str, h
                  *VEHICLE_ERRORS, *SENDING_ERRORS,
                  (409, "VEHICLE_BUSY: the dispatch has ended, or its base grew meanwhile "
                        "(retry)"),
-                 (422, "the plan request's codes, for the new goal; after a base change, "
+                 (422, "the plan request's codes, for the new goal; for a new plan_id, "
+                       "ROBOT_MISMATCH and MAP_MISMATCH as for an order; after a base change, "
                        "the order codes (START_NOT_AT_VEHICLE, ...) for the new order"),
                  (504, "TIMEOUT: planning or rendering passed its deadline, or the vehicle "
                        "did not report the cancelOrder of a base change finished")))
 async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
                  body: ReplanRequest, http: Request):
-    """A new goal for the running dispatch. If a path from its base's last node will do, the
-    horizon is replaced by an order update that keeps the base as sent (`replan`: horizon).
-    If the base must change (the whole order is released, or the goal lies back along the
-    base: service/fleet/dispatch.py base_change), master control sends cancelOrder, waits for
-    the vehicle's state to show it finished, and sends a new order planned from the vehicle's
-    agvPosition (`replan`: base; the answer is the new dispatch, which `replaces` the old,
-    and the old, cancelled, is `replaced_by` it)."""
+    """A new goal (planned from the base's last node), or a new stored plan, for the running
+    dispatch. When the new whole order keeps the released base the vehicle holds, node for
+    node and edge for edge, only its horizon changes: an order update (`replan`: horizon).
+    When it would change the base (any node or edge of it, the whole order released, or the
+    goal back along the base: service/fleet/dispatch.py base_change, base_difference),
+    master control sends cancelOrder, waits for the vehicle's state to show it finished, and
+    sends a new order planned from the vehicle's agvPosition to the goal (`replan`: base;
+    the answer is the new dispatch, which `replaces` the old, and the old, cancelled, is
+    `replaced_by` it)."""
     found = _heard(http, manufacturer, serial_number, sending=True)
     if isinstance(found, Response):
         return found
@@ -304,27 +309,26 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     if stored.status not in ACTIVE:
         return problem("VEHICLE_BUSY", f"order {dispatch_id} is {stored.status}: send a new "
                                        "order")
-    texts = await asyncio.to_thread(fleet.store.get_plan_and_request, stored.plan_id, who)
+    plan_id = stored.plan_id if body.plan_id is None else body.plan_id
+    texts = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if texts is None:
-        return problem("NOT_FOUND", f"the plan {stored.plan_id} of the order has expired")
+        return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
+                                    "the retention)", [{"field": "plan_id" if body.plan_id
+                                                        else "goal", "message": "expired"}])
     state = None if heard is None else heard.reports.get("state")
-    reason = rules.base_change(stored, state, body.goal.model_dump())
+    goal = body.goal or PlanRequest.model_validate_json(texts[0]).goal
+    reason = rules.base_change(stored, state, goal.model_dump())
     if reason is not None:
-        return await _change_base(http, master, stored, texts, body, reason)
-    stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
-    plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
-                                              theta=stitch["theta"]), body)
-    if isinstance(plan_id, Response):
-        return plan_id
-    rendered = await render(http, plan_id, {
-        "kind": "order", "controller": stored.controller, "manufacturer": manufacturer,
-        "serial_number": serial_number, "order_id": stored.id, "order_update_id": 0,
-        "map_id": None, "timestamp": dt.datetime.now(dt.UTC).isoformat()}, on_map=True)
-    if isinstance(rendered, Response):
-        return rendered
-    whole = rules.replanned(stored, json.loads(rendered))
+        return await _change_base(http, master, stored, texts, goal, reason)
+    candidate = await _candidate(http, state or {}, None if heard is None else
+                                 heard.reports.get("factsheet"), stored, texts, body)
+    if isinstance(candidate, Response):
+        return candidate
+    reason = rules.base_difference(stored, state, candidate)
+    if reason is not None:
+        return await _change_base(http, master, stored, texts, goal, reason)
     if not await asyncio.to_thread(
-            fleet.store.update_dispatch, stored, order=whole,
+            fleet.store.update_dispatch, stored, order=candidate,
             order_update_id=stored.order_update_id + 1, base_from=stored.released - 1,
             sent_at=None):
         return problem("VEHICLE_BUSY", f"order {dispatch_id} changed meanwhile (its base grew "
@@ -336,20 +340,47 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     return response
 
 
-async def _replan(http: Request, texts: tuple[str, str], start: Pose, body: ReplanRequest
+async def _candidate(http: Request, state: dict, factsheet: dict | None, stored: Stored,
+                     texts: tuple[str, str], body: ReplanRequest) -> dict | Response:
+    """The replan's new whole order under the dispatch's orderId: for a goal, the base as
+    sent and a horizon planned from its last node (dispatch.py replanned); for a plan, that
+    plan's order (checked against the vehicle as a new order's plan is); or the problem."""
+    if body.plan_id is None:
+        stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
+        plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
+                                                  theta=stitch["theta"]), body.goal)
+        if isinstance(plan_id, Response):
+            return plan_id
+    else:
+        plan_id = body.plan_id
+        refusal = await asyncio.to_thread(_plan_refusal, *texts, state, factsheet)
+        if refusal is not None:
+            return _refused(refusal)
+    rendered = await render(http, plan_id, {
+        "kind": "order", "controller": stored.controller, "manufacturer": stored.manufacturer,
+        "serial_number": stored.serial_number, "order_id": stored.id, "order_update_id": 0,
+        "map_id": None, "timestamp": dt.datetime.now(dt.UTC).isoformat()}, on_map=True)
+    if isinstance(rendered, Response):
+        return rendered
+    order = json.loads(rendered)
+    return rules.replanned(stored, order) if body.plan_id is None else order
+
+
+async def _replan(http: Request, texts: tuple[str, str], start: Pose, goal: Position
                   ) -> str | Response:
-    """The dispatch's plan request (its robot, map version and settings: a stored request
-    names the map version it ran on) from `start` to the new goal, planned in the pool and
+    """The plan request of `texts` (its robot, map version and settings: a stored request
+    names the map version it ran on) from `start` to `goal`, planned in the pool and
     stored: its id, or the problem."""
     request = PlanRequest.model_validate_json(texts[0]).model_copy(update={
-        "start": start, "goal": body.goal, "validate_": False})
+        "start": start, "goal": goal, "validate_": False})
     return await _plan_and_store(http, request)
 
 
 async def _change_base(http: Request, master: MasterControl, stored: Stored,
-                       texts: tuple[str, str], body: ReplanRequest, reason: str) -> Response:
+                       texts: tuple[str, str], goal: Position, reason: str) -> Response:
     """cancelOrder, the vehicle's state showing it finished (or the order ended otherwise),
-    then a new order from where the vehicle stopped; the old dispatch points to it."""
+    then a new order from where the vehicle stopped to `goal` (planned as `texts` was); the
+    old dispatch points to it."""
     fleet: Fleet = http.app.state.fleet
     vehicle = (stored.manufacturer, stored.serial_number)
     try:
@@ -374,14 +405,14 @@ async def _change_base(http: Request, master: MasterControl, stored: Stored,
                                       "the vehicle reports no initialized agvPosition to "
                                       "plan from", "goal"))
     plan_id = await _replan(http, texts, Pose(x=position["x"], y=position["y"],
-                                              theta=position["theta"]), body)
+                                              theta=position["theta"]), goal)
     if isinstance(plan_id, Response):
         return plan_id
     new = await _send_plan(http, master, heard, plan_id, stored.controller, stored.id)
     if isinstance(new, Response):
         return new
     await asyncio.to_thread(fleet.store.update_dispatch, ended, replaced_by=new.id)
-    response = _dispatch(new, "base")
+    response = _dispatch(new, "base", reason)
     response.status_code = 202
     return response
 
