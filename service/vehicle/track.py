@@ -12,11 +12,17 @@ same for the wheel acceleration, both at the MPC's share of the limits (speeds a
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
 the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
 cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
-cap can turn along it (the normal direction's wheel factor is the tangent's), and what the
-turn uses of the cap there, (v / bend cap)^2, is not available to speed up or brake. (Half
-the cap for every bend, as before, made `optimal`'s blended corners 1.14x its schedule.) A
-forward and a backward pass give the fastest profile from the speed the vehicle has to rest
-at the end of the released base, so nodes that are not corners are passed at speed.
+cap can turn along it (the normal direction's wheel factor is the tangent's), its curvature
+the turn over the curve's samples (the steps cut between two samples do not turn: over one
+step it was up to the samples' spacing / STEP_M too sharp). While it turns, the speed change
+gets what the wheels have left, exactly: the body's acceleration a t + a_n n needs
+max(|a (t_x + t_y) + a_n (n_x + n_y)|, |a (t_x - t_y) + a_n (n_x - n_y)|) / r of wheel
+acceleration (Chain._left). Along a body axis that is the cap less the turn's share, as
+before; across the axes the two partly cancel, so the turn takes less (`optimal`'s blended
+corners: references 1.07-1.10x its schedule before, 1.05-1.07x now, the 1.053x being the
+MPC's share). A forward and a backward pass give the fastest profile from the speed the
+vehicle has to rest at the end of the released base, so nodes that are not corners are passed
+at speed.
 """
 
 from __future__ import annotations
@@ -93,6 +99,7 @@ class Chain:
     speed_cap: np.ndarray  # (K - 1,) per step
     accel_cap: np.ndarray  # (K - 1,) per step
     vertex_cap: np.ndarray  # (K,) per point: corners and bends
+    body: np.ndarray | None = None  # (K - 1, 2) each step's direction in the body frame
 
     @property
     def length(self) -> float:
@@ -111,12 +118,13 @@ class Chain:
         caps[-1] = 0.0
         bends = np.r_[math.inf, self.vertex_cap[i + 1:-1], math.inf]
         bends = np.where(bends > 0, bends, math.inf)  # a corner is passed at rest: no turning
+        left = self._left(i, len(steps), bends)
         v = caps.copy()
         for k in range(len(steps)):  # forward: what the acceleration left by the bend reaches
-            a = accel_cap[k] * max(0.0, 1.0 - (v[k] / bends[k]) ** 2)
+            a = left(k, k, v[k], 1.0)
             v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * a * steps[k]))
         for k in range(len(steps) - 1, -1, -1):  # backward: what it can stop from
-            a = accel_cap[k] * max(0.0, 1.0 - (v[k + 1] / bends[k + 1]) ** 2)
+            a = left(k, k + 1, v[k + 1], -1.0)
             v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * a * steps[k]))
         mean = (v[:-1] + v[1:]) / 2
         durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
@@ -125,6 +133,44 @@ class Chain:
         return Track(points, np.r_[0.0, np.cumsum(durations[keep])], points[:-1][keep],
                      (np.diff(points, axis=0) / np.maximum(durations, 1e-12)[:, None])[keep],
                      s0 + np.r_[0.0, np.cumsum(steps)], v)
+
+
+    def _left(self, i: int, count: int, bends: np.ndarray):
+        """left(k, j, v, sign): the acceleration (sign 1) or braking (sign -1) along the
+        `count` steps from chain step `i` that the wheels leave on local step k while the
+        bend at local point j turns the velocity at speed v. The wheels need
+        |a t + a_n n|_1 / r of acceleration (t the step's direction and n the bend's normal,
+        in the body frame; a_n = v^2 times the bend's curvature), which is
+        max(|a (t_x + t_y) + a_n (n_x + n_y)|, |a (t_x - t_y) + a_n (n_x - n_y)|) / r: the
+        largest a within the cap, exactly; along a body axis that is the cap less a_n, but
+        across the axes a turn may take nothing from the speed change. Without the
+        directions (a chain cut for braking) the turn's share, (v / bend)^2, is taken off
+        the cap (the bound that is exact along the axes)."""
+        accel_cap = self.accel_cap[i:i + count]
+        ends = np.r_[accel_cap[:1], np.minimum(accel_cap[:-1], accel_cap[1:]), accel_cap[-1:]]
+        curvature = np.where(np.isfinite(bends), ends / np.where(np.isfinite(bends), bends,
+                                                                  1.0) ** 2, 0.0)
+        if self.body is None:
+            return lambda k, j, v, _sign: accel_cap[k] * max(0.0, 1.0 - (v / bends[j]) ** 2)
+        tangent = self.body[i:i + count]
+        turn = np.diff(tangent, axis=0)
+        normal = np.zeros((count + 1, 2))
+        normal[1:-1] = turn / np.maximum(np.linalg.norm(turn, axis=1), 1e-12)[:, None]
+        bound = accel_cap * np.abs(tangent).sum(axis=1)  # r times the wheels' acceleration
+        pairs = np.stack([tangent.sum(axis=1), tangent[:, 0] - tangent[:, 1]], axis=1)
+        mixes = np.stack([normal.sum(axis=1), normal[:, 0] - normal[:, 1]], axis=1)
+
+        def left(k: int, j: int, v: float, sign: float) -> float:
+            best = math.inf
+            for alpha, beta in zip(pairs[k], v * v * curvature[j] * mixes[j], strict=True):
+                if abs(alpha) > 1e-9:
+                    best = min(best, (bound[k] - sign * math.copysign(1.0, alpha) * beta)
+                               / abs(alpha))
+                elif abs(beta) > bound[k]:
+                    return 0.0
+            return max(0.0, best)
+
+        return left
 
 
 @dataclass(frozen=True)
@@ -185,11 +231,15 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         before, after = direction[:-1], direction[1:]
         turn = np.abs(np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
                                  np.sum(before * after, axis=1)))
-        span = (length[:-1] + length[1:]) / 2
+        # the turn is spread over the curve's samples, not over the steps cut between them
+        turning = np.r_[0.0, s[1:-1][turn > 1e-9], s[-1]]
+        at = np.searchsorted(turning, s[1:-1])
+        span = (turning[np.minimum(at + 1, len(turning) - 1)]
+                - turning[np.maximum(at - 1, 0)]) / 2
         bend = np.sqrt(np.minimum(accel_cap[:-1], accel_cap[1:]) * span / np.maximum(turn, 1e-12))
         vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
-                 accel_cap, vertex_cap)
+                 accel_cap, vertex_cap, body)
 
 
 def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
