@@ -265,6 +265,10 @@ def test_a_new_plan_that_keeps_the_base_is_an_update_one_that_changes_it_a_new_o
     with vehicle(live, "swapped") as fake:
         dispatched, first = accepted(live, fake, "swapped")
         url = f"{live[0]}/v1/vehicles/acme/swapped/orders/{dispatched['id']}/replan"
+        unknown = httpx.post(url, json={"plan_id": "no-such-plan"}, timeout=60)
+        assert (unknown.status_code, unknown.json()["errors"][0]["field"]) == (404, "plan_id")
+        both = httpx.post(url, json={"plan_id": live[2], "goal": {"x": 1.0, "y": 0.0}})
+        assert (both.status_code, both.json()["code"]) == (422, "INVALID_REQUEST")
         same = httpx.post(url, json={"plan_id": live[2]}, timeout=120)  # the base it holds
         assert same.status_code == 202, same.text
         assert (same.json()["replan"], same.json()["order_update_id"]) == ("horizon", 1)

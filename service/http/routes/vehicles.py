@@ -312,9 +312,9 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     plan_id = stored.plan_id if body.plan_id is None else body.plan_id
     texts = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if texts is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
-                                    "the retention)", [{"field": "plan_id" if body.plan_id
-                                                        else "goal", "message": "expired"}])
+        return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
+            "field": "plan_id" if body.plan_id else "goal",
+            "message": "not stored (plans are kept for the retention)"}])
     state = None if heard is None else heard.reports.get("state")
     goal = body.goal or PlanRequest.model_validate_json(texts[0]).goal
     reason = rules.base_change(stored, state, goal.model_dump())
