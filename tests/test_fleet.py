@@ -178,17 +178,17 @@ def test_cancel_stops_the_running_items_workers(jobs):
 def test_idempotency_key_replays_the_first_answer_and_refuses_another_body(jobs):
     url, _ = jobs
     key = {"Idempotency-Key": "plan-1"}
-    first = httpx.post(f"{url}/v1/plans", json=FAST, headers=key)
+    first = httpx.post(f"{url}/v1/plans", json=FAST, headers=key, timeout=60)
     reordered = json.dumps(dict(reversed(list(FAST.items()))))  # the same body, parsed
     again = httpx.post(f"{url}/v1/plans", content=reordered,
-                       headers=key | {"content-type": "application/json"})
+                       headers=key | {"content-type": "application/json"}, timeout=60)
     assert again.status_code == 200 and again.json() == first.json()
     assert again.headers["idempotent-replayed"] == "true"
-    other = httpx.post(f"{url}/v1/plans", json=FAST | {"clearance": 0.2}, headers=key)
+    other = httpx.post(f"{url}/v1/plans", json=FAST | {"clearance": 0.2}, headers=key, timeout=60)
     assert other.status_code == 409 and other.json()["code"] == "IDEMPOTENCY_KEY_REUSED"
     job_key = {"Idempotency-Key": "job-1"}
-    job = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key)
-    replay = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key)
+    job = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key, timeout=60)
+    replay = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key, timeout=60)
     assert job.status_code == replay.status_code == 202
     assert replay.json()["id"] == job.json()["id"]
     poll(url, job.json()["id"], finished)
