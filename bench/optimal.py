@@ -1,10 +1,18 @@
 """The optimal controller against direct on the benchmark worlds, per solver, and the compute
 time on a 10-leg slalom.
 
-    .venv/bin/python -m bench.optimal [cases]
+    .venv/bin/python -m bench.optimal [cases] [--first-seed N] [--turning-only]
+        [--worlds suite|bearings|aisles] [--against REVISION] [--freeze]
 
-Worlds: bench/worlds.py's suite (default 20 cases) with the robot's body as footprint and the
-suite's clearance, paths by planners.global_path.plan(..., "auto"). Every returned motion is
+Worlds: bench/worlds.py's suite (default 20 cases; its starts and goals lie near 45 degrees),
+`bearings` (the suite's random worlds crossed at a uniformly random bearing) or `aisles`
+(axis-aligned shelf rows with a cross aisle, start and goal in two aisles), with the robot's
+body as footprint and the suite's clearance. Paths by planners.global_path.plan(..., "auto")
+are not reproducible run to run, so they are frozen in bench/frozen/optimal_polylines.json
+(planned on main, commit f07057c): a case found there is solved on its stored polyline, one
+that is not is planned (and stored with --freeze). --against REVISION solves the turning table
+also with planners/control/optimal.py as of that git revision, on the same polylines, side by
+side. Every returned motion is
 measured with schedule.measure (exact body clearance) when the heading is held; with the heading
 free the controller's own lower bound on the turned body is reported. Solve times are of the
 second call on the same problem, so the solver comes from the cache (its build time is listed
@@ -21,22 +29,115 @@ held, obstacles ignored: along c = the signs of the body-frame displacement d, |
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import math
+import subprocess
+import sys
 import time
 
 import numpy as np
 
-from bench.common import parser
-from bench.worlds import CLEARANCE, suite
+from bench.common import ROOT, parser
+from bench.worlds import CLEARANCE, random_world, suite
 from planners.control.metrics import measure
 from planners.control.optimal import SOLVER_CHAINS, OptimalController
+from planners.errors import PlanningError
 from planners.geometry.polyline import Polyline
-from planners.geometry.world import Circle, World
+from planners.geometry.world import Circle, Rectangle, World
 from planners.paths.global_path import plan
 from planners.robot import kinematics
 from planners.robot.body import Robot
 from planners.robot.motion_profile import rest_to_rest_time
 
 INSIDE_M = 0.85
+FROZEN = ROOT / "bench" / "frozen" / "optimal_polylines.json"
+WORLDS = ("suite", "bearings", "aisles")
+CROSSING_M = 3.8  # bearings: start and goal this far either side of a point near the centre
+
+
+def bearing_case(seed: int, robot: Robot):
+    """(world, start, goal) of a suite world crossed at a uniformly random bearing, or None
+    when an end is not free or the straight line is clear (nothing to plan around)."""
+    rng = np.random.default_rng(seed)
+    world = random_world(rng, robot.outline)
+    angle, centre = rng.uniform(0.0, 2 * math.pi), rng.uniform(4.0, 6.0, size=2)
+    along = CROSSING_M * np.array([math.cos(angle), math.sin(angle)])
+    start, goal = tuple(centre - along), tuple(centre + along)
+    if world.is_free(start) and world.is_free(goal) and not world.segment_clear(start, goal):
+        return world, start, goal
+    return None
+
+
+def aisle_case(seed: int, robot: Robot):
+    """(world, start, goal) of shelf rows along y (random widths and aisles, a cross aisle at a
+    random height), start low in one aisle and goal high in another, or None when not free."""
+    rng = np.random.default_rng(seed)
+    shelves, x = [], 1.0
+    cross = rng.uniform(3.5, 6.5)
+    aisles = [0.5]
+    while x < 8.5:
+        width, gap = rng.uniform(0.5, 1.0), rng.uniform(1.3, 1.9)
+        shelves += [Rectangle((x, 1.5), (x + width, cross - 0.7)),
+                    Rectangle((x, cross + 0.7), (x + width, 8.5))]
+        aisles.append(x + width + 0.5 * gap)
+        x += width + gap
+    world = World((0.0, 0.0), (10.0, 10.0), tuple(shelves), robot.outline, CLEARANCE)
+    first, second = rng.choice(len(aisles) - 1, size=2, replace=False)
+    start = (float(aisles[first]), float(rng.uniform(1.0, 3.0)))
+    goal = (float(aisles[second]), float(rng.uniform(7.0, 9.0)))
+    if world.is_free(start) and world.is_free(goal):
+        return world, start, goal
+    return None
+
+
+def cases_of(kind: str, count: int, first_seed: int, robot: Robot, freeze: bool):
+    """[(seed, world, path)]: `count` cases of `kind` from `first_seed` on, on the frozen
+    polylines where stored (the suite's world regenerated from its seed), planned otherwise."""
+    frozen = json.loads(FROZEN.read_text()) if FROZEN.exists() else {}
+    stored = sorted(int(key.split(":")[1]) for key in frozen if key.startswith(f"{kind}:"))
+    seeds = [seed for seed in stored if seed >= first_seed][:count]
+    out = []
+    if len(seeds) == count:
+        for seed in seeds:
+            entry = frozen[f"{kind}:{seed}"]
+            world = (random_world(np.random.default_rng(seed), robot.outline) if kind == "suite"
+                     else {"bearings": bearing_case, "aisles": aisle_case}[kind](seed, robot)[0])
+            out.append((seed, world, Polyline(np.array(entry["points"]))))
+        return out
+    if kind == "suite":
+        found = ((c.seed, c.world, c.start, c.goal) for c in suite(count, first_seed,
+                                                                    robot.outline))
+    else:
+        make = {"bearings": bearing_case, "aisles": aisle_case}[kind]
+        found = ((seed, *case) for seed in range(first_seed, first_seed + 100 * count)
+                 if (case := make(seed, robot)) is not None)
+    for seed, world, start, goal in found:
+        try:
+            path = plan(world, start, goal, "auto").polyline
+        except PlanningError:
+            continue
+        out.append((seed, world, path))
+        frozen[f"{kind}:{seed}"] = {"start": list(start), "goal": list(goal),
+                                    "points": path.points.tolist()}
+        if len(out) == count:
+            break
+    if freeze:
+        FROZEN.parent.mkdir(exist_ok=True)
+        FROZEN.write_text(json.dumps(frozen, indent=0, sort_keys=True) + "\n")
+    return out
+
+
+def controller_at(revision: str):
+    """The OptimalController class of planners/control/optimal.py as of git `revision`."""
+    source = subprocess.run(["git", "-C", str(ROOT), "show",
+                             f"{revision}:planners/control/optimal.py"],
+                            capture_output=True, text=True, check=True).stdout
+    name = f"optimal_at_{revision}"
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
+    sys.modules[name] = module
+    exec(compile(source, f"{revision}:planners/control/optimal.py", "exec"), module.__dict__)
+    return module.OptimalController
 
 
 def slalom(robot: Robot) -> tuple[World, Polyline]:
@@ -66,27 +167,41 @@ def run(controller: OptimalController, path: Polyline, robot: Robot, world: Worl
 BANDS = ((0.0, 15.0), (15.0, 30.0), (30.0, 45.01))  # start-goal bearing from the nearest axis
 
 
-def turning(cases, paths, robot: Robot, bounds) -> None:
+def turning(cases, robot: Robot, against=None) -> None:
     """The turning optimum against direct and the held optimum, per bearing band; its
     fallbacks among the cases where the obstacle-free free bound is at least 2 % below the
-    held duration, and the solve times (held alone, and held + turning)."""
+    held duration, and the solve times (held alone, and held + turning). `against`: the
+    controller class of another revision, solved beside on the same polylines."""
     print("\nHeading free (the held optimum kept, flagged, when turning fails or is not "
           "faster); per case:")
+    extra = (f"{'then held':>10}{'then ms':>8}{'then free':>10}{'then total':>11}"
+             if against else "")
     print(f"{'seed':>5}{'legs':>5}{'bearing':>8}{'held/dir':>9}{'free/dir':>9}{'free/held':>10}"
-          f"{'used':>6}{'held ms':>9}{'total ms':>10}{'clear (m)':>11}  heading_reason")
-    rows = []
-    for case, path, (_, free_bound) in zip(cases, paths, bounds, strict=True):
-        held_sched, held = OptimalController().run(path, robot, 0.0, case.world)
-        _, free = OptimalController("free").run(path, robot, 0.0, case.world)
+          f"{'used':>6}{'held ms':>9}{'total ms':>10}{'clear (m)':>11}{extra}  heading_reason")
+    rows, then = [], []
+    for seed, world, path in cases:
+        _, free_bound = lower_bounds(path, robot, world.heading)
+        _, held = OptimalController().run(path, robot, 0.0, world)
+        _, free = OptimalController("free").run(path, robot, 0.0, world)
         chord = path.points[-1] - path.points[0]
         bearing = abs((np.degrees(np.arctan2(chord[1], chord[0])) + 45.0) % 90.0 - 45.0)
         rows.append((bearing, held, free, free_bound))
-        print(f"{case.seed:>5}{len(path.legs):>5}{bearing:>8.1f}"
+        extra = ""
+        if against:
+            old_held, old_free = (against(*mode).run(path, robot, 0.0, world)[1]
+                                  for mode in ((), ("free",)))
+            then.append((old_held, old_free))
+            extra = (f"{old_held.duration_s / old_held.direct_duration_s:>10.3f}"
+                     f"{old_held.solve_time_ms:>8.0f}"
+                     f"{old_free.duration_s / old_free.direct_duration_s:>10.3f}"
+                     f"{old_free.solve_time_ms:>11.0f}")
+        print(f"{seed:>5}{len(path.legs):>5}{bearing:>8.1f}"
               f"{held.duration_s / held.direct_duration_s:>9.3f}"
               f"{free.duration_s / free.direct_duration_s:>9.3f}"
               f"{free.duration_s / held.duration_s:>10.3f}{free.heading:>6}"
               f"{held.solve_time_ms:>9.0f}{free.solve_time_ms:>10.0f}"
-              f"{free.min_clearance_m or np.inf:>11.4f}  {free.heading_reason or ''}")
+              f"{free.min_clearance_m or np.inf:>11.4f}{extra}  {free.heading_reason or ''}",
+              flush=True)
     print(f"\n{'bearing band':<14}{'cases':>6}{'free/dir median':>16}{'slower than held':>18}"
           f"{'eligible':>9}{'fallbacks':>10}")
     for low, high in BANDS:
@@ -98,13 +213,25 @@ def turning(cases, paths, robot: Robot, bounds) -> None:
               f"{np.median([r[2].duration_s / r[2].direct_duration_s for r in band]):>16.3f}"
               f"{sum(r[2].duration_s > r[1].duration_s * (1 + 1e-9) for r in band):>18}"
               f"{len(eligible):>9}{sum(r[2].heading == 'held' for r in eligible):>10}")
-    held_ms = [r[1].solve_time_ms for r in rows]
-    total_ms = [r[2].solve_time_ms for r in rows]
-    ratios = [r[2].duration_s / r[2].direct_duration_s for r in rows]
-    print(f"all: free/direct median {np.median(ratios):.3f}; "
-          f"solve ms held p50 {np.median(held_ms):.0f} p95 {np.percentile(held_ms, 95):.0f}, "
-          f"held + turning p50 {np.median(total_ms):.0f} p95 {np.percentile(total_ms, 95):.0f}; "
-          f"least certified clearance {min(r[2].min_clearance_m or np.inf for r in rows):.4f} m")
+    runs = [("now", [r[1] for r in rows], [r[2] for r in rows])]
+    if against:
+        runs.append(("then", [t[0] for t in then], [t[1] for t in then]))
+    for label, helds, frees in runs:
+        held_ms, total_ms = [h.solve_time_ms for h in helds], [f.solve_time_ms for f in frees]
+        print(f"{label}: free/direct median "
+              f"{np.median([f.duration_s / f.direct_duration_s for f in frees]):.3f}; solve ms "
+              f"held p50 {np.median(held_ms):.0f} p95 {np.percentile(held_ms, 95):.0f}, "
+              f"held + turning p50 {np.median(total_ms):.0f} "
+              f"p95 {np.percentile(total_ms, 95):.0f}; least certified clearance "
+              f"{min(f.min_clearance_m or np.inf for f in frees):.4f} m")
+    if against:
+        held_change = [h.duration_s / t[0].duration_s - 1 for h, t in zip(runs[0][1], then,
+                                                                          strict=True)]
+        free_change = [f.duration_s / t[1].duration_s - 1 for f, t in zip(runs[0][2], then,
+                                                                          strict=True)]
+        print(f"durations now / then - 1: held {100 * min(held_change):+.2f} to "
+              f"{100 * max(held_change):+.2f} %, free {100 * min(free_change):+.2f} to "
+              f"{100 * max(free_change):+.2f} %")
 
 
 def main() -> None:
@@ -113,19 +240,23 @@ def main() -> None:
     options.add_argument("--first-seed", type=int, default=0, help="the suite's first seed")
     options.add_argument("--turning-only", action="store_true",
                          help="only the heading-free table")
+    options.add_argument("--worlds", choices=WORLDS, default="suite")
+    options.add_argument("--against", help="a git revision whose optimal.py is solved beside")
+    options.add_argument("--freeze", action="store_true",
+                         help="store the polylines planned for cases not yet frozen")
     args = options.parse_args()
     robot = Robot()
     began = time.perf_counter()
-    cases = suite(args.cases, first_seed=args.first_seed, footprint=robot.outline)
-    paths = [plan(case.world, case.start, case.goal, "auto").polyline for case in cases]
-    print(f"{len(cases)} worlds (suite, body footprint, clearance {CLEARANCE} m), paths by "
-          f"plan(auto), {time.perf_counter() - began:.0f} s to set up")
+    cases = cases_of(args.worlds, args.cases, args.first_seed, robot, args.freeze)
+    paths = [path for _, _, path in cases]
+    print(f"{len(cases)} worlds ({args.worlds}, body footprint, clearance {CLEARANCE} m), "
+          f"polylines frozen or by plan(auto), {time.perf_counter() - began:.0f} s to set up")
     print(f"legs per path: median {np.median([len(p.legs) for p in paths]):.0f}, "
           f"range {min(len(p.legs) for p in paths)}-{max(len(p.legs) for p in paths)}")
-    bounds = [lower_bounds(path, robot, case.world.heading) for case, path in zip(cases, paths,
-                                                                                 strict=True)]
+    bounds = [lower_bounds(path, robot, world.heading) for _, world, path in cases]
+    against = controller_at(args.against) if args.against else None
     if args.turning_only:
-        turning(cases, paths, robot, bounds)
+        turning(cases, robot, against)
         return
 
     print("\nHeading held, per case (ratio = optimal / direct duration; clearance exact):")
@@ -133,12 +264,12 @@ def main() -> None:
     print(f"{'seed':>5}{'legs':>5}{'direct':>9}{'bound':>7}{columns}{'share':>7}{'clear (m)':>11}"
           "  fallback")
     table = {solver: [] for solver in SOLVER_CHAINS}
-    for case, path, (bound, _) in zip(cases, paths, bounds, strict=True):
+    for (seed, world, path), (bound, _) in zip(cases, bounds, strict=True):
         line = ""
         reasons, clearances = [], []
         for solver in SOLVER_CHAINS:
-            sched, stats, built = run(OptimalController(solver=solver), path, robot, case.world)
-            metrics = measure(sched, robot, path, case.world)
+            sched, stats, built = run(OptimalController(solver=solver), path, robot, world)
+            metrics = measure(sched, robot, path, world)
             table[solver].append((stats, metrics, built))
             line += (f"{stats.duration_s / stats.direct_duration_s:>14.3f}"
                      f"{stats.solve_time_ms:>7.0f}{stats.iterations or 0:>5}")
@@ -147,7 +278,7 @@ def main() -> None:
                 reasons.append(f"{solver}: {stats.reason}")
         direct_s = table["ipopt"][-1][0].direct_duration_s
         share = (direct_s - table["auto"][-1][0].duration_s) / (direct_s - bound)
-        print(f"{case.seed:>5}{len(path.legs):>5}{direct_s:>8.2f}s{bound / direct_s:>7.3f}{line}"
+        print(f"{seed:>5}{len(path.legs):>5}{direct_s:>8.2f}s{bound / direct_s:>7.3f}{line}"
               f"{share:>7.2f}{min(clearances):>11.4f}  {'; '.join(reasons)}")
     held_ratio = [b[0] / r[0].direct_duration_s for b, r in zip(bounds, table["auto"],
                                                                 strict=True)]
@@ -174,7 +305,7 @@ def main() -> None:
               f"{np.median([r[2] for r in rows]):>10.0f}"
               f"{np.median([r[0].iterations or 0 for r in rows]):>7.0f}{kept:>13}/{len(rows)}")
 
-    turning(cases, paths, robot, bounds)
+    turning(cases, robot, against)
 
     world, path = slalom(robot)
     print(f"\n10-leg slalom ({path.length:.1f} m, a post inside each corner), 5 solves each:")
