@@ -35,7 +35,7 @@ The NLP is built once per shape (regions, intervals, rows, solver) in a bounded 
 world, robot and limits are parameters. It is warm-started from the direct controller's motion
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
 solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
-turning NLP by IPOPT alone, TURNING_SOLVER). It falls back to direct's motion, flagged with the
+turning NLP by IPOPT alone, TURNING_CHAIN). It falls back to direct's motion, flagged with the
 reason, whenever the held solve fails, its result is slower, or the returned motion does not
 keep the clearance (checked exactly on its rollout; turning, by its certified bound).
 """
@@ -76,9 +76,12 @@ MIN_WIDTH_M = 0.02  # a region thinner than this has its leg split
 SPLITS = 1
 INTERVALS_PER_LEG = 4  # measured on 20 suite paths (docs/benchmarks.md): 3 failed on 7, 4 on
 # none at the same durations as 6 and 8 (8 failed once), and fatrop converges far more often
-FREE_INTERVAL_S = 0.3  # turning: about this long per interval (short ones where it turns: the
-# sagitta bound keeps h |w| <= sqrt(8 SAGITTA_M / reach), 0.15 rad for the default body)
-H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 0.6
+FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at first: 0.7 gave
+# the same durations to 0.05 % on 5 suite paths with 2-3x fewer IPOPT iterations; 1.0 cost 2 %)
+FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
+# 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
+H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 1.0  # turning, the sagitta bound keeps each
+# interval's turn h |w| within 0.3 rad for the default body, where _sinc is exact to 1e-9
 ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share solvers
 CACHE_SIZE = 16
 REGION_MARGIN_M = 1e-5  # regions shrunk by this, so solver tolerance cannot cost clearance
@@ -102,7 +105,7 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
-TURNING_SOLVER = "ipopt"  # turning, by default: fatrop stopped at its cap on every cluttered
+TURNING_CHAIN = ("ipopt",)  # turning, by default: fatrop stopped at its cap on every cluttered
 # suite world tried (0.3-1.8 s spent), IPOPT converged (198 iterations, 5.5 s on a busy machine)
 TURNING_ITER_FACTOR = 2  # turning, the iteration cap is this many times max_iter: on suite
 # seeds 112 and 119 IPOPT stopped at 300 and converged at 333 and 426 (17.4 s against 19.2 held)
@@ -144,6 +147,11 @@ class Corridor:
     points: np.ndarray  # (J + 1, 2)
     alpha: np.ndarray  # (J, R)
     beta: np.ndarray  # (J, R)
+    widths: tuple[int, ...]  # rows of each region in the NLP: its own, padded to ROW_QUANTUM
+
+    def rows(self, values: np.ndarray) -> np.ndarray:
+        """Per-row `values` (J, R, ...) of each region's own rows, region after region."""
+        return np.concatenate([v[:w] for v, w in zip(values, self.widths, strict=True)])
 
 
 def corridor(world: World | None, path: Polyline,
@@ -173,14 +181,15 @@ def corridor(world: World | None, path: Polyline,
         rows.append(_turning_rows(world, a, b, turn) if turn is not None else [
             (n, off, 0.0, 0.0) for n, off in leg])
         points.append(b)
-    width = ROW_QUANTUM * math.ceil(max(len(r) for r in rows) / ROW_QUANTUM)
+    widths = tuple(ROW_QUANTUM * math.ceil(len(r) / ROW_QUANTUM) for r in rows)
+    width = max(widths)
     normals = np.zeros((len(rows), width, 2))
     offsets = np.full((len(rows), width), -1.0)  # padding: 0 >= -1
     alpha, beta = np.zeros((len(rows), width)), np.zeros((len(rows), width))
     for j, leg in enumerate(rows):
         for i, (n, off, al, be) in enumerate(leg):
             normals[j, i], offsets[j, i], alpha[j, i], beta[j, i] = n, off, al, be
-    return Corridor(normals, offsets, np.array(points), alpha, beta)
+    return Corridor(normals, offsets, np.array(points), alpha, beta, widths)
 
 
 def _box(a: np.ndarray, b: np.ndarray):
@@ -306,7 +315,7 @@ class Shape:
 
     free: bool
     counts: tuple[int, ...]  # shooting intervals per region
-    rows: int
+    rows: tuple[int, ...]  # rows per region (Corridor.widths)
     solver: str
     max_iter: int
     final_free: bool = False  # turning: the final heading is left to the solve
@@ -321,9 +330,9 @@ class Nlp:
 
 
 def _sinc(x):
-    """sin(x) / x for the small turns of one interval (|x| <= 0.3: error below 2e-7)."""
+    """sin(x) / x for the small turns of one interval (|x| <= 0.3: error below 2e-10)."""
     x2 = x * x
-    return 1.0 - x2 / 6.0 + x2 * x2 / 120.0
+    return 1.0 - x2 / 6.0 + x2 * x2 / 120.0 - x2 * x2 * x2 / 5040.0
 
 
 def _step(free: bool, x, u):
@@ -373,9 +382,11 @@ def build(shape: Shape) -> Nlp:
     n, regions = sum(shape.counts), len(shape.counts)
     phase = np.repeat(np.arange(regions), shape.counts)
     start, goal = ca.SX.sym("start", nx), ca.SX.sym("goal", nx)
-    normals = ca.SX.sym("normals", regions * shape.rows, 2)
-    offsets = ca.SX.sym("offsets", regions * shape.rows)
-    turns = ca.SX.sym("turns", regions * shape.rows, 2 if shape.free else 0)
+    total = sum(shape.rows)
+    first = np.concatenate([[0], np.cumsum(shape.rows)])
+    normals = ca.SX.sym("normals", total, 2)
+    offsets = ca.SX.sym("offsets", total)
+    turns = ca.SX.sym("turns", total, 2 if shape.free else 0)
     reach = ca.SX.sym("reach", 1 if shape.free else 0)
     # Held, the rear wheels repeat the front ones (RL = FR, RR = FL): duplicate active rows
     # break IPOPT's constraint qualification, so only the two distinct rows are kept.
@@ -384,7 +395,7 @@ def build(shape: Shape) -> Nlp:
     accel_map = ca.SX.sym("accel_map", wheels, nv)
 
     def inside(j, x):
-        rows = slice(int(j) * shape.rows, (int(j) + 1) * shape.rows)
+        rows = slice(int(first[j]), int(first[j + 1]))
         value = ca.mtimes(normals[rows, :], x[0:2]) - offsets[rows]
         if shape.free:
             value += ca.mtimes(turns[rows, :], ca.vertcat(ca.cos(x[2]), ca.sin(x[2])))
@@ -447,12 +458,14 @@ def _leg_times(path: Polyline, robot: Robot, heading: float) -> np.ndarray:
 
 
 def _counts(leg_times: np.ndarray, free: bool) -> tuple[int, ...]:
-    """Intervals per region: fixed with the heading held (each h_k is free), else enough for
-    H_MAX_FREE, rounded to share solvers."""
+    """Intervals per region: fixed with the heading held (each h_k is free); turning, one per
+    FREE_INTERVAL_S of direct's time (shorter on short paths, for FREE_INTERVALS_MIN in all),
+    rounded to share solvers."""
     if not free:
         return (INTERVALS_PER_LEG,) * len(leg_times)
+    step = min(FREE_INTERVAL_S, float(np.sum(leg_times)) / FREE_INTERVALS_MIN)
     return tuple(int(max(INTERVALS_PER_LEG, ROW_QUANTUM * math.ceil(
-        t / FREE_INTERVAL_S / ROW_QUANTUM))) for t in leg_times)
+        t / step / ROW_QUANTUM))) for t in leg_times)
 
 
 def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
@@ -727,27 +740,27 @@ class OptimalController:
             wheel = ik
             start = np.concatenate([path.points[0], [heading], np.zeros(3)])
             goal = np.concatenate([path.points[-1], [goal_heading], np.zeros(3)])
-            turns = [lanes.alpha.ravel(), lanes.beta.ravel(), [robot.outline.reach]]
+            turns = [lanes.rows(lanes.alpha), lanes.rows(lanes.beta), [robot.outline.reach]]
         else:
             wheel = (ik[:, :2] @ kinematics.rotation(-heading))[:2]
             start = np.concatenate([path.points[0], np.zeros(2)])
             goal = np.concatenate([path.points[-1], np.zeros(2)])
             turns = []
         params = np.concatenate([
-            start, goal, lanes.normals.reshape(-1, 2).T.ravel(),
-            _shrunk(lanes, path, free).ravel(), *turns,
+            start, goal, lanes.rows(lanes.normals).T.ravel(),
+            lanes.rows(_shrunk(lanes, path, free)), *turns,
             (wheel / (robot.max_wheel_speed * (1 - LIMIT_MARGIN))).T.ravel(),
             (wheel / (robot.max_wheel_accel * (1 - LIMIT_MARGIN))).T.ravel()])
         lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
             heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
         chain = SOLVER_CHAINS[self.solver] if not free or self.solver != DEFAULT_SOLVER else (
-            TURNING_SOLVER,)
+            TURNING_CHAIN)
         for name in chain:  # the next only when the one before failed
             limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
             limit *= TURNING_ITER_FACTOR if free else 1
             misses = build.cache_info().misses
-            nlp = build(Shape(free, counts, lanes.normals.shape[1], name, limit, final_free))
+            nlp = build(Shape(free, counts, lanes.widths, name, limit, final_free))
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
             began = time.perf_counter()
             try:
