@@ -49,6 +49,9 @@ from planners.paths.global_path import plan
 from planners.robot import kinematics
 from planners.robot.body import Robot
 from planners.robot.motion_profile import rest_to_rest_time
+from service.controllers.base import Work, legs_at_rest
+from service.controllers.optimal import OptimalWork
+from service.controllers.registry import REGISTRY
 
 INSIDE_M = 0.85
 FROZEN = ROOT / "bench" / "frozen" / "optimal_polylines.json"
@@ -178,11 +181,14 @@ def turning(cases, robot: Robot, against=None) -> None:
              if against else "")
     print(f"{'seed':>5}{'legs':>5}{'bearing':>8}{'held/dir':>9}{'free/dir':>9}{'free/held':>10}"
           f"{'used':>6}{'held ms':>9}{'total ms':>10}{'clear (m)':>11}{extra}  heading_reason")
-    rows, then = [], []
+    rows, then, cpus = [], [], []
     for seed, world, path in cases:
         _, free_bound = lower_bounds(path, robot, world.heading)
+        began = time.process_time()
         _, held = OptimalController().run(path, robot, 0.0, world)
+        held_cpu = time.process_time() - began
         _, free = OptimalController("free").run(path, robot, 0.0, world)
+        cpus.append((path, held_cpu, time.process_time() - began - held_cpu))
         chord = path.points[-1] - path.points[0]
         bearing = abs((np.degrees(np.arctan2(chord[1], chord[0])) + 45.0) % 90.0 - 45.0)
         rows.append((bearing, held, free, free_bound))
@@ -224,6 +230,7 @@ def turning(cases, robot: Robot, against=None) -> None:
               f"held + turning p50 {np.median(total_ms):.0f} "
               f"p95 {np.percentile(total_ms, 95):.0f}; least certified clearance "
               f"{min(f.min_clearance_m or np.inf for f in frees):.4f} m")
+    budget_fit(cpus, robot)
     if against:
         held_change = [h.duration_s / t[0].duration_s - 1 for h, t in zip(runs[0][1], then,
                                                                           strict=True)]
@@ -232,6 +239,29 @@ def turning(cases, robot: Robot, against=None) -> None:
         print(f"durations now / then - 1: held {100 * min(held_change):+.2f} to "
               f"{100 * max(held_change):+.2f} %, free {100 * min(free_change):+.2f} to "
               f"{100 * max(free_change):+.2f} %")
+
+
+def budget_fit(cpus, robot: Robot) -> None:
+    """The optimal plugin's estimate (service/controllers/optimal.py) against the CPU time of
+    each case's held run and of its free run (the held solve again, then turning; builds
+    included, as a request with a new path pays them): the least-squares cost per leg of the
+    held runs and per second of legs_at_rest of the turning part, and each case's measured /
+    estimated."""
+    plugin = REGISTRY.get(OptimalController.name)
+    works = [Work(path.length, len(path.legs), 0, 0, "auto", None, robot.wheel_radius,
+                  robot.max_wheel_speed, robot.max_wheel_accel, (plugin.name,), False,
+                  ((plugin.name, OptimalWork("free")),), planned=True) for path, _, _ in cpus]
+    legs = np.array([w.legs for w in works], dtype=float)
+    rest = np.array([legs_at_rest(w) for w in works])
+    held = np.array([c[1] for c in cpus])
+    free = np.array([c[2] for c in cpus])
+    per_leg = float(held @ legs / (legs @ legs))
+    per_s = float((free - per_leg * legs) @ rest / (rest @ rest))
+    ratio = free / np.array([plugin.reference_s(w) for w in works])
+    print(f"budget fit (CPU s): held {per_leg:.3f} s per leg (max {np.max(held / legs):.3f}); "
+          f"turning {per_s:.3f} s per s of legs_at_rest (max "
+          f"{np.max((free - per_leg * legs) / rest):.3f}); free run / estimate median "
+          f"{np.median(ratio):.2f}, max {np.max(ratio):.2f}")
 
 
 def main() -> None:
