@@ -17,12 +17,12 @@ from service.controllers.wire import Body, Strict, described
 # at worst.
 OPTIMAL_S_PER_LEG = 0.3
 # Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
-# duration (one per FREE_INTERVAL_S of direct's time per leg): on bench/optimal.py's suite
-# (seeds 100-111, 20-23 s motions, a busy shared machine) held + turning took a median 10.6 s,
-# about 0.5 s per second of direct's duration, and up to 20.7 s (1 s per s): counted at 0.6,
-# which a quiet machine's solves should stay under (at 1.0 the default budget would refuse a
-# free-heading request on every suite world).
-TURNING_S_PER_S = 0.6
+# duration (one per FREE_INTERVAL_S of direct's time per leg): bench/optimal.py's budget fit
+# (CPU time of the held run and of the free run, builds included, a busy shared machine) gave
+# 0.11-0.15 s per second of legs_at_rest for the turning part (max 0.25-0.47) on suite seeds
+# 200-216, random bearings (seeds 1003-1035) and aisle worlds (2000-2011); at 0.6 the free
+# run took at most 0.47, 0.66 and 0.41 of the estimate there, so at 0.4 at most 0.99.
+TURNING_S_PER_S = 0.4
 
 
 @dataclass(frozen=True)
