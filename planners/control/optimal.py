@@ -105,8 +105,12 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
-TURNING_CHAIN = ("ipopt",)  # turning, by default: fatrop stopped at its cap on every cluttered
-# suite world tried (0.3-1.8 s spent), IPOPT converged (198 iterations, 5.5 s on a busy machine)
+TURNING_CHAIN = ("ipopt",)  # turning: fatrop (mu_init 0.1) was 2-4x cheaper per iteration
+# but found other local optima (suite seed 100 0.2 % slower, 105 1.5 % faster), and its answer
+# depends on what the cached solver solved before (the held fatrop solve of
+# tests/test_turning.py's 51.6-degree turn takes 8 iterations alone, 7 after the file's other
+# tests, so the turning warm start differs): that turn, by fatrop, was 0.05 % slower and
+# drifted 1.66 degrees open loop in MuJoCo, by IPOPT 0.76 (docs/benchmarks.md, optimal-speed)
 TURNING_ITER_FACTOR = 2  # turning, the iteration cap is this many times max_iter: on suite
 # seeds 112 and 119 IPOPT stopped at 300 and converged at 333 and 426 (17.4 s against 19.2 held)
 TURNING_GUESSES = ("legs", "held")  # the warm starts tried, in order, until one is used
