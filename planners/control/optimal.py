@@ -77,7 +77,9 @@ SPLITS = 1
 INTERVALS_PER_LEG = 4  # measured on 20 suite paths (docs/benchmarks.md): 3 failed on 7, 4 on
 # none at the same durations as 6 and 8 (8 failed once), and fatrop converges far more often
 FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at first: 0.7 gave
-# the same durations to 0.05 % on 5 suite paths with 2-3x fewer IPOPT iterations; 1.0 cost 2 %)
+# durations within 0.3 % on 30 of 32 suite paths, 1.6 and 2.4 % slower on 2 (another local
+# optimum; 0.5 found main's there at 3.5-4.5x the iterations), with 2-3x fewer IPOPT iterations;
+# 1.0 cost up to 2 % more)
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
 H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 1.0  # turning, the sagitta bound keeps each
