@@ -274,21 +274,6 @@ def test_order_without_a_world_needs_the_heading_and_has_no_corridor(planned):
     assert error.value.code == "UNKNOWN_CONTROLLER"
 
 
-def test_a_schedule_that_turns_is_not_exported(planned):
-    plan, robot, world = planned["disc"]
-    turning = json.loads(json.dumps(plan))
-    intervals = turning["controllers"]["direct"]["wheel_schedule"]["intervals"]
-    end = intervals[-1]["t_end"]  # then a turn on the spot: left wheels back, right forward
-    intervals.append({"t_start": end, "t_end": end + 0.5, "wheel_speeds": [-2.0, 2.0, -2.0, 2.0]})
-    for export in (lambda p: order_from_plan(p, "direct", robot=robot, world=world,
-                                             order_id="o"),
-                   lambda p: nav_msgs_path(p, "direct", robot=robot, heading=world.heading)):
-        export(plan)
-        with pytest.raises(MecaplanError) as error:
-            export(turning)
-        assert (error.value.code, error.value.field) == ("HEADING_NOT_HELD", "controller")
-
-
 # --- VDA 5050 factsheets -----------------------------------------------------------------
 
 def robot_of(robot_in: dict) -> Robot:

@@ -41,7 +41,6 @@ TITLES = {
     "INVALID_FACTSHEET": "The VDA 5050 factsheet cannot give the robot",
     "UNSUPPORTED_KINEMATICS": "The vehicle is not an OMNI base on four mecanum wheels",
     "UNKNOWN_CONTROLLER": "The plan has no such controller",
-    "HEADING_NOT_HELD": "The motion turns the robot; only a held heading is exported",
     "NO_SCHEDULE": "The planned path has no timing",
     "ORDER_TOO_LARGE": "The order would have too many nodes",
     "TRAJECTORY_TOO_LONG": "The trajectory would have too many samples",

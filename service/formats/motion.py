@@ -7,7 +7,11 @@ request and the controller's plugin), and the schedule is integrated here once
 (planners.schedule.rollout, i.e. kinematics.forward) so every format sees the same motion.
 
 With the heading held and the wheel speeds piecewise constant, the motion is exactly the
-polyline through the schedule's interval boundaries. Each point to pass is matched to one
+polyline through the schedule's interval boundaries. An interval that turns (optimal with a
+free heading, the MPC following it) moves along a circular arc while its heading turns by the
+same angle: it is cut into equal steps (the same wheel speeds, so the same motion) that turn
+at most TURN_STEP_RAD and whose chords stay within ARC_M of the arc, so the boundaries are the
+motion to ARC_M and the heading is known at each. Each point to pass is matched to one
 boundary (in order, least total distance): direct and the staircase pass their points exactly
 (the point is kept), MPC and optimal round the corners, so their node is the boundary where
 the motion comes closest to the vertex. Between two nodes the motion is that boundary range.
@@ -29,7 +33,9 @@ from planners.robot.body import Robot
 
 PATH = "path"  # the planned polyline itself, no schedule
 SAME_POINT_M = 1e-9  # consecutive points closer than this are one node
-HELD_HEADING_RAD = 1e-9  # the schedules the formats export keep the heading to this
+HELD_HEADING_RAD = 1e-9  # a step turning less than this holds its heading
+TURN_STEP_RAD = math.radians(1.0)  # a turning interval is cut into steps turning at most this
+ARC_M = 1e-6  # and whose chords are this close to their arcs
 PASSED_M = 1e-5  # a point the motion passes this close is passed (payload points: 1 um)
 MAX_MATCH_CELLS = 20_000_000  # points x moves the matching of a rounded motion may take
 
@@ -45,12 +51,13 @@ class Motion:
 
     controller: str
     points: np.ndarray  # (N, 2), no consecutive duplicates
-    heading: float  # held for the whole motion, wrapped to [-pi, pi]
-    schedule: WheelSchedule | None
-    roll: Rollout | None
+    heading: float  # the start heading, wrapped to [-pi, pi]
+    schedule: WheelSchedule | None  # the plan's
+    roll: Rollout | None  # of the schedule's steps (its turning intervals cut, see above)
     body_velocities: np.ndarray | None  # (M, 3) vx, vy, wz per schedule interval
     node_at: np.ndarray | None = None  # (N,) the boundary (index into roll.positions) of
-    # each point, strictly increasing, first 0 and last M
+    # each point, strictly increasing, first 0 and last the end
+    steps: np.ndarray | None = None  # (M', 3) the body twist of each step of `roll`
 
     def piece(self, first: int, last: int) -> np.ndarray:
         """The exact motion from point `first` to point `last`: (K, 2), starting and ending
@@ -63,8 +70,15 @@ class Motion:
 
     @property
     def speeds(self) -> np.ndarray:
-        """Body speed (m/s) in each schedule interval."""
-        return np.hypot(self.body_velocities[:, 0], self.body_velocities[:, 1])
+        """Body speed (m/s) in each step of `roll`."""
+        return np.hypot(self.steps[:, 0], self.steps[:, 1])
+
+    @property
+    def headings(self) -> np.ndarray:
+        """(N,) the heading at each point (the start heading throughout for PATH)."""
+        if self.roll is None:
+            return np.full(len(self.points), self.heading)
+        return self.roll.headings[self.node_at]
 
 
 def _distinct(points: np.ndarray) -> np.ndarray:
@@ -100,10 +114,8 @@ def motion_of(plan: dict, controller: str, robot: Robot, heading: float,
     if controller == PATH:
         return Motion(controller, points, wrap_angle(heading), None, None, None)
     schedule = schedule_of(plan, controller, heading)
-    roll = rollout(schedule, robot)
-    if np.max(np.abs(roll.headings - heading)) > HELD_HEADING_RAD:
-        raise MecaplanError(f"controller {controller!r} turns the robot; only motion at a held "
-                            "heading is exported", "controller", code="HEADING_NOT_HELD")
+    steps = cut(schedule, robot)
+    roll = rollout(steps, robot)
     moving = np.flatnonzero(np.r_[True, np.linalg.norm(np.diff(roll.positions, axis=0),
                                                        axis=1) > 0.0])  # boundaries, no stops
     at = moving[_matched(points, roll.positions[moving])]
@@ -112,7 +124,27 @@ def motion_of(plan: dict, controller: str, robot: Robot, heading: float,
     points = frozen_array(np.where(passed[:, None], points, roll.positions[at]))
     at.setflags(write=False)
     return Motion(controller, points, wrap_angle(heading), schedule, roll,
-                  kinematics.forward(robot, schedule.speeds), at)
+                  kinematics.forward(robot, schedule.speeds), at,
+                  frozen_array(kinematics.forward(robot, steps.speeds)))
+
+
+def cut(schedule: WheelSchedule, robot: Robot) -> WheelSchedule:
+    """The same motion with each turning interval cut into equal steps (see the module
+    docstring): n steps of a turn phi along an arc of length L are within L phi / (8 n^2) of
+    it, and turn phi / n each. A schedule that holds its heading is returned as it is."""
+    twist = kinematics.forward(robot, schedule.speeds)
+    turn = np.abs(twist[:, 2]) * schedule.durations
+    if not np.any(turn > HELD_HEADING_RAD):
+        return schedule
+    length = np.hypot(twist[:, 0], twist[:, 1]) * schedule.durations
+    counts = np.maximum(np.ceil(turn / TURN_STEP_RAD),
+                        np.ceil(np.sqrt(length * turn / (8 * ARC_M)))).astype(int)
+    counts = np.where(turn > HELD_HEADING_RAD, np.maximum(counts, 1), 1)
+    which = np.repeat(np.arange(len(counts)), counts)
+    share = np.concatenate([np.arange(1, c + 1) for c in counts]) / counts[which]
+    times = np.r_[schedule.times[0], schedule.times[which] + share * schedule.durations[which]]
+    times[np.cumsum(counts)] = schedule.times[1:]  # the interval ends exactly as they were
+    return WheelSchedule(times, schedule.speeds[which], schedule.start, schedule.heading)
 
 
 def _matched(targets: np.ndarray, boundaries: np.ndarray) -> np.ndarray:

@@ -1,8 +1,11 @@
 """A controller's motion as ROS messages in JSON: nav_msgs/Path and the sampled Trajectory.
 
 The Path is the motion's own polyline: the schedule integrated (kinematics.forward) with the
-collinear interval boundaries dropped, so the decomposition gives its staircase corners, direct
-the path's vertices and MPC the track it actually drives; "path" is the planned polyline.
+collinear interval boundaries of a held heading dropped, so the decomposition gives its
+staircase corners, direct the path's vertices and MPC the track it actually drives; "path" is
+the planned polyline. Each pose carries the motion's heading there (a quaternion about z):
+where the motion turns, every step boundary of formats/motion.py is a pose (at most 1 degree
+apart, on the arc to 1 um), so a follower interpolating between poses turns as it does.
 The Trajectory has the shape of ROS 2 Rolling's Trajectory / TrajectoryPoint (header, points
 with time_from_start, pose, velocity, acceleration); velocity and acceleration are in the
 robot's body frame, like cmd_vel and nav_msgs/Odometry's twist. Velocity is the schedule's
@@ -20,7 +23,14 @@ import numpy as np
 from planners.control.base import WheelSchedule, rollout
 from planners.errors import MecaplanError
 from planners.robot.body import Robot
-from service.formats.motion import PATH, SAME_POINT_M, Motion, motion_of, wrap_angle
+from service.formats.motion import (
+    HELD_HEADING_RAD,
+    PATH,
+    SAME_POINT_M,
+    Motion,
+    motion_of,
+    wrap_angle,
+)
 
 MIN_RATE_HZ = 0.1
 MAX_RATE_HZ = 1000.0
@@ -49,28 +59,34 @@ def _vector(xyz) -> dict:
     return {"x": float(xyz[0]), "y": float(xyz[1]), "z": float(xyz[2])}
 
 
-def corners(points: np.ndarray) -> np.ndarray:
-    """The polyline without its collinear interior points (a straight run is one segment)."""
+def corners(points: np.ndarray, headings: np.ndarray) -> list[int]:
+    """The indices of the polyline's poses less the interior points of a straight run at one
+    heading (such a run is one segment); a pose where the heading changes stays."""
     keep = [0]
     for i in range(1, len(points) - 1):
         before, after = points[i] - points[keep[-1]], points[i + 1] - points[i]
-        if np.linalg.norm(after) <= SAME_POINT_M:
+        turning = abs(headings[i + 1] - headings[keep[-1]]) > HELD_HEADING_RAD
+        if np.linalg.norm(after) <= SAME_POINT_M and not turning:
             continue
         cross = before[0] * after[1] - before[1] * after[0]
-        if abs(cross) > SAME_POINT_M * np.linalg.norm(after) or before @ after < 0:  # a turn
+        if turning or abs(cross) > SAME_POINT_M * np.linalg.norm(after) or before @ after < 0:
             keep.append(i)
-    return points[[*keep, len(points) - 1]]
+    return [*keep, len(points) - 1]
 
 
 def nav_msgs_path(plan: dict, controller: str, *, robot: Robot, heading: float,
                   nodes_at_waypoints: bool = False, frame_id: str = "map") -> dict:
     """nav_msgs/Path of the controller's motion (or of the planned polyline for "path")."""
     motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
-    points = motion.points if motion.roll is None else corners(motion.roll.positions)
+    if motion.roll is None:
+        points, headings = motion.points, motion.headings
+    else:
+        keep = corners(motion.roll.positions, motion.roll.headings)
+        points, headings = motion.roll.positions[keep], motion.roll.headings[keep]
     header = _header(frame_id)
     return {"header": header,
-            "poses": [{"header": header, "pose": _pose(x, y, motion.heading)}
-                      for x, y in points]}
+            "poses": [{"header": header, "pose": _pose(x, y, theta)}
+                      for (x, y), theta in zip(points, headings, strict=True)]}
 
 
 def sample_times(duration: float, rate_hz: float) -> np.ndarray:

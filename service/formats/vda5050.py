@@ -10,21 +10,32 @@ few control points as keep it within TRAJECTORY_TOLERANCE_M of the motion (Hausd
 between the exact motion and the curve sampled at SAMPLES_PER_SPAN points per knot span), or,
 when no fit with fewer control points than the motion has corners does, the motion's own
 polyline as a degree-1 NURBS (exact to STRAIGHT_M: its corners, collinear runs joined, as
-where a step under 1 mm was merged into a straight leg of the staircase). The heading is
-held: each edge says so with orientationType GLOBAL (the spec's default, TANGENTIAL, would
-turn the vehicle to face each edge) and rotationAllowed false.
+where a step under 1 mm was merged into a straight leg of the staircase). Each node's theta
+is the motion's heading there and each edge's orientation its end node's theta, with
+orientationType GLOBAL (the spec's default, TANGENTIAL, would turn the vehicle to face each
+edge); rotationAllowed is false on an edge that holds its heading, else true with the
+schedule's fastest yaw rate on it as maxRotationSpeed. A motion that turns (optimal with a
+free heading, the MPC following it) gets a node added at the step where an edge would turn
+more than MAX_EDGE_TURN_RAD (the range of its headings), so no edge turns more.
 
 Choices the spec leaves open (docs/vda5050.md says them for integrators):
 - Steps shorter than MIN_EDGE_M (in a straight line from the last node) are merged into the
   next edge (the point between them is no node, the edge's trajectory still the motion through
   it), so no edge is shorter than 1 mm, whatever its curve; only an order whose whole motion
-  is shorter keeps its one short edge (an order of one node would not drive at all).
-- allowedDeviationXY is the node's free margin: how far the reference point may be off the node
-  and still keep the clearance (the body only translates, so the clearance drops by at most the
-  offset), at most DEVIATION_XY_MAX_M and at most the narrower side of the corridors of the
-  edges before and after it (VDA 5050: a vehicle that has passed a node is inside the next
-  edge's corridor), at least DEVIATION_XY_MIN_M. Never 0, which the spec reads as "the
-  vehicle's own default", an unknown tolerance; the cap keeps staircase corners sharp.
+  is shorter keeps its one short edge (an order of one node would not drive at all), and a
+  turn on the spot keeps the nodes that split it, however close (an edge turns 15 degrees
+  at most).
+- Headings. An edge that holds its heading is measured for the body at that heading; an edge
+  that turns for the body at every heading between its lowest and highest (which hold its end
+  nodes' thetas): a cover of the swept body, exact to about 0.01 mm (swept_world). A node's
+  margin holds for the bodies of both edges beside it.
+- allowedDeviationXY is the node's free margin: how far the reference point may be off the
+  node and still keep the clearance (for a body, or swept body, that translates with it, so
+  the clearance drops by at most the offset), at most DEVIATION_XY_MAX_M and at most the
+  narrower side of the corridors of the edges before and after it (VDA 5050: a vehicle that
+  has passed a node is inside the next edge's corridor), at least DEVIATION_XY_MIN_M. Never
+  0, which the spec reads as "the vehicle's own default", an unknown tolerance; the cap keeps
+  staircase corners sharp.
 - corridor (KINEMATICCENTER) is, per side of the travel direction, the widest band beside the
   edge's trajectory in which the reference point may be anywhere and the body still keeps the
   clearance from every obstacle and stays in bounds: the band (beside each piece of the
@@ -52,14 +63,18 @@ import shapely
 from scipy.interpolate import BSpline, make_lsq_spline
 
 from planners.errors import MecaplanError
+from planners.geometry.footprint import Footprint, Part
+from planners.geometry.polyline import frozen_array
 from planners.geometry.world import CLEAR_TOLERANCE, World
 from planners.robot.body import Robot
-from service.formats.motion import PATH, Motion, motion_of
+from service.formats.motion import HELD_HEADING_RAD, PATH, Motion, motion_of, wrap_angle
 from service.formats.vda5050_schema import VERSION, check
 
 DEVIATION_XY_MIN_M = 1e-3  # the corridors' resolution: a smaller margin cannot be stated
 DEVIATION_XY_MAX_M = 0.05  # larger would blur the staircase's 1-5 cm steps
-DEVIATION_THETA_RAD = math.radians(1.0)  # the heading is held; clearance was checked at it
+DEVIATION_THETA_RAD = math.radians(1.0)  # the validation's heading tolerance
+MAX_EDGE_TURN_RAD = math.radians(15.0)  # no edge turns more (nodes are added)
+SWEEP_STEP_RAD = math.radians(1.0)  # the swept body's steps over an edge's headings
 CORRIDOR_RESOLUTION_M = 1e-3
 MIN_EDGE_M = 1e-3  # a shorter step is merged into the next edge
 MAX_NODES = 10_000  # a 1000-leg staircase is still an order; beyond this something is wrong
@@ -81,42 +96,51 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
     """The order for `controller` (one the plan ran, or "path"); its nodes at the controller's
     own waypoints when `nodes_at_waypoints` (formats/motion.py `motion_of`).
 
-    `robot` and the held `heading` are the plan request's (the payload carries neither);
+    `robot` and the start `heading` are the plan request's (the payload carries neither);
     `heading` defaults to world.heading. With `world`, corridors and node margins are
     measured; without it the margins are the minimum and corridors are left out.
     """
     if heading is None:
         if world is None:
-            raise MecaplanError("the held heading is needed: give heading or world", "heading")
+            raise MecaplanError("the start heading is needed: give heading or world", "heading")
         heading = world.heading
     motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
     if len(motion.points) > MAX_NODES:
         raise MecaplanError(f"{len(motion.points)} nodes exceed the order limit of {MAX_NODES}",
                             "controller", code="ORDER_TOO_LARGE")
-    kept = kept_nodes(motion.points)
-    points = motion.points[kept]
+    motion, kept = turn_nodes(motion, kept_nodes(motion.points))
+    if len(kept) > MAX_NODES:
+        raise MecaplanError(f"{len(kept)} nodes exceed the order limit of {MAX_NODES}",
+                            "controller", code="ORDER_TOO_LARGE")
+    points, thetas = motion.points[kept], motion.headings[kept]
     node_ids = [f"{order_id}-n{i}" for i in range(len(points))]
     pieces = [motion.piece(a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
     curves = [trajectory_of(piece) for piece in pieces]
+    spans = heading_spans(motion, kept)
     speeds = None if controller == PATH else edge_speeds(motion, kept)
-    corridors = None if world is None else edge_corridors(world, [sampled(c) for c in curves])
-    margins = node_margins(world, points, corridors)
+    worlds = None if world is None else edge_worlds(world, spans)
+    corridors = None if world is None else edge_corridors_at(worlds,
+                                                             [sampled(c) for c in curves])
+    margins = node_margins(worlds, points, corridors)
     nodes = [{
         "nodeId": node_ids[i], "sequenceId": 2 * i, "released": True, "actions": [],
-        "nodePosition": {"x": float(x), "y": float(y), "theta": motion.heading, "mapId": map_id,
-                         "allowedDeviationXY": float(margins[i]),
+        "nodePosition": {"x": float(x), "y": float(y), "theta": wrap_angle(thetas[i]),
+                         "mapId": map_id, "allowedDeviationXY": float(margins[i]),
                          "allowedDeviationTheta": DEVIATION_THETA_RAD},
     } for i, (x, y) in enumerate(points)]
     edges = []
     for i, curve in enumerate(curves):
+        turns = spans[i][1] - spans[i][0] > HELD_HEADING_RAD
         edge = {
             "edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": True,
             "startNodeId": node_ids[i], "endNodeId": node_ids[i + 1], "actions": [],
-            "length": arc_length(curve), "orientation": motion.heading,
-            "orientationType": "GLOBAL", "rotationAllowed": False, "trajectory": curve,
+            "length": arc_length(curve), "orientation": wrap_angle(thetas[i + 1]),
+            "orientationType": "GLOBAL", "rotationAllowed": bool(turns), "trajectory": curve,
         }
         if speeds is not None:
-            edge["maxSpeed"] = float(speeds[i])
+            edge["maxSpeed"] = float(speeds[i][0])
+            if turns:
+                edge["maxRotationSpeed"] = float(speeds[i][1])
         if corridors is not None:
             edge.update(corridors[i])
         edges.append(edge)
@@ -149,18 +173,122 @@ def kept_nodes(points: np.ndarray) -> list[int]:
     return kept
 
 
-def node_margins(world: World | None, points: np.ndarray,
+def turn_nodes(motion: Motion, kept: list[int]) -> tuple[Motion, list[int]]:
+    """The motion with a node added wherever an edge would otherwise turn more than
+    MAX_EDGE_TURN_RAD (the range of its headings, greedily from its start), and the indices of
+    the nodes kept: the kept points and the added ones (a step boundary of the motion each)."""
+    if motion.roll is None:
+        return motion, kept
+    headings, at = motion.roll.headings, motion.node_at
+    added = []
+    for a, b in zip(at[kept[:-1]], at[kept[1:]], strict=True):
+        start, lo, hi = a, headings[a], headings[a]
+        for j in range(a + 1, b + 1):
+            lo, hi = min(lo, headings[j]), max(hi, headings[j])
+            if hi - lo > MAX_EDGE_TURN_RAD and j - 1 > start:  # the edge ends a step before
+                added.append(j - 1)
+                start, lo, hi = j - 1, min(headings[j - 1:j + 1]), max(headings[j - 1:j + 1])
+    if not added:
+        return motion, kept
+    node = np.zeros(len(at) + len(added), dtype=bool)
+    node[kept] = node[len(at):] = True
+    boundary = np.r_[at, added]
+    point = np.vstack([motion.points, motion.roll.positions[added]])
+    order = np.lexsort((np.arange(len(boundary)), boundary))  # a point before a node added
+    boundary, point, node = boundary[order], point[order], node[order]  # at its boundary
+    first = np.flatnonzero(np.r_[True, np.diff(boundary) > 0])
+    node = np.logical_or.reduceat(node, first)
+    boundary, point = boundary[first], point[first]
+    boundary.setflags(write=False)
+    return (replace(motion, points=frozen_array(point), node_at=boundary),
+            np.flatnonzero(node).tolist())
+
+
+def heading_spans(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:
+    """Per edge, the lowest and highest heading the motion takes on it (unwrapped; equal when
+    it holds its heading there)."""
+    if motion.roll is None:
+        return [(motion.heading, motion.heading)] * (len(kept) - 1)
+    headings, at = motion.roll.headings, motion.node_at[kept]
+    return [(float(np.min(headings[a:b + 1])), float(np.max(headings[a:b + 1])))
+            for a, b in zip(at[:-1], at[1:], strict=True)]
+
+
+def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
+    """Per edge, the World its corridor is measured in: `world` where the edge holds
+    world.heading, the body turned to the edge's held heading, or, on an edge that turns,
+    the body swept over its heading span (swept_world)."""
+    out, memo = [], {}
+    for lo, hi in spans:
+        if hi - lo <= HELD_HEADING_RAD and abs(lo - world.heading) <= HELD_HEADING_RAD:
+            out.append(world)
+            continue
+        key = (lo, hi)
+        if key not in memo:
+            memo[key] = (world.at_heading(lo) if hi - lo <= HELD_HEADING_RAD
+                         else swept_world(world, lo, hi))
+        out.append(memo[key])
+    return out
+
+
+def swept_world(world: World, lo: float, hi: float) -> World:
+    """The world with its body replaced by a cover of the body at every heading in [lo, hi]:
+    the span cut into equal steps of at most SWEEP_STEP_RAD, and for each step and convex
+    part the hull of the part at both ends of the step, grown by how far a core point may
+    bulge off its chord while turning through the step (|q| (1 - cos(step / 2))). Every point
+    of the part at a heading inside the step lies on an arc between its two end positions, so
+    within that of the hull: the cover is conservative by at most that bulge (about 0.01 mm
+    for the default body) and a band clear in this world is clear at every heading of the
+    span."""
+    count = max(1, math.ceil((hi - lo) / SWEEP_STEP_RAD))
+    angles = np.linspace(lo, hi, count + 1)
+    parts = []
+    for part in world.footprint.parts:
+        reach = float(np.max(np.linalg.norm(np.asarray(part.core, dtype=float), axis=1)))
+        for a, b in zip(angles[:-1], angles[1:], strict=True):
+            hull = shapely.MultiPoint(np.vstack([part.turned(a), part.turned(b)])).convex_hull
+            core = np.asarray(hull.exterior.coords[:-1] if hull.geom_type == "Polygon"
+                              else hull.coords)
+            bulge = reach * (1 - math.cos((b - a) / 2))
+            parts.append(Part(tuple(map(tuple, core.tolist())), part.radius + bulge))
+    swept = Footprint(world.footprint.kind, tuple(dict.fromkeys(parts)),
+                      f"{world.footprint.source}, swept over headings [{lo:.6f}, {hi:.6f}]")
+    return World(world.bounds_min, world.bounds_max, world.obstacles, swept, world.clearance,
+                 0.0)
+
+
+def node_margins(worlds: list[World] | None, points: np.ndarray,
                  corridors: list[dict] | None) -> np.ndarray:
-    """allowedDeviationXY per node (see the module docstring): its free margin, within the
-    narrower side of each stated corridor beside it."""
-    if world is None:
+    """allowedDeviationXY per node (see the module docstring): its free margin in the worlds
+    of the edges before and after it (the body at every heading either may take there),
+    within the narrower side of each stated corridor beside it."""
+    if worlds is None:
         return np.full(len(points), DEVIATION_XY_MIN_M)
-    free = np.nan_to_num(world.segments_clearance(points, points) - world.clearance,
-                         posinf=DEVIATION_XY_MAX_M)
+    groups: dict[int, tuple[World, list[int]]] = {}
+    for i, w in enumerate(worlds):  # nodes i and i + 1 are the ends of edge i
+        groups.setdefault(id(w), (w, []))[1].extend((i, i + 1))
+    free = np.full(len(points), np.inf)
+    for w, nodes in groups.values():
+        nodes = np.unique(nodes)
+        free[nodes] = np.minimum(free[nodes], w.segments_clearance(points[nodes], points[nodes])
+                                 - w.clearance)
+    free = np.nan_to_num(free, posinf=DEVIATION_XY_MAX_M)
     narrower = np.array([min(c["corridor"]["leftWidth"], c["corridor"]["rightWidth"])
                          if "corridor" in c else np.inf for c in corridors])
     beside = np.minimum(np.r_[np.inf, narrower], np.r_[narrower, np.inf])
     return np.clip(np.minimum(free, beside), DEVIATION_XY_MIN_M, DEVIATION_XY_MAX_M)
+
+
+def edge_corridors_at(worlds: list[World], tracks: list[np.ndarray]) -> list[dict]:
+    """edge_corridors with each edge measured in its own World (edge_worlds), the edges that
+    share one measured together."""
+    out = [None] * len(tracks)
+    for w in {id(w): w for w in worlds}.values():
+        mine = [i for i, v in enumerate(worlds) if v is w]
+        for i, corridor in zip(mine, edge_corridors(w, [tracks[i] for i in mine]),
+                               strict=True):
+            out[i] = corridor
+    return out
 
 
 def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
@@ -187,11 +315,12 @@ def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
     return out
 
 
-def edge_speeds(motion: Motion, kept: list[int]) -> np.ndarray:
-    """The fastest body speed of the schedule on each edge: over the intervals between the
-    edge's two node boundaries."""
-    speeds, at = motion.speeds, motion.node_at[kept]
-    return np.array([float(np.max(speeds[a:b])) for a, b in zip(at[:-1], at[1:], strict=True)])
+def edge_speeds(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:
+    """The fastest body speed and yaw rate of the schedule on each edge: over the steps
+    between the edge's two node boundaries."""
+    speeds, rates, at = motion.speeds, np.abs(motion.steps[:, 2]), motion.node_at[kept]
+    return [(float(np.max(speeds[a:b])), float(np.max(rates[a:b])))
+            for a, b in zip(at[:-1], at[1:], strict=True)]
 
 
 def arc_length(curve: dict) -> float:

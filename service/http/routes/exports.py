@@ -40,11 +40,10 @@ Name = Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]
 EXPORT_ERRORS = (
     (404, "NOT_FOUND: no such plan for this API key; UNKNOWN_CONTROLLER: the plan did not "
           "run that controller"),
-    (422, "INVALID_REQUEST: a malformed query; HEADING_NOT_HELD: the motion turns (optimal "
-          "with a free heading); NO_SCHEDULE: a trajectory of the bare path; ORDER_TOO_LARGE, "
-          "TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz); WORK_TOO_LARGE: "
-          "the export's estimated work is over the worker's budget (its field: controller, or "
-          "rate_hz)"),
+    (422, "INVALID_REQUEST: a malformed query; NO_SCHEDULE: a trajectory of the bare path; "
+          "ORDER_TOO_LARGE, TRAJECTORY_TOO_LONG: too many nodes or samples (lower rate_hz); "
+          "WORK_TOO_LARGE: the export's estimated work is over the worker's budget (its field: "
+          "controller, or rate_hz)"),
     (500, "WORKER_CRASHED: the worker writing the export died (native crash); the next "
           "request is served. INTERNAL_ERROR: a bug; it is logged with the request id"),
     (503, "OVERLOADED: every worker is busy and the queue is full (the export runs in the "
@@ -128,9 +127,11 @@ async def vda5050_order(
             "nodePosition.mapId; default the id of the stored map the plan was made on, else "
             "\"map\""))] = "map"):
     """The plan as a VDA 5050 2.1 order for one controller: nodes where its motion passes the
-    path's vertices (the staircase corners for the decomposition), edges with the held
-    heading (GLOBAL, rotation not allowed), maxSpeed, the corridor of free space beside the
-    motion and its NURBS trajectory (see README, Fleet formats)."""
+    path's vertices (the staircase corners for the decomposition; more where the motion turns,
+    so no edge turns more than 15 degrees), edges with the heading at their end (GLOBAL;
+    rotation allowed, with maxRotationSpeed, where the motion turns), maxSpeed, the corridor of
+    free space beside the motion for the body at every heading of the edge and its NURBS
+    trajectory (see README, Fleet formats)."""
     when = dt.datetime.now(dt.UTC)
     given = "map_id" in http.query_params  # else the plan's map id, or "map" without one
     return await _export(http, plan_id, {
