@@ -115,7 +115,11 @@ def motion_of(plan: dict, controller: str, robot: Robot, heading: float,
         return Motion(controller, points, wrap_angle(heading), None, None, None)
     schedule = schedule_of(plan, controller, heading)
     steps = cut(schedule, robot)
+    twists = kinematics.forward(robot, steps.speeds)
     roll = rollout(steps, robot)
+    turns = twists[:, 2] * steps.durations  # a held step's rounding (1e-18 rad) is no turn
+    roll = Rollout(roll.positions, frozen_array(heading + np.r_[0.0, np.cumsum(
+        np.where(np.abs(turns) > HELD_HEADING_RAD, turns, 0.0))]), roll.world_velocities)
     moving = np.flatnonzero(np.r_[True, np.linalg.norm(np.diff(roll.positions, axis=0),
                                                        axis=1) > 0.0])  # boundaries, no stops
     at = moving[_matched(points, roll.positions[moving])]
@@ -124,8 +128,7 @@ def motion_of(plan: dict, controller: str, robot: Robot, heading: float,
     points = frozen_array(np.where(passed[:, None], points, roll.positions[at]))
     at.setflags(write=False)
     return Motion(controller, points, wrap_angle(heading), schedule, roll,
-                  kinematics.forward(robot, schedule.speeds), at,
-                  frozen_array(kinematics.forward(robot, steps.speeds)))
+                  kinematics.forward(robot, schedule.speeds), at, frozen_array(twists))
 
 
 def cut(schedule: WheelSchedule, robot: Robot) -> WheelSchedule:
