@@ -126,7 +126,7 @@ def test_refusals(case, kind):
 
 def test_an_edge_of_no_length_is_nothing_to_drive():
     edges = [Edge("e0", 1, "n1", 2, np.array([[1.0, 1.0], [1.0, 1.0]]), None, None)]
-    driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0), 0.0)
+    driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0))
     assert driver.done
     assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)
 

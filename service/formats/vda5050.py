@@ -74,7 +74,7 @@ DEVIATION_XY_MIN_M = 1e-3  # the corridors' resolution: a smaller margin cannot 
 DEVIATION_XY_MAX_M = 0.05  # larger would blur the staircase's 1-5 cm steps
 DEVIATION_THETA_RAD = math.radians(1.0)  # the validation's heading tolerance
 MAX_EDGE_TURN_RAD = math.radians(15.0)  # no edge turns more (nodes are added)
-SWEEP_STEP_RAD = math.radians(1.0)  # the swept body's steps over an edge's headings
+SWEEP_BULGE_M = 1e-4  # the swept body's cover is this much too large at most (swept_world)
 CORRIDOR_RESOLUTION_M = 1e-3
 MIN_EDGE_M = 1e-3  # a shorter step is merged into the next edge
 MAX_NODES = 10_000  # a 1000-leg staircase is still an order; beyond this something is wrong
@@ -233,14 +233,18 @@ def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
 
 def swept_world(world: World, lo: float, hi: float) -> World:
     """The world with its body replaced by a cover of the body at every heading in [lo, hi]:
-    the span cut into equal steps of at most SWEEP_STEP_RAD, and for each step and convex
-    part the hull of the part at both ends of the step, grown by how far a core point may
-    bulge off its chord while turning through the step (|q| (1 - cos(step / 2))). Every point
-    of the part at a heading inside the step lies on an arc between its two end positions, so
-    within that of the hull: the cover is conservative by at most that bulge (about 0.01 mm
-    for the default body) and a band clear in this world is clear at every heading of the
-    span."""
-    count = max(1, math.ceil((hi - lo) / SWEEP_STEP_RAD))
+    the span cut into equal steps, and for each step and convex part the hull of the part at
+    both ends of the step, grown by how far a core point q may bulge off its chord while
+    turning through the step (|q| (1 - cos(step / 2))). Every point of the part at a heading
+    inside the step lies on an arc between its two end positions, so within that of the hull:
+    a band clear in this world is clear at every heading of the span. The steps are as few as
+    keep the bulge within SWEEP_BULGE_M (the default body: 2.7 degrees), the cover's only
+    excess over the swept body; more steps would make more configuration-space pieces to
+    test for every band."""
+    reach = max(float(np.max(np.linalg.norm(np.asarray(p.core, dtype=float), axis=1)))
+                for p in world.footprint.parts)
+    step = 2 * math.acos(max(-1.0, 1 - SWEEP_BULGE_M / reach)) if reach > 0 else math.inf
+    count = max(1, math.ceil((hi - lo) / step))
     angles = np.linspace(lo, hi, count + 1)
     parts = []
     for part in world.footprint.parts:

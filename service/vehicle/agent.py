@@ -227,7 +227,7 @@ class Vehicle:
             return
         route = chain(np.array(current.last_position), list(current.released_edges),
                       self.robot, current.heading)
-        self.driver = Driver(self.robot, route, current.heading, s0, v0)
+        self.driver = Driver(self.robot, route, s0, v0)
         self.driver.progress = int(np.searchsorted(route.s, s0, side="right")) - 1
         if self.paused or self.failed:  # an update neither resumes a pause nor clears a fault
             self._hold()

@@ -5,7 +5,8 @@ calibration, the measured pose and encoder velocity), stepped here one control p
 time for as long as the vehicle runs, among the obstacles of its map file if it has one (it
 collides with them as the body would; it does not plan around them). Vehicles do not see or
 collide with each other. The tracker is the MPC's (planners/control/mpc.Tracker) on the
-chain's timed reference (track.py); a new reference (an order update, a pause, a cancel)
+chain's timed reference (track.py), its heading included: where an edge turns, the MPC follows
+the turning heading over its horizon, in closed loop on the measured pose; a new reference (an order update, a pause, a cancel)
 starts from where the old reference is now, at its speed, so the wheels never see a jump.
 """
 
@@ -71,9 +72,8 @@ class Body:
 class Driver:
     """The MPC on one timed reference along a chain; `retarget` swaps in a new one."""
 
-    def __init__(self, robot: Robot, chain: Chain, heading: float, s0: float = 0.0,
-                 v0: float = 0.0):
-        self.robot, self.chain, self.heading = robot, chain, heading
+    def __init__(self, robot: Robot, chain: Chain, s0: float = 0.0, v0: float = 0.0):
+        self.robot, self.chain = robot, chain
         self.progress = 0  # the chain step the vehicle is on (it only grows)
         self.retarget(s0, v0)
 
@@ -86,7 +86,7 @@ class Driver:
         self.t = 0.0
         self.done = len(self.track.starts) == 0  # nothing to drive (an edge of no length)
         self.tracker = None if self.done else Tracker(
-            self.robot, SETTINGS, self.track.reference(), self.heading, **CLOSED_LOOP)
+            self.robot, SETTINGS, self.track.reference(), **CLOSED_LOOP)
 
     def reference(self) -> tuple[float, float]:
         """(arc length, speed) of the reference now."""
@@ -107,9 +107,10 @@ def _cut(chain: Chain, end: float) -> Chain:
     share = (end - chain.s[k - 1]) / max(chain.s[k] - chain.s[k - 1], 1e-12)
     last = chain.points[k - 1] + min(max(share, 0.0), 1.0) * (chain.points[k] - chain.points[k - 1])
     points = np.vstack([chain.points[:k], last])
-    return Chain(points, np.r_[chain.s[:k], min(end, chain.s[k])], chain.edge_of[:k],
-                 chain.edges, chain.node_s, chain.speed_cap[:k], chain.accel_cap[:k],
-                 np.r_[chain.vertex_cap[:k], 0.0])
+    s = np.r_[chain.s[:k], min(end, chain.s[k])]
+    return Chain(points, s, chain.edge_of[:k], chain.edges, chain.node_s, chain.speed_cap[:k],
+                 chain.accel_cap[:k], np.r_[chain.vertex_cap[:k], 0.0],
+                 np.interp(s, chain.s, chain.headings))
 
 
 def braking_distance(chain: Chain, s: float, v: float) -> float:

@@ -5,8 +5,12 @@ action it cannot use, a first node outside its allowedDeviationXY) an `orderErro
 with a lower orderUpdateId, for a cancelled order, or not stitched at the last base node (the
 same nodeId and sequenceId) an `orderUpdateError`; a repeated orderId + orderUpdateId is
 ignored. A new orderId while the last order still has nodes ahead (released or horizon) is an
-`orderError`: master control cancels first. This vehicle holds its heading and performs no
-node or edge actions, so it refuses orders that need either.
+`orderError`: master control cancels first. This vehicle performs no node or edge actions
+and turns only while it drives an edge (never on a node), so it refuses orders that need
+either: a heading change on an edge with rotationAllowed false, or a first node whose theta is
+not the vehicle's heading. Each edge's heading at its end is its `orientation` (GLOBAL), else
+its end node's theta, else the heading it starts with; the two, when both are given, agree
+within the node's allowedDeviationTheta.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from service.vehicle.track import Edge, Unusable, curve_points
 DEFAULT_DEVIATION_XY_M = 0.05  # what allowedDeviationXY 0 ("the vehicle's default") means
 DEFAULT_DEVIATION_THETA_RAD = math.radians(2.0)
 END_SLACK_M = 1e-3  # a trajectory may end this far off its node even where the margin is 0
+MIN_TURNING_EDGE_M = 1e-6  # an edge that turns on a shorter track turns on the spot
 
 
 class Rejected(Exception):
@@ -48,7 +53,7 @@ class Current:
     last_node_id: str
     last_sequence_id: int
     last_position: tuple[float, float]
-    heading: float
+    heading: float  # at the node last reached
     cancelled: bool = False
     released_edges: tuple[Edge, ...] = field(default=(), compare=False)
 
@@ -67,7 +72,9 @@ class Current:
         return replace(self, nodes=self.nodes[1:], edges=self.edges[1:],
                        released_edges=self.released_edges[1:], last_node_id=node["nodeId"],
                        last_sequence_id=node["sequenceId"],
-                       last_position=(position["x"], position["y"]))
+                       last_position=(position["x"], position["y"]),
+                       heading=self.released_edges[0].theta if self.released_edges
+                       else self.heading)
 
     def cancel(self) -> Current:
         return replace(self, nodes=(), edges=(), released_edges=(), cancelled=True)
@@ -106,7 +113,8 @@ def receive(current: Current | None, order: object, pose: np.ndarray,
                            f"{stitch[0]} (sequenceId {stitch[1]}), not at {nodes[0]['nodeId']} "
                            f"(sequenceId {nodes[0]['sequenceId']})",
                            {**refs, "nodeId": nodes[0]["nodeId"]})
-        released = _usable(nodes, edges, map_id, current.heading, refs)
+        released = _usable(nodes, edges, map_id, current.released_edges[-1].theta
+                           if current.released_edges else current.heading, refs)
         if base:  # the released part ahead, then the update from the stitch node on
             kept = len(base)  # the edges up to the stitch node, which the update repeats
             return replace(current, update_id=order["orderUpdateId"],
@@ -129,8 +137,8 @@ def receive(current: Current | None, order: object, pose: np.ndarray,
                        {**refs, "nodeId": first["nodeId"]})
     turn = abs(math.remainder(heading - float(pose[2]), 2 * math.pi))
     if turn > _deviation_theta(first):
-        raise Rejected("orderError", f"the order holds heading {heading:.4f} rad, the vehicle "
-                       f"is at {float(pose[2]):.4f} rad and holds its heading",
+        raise Rejected("orderError", f"the first node's theta is {heading:.4f} rad, the vehicle "
+                       f"is at {float(pose[2]):.4f} rad and does not turn on a node",
                        {**refs, "nodeId": first["nodeId"]})
     position = first["nodePosition"]
     return Current(order["orderId"], order["orderUpdateId"], tuple(nodes[1:]), tuple(edges),
@@ -163,10 +171,6 @@ def _usable(nodes: list, edges: list, map_id: str, heading: float,
                    "nodeId", nid)
         if node.get("actions"):
             refuse("this vehicle performs no node actions", "nodeId", nid)
-        if "theta" in position and abs(math.remainder(position["theta"] - heading, 2 * math.pi)
-                                       ) > _deviation_theta(node):
-            refuse(f"theta {position['theta']} differs from the held heading {heading}",
-                   "nodeId", nid)
         if horizon and node["released"]:
             refuse("a released node after the horizon began", "nodeId", nid)
         horizon |= not node["released"]
@@ -184,12 +188,20 @@ def _usable(nodes: list, edges: list, map_id: str, heading: float,
         if edge.get("actions"):
             refuse("this vehicle performs no edge actions", "edgeId", eid)
         if "orientation" in edge and edge.get("orientationType", "TANGENTIAL") != "GLOBAL":
-            refuse("orientationType TANGENTIAL turns the body; this vehicle holds its heading",
-                   "edgeId", eid)
-        if "orientation" in edge and abs(math.remainder(edge["orientation"] - heading,
-                                                        2 * math.pi)) > _deviation_theta(end):
-            refuse(f"orientation {edge['orientation']} differs from the held heading {heading}",
-                   "edgeId", eid)
+            refuse("orientationType TANGENTIAL turns the body with the edge; this vehicle "
+                   "takes GLOBAL orientations only", "edgeId", eid)
+        theta = end["nodePosition"].get("theta")
+        after = edge.get("orientation", heading if theta is None else theta)
+        if theta is not None and _apart(after, theta) > _deviation_theta(end):
+            refuse(f"orientation {after} differs from its end node's theta {theta}", "edgeId",
+                   eid)
+        if edge.get("rotationAllowed") is False and _apart(after, heading) > _deviation_theta(
+                end):
+            refuse(f"edge {eid} turns from {heading} to {after} rad with rotationAllowed false "
+                   "(this vehicle does not turn on a node)", "edgeId", eid)
+        if edge.get("maxRotationSpeed") is not None and not edge["maxRotationSpeed"] > 0:
+            refuse(f"maxRotationSpeed {edge['maxRotationSpeed']} must be positive", "edgeId",
+                   eid)
         corridor = edge.get("corridor")
         if corridor is not None and corridor.get("corridorRefPoint",
                                                  "KINEMATICCENTER") != "KINEMATICCENTER":
@@ -197,11 +209,21 @@ def _usable(nodes: list, edges: list, map_id: str, heading: float,
         if edge.get("maxSpeed") is not None and not edge["maxSpeed"] > 0:
             refuse(f"maxSpeed {edge['maxSpeed']} must be positive", "edgeId", eid)
         if edge["released"]:
-            released.append(_edge(edge, start, end, refuse))
+            released.append(_edge(edge, start, end, after, refuse))
+            if (_apart(after, heading) > _deviation_theta(end)
+                    and released[-1].length < MIN_TURNING_EDGE_M):
+                refuse(f"edge {eid} turns on the spot; this vehicle turns only while it drives",
+                       "edgeId", eid)
+        heading = heading + math.remainder(after - heading, 2 * math.pi)
     return tuple(released)
 
 
-def _edge(edge: dict, start: dict, end: dict, refuse) -> Edge:
+def _apart(a: float, b: float) -> float:
+    """How far apart two headings are (radians, the short way)."""
+    return abs(math.remainder(a - b, 2 * math.pi))
+
+
+def _edge(edge: dict, start: dict, end: dict, theta: float, refuse) -> Edge:
     ends = [np.array([n["nodePosition"]["x"], n["nodePosition"]["y"]]) for n in (start, end)]
     if "trajectory" in edge:
         try:
@@ -218,4 +240,5 @@ def _edge(edge: dict, start: dict, end: dict, refuse) -> Edge:
     corridor = edge.get("corridor")
     return Edge(edge["edgeId"], edge["sequenceId"], end["nodeId"], end["sequenceId"], points,
                 edge.get("maxSpeed"), None if corridor is None else
-                (corridor["leftWidth"], corridor["rightWidth"]))
+                (corridor["leftWidth"], corridor["rightWidth"]), theta,
+                edge.get("maxRotationSpeed"))

@@ -5,10 +5,13 @@ Each edge's NURBS is evaluated exactly (a rational B-spline: the homogeneous con
 points per knot span; a degree-1 curve is its control polygon. An edge without a trajectory
 is the straight line between its nodes. The chain is cut into steps of at most STEP_M.
 
-Time parameterisation: the heading is held, so a body velocity v along a world direction d
-needs wheel speeds of |v| (|d_x| + |d_y|) / r in the body frame (kinematics.inverse with
-wz = 0): each step's speed cap is the wheel cap over that factor, and its acceleration cap the
-same for the wheel acceleration, both at the MPC's share of the limits (speeds at
+Heading: along each edge the body turns from the heading it starts with to the edge's end
+theta (the short way), in proportion to arc length; an edge without one holds its heading.
+Time parameterisation: a body velocity v along a world direction d, turning by dtheta/ds per
+metre, needs wheel speeds of |v| (|d_x| + |d_y| + k |dtheta/ds|) / r with d in the body frame
+(kinematics.inverse: the four wheels take every sign pattern of vy and k wz): each step's
+speed cap is the wheel cap over that factor (and maxRotationSpeed over |dtheta/ds|), and its
+acceleration cap the same for the wheel acceleration, both at the MPC's share of the limits (speeds at
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
 the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
 cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
@@ -29,7 +32,6 @@ from scipy.interpolate import BSpline
 
 from planners.control.mpc import DEFAULT_SPEED_FRACTION, Reference
 from planners.robot.body import Robot
-from planners.robot.kinematics import rotation
 
 SAMPLES_PER_SPAN = 32
 STEP_M = 0.01  # the reference's resolution along the chain
@@ -79,6 +81,12 @@ class Edge:
     points: np.ndarray  # (K, 2) from its start node to its end node
     max_speed: float | None
     corridor: tuple[float, float] | None  # (left, right) widths about the trajectory
+    theta: float | None = None  # the heading at its end node; None: it holds its start's
+    max_rotation_speed: float | None = None  # rad/s
+
+    @property
+    def length(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
 
 
 @dataclass(frozen=True)
@@ -93,6 +101,7 @@ class Chain:
     speed_cap: np.ndarray  # (K - 1,) per step
     accel_cap: np.ndarray  # (K - 1,) per step
     vertex_cap: np.ndarray  # (K,) per point: corners and bends
+    headings: np.ndarray  # (K,) per point, unwrapped from the start heading
 
     @property
     def length(self) -> float:
@@ -122,9 +131,12 @@ class Chain:
         durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
                              2 * np.sqrt(steps / accel_cap))
         keep = steps > 1e-12
+        s = s0 + np.r_[0.0, np.cumsum(steps)]
+        headings = np.interp(s, self.s, self.headings)
         return Track(points, np.r_[0.0, np.cumsum(durations[keep])], points[:-1][keep],
                      (np.diff(points, axis=0) / np.maximum(durations, 1e-12)[:, None])[keep],
-                     s0 + np.r_[0.0, np.cumsum(steps)], v)
+                     s, v, headings[:-1][keep],
+                     (np.diff(headings) / np.maximum(durations, 1e-12))[keep])
 
 
 @dataclass(frozen=True)
@@ -137,13 +149,16 @@ class Track:
     velocities: np.ndarray  # (M, 2)
     s: np.ndarray  # (K,) arc length along the chain of each point
     speeds: np.ndarray  # (K,) speed at each point
+    headings: np.ndarray  # (M,) at each step's start
+    rates: np.ndarray  # (M,) yaw rate of each step
 
     @property
     def duration(self) -> float:
         return float(self.times[-1])
 
     def reference(self) -> Reference:
-        return Reference(self.times, self.starts, self.velocities, SOURCE)
+        return Reference(self.times, self.starts, self.velocities, SOURCE, None, self.headings,
+                         self.rates)
 
     def at(self, t: float) -> tuple[float, float]:
         """(arc length along the chain, speed) of the reference at time `t`."""
@@ -158,27 +173,45 @@ class Track:
 
 
 def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) -> Chain:
-    """The chain of `edges` from `start` (the last reached node) for `robot` at `heading`."""
+    """The chain of `edges` from `start` (the last reached node, where the body is at
+    `heading`) for `robot`."""
     parts, owner, ends = [np.asarray(start, dtype=float)[None]], [], []
+    turns, theta = [np.array([float(heading)])], float(heading)
     for index, edge in enumerate(edges):
         pts = edge.points
         lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        for a, b, length in zip(pts[:-1], pts[1:], lengths, strict=True):
+        run = np.cumsum(lengths) / max(float(np.sum(lengths)), 1e-12)
+        end = theta if edge.theta is None else theta + math.remainder(edge.theta - theta,
+                                                                      2 * math.pi)
+        for a, b, length, before, after in zip(pts[:-1], pts[1:], lengths, np.r_[0.0, run[:-1]],
+                                               run, strict=True):
             count = max(1, math.ceil(length / STEP_M))
-            parts.append(a + np.outer(np.arange(1, count + 1) / count, b - a))
+            share = np.arange(1, count + 1) / count
+            parts.append(a + np.outer(share, b - a))
+            turns.append(theta + (end - theta) * (before + share * (after - before)))
             owner += [index] * count
         ends.append(sum(len(p) for p in parts) - 1)
-    points = np.vstack(parts)
+        theta = end
+    points, headings = np.vstack(parts), np.concatenate(turns)
     steps = np.diff(points, axis=0)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(steps, axis=1))]
     length = np.linalg.norm(steps, axis=1)
     direction = steps / np.maximum(length, 1e-12)[:, None]
-    body = direction @ rotation(heading)  # world -> body: R(-heading) d, as rows
-    factor = np.maximum(np.abs(body).sum(axis=1), 1.0) / robot.wheel_radius  # wheel per m/s
+    middle = (headings[:-1] + headings[1:]) / 2
+    c, sn = np.cos(middle), np.sin(middle)
+    body = np.column_stack([c * direction[:, 0] + sn * direction[:, 1],
+                            -sn * direction[:, 0] + c * direction[:, 1]])  # R(-heading) d
+    per_m = np.abs(np.diff(headings)) / np.maximum(length, 1e-12)  # rad per metre
+    factor = (np.maximum(np.abs(body).sum(axis=1), 1.0) + robot.k * per_m) / robot.wheel_radius
     speed_cap = DEFAULT_SPEED_FRACTION * robot.max_wheel_speed / factor
     owner = np.asarray(owner, dtype=int)
     limits = np.array([e.max_speed if e.max_speed is not None else math.inf for e in edges])
-    speed_cap = np.minimum(speed_cap, limits[owner]) if len(owner) else speed_cap
+    turning = np.array([e.max_rotation_speed if e.max_rotation_speed is not None else math.inf
+                        for e in edges])
+    if len(owner):
+        with np.errstate(divide="ignore"):
+            speed_cap = np.minimum(speed_cap, np.minimum(limits[owner],
+                                                         turning[owner] / per_m))
     accel_cap = DEFAULT_SPEED_FRACTION ** 2 * robot.max_wheel_accel / factor
     vertex_cap = np.full(len(points), math.inf)
     if len(steps) > 1:
@@ -189,7 +222,7 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         bend = np.sqrt(np.minimum(accel_cap[:-1], accel_cap[1:]) * span / np.maximum(turn, 1e-12))
         vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
-                 accel_cap, vertex_cap)
+                 accel_cap, vertex_cap, headings)
 
 
 def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
