@@ -5,9 +5,10 @@ calibration, the measured pose and encoder velocity), stepped here one control p
 time for as long as the vehicle runs, among the obstacles of its map file if it has one (it
 collides with them as the body would; it does not plan around them). Vehicles do not see or
 collide with each other. The tracker is the MPC's (planners/control/mpc.Tracker) on the
-chain's timed reference (track.py), its heading included: where an edge turns, the MPC follows
-the turning heading over its horizon, in closed loop on the measured pose; a new reference (an order update, a pause, a cancel)
-starts from where the old reference is now, at its speed, so the wheels never see a jump.
+chain's timed reference (track.py), its heading included: where an edge turns, the MPC
+follows the turning heading over its horizon, in closed loop on the measured pose; a new
+reference (an order update, a pause, a cancel) starts from where the old reference is now, at
+its speed, so the wheels never see a jump.
 """
 
 from __future__ import annotations

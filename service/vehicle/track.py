@@ -11,7 +11,8 @@ Time parameterisation: a body velocity v along a world direction d, turning by d
 metre, needs wheel speeds of |v| (|d_x| + |d_y| + k |dtheta/ds|) / r with d in the body frame
 (kinematics.inverse: the four wheels take every sign pattern of vy and k wz): each step's
 speed cap is the wheel cap over that factor (and maxRotationSpeed over |dtheta/ds|), and its
-acceleration cap the same for the wheel acceleration, both at the MPC's share of the limits (speeds at
+acceleration cap the
+same for the wheel acceleration, both at the MPC's share of the limits (speeds at
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
 the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
 cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
