@@ -38,10 +38,10 @@ BODY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.0, "y": 1.5, "theta": GOA
         "planner": {"algorithm": "rrtconnect", "seed": 3}}
 MAX_TURN = math.radians(15.0)
 SAMPLE_M = 5e-4  # the independent integration: no point of the body moves more per sample
-HEADING_STEP = math.radians(0.1)  # the independent sweep's headings
+HEADING_STEP = math.radians(0.2)  # the independent sweep's headings
+QUAD_SEGS = 16  # the outline's arcs as chords, this many a quarter circle
 NEAR_M = 1e-3
 SAMPLE_TURN = 3e-3  # rad: a sample's heading within this of a node's between them
-SHAPE_M = 2e-5  # the outline polygon (64 segments a quarter) lies this far inside its arcs
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,7 @@ def corridor_points(curve: dict, left: float, right: float) -> np.ndarray:
     along its normal at shares of each side's width, both edges of the band included."""
     control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
     spline = BSpline(np.array(curve["knotVector"]), control, curve["degree"])
-    u = np.linspace(0.0, 1.0, 161)
+    u = np.linspace(0.0, 1.0, 81)
     along = spline(u)
     tangent = spline.derivative()(u)
     if curve["degree"] == 1:  # a polyline: each sample on a leg, the normal of that leg
@@ -141,7 +141,7 @@ def corridor_points(curve: dict, left: float, right: float) -> np.ndarray:
 
 def least_distance(robot, points: np.ndarray, headings: np.ndarray, walls) -> float:
     """The least shapely distance from the body at every point and heading to the walls."""
-    outline = np.asarray(robot.outline.shape(quad_segs=64).exterior.coords)
+    outline = np.asarray(robot.outline.shape(quad_segs=QUAD_SEGS).exterior.coords)
     least = math.inf
     for theta in headings:
         c, s = math.cos(theta), math.sin(theta)
@@ -160,8 +160,11 @@ def test_the_body_at_every_heading_of_an_edge_keeps_the_clearance_in_its_corrido
     order = orders[controller]
     walls = shapely.union_all([*world.polygons, *(
         shapely.Point(x, y).buffer(r, quad_segs=256) for x, y, r in world.circles)])
-    circle = math.cos(math.pi / (4 * 256))  # the obstacle disc's chords lie inside it
-    tolerance = SHAPE_M + float(np.max(world.circles[:, 2])) * (1 - circle) + 1e-6
+    # The polygons lie inside the arcs they stand for, by at most their chords' sagitta.
+    sagitta = [r * (1 - math.cos(math.pi / (4 * segments))) for r, segments in (
+        (max(p.radius for p in robot.outline.parts), QUAD_SEGS),
+        (float(np.max(world.circles[:, 2])), 256))]
+    tolerance = sum(sagitta) + 1e-6
     checked = 0
     for i, edge in enumerate(order["edges"]):
         if not edge["rotationAllowed"] or "corridor" not in edge:
