@@ -1,10 +1,10 @@
 """A motion that turns, exported (issue 22 item 3): the VDA 5050 order and the nav_msgs Path of
 optimal with a free heading and of the MPC following it.
 
-The plan comes from the real pipeline (validate false). Every check is made apart from the
-writer: the official schema; the schedule integrated here in closed form (tests/support
-twist_step), finely; the body as a shapely polygon at finely sampled headings against the
-obstacles as shapely polygons.
+The plan is made and exported over HTTP (the app in process, tests/conftest.py `client`;
+validate false). Every check is made apart from the writer: the official schema; the schedule
+integrated here in closed form (tests/support twist_step), finely; the body as a shapely
+polygon at finely sampled headings against the obstacles as shapely polygons.
 """
 
 from __future__ import annotations
@@ -21,10 +21,8 @@ from scipy.interpolate import BSpline
 from planners.robot import kinematics
 from service.contract.plan_request import PlanRequest
 from service.formats.motion import schedule_of
-from service.formats.nav_path import nav_msgs_path
-from service.formats.vda5050 import order_from_plan
 from service.formats.vda5050_schema import SCHEMA_DIR
-from service.planning import convert, pipeline
+from service.planning import convert
 from tests.support.geometry import twist_step, wrapped
 
 ORDER_SCHEMA = json.loads((SCHEMA_DIR / "order.schema").read_text())
@@ -45,15 +43,27 @@ SAMPLE_TURN = 3e-3  # rad: a sample's heading within this of a node's between th
 
 
 @pytest.fixture(scope="module")
-def turning():
+def turning(client):
+    """(plan, robot, world, controller -> order, controller -> nav_msgs Path): the exports as
+    the routes answer them; the robot and World rebuilt here from the request."""
     request = PlanRequest.model_validate(BODY)
     robot = convert.build_robot(request)
     world = convert.build_world(request, robot)
-    plan = pipeline.run(request)
+    answer = client.post("/v1/plans", json=BODY)
+    assert answer.status_code == 200, answer.text
+    plan = answer.json()
     assert plan["controllers"]["optimal"]["metrics"]["optimal"]["heading"] == "free"
-    orders = {c: order_from_plan(plan, c, robot=robot, world=world, order_id="o")
-              for c in (*TURNING, "direct")}
-    return plan, robot, world, orders
+    exports = {}
+    for kind, route, query in (("order", "vda5050/order", {}),
+                               ("path", "path", {"format": "nav_msgs_path"})):
+        for controller in (*TURNING, "direct"):
+            got = client.get(f"/v1/plans/{plan['id']}/{route}",
+                             params={"controller": controller, **query})
+            assert got.status_code == 200, got.text  # a turning motion is exported
+            exports[kind, controller] = got.json()
+    orders = {c: exports["order", c] for c in (*TURNING, "direct")}
+    paths = {c: exports["path", c] for c in (*TURNING, "direct")}
+    return plan, robot, world, orders, paths
 
 
 def poses(plan: dict, controller: str, robot) -> np.ndarray:
@@ -90,7 +100,7 @@ def node_samples(order: dict, track: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("controller", TURNING)
 def test_a_turning_order_is_valid_and_states_its_headings(turning, controller):
-    plan, robot, _, orders = turning
+    plan, robot, _, orders, _ = turning
     order = orders[controller]
     jsonschema.validate(order, ORDER_SCHEMA)
     nodes, edges = order["nodes"], order["edges"]
@@ -113,7 +123,7 @@ def test_a_turning_order_is_valid_and_states_its_headings(turning, controller):
 
 @pytest.mark.parametrize("controller", TURNING)
 def test_no_edge_turns_more_than_15_degrees(turning, controller):
-    plan, robot, _, orders = turning
+    plan, robot, _, orders, _ = turning
     order = orders[controller]
     track = poses(plan, controller, robot)
     at = node_samples(order, track)
@@ -139,8 +149,10 @@ def corridor_points(curve: dict, left: float, right: float) -> np.ndarray:
     return (along[:, None, :] + offsets[None, :, None] * normal[:, None, :]).reshape(-1, 2)
 
 
-def least_distance(robot, points: np.ndarray, headings: np.ndarray, walls) -> float:
-    """The least shapely distance from the body at every point and heading to the walls."""
+def least_distance(robot, points: np.ndarray, headings: np.ndarray, world) -> float:
+    """The least shapely distance from the body at every point and heading to the obstacles:
+    to the polygons, and to each disc's centre less its radius (exact for a disc)."""
+    walls = shapely.union_all(world.polygons)
     outline = np.asarray(robot.outline.shape(quad_segs=QUAD_SEGS).exterior.coords)
     least = math.inf
     for theta in headings:
@@ -148,6 +160,8 @@ def least_distance(robot, points: np.ndarray, headings: np.ndarray, walls) -> fl
         ring = outline @ np.array([[c, s], [-s, c]])
         bodies = shapely.polygons(ring[None, :, :] + points[:, None, :])
         least = min(least, float(np.min(shapely.distance(bodies, walls))))
+        for x, y, r in world.circles:
+            least = min(least, float(np.min(shapely.distance(bodies, shapely.Point(x, y)))) - r)
     return least
 
 
@@ -156,15 +170,11 @@ def test_the_body_at_every_heading_of_an_edge_keeps_the_clearance_in_its_corrido
         turning, controller):
     """At finely sampled headings between each turning edge's end thetas, the body anywhere in
     the corridor, and anywhere within allowedDeviationXY of its end nodes, keeps C."""
-    _, robot, world, orders = turning
+    _, robot, world, orders, _ = turning
     order = orders[controller]
-    walls = shapely.union_all([*world.polygons, *(
-        shapely.Point(x, y).buffer(r, quad_segs=256) for x, y, r in world.circles)])
-    # The polygons lie inside the arcs they stand for, by at most their chords' sagitta.
-    sagitta = [r * (1 - math.cos(math.pi / (4 * segments))) for r, segments in (
-        (max(p.radius for p in robot.outline.parts), QUAD_SEGS),
-        (float(np.max(world.circles[:, 2])), 256))]
-    tolerance = sum(sagitta) + 1e-6
+    # The outline's polygon lies inside the arcs it stands for, by at most their chords' sagitta.
+    radius = max(p.radius for p in robot.outline.parts)
+    tolerance = radius * (1 - math.cos(math.pi / (4 * QUAD_SEGS))) + 1e-6
     checked = 0
     for i, edge in enumerate(order["edges"]):
         if not edge["rotationAllowed"] or "corridor" not in edge:
@@ -179,14 +189,14 @@ def test_the_body_at_every_heading_of_an_edge_keeps_the_clearance_in_its_corrido
                          np.sin(np.linspace(0, 2 * math.pi, 16, endpoint=False))], axis=1)
         near = np.vstack([np.array([p["x"], p["y"]]) + p["allowedDeviationXY"] * ring
                           for p in (start, end)])
-        assert least_distance(robot, np.vstack([band, near]), headings, walls) \
+        assert least_distance(robot, np.vstack([band, near]), headings, world) \
             >= world.clearance - tolerance
         checked += 1
     assert checked >= 3
 
 
 def test_a_held_order_is_unchanged_by_the_turning_rules(turning):
-    _, _, _, orders = turning
+    _, _, _, orders, _ = turning
     order = orders["direct"]
     assert {n["nodePosition"]["theta"] for n in order["nodes"]} == {0.0}
     assert all(e["rotationAllowed"] is False and "maxRotationSpeed" not in e
@@ -195,8 +205,8 @@ def test_a_held_order_is_unchanged_by_the_turning_rules(turning):
 
 @pytest.mark.parametrize("controller", TURNING)
 def test_nav_msgs_poses_carry_the_motions_heading(turning, controller):
-    plan, robot, _, _ = turning
-    path = nav_msgs_path(plan, controller, robot=robot, heading=0.0)
+    plan, robot, _, _, paths = turning
+    path = paths[controller]
     track = poses(plan, controller, robot)
     yaws = []
     for pose in path["poses"]:
