@@ -55,6 +55,7 @@ ARC_SAMPLE_M, ARC_SAMPLES = 0.05, 24
 COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are deep inside others
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
 CONE_TOLERANCE = 1e-9  # (a sine) a tangent along an offset edge lies on both cones' borders
+CONE_SCREEN = 1e-6  # (radians) the screen before the cone test is this much wider
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
@@ -218,26 +219,35 @@ class Tangents:
     angle_b: np.ndarray
 
 
-def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi) -> list[Tangents]:
-    """For each pair (a, b) and each pair of senses (start and goal, the first and last
-    circle, ccw only), the bitangent leaving a with sense sa and reaching b with sense sb,
-    kept if it exists, touches both cones and stays in the bounds (cheapest tests first)."""
+def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi, point) -> list[Tangents]:
+    """For each pair (a, b) and each pair of senses (a `point` circle, the start or the goal,
+    ccw only), the bitangent leaving a with sense sa and reaching b with sense sb, kept if it
+    exists, touches both cones and stays in the bounds (cheapest tests first)."""
     centre, radius = circles.centre, circles.radius
-    last = len(radius) - 1
     d = centre[b] - centre[a]
     dist = np.hypot(d[:, 0], d[:, 1])
     a, b, d, dist = a[dist > 0], b[dist > 0], d[dist > 0], dist[dist > 0]
     ux, uy = d[:, 0] / dist, d[:, 1] / dist
     ra, rb = radius[a], radius[b]
+    # A screen before the tangents: a tangent's normal is within delta of the direction
+    # a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that direction must lie
+    # in each end's cone widened by delta.
+    heading = np.arctan2(uy, ux)
+    delta = np.arcsin(np.minimum((ra + rb) / dist, 1.0)) + CONE_SCREEN
+    sides = {}
+    for end, c in (("a", a), ("b", b)):
+        for sense in (1.0, -1.0):
+            sides[end, sense] = np.mod(heading - sense * math.pi / 2 - circles.cone_start[c]
+                                       + delta, TWO_PI) <= circles.cone_span[c] + 2 * delta
     out = []
     for sa in (1.0, -1.0):
         for sb in (1.0, -1.0):
             cos = (sa * ra - sb * rb) / dist
-            keep = np.abs(cos) <= 1.0
+            keep = (np.abs(cos) <= 1.0) & sides["a", sa] & sides["b", sb]
             if sa < 0:
-                keep &= a != 0
+                keep &= ~point[a]
             if sb < 0:
-                keep &= b != last
+                keep &= ~point[b]
             rows = np.flatnonzero(keep)
             cos = cos[rows]
             sin = -np.sqrt(1.0 - cos * cos)
@@ -259,139 +269,291 @@ def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi) -> list[Tangent
     return out
 
 
-def _all_tangents(world: World, circles: Circles, start, goal) -> tuple[Tangents, Circles]:
-    """Circles 0 (start) and n-1 (goal) are points; the rest are the exposed vertex circles.
-    The clear tangents between them, start and goal with one sense only."""
-    keep = _exposed(world, circles)
-    every = Circles(np.vstack([start, circles.centre[keep], goal]),
-                    np.concatenate([[0.0], circles.radius[keep], [0.0]]),
-                    np.concatenate([[0.0], circles.cone_start[keep], [0.0]]),
-                    np.concatenate([[TWO_PI], circles.cone_span[keep], [TWO_PI]]))
-    n = len(every.radius)
-    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-    i, j = np.triu_indices(n, k=1)
-    keep = (i != 0) | (j != n - 1)  # not start-goal: the straight line was tried first
-    i, j = i[keep], j[keep]
-    parts, edges = [], _cone_edges(every)
-    for first in range(0, len(i), PAIR_CHUNK):
-        parts += _tangents(every, edges, i[first:first + PAIR_CHUNK],
-                           j[first:first + PAIR_CHUNK], lo, hi)
-    found = Tangents(*(np.concatenate([getattr(p, f) for p in parts])
-                       for f in Tangents.__dataclass_fields__))
+def _joined(parts: list[Tangents]) -> Tangents:
+    return Tangents(*(np.concatenate([getattr(p, f) for p in parts])
+                      for f in Tangents.__dataclass_fields__))
+
+
+def _screened(world: World, found: Tangents) -> Tangents:
+    """The tangents not proven blocked: both tangent points outside the union drawn inside the
+    pieces and the segment not crossing it. The World's exact test (_clear) is left to the
+    search, which asks it only for the tangents of a path it found (on the 300-rack bench
+    world every one of the 128 269 tangents these screens kept was clear)."""
     union = _inner(world)[0]
     clear = ~shapely.contains_xy(union, found.pa[:, 0], found.pa[:, 1])
     clear &= ~shapely.contains_xy(union, found.pb[:, 0], found.pb[:, 1])
     rows = np.flatnonzero(clear)
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     rows = rows[~shapely.intersects(union, lines)]
-    clear[:] = False
-    clear[rows[_clear(world, found.pa[rows], found.pb[rows])]] = True
-    return Tangents(*(getattr(found, f)[clear] for f in Tangents.__dataclass_fields__)), every
+    return Tangents(*(getattr(found, f)[rows] for f in Tangents.__dataclass_fields__))
 
 
-class Graph:
-    """Nodes: each tangent end in each sense (4 per tangent: 4t + 2 end + flipped). Edges: the
-    tangent itself (both ways) and the arcs between consecutive nodes of a circle and sense."""
+def _pair_tangents(world: World, circles: Circles, i: np.ndarray, j: np.ndarray,
+                   point: np.ndarray) -> Tangents:
+    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time."""
+    lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+    edges = _cone_edges(circles)
+    return _joined([_screened(world, _joined(_tangents(
+        circles, edges, i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK], lo, hi,
+        point))) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
 
-    def __init__(self, world: World, tangents: Tangents, circles: Circles):
-        self.world, self.tangents, self.circles = world, tangents, circles
-        count = len(tangents.a)
-        self.size = 4 * count
-        self.circle = np.empty(self.size, dtype=int)
-        self.sense = np.empty(self.size)
-        self.angle = np.empty(self.size)
-        self.point = np.empty((self.size, 2))
-        for end, (c, s, ang, p) in enumerate(((tangents.a, tangents.sa, tangents.angle_a,
-                                               tangents.pa),
-                                              (tangents.b, tangents.sb, tangents.angle_b,
-                                               tangents.pb))):
-            for flip in (0, 1):
-                rows = 4 * np.arange(count) + 2 * end + flip
-                self.circle[rows], self.angle[rows], self.point[rows] = c, ang, p
-                self.sense[rows] = -s if flip else s
-        self.length = np.linalg.norm(tangents.pb - tangents.pa, axis=1)
-        self.next_on_arc = np.full(self.size, -1)
-        self.arc_length = np.zeros(self.size)
-        self._chain()
-        order = np.argsort(self.circle, kind="stable")
-        cut = np.searchsorted(self.circle[order], np.arange(len(circles.radius) + 1))
-        self.on_circle = [order[cut[c]:cut[c + 1]] for c in range(len(circles.radius))]
-        self.blocked: set[int] = set()  # arcs (by their first node) the exact check refused
-        self.checked: dict[int, bool] = {}
 
-    def _chain(self) -> None:
-        """next_on_arc[u]: the node after u on its circle in its sense (-1 past the cone)."""
-        circles = self.circles
-        inner = (self.circle != 0) & (self.circle != len(circles.radius) - 1)
-        nodes = np.flatnonzero(inner)
-        rel = np.mod(self.angle[nodes] - circles.cone_start[self.circle[nodes]] + CONE_TOLERANCE,
-                     TWO_PI)
-        order = np.lexsort((rel * self.sense[nodes], self.sense[nodes], self.circle[nodes]))
-        nodes, rel = nodes[order], rel[order]
-        same = (self.circle[nodes[:-1]] == self.circle[nodes[1:]]) & (
-            self.sense[nodes[:-1]] == self.sense[nodes[1:]])
-        src, dst = nodes[:-1][same], nodes[1:][same]
-        step = np.abs(rel[1:][same] - rel[:-1][same])
-        self.next_on_arc[src] = dst
-        self.arc_length[src] = circles.radius[self.circle[src]] * step
-        full = circles.cone_span[self.circle[nodes]] >= TWO_PI - 1e-12
-        # full circles (point cores) wrap: the last node of a circle and sense leads to its first
-        last = np.flatnonzero(np.concatenate([~same, [True]]) & full)
-        begin = np.concatenate([[0], np.flatnonzero(~same) + 1])
-        first_of = np.repeat(begin, np.diff(np.concatenate([begin, [len(nodes)]])))
-        for k in last:
-            f = first_of[k]
-            if f != k:
-                self.next_on_arc[nodes[k]] = nodes[f]
-                self.arc_length[nodes[k]] = circles.radius[self.circle[nodes[k]]] * (
-                    TWO_PI - abs(rel[k] - rel[f]))
+def _all_pairs(n: int):
+    """Every pair i < j of n circles, about PAIR_CHUNK pairs a chunk (rows of the triangle)."""
+    if n < 2:
+        yield np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    i0 = 0
+    while i0 < n - 1:
+        i1 = i0 + 1
+        count = n - 1 - i0
+        while i1 < n - 1 and count + (n - 1 - i1) <= PAIR_CHUNK:
+            count += n - 1 - i1
+            i1 += 1
+        rows = np.arange(i0, i1)
+        width = n - 1 - rows
+        i = np.repeat(rows, width)
+        j = np.arange(len(i)) - np.repeat(np.cumsum(width) - width, width) + i + 1
+        yield i, j
+        i0 = i1
 
-    def _check_circle(self, c: int) -> None:
+
+def _node_arrays(t: Tangents) -> tuple[np.ndarray, ...]:
+    """Nodes: each tangent end in each sense (4 per tangent: 4t + 2 end + flipped): their
+    circle, sense, angle and point."""
+    count = len(t.a)
+    circle, sense = np.empty(4 * count, dtype=int), np.empty(4 * count)
+    angle, point = np.empty(4 * count), np.empty((4 * count, 2))
+    for end, (c, s, ang, p) in enumerate(((t.a, t.sa, t.angle_a, t.pa),
+                                          (t.b, t.sb, t.angle_b, t.pb))):
+        for flip in (0, 1):
+            rows = 4 * np.arange(count) + 2 * end + flip
+            circle[rows], angle[rows], point[rows] = c, ang, p
+            sense[rows] = -s if flip else s
+    return circle, sense, angle, point
+
+
+def _arc_key(circles: Circles, circle, sense, angle) -> tuple[np.ndarray, np.ndarray]:
+    """A node's place on its circle in its sense: v (its angle from the cone's start, signed
+    by the sense, so a chain runs by increasing v) and a key ordering (circle, sense, v)."""
+    v = sense * np.mod(angle - circles.cone_start[circle] + CONE_TOLERANCE, TWO_PI)
+    return v, 2 * circle + (sense > 0) + (v + TWO_PI) / (2 * TWO_PI)
+
+
+def _circle_list(radius_of_node, v_from, v_to, full) -> np.ndarray:
+    """Arc lengths from node to node along a chain (a full circle wraps past 2 pi)."""
+    step = v_to - v_from
+    return radius_of_node * np.where(full & (step < 0), step + TWO_PI, step)
+
+
+class Static:
+    """The graph of a world without start and goal, built once per clearance and bounds and
+    kept in the World's memo (a stored map's World is cached per worker, so its graph is too):
+    the exposed circles, the screened bitangents between them, their nodes chained along each
+    circle, and what the searches learnt (tangents the exact test passed or refused, arcs
+    screened)."""
+
+    def __init__(self, world: World):
+        circles = _vertex_circles(world)
+        keep = _exposed(world, circles)
+        circles = Circles(circles.centre[keep], circles.radius[keep], circles.cone_start[keep],
+                          circles.cone_span[keep])
+        n = len(circles.radius)
+        self.world, self.circles = world, circles
+        self.full = circles.cone_span >= TWO_PI - 1e-12
+        point = np.zeros(n, dtype=bool)
+        self.tangents = _joined([_pair_tangents(world, circles, i, j, point)
+                                 for i, j in _all_pairs(n)])
+        self.length = np.linalg.norm(self.tangents.pb - self.tangents.pa, axis=1)
+        self.circle, self.sense, self.angle, self.point = _node_arrays(self.tangents)
+        self.size = len(self.circle)
+        self.v, key = _arc_key(circles, self.circle, self.sense, self.angle)
+        self.order = np.argsort(key, kind="stable")
+        self.key = key[self.order]
+        self.next_on_arc, self.arc_length = self._chain()
+        cut = np.searchsorted(self.circle[self.order], np.arange(n + 1))
+        self.on_circle = [self.order[cut[c]:cut[c + 1]] for c in range(n)]
+        self.state = bytearray(len(self.length))  # per tangent: 0 untested, 1 clear, 2 blocked
+        self.checked: dict[int, bool] = {}  # arcs (by their first node) screened
+        self.lists = (self.circle.tolist(), self.next_on_arc.tolist(), self.arc_length.tolist(),
+                      self.length.tolist(), self.point[:, 0].tolist(), self.point[:, 1].tolist())
+
+    def _chain(self) -> tuple[np.ndarray, np.ndarray]:
+        """next_on_arc[u]: the node after u on its circle in its sense (-1 past the cone; a
+        full circle, a point core, wraps), and the arc's length."""
+        nodes, key = self.order, self.key
+        after, arc = np.full(self.size, -1), np.zeros(self.size)
+        if not self.size:
+            return after, arc
+        group = np.floor(key).astype(int)
+        same = group[:-1] == group[1:]
+        after[nodes[:-1][same]] = nodes[1:][same]
+        begin = np.concatenate([[0], np.flatnonzero(~same) + 1]).astype(int)
+        end = np.concatenate([begin[1:], [len(nodes)]]) - 1
+        wrap = self.full[self.circle[nodes[end]]] & (begin != end)
+        after[nodes[end[wrap]]] = nodes[begin[wrap]]
+        src = np.flatnonzero(after >= 0)
+        arc[src] = _circle_list(self.circles.radius[self.circle[src]], self.v[src],
+                                self.v[after[src]], self.full[self.circle[src]])
+        return after, arc
+
+    def check_circle(self, c: int) -> None:
         """Screen every arc of circle c at once (samples inside the bounds and outside the
         union drawn inside the pieces); the polyline is checked exactly later."""
         nodes = self.on_circle[c]
         nodes = nodes[self.next_on_arc[nodes] >= 0]
-        if not len(nodes):
-            return
-        ends = self.next_on_arc[nodes]
-        radius, centre = self.circles.radius[c], self.circles.centre[c]
-        sense = self.sense[nodes]
-        sweep = sense * np.mod(sense * (self.angle[ends] - self.angle[nodes]), TWO_PI)
-        count = np.clip(np.ceil(np.abs(sweep) * radius / ARC_SAMPLE_M).astype(int) + 1, 2,
-                        ARC_SAMPLES)
-        owner = np.repeat(np.arange(len(nodes)), count)
-        step = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
-        angle = self.angle[nodes][owner] + sweep[owner] * step / (count[owner] - 1)
-        x, y = centre[0] + radius * np.cos(angle), centre[1] + radius * np.sin(angle)
-        world = self.world
-        bad = shapely.contains_xy(_inner(world)[0], x, y)
-        bad |= (x < world.bounds_min[0]) | (x > world.bounds_max[0])
-        bad |= (y < world.bounds_min[1]) | (y > world.bounds_max[1])
-        ok = np.ones(len(nodes), dtype=bool)
-        ok[owner[bad]] = False
-        self.checked.update(zip(nodes.tolist(), ok.tolist(), strict=True))
+        if len(nodes):
+            ok = _arcs_clear(self.world, self.circles.centre[c], self.circles.radius[c],
+                             self.angle[nodes], self.sense[nodes] * self.arc_length[nodes]
+                             / self.circles.radius[c])
+            self.checked.update(zip(nodes.tolist(), ok.tolist(), strict=True))
 
-    def arc_clear(self, u: int) -> bool:
+
+def _arcs_clear(world: World, centre, radius: float, angle: np.ndarray,
+                sweep: np.ndarray) -> np.ndarray:
+    """Whether each arc (from `angle`, turning by `sweep`) of the circle lies in the bounds
+    and outside the union drawn inside the pieces, at samples ARC_SAMPLE_M apart (at most
+    ARC_SAMPLES): a screen, the polyline round it is checked exactly."""
+    count = np.clip(np.ceil(np.abs(sweep) * radius / ARC_SAMPLE_M).astype(int) + 1, 2,
+                    ARC_SAMPLES)
+    owner = np.repeat(np.arange(len(angle)), count)
+    step = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
+    at = angle[owner] + sweep[owner] * step / (count[owner] - 1)
+    x, y = centre[0] + radius * np.cos(at), centre[1] + radius * np.sin(at)
+    bad = shapely.contains_xy(_inner(world)[0], x, y)
+    bad |= (x < world.bounds_min[0]) | (x > world.bounds_max[0])
+    bad |= (y < world.bounds_min[1]) | (y > world.bounds_max[1])
+    ok = np.ones(len(angle), dtype=bool)
+    ok[owner[bad]] = False
+    return ok
+
+
+def static_graph(world: World) -> Static:
+    """The world's Static graph, from its memo (per clearance and bounds)."""
+    key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
+    if key not in world.memo:
+        world.memo[key] = Static(world)
+    return world.memo[key]
+
+
+class Graph:
+    """One query on a Static graph: the tangents from the start and to the goal (circles n and
+    n + 1) added, their nodes placed between the static nodes of their circles (an arc from
+    the static node before them: `extra`), the rest shared with the Static graph."""
+
+    def __init__(self, static: Static, start: np.ndarray, goal: np.ndarray):
+        world, s = static.world, static.circles
+        n = len(s.radius)
+        self.static, self.world = static, world
+        self.circles = Circles(np.vstack([s.centre, start, goal]),
+                               np.concatenate([s.radius, [0.0, 0.0]]),
+                               np.concatenate([s.cone_start, [0.0, 0.0]]),
+                               np.concatenate([s.cone_span, [TWO_PI, TWO_PI]]))
+        ends = np.arange(n)
+        point = np.concatenate([np.zeros(n, dtype=bool), [True, True]])
+        query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends]),
+                               np.concatenate([ends, np.full(n, n + 1)]), point)
+        base = static.size // 4
+        self.tangents = _joined([static.tangents, query])
+        self.length = np.concatenate([static.length, np.linalg.norm(query.pb - query.pa, axis=1)])
+        circle, sense, angle, point_ = _node_arrays(query)
+        self.v = np.concatenate([static.v, _arc_key(self.circles, circle, sense, angle)[0]])
+        self.circle = np.concatenate([static.circle, circle])
+        self.sense = np.concatenate([static.sense, sense])
+        self.angle = np.concatenate([static.angle, angle])
+        self.point = np.vstack([static.point, point_])
+        self.size = len(self.circle)
+        # the query's nodes on circles: arrivals from the start, departures to the goal
+        rows = 4 * np.arange(len(query.a))
+        nodes = base * 4 + np.concatenate([rows[query.a == n] + 2, rows[query.b == n + 1]])
+        after, arc, self.extra = self._place(nodes)
+        self.start_tangents = base + np.flatnonzero(query.a == n)
+        self.goal_circle = n + 1
+        self.blocked: set[int] = set()  # arcs (by their first node) the exact check refused
+        self.checked: dict[tuple[int, int], bool] = {}  # arcs through query nodes, screened
+        self.state = static.state + bytearray(len(query.a))
+        lists = static.lists
+        self.lists = (lists[0] + circle.tolist(), lists[1] + after, lists[2] + arc,
+                      self.length.tolist(), lists[4] + point_[:, 0].tolist(),
+                      lists[5] + point_[:, 1].tolist())
+
+    def _place(self, nodes: np.ndarray) -> tuple[list, list, dict]:
+        """Chain the query's nodes into their circles: each one's successor and arc length
+        (lists over the query's node rows) and, per static node followed by query nodes, the
+        first of them with the arc to it (so a path may leave a circle for the goal between
+        two static nodes). On a full circle the stretch before its first static node is the
+        one after its last."""
+        static, base = self.static, self.static.size
+        after, arc = [-1] * (self.size - base), [0.0] * (self.size - base)
+        extra: dict[int, list] = {}
+        if not len(nodes):
+            return after, arc, extra
+        circle, v = self.circle[nodes], self.v[nodes]
+        full, radius = static.full[circle], static.circles.radius[circle]
+        group = 2 * circle + (self.sense[nodes] > 0)
+        key = group + (v + TWO_PI) / (2 * TWO_PI)
+        place = np.searchsorted(static.key, key)
+        first = np.searchsorted(static.key, group)
+        last = np.searchsorted(static.key, group + 1)  # the group's static nodes: first..last-1
+        wrap = full & (place == first) & (last > first)
+        place = np.where(wrap, last, place)
+        order = np.lexsort((v + wrap * TWO_PI, place, group))
+        nodes, v, group, place = nodes[order], v[order], group[order], place[order]
+        first, last, full, radius = first[order], last[order], full[order], radius[order]
+        ranked = np.concatenate([static.order, [-1]])  # index len(order): none
+        has = last > first
+        succ = np.where(place < last, ranked[place], np.where(full & has, ranked[first], -1))
+        pred = np.where(place > first, ranked[place - 1], -1)
+        same = np.concatenate([(group[1:] == group[:-1]) & (place[1:] == place[:-1]), [False]])
+        head = np.concatenate([[True], ~same[:-1]])
+        head_of = np.maximum.accumulate(np.where(head, np.arange(len(nodes)), 0))
+        nxt = np.where(same, np.roll(nodes, -1), succ)
+        # a circle and sense without static nodes: its query nodes chain (a full one wraps)
+        loop = ~has & full & ~same & (head_of != np.arange(len(nodes)))
+        nxt = np.where(loop, nodes[head_of], nxt)
+        lengths = _circle_list(radius, v, self.v[np.maximum(nxt, 0)], full)
+        for u, w, length in zip((nodes - base).tolist(), nxt.tolist(), lengths.tolist(),
+                                strict=True):
+            if w >= 0:
+                after[u], arc[u] = w, length
+        lead = head & (pred >= 0)
+        to = _circle_list(radius, self.v[np.maximum(pred, 0)], v, full)
+        for p, u, length in zip(pred[lead].tolist(), nodes[lead].tolist(), to[lead].tolist(),
+                                strict=True):
+            extra.setdefault(p, []).append((u, length))
+        return after, arc, extra
+
+    def arc_clear(self, u: int, v: int) -> bool:
+        """The arc from node u to node v (on one circle, in u's sense) screened: a static arc
+        from the Static graph's record, one through query nodes sampled here."""
         if u in self.blocked:
             return False
-        if u not in self.checked:
-            self._check_circle(int(self.circle[u]))
-        return self.checked[u]
+        static = self.static
+        if u < static.size and v == static.lists[1][u]:
+            if u not in static.checked:
+                static.check_circle(int(static.circle[u]))
+            return static.checked[u]
+        if (u, v) not in self.checked:
+            c = int(self.circle[u])
+            radius = float(self.circles.radius[c])
+            sweep = self.sense[u] * _circle_list(radius, self.v[u], self.v[v],
+                                                 bool(static.full[c])) / radius
+            self.checked[(u, v)] = bool(_arcs_clear(self.world, self.circles.centre[c], radius,
+                                                    self.angle[u:u + 1], np.array([sweep]))[0])
+        return self.checked[(u, v)]
 
-    def search(self, goal: np.ndarray) -> list[int] | None:
-        """A* from the start's tangents to any tangent reaching the goal; the node sequence."""
-        t = self.tangents
-        goal_circle = len(self.circles.radius) - 1
-        ahead = np.hypot(*(self.point - goal).T).tolist()  # the heuristic, per node
-        circle, after = self.circle.tolist(), self.next_on_arc.tolist()
-        arc, length = self.arc_length.tolist(), self.length.tolist()
+    def search(self, goal: np.ndarray) -> tuple[list[int], float] | None:
+        """A* from the start's tangents to any tangent reaching the goal, skipping tangents
+        the exact test refused: the node sequence and its length."""
+        circle, after, arc, length, px, py = self.lists
+        gx, gy = float(goal[0]), float(goal[1])
+        goal_circle, extra, state = self.goal_circle, self.extra, self.state
         g = [math.inf] * self.size
         previous = [-1] * self.size
         heap = []
-        for k in np.flatnonzero(t.a == 0).tolist():
+        for k in self.start_tangents.tolist():
             u = 4 * k + 2  # the tangent's far end, reached from the start
             g[u] = length[k]
-            heap.append((g[u] + ahead[u], u))
+            heap.append((g[u] + math.hypot(px[u] - gx, py[u] - gy), u))
         heapq.heapify(heap)
         closed = bytearray(self.size)
         while heap:
@@ -400,20 +562,32 @@ class Graph:
                 continue
             closed[u] = 1
             if circle[u] == goal_circle:
-                return self._trace(previous, u)
-            v = after[u]
-            if v >= 0 and g[u] + arc[u] < g[v] and self.arc_clear(u):
-                g[v] = g[u] + arc[u]
-                previous[v] = u
-                heapq.heappush(heap, (g[v] + ahead[v], v))
-            if u % 4 in (0, 3):  # u departs along its tangent (forward from a, back from b)
+                return self._trace(previous, u), g[u]
+            steps = [(after[u], arc[u])] if after[u] >= 0 else []
+            steps += extra.get(u, ())
+            if u % 4 in (0, 3) and state[u // 4] != 2:  # u departs along its tangent
                 k = u // 4
-                v = 4 * k + 2 if u % 4 == 0 else 4 * k + 1
-                if g[u] + length[k] < g[v]:
-                    g[v] = g[u] + length[k]
+                steps.append((4 * k + 2 if u % 4 == 0 else 4 * k + 1, length[k]))
+            for v, d in steps:
+                if g[u] + d < g[v] and (v // 4 == u // 4 or self.arc_clear(u, v)):
+                    g[v] = g[u] + d
                     previous[v] = u
-                    heapq.heappush(heap, (g[v] + ahead[v], v))
+                    heapq.heappush(heap, (g[v] + math.hypot(px[v] - gx, py[v] - gy), v))
         return None
+
+    def confirm(self, nodes: list[int]) -> bool:
+        """The World's exact test for the path's tangents not tested yet (what it learns is
+        kept in the Static graph); whether all of them are clear."""
+        tangents = {u // 4 for u, v in zip(nodes[:-1], nodes[1:], strict=True)
+                    if u // 4 == v // 4} | {nodes[0] // 4}
+        untested = np.array(sorted(k for k in tangents if self.state[k] == 0), dtype=int)
+        if len(untested):
+            clear = _clear(self.world, self.tangents.pa[untested], self.tangents.pb[untested])
+            for k, ok in zip(untested.tolist(), clear.tolist(), strict=True):
+                self.state[k] = 1 if ok else 2
+            count = len(self.static.state)
+            self.static.state[:] = self.state[:count]
+        return all(self.state[k] == 1 for k in tangents)
 
     @staticmethod
     def _trace(previous: list[int], u: int) -> list[int]:
@@ -462,23 +636,22 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     if apart(world, start, goal):
         return None
-    tangents, circles = _all_tangents(world, _vertex_circles(world), start, goal)
-    graph = Graph(world, tangents, circles)
+    graph = Graph(static_graph(world), start, goal)
     refine: dict[tuple[int, int], int] = {}
     for _ in range(max(1, searches)):
         if check is not None:
             check()
-        nodes = graph.search(goal)
-        if nodes is None:
+        found = graph.search(goal)
+        while found is not None and not graph.confirm(found[0]):
+            found = graph.search(goal)  # each round drops a tangent the exact test refused
+        if found is None:
             return None
-        length, runs, entry = float(graph.length[nodes[0] // 4]), [], nodes[0]
+        nodes, length = found
+        runs, entry = [], nodes[0]
         for u, v in zip(nodes[:-1], nodes[1:], strict=True):
             if u // 4 == v // 4:  # along a tangent
                 runs.append((entry, u))
-                length += graph.length[v // 4]
                 entry = v
-            else:
-                length += graph.arc_length[u]
         counts, corners = _circumscribed(graph, runs, (ARC_TARGET - 1) * length,
                                          np.array([refine.get(r, 1) for r in runs], dtype=int))
         points = np.vstack([start, *corners, goal])
