@@ -171,20 +171,35 @@ def _clear(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return clear
 
 
-def _exposed(world: World, circles: Circles) -> np.ndarray:
-    """False for the circles whose cone arc is proven to lie inside the pieces' union: every
-    sample of it (at most COVER_SAMPLE_M apart) is that far inside (_inner)."""
+def _exposed(world: World, circles: Circles) -> Circles:
+    """The circles whose cone arc is not proven to lie inside the pieces' union, each cone cut
+    down to the stretch that may be free: samples at most COVER_SAMPLE_M apart, a sample that
+    far inside the union (_inner) covers the arc up to its neighbours, so the free part lies
+    between the neighbours of the first and last uncovered samples. A tangent point outside it
+    lies inside the union (the screen would refuse it later); so the cone test refuses it."""
     arc = circles.radius * circles.cone_span
     counts = np.maximum(2, np.ceil(arc / COVER_SAMPLE_M).astype(int) + 1)
+    begin = np.cumsum(counts) - counts
     owner = np.repeat(np.arange(len(arc)), counts)
-    step = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    step = np.arange(len(owner)) - begin[owner]
     angle = circles.cone_start[owner] + circles.cone_span[owner] * step / (counts[owner] - 1)
     x = circles.centre[owner, 0] + circles.radius[owner] * np.cos(angle)
     y = circles.centre[owner, 1] + circles.radius[owner] * np.sin(angle)
     covered = shapely.contains_xy(_inner(world)[1], x, y)
     exposed = np.zeros(len(arc), dtype=bool)
     exposed[owner[~covered]] = True
-    return exposed
+    low = np.minimum.reduceat(np.where(covered, counts[owner], step), begin) - 1
+    high = np.maximum.reduceat(np.where(covered, -1, step), begin) + 1
+    full = circles.cone_span >= TWO_PI - 1e-12
+    # a full circle keeps its whole cone when its free part may wrap past its start
+    whole = full & ((low < 0) | (high > counts - 1))
+    low = np.where(whole, 0, np.maximum(low, 0))
+    high = np.where(whole, counts - 1, np.minimum(high, counts - 1))
+    step_angle = circles.cone_span / (counts - 1)
+    start = circles.cone_start + low * step_angle
+    span = np.where(whole, circles.cone_span, (high - low) * step_angle)
+    return Circles(circles.centre[exposed], circles.radius[exposed], start[exposed],
+                   span[exposed])
 
 
 def _cone_edges(circles: Circles) -> np.ndarray:
@@ -353,10 +368,7 @@ class Static:
     screened)."""
 
     def __init__(self, world: World):
-        circles = _vertex_circles(world)
-        keep = _exposed(world, circles)
-        circles = Circles(circles.centre[keep], circles.radius[keep], circles.cone_start[keep],
-                          circles.cone_span[keep])
+        circles = _exposed(world, _vertex_circles(world))
         n = len(circles.radius)
         self.world, self.circles = world, circles
         self.full = circles.cone_span >= TWO_PI - 1e-12
