@@ -20,7 +20,7 @@ from planners.errors import InvalidParameter, MecaplanError, PlanningError
 from planners.geometry.polyline import Polyline, path_length
 from planners.geometry.world import World
 from planners.paths.grid_route import cell_size, grid_routes
-from planners.paths.tangent_graph import Unmended, geodesic
+from planners.paths.tangent_graph import Unmended, geodesic, prepared
 from planners.paths.tightening import shortcut, tighten
 from planners.paths.vertex_merge import merge_vertices
 
@@ -52,8 +52,9 @@ SIMPLIFY_CHECKS = 2000  # termination checks OMPL's path simplifier may spend (a
 DEFAULT_TIME_LIMIT_S = 10.0  # the deadline: passing it is a TIMEOUT, never a different answer
 # Above this many obstacle pieces auto picks the route on a grid of the free space
 # (planners/paths/grid_route.py) and tightens it, instead of the exact tangent graph, whose
-# tangents grow with the square of the core vertices. The grid may miss a passage narrower
-# than a few cells: then NO_VALID_PATH says so.
+# tangents grow with the square of the core vertices, unless the world's tangent graph is
+# already built (a stored map's, cached per worker: service/planning/pipeline.py). The grid
+# may miss a passage narrower than a few cells: then NO_VALID_PATH says so.
 GRID_ABOVE_PIECES = 500
 ROUTE_PULLED_SLACK = 1.02
 
@@ -230,7 +231,7 @@ def _auto(world: World, start, goal, searches: int, seed: int, deadline: Deadlin
     optimum length or None.) Measured on bench/planning.py: see docs/benchmarks.md."""
     if world.segment_clear(start, goal):
         return np.array([start, goal]), "straight", float(np.linalg.norm(goal - start))
-    if len(world.pieces) > GRID_ABOVE_PIECES:
+    if len(world.pieces) > GRID_ABOVE_PIECES and not prepared(world):
         routes = grid_routes(world, start, goal)
         if not routes:
             raise PlanningError(f"no route on the free-space grid of {len(world.pieces)} pieces "

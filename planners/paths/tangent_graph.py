@@ -79,10 +79,10 @@ class Circles:
     cone_span: np.ndarray
 
 
-def _vertex_circles(world: World) -> Circles:
-    """Every vertex of every grown piece's core, with its normal cone (vectorised over all
-    cores: a ring's closing point dropped, clockwise rings reversed)."""
-    cores = world.cores
+def _vertex_circles(cores: np.ndarray, radii: np.ndarray) -> Circles:
+    """Every vertex of every grown piece's core (circle radius: its piece's `radii`), with its
+    normal cone (vectorised over all cores: a ring's closing point dropped, clockwise rings
+    reversed)."""
     if not len(cores):
         return Circles(np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
     coords, owner = shapely.get_coordinates(cores, return_index=True)
@@ -108,36 +108,60 @@ def _vertex_circles(world: World) -> Circles:
     single = size == 1
     start = np.where(single, 0.0, before)
     span = np.where(single, TWO_PI, np.mod(normal - before, TWO_PI))
-    return Circles(points, (world.radii + world.clearance)[owner], start, span)
+    return Circles(points, radii[owner], start, span)
 
 
-def _inner(world: World) -> tuple:
+def _inner(world: World) -> list[tuple]:
     """The union of the grown pieces drawn a hair *inside* their true outline (a chord of a
     GEOS buffer lies inside its arc), and that union eroded by COVER_SAMPLE_M: a point in the
     first is surely blocked, a sample in the second has its whole COVER_SAMPLE_M disc
-    blocked. Both prepared, memoised per clearance."""
+    blocked. Both prepared, memoised per clearance, in layers: a World with obstacles added
+    to a base World (a stored map's) has its base's layers and one of the added pieces, so
+    the map's union is drawn once (a point or line meets the union if it meets a layer; an
+    erosion per layer covers less than the whole union's, which only keeps more circles)."""
     key = ("inner", world.clearance)
     if key not in world.memo:
-        if not len(world.radii):
-            world.memo[key] = (shapely.Polygon(), shapely.Polygon())
+        base = world.base
+        if base is not None:
+            own = len(base.radii)
+            world.memo[key] = _inner(base.with_clearance(world.clearance)) + [
+                _layer(world.cores[own:], world.radii[own:] + world.clearance)]
         else:
-            reach = np.maximum(world.radii + world.clearance - INSIDE_M, 0.0)
-            union = shapely.union_all(shapely.buffer(world.cores, reach, quad_segs=INNER_QUAD))
-            eroded = union.buffer(-COVER_SAMPLE_M, quad_segs=INNER_QUAD)
-            shapely.prepare(union)
-            shapely.prepare(eroded)
-            world.memo[key] = (union, eroded)
+            world.memo[key] = [_layer(world.cores, world.radii + world.clearance)]
     return world.memo[key]
+
+
+def _layer(cores: np.ndarray, grow: np.ndarray) -> tuple:
+    if not len(cores):
+        return shapely.Polygon(), shapely.Polygon()
+    union = shapely.union_all(shapely.buffer(cores, np.maximum(grow - INSIDE_M, 0.0),
+                                             quad_segs=INNER_QUAD))
+    eroded = union.buffer(-COVER_SAMPLE_M, quad_segs=INNER_QUAD)
+    shapely.prepare(union)
+    shapely.prepare(eroded)
+    return union, eroded
+
+
+def _inside(world: World, x: np.ndarray, y: np.ndarray, eroded: bool = False) -> np.ndarray:
+    """Whether each point lies in the union drawn inside the pieces (or in its erosion)."""
+    out = np.zeros(np.shape(x), dtype=bool)
+    for layer in _inner(world):
+        out |= shapely.contains_xy(layer[int(eroded)], x, y)
+    return out
 
 
 def apart(world: World, start, goal) -> bool:
     """Whether start and goal lie in different parts of the bounds minus the union drawn
     inside the pieces (_inner): that region holds the whole free space, so this proves them
-    disconnected, before any graph is built."""
-    key = ("free parts", world.clearance)
+    disconnected, before any graph is built. Not tried on a World with added obstacles (its
+    union is in layers): there the search proves it."""
+    layers = _inner(world)
+    if len(layers) > 1:
+        return False
+    key = ("free parts", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
         box = shapely.box(*world.bounds_min, *world.bounds_max)
-        parts = shapely.get_parts(box.difference(_inner(world)[0]))
+        parts = shapely.get_parts(box.difference(layers[0][0]))
         shapely.prepare(parts)
         world.memo[key] = parts
     parts = world.memo[key]
@@ -185,7 +209,7 @@ def _exposed(world: World, circles: Circles) -> Circles:
     angle = circles.cone_start[owner] + circles.cone_span[owner] * step / (counts[owner] - 1)
     x = circles.centre[owner, 0] + circles.radius[owner] * np.cos(angle)
     y = circles.centre[owner, 1] + circles.radius[owner] * np.sin(angle)
-    covered = shapely.contains_xy(_inner(world)[1], x, y)
+    covered = _inside(world, x, y, eroded=True)
     exposed = np.zeros(len(arc), dtype=bool)
     exposed[owner[~covered]] = True
     low = np.minimum.reduceat(np.where(covered, counts[owner], step), begin) - 1
@@ -294,12 +318,13 @@ def _screened(world: World, found: Tangents) -> Tangents:
     pieces and the segment not crossing it. The World's exact test (_clear) is left to the
     search, which asks it only for the tangents of a path it found (on the 300-rack bench
     world every one of the 128 269 tangents these screens kept was clear)."""
-    union = _inner(world)[0]
-    clear = ~shapely.contains_xy(union, found.pa[:, 0], found.pa[:, 1])
-    clear &= ~shapely.contains_xy(union, found.pb[:, 0], found.pb[:, 1])
+    clear = ~_inside(world, found.pa[:, 0], found.pa[:, 1])
+    clear &= ~_inside(world, found.pb[:, 0], found.pb[:, 1])
     rows = np.flatnonzero(clear)
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
-    rows = rows[~shapely.intersects(union, lines)]
+    for union, _ in _inner(world):
+        free = ~shapely.intersects(union, lines)
+        rows, lines = rows[free], lines[free]
     return Tangents(*(getattr(found, f)[rows] for f in Tangents.__dataclass_fields__))
 
 
@@ -367,14 +392,10 @@ class Static:
     circle, and what the searches learnt (tangents the exact test passed or refused, arcs
     screened)."""
 
-    def __init__(self, world: World):
-        circles = _exposed(world, _vertex_circles(world))
-        n = len(circles.radius)
-        self.world, self.circles = world, circles
+    def __init__(self, world: World, circles: Circles, tangents: Tangents,
+                 state: bytearray | None = None):
+        self.world, self.circles, self.tangents = world, circles, tangents
         self.full = circles.cone_span >= TWO_PI - 1e-12
-        point = np.zeros(n, dtype=bool)
-        self.tangents = _joined([_pair_tangents(world, circles, i, j, point)
-                                 for i, j in _all_pairs(n)])
         self.length = np.linalg.norm(self.tangents.pb - self.tangents.pa, axis=1)
         self.circle, self.sense, self.angle, self.point = _node_arrays(self.tangents)
         self.size = len(self.circle)
@@ -382,9 +403,11 @@ class Static:
         self.order = np.argsort(key, kind="stable")
         self.key = key[self.order]
         self.next_on_arc, self.arc_length = self._chain()
+        n = len(circles.radius)
         cut = np.searchsorted(self.circle[self.order], np.arange(n + 1))
         self.on_circle = [self.order[cut[c]:cut[c + 1]] for c in range(n)]
-        self.state = bytearray(len(self.length))  # per tangent: 0 untested, 1 clear, 2 blocked
+        # per tangent: 0 untested, 1 clear, 2 blocked (the World's exact test)
+        self.state = bytearray(len(self.length)) if state is None else state
         self.checked: dict[int, bool] = {}  # arcs (by their first node) screened
         self.lists = (self.circle.tolist(), self.next_on_arc.tolist(), self.arc_length.tolist(),
                       self.length.tolist(), self.point[:, 0].tolist(), self.point[:, 1].tolist())
@@ -431,7 +454,7 @@ def _arcs_clear(world: World, centre, radius: float, angle: np.ndarray,
     step = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
     at = angle[owner] + sweep[owner] * step / (count[owner] - 1)
     x, y = centre[0] + radius * np.cos(at), centre[1] + radius * np.sin(at)
-    bad = shapely.contains_xy(_inner(world)[0], x, y)
+    bad = _inside(world, x, y)
     bad |= (x < world.bounds_min[0]) | (x > world.bounds_max[0])
     bad |= (y < world.bounds_min[1]) | (y > world.bounds_max[1])
     ok = np.ones(len(angle), dtype=bool)
@@ -440,11 +463,65 @@ def _arcs_clear(world: World, centre, radius: float, angle: np.ndarray,
 
 
 def static_graph(world: World) -> Static:
-    """The world's Static graph, from its memo (per clearance and bounds)."""
+    """The world's Static graph, from its memo (per clearance and bounds): a World with
+    obstacles added to a base of the same bounds (a stored map's, cached per worker) extends
+    its base's graph (_extended), any other is built afresh."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
-        world.memo[key] = Static(world)
+        base = world.base
+        if base is not None and (base.bounds_min, base.bounds_max) == (world.bounds_min,
+                                                                        world.bounds_max):
+            world.memo[key] = _extended(world, static_graph(base.with_clearance(
+                world.clearance)))
+        else:
+            circles = _exposed(world, _vertex_circles(world.cores,
+                                                      world.radii + world.clearance))
+            point = np.zeros(len(circles.radius), dtype=bool)
+            world.memo[key] = Static(world, circles, _joined([
+                _pair_tangents(world, circles, i, j, point)
+                for i, j in _all_pairs(len(circles.radius))]))
     return world.memo[key]
+
+
+def prepared(world: World) -> bool:
+    """Whether the world's Static graph is built, or its base's (so extending it is cheap)."""
+    key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
+    base = world.base
+    return key in world.memo or (base is not None and (base.bounds_min, base.bounds_max) == (
+        world.bounds_min, world.bounds_max) and prepared(base.with_clearance(world.clearance)))
+
+
+def _extended(world: World, base: Static) -> Static:
+    """The base's graph with the added pieces: the base's tangents the World's exact test
+    finds within an added piece's reach dropped (the rest keep what the searches learnt),
+    and the tangents of the added pieces' exposed circles with every circle screened."""
+    own = len(base.world.radii)
+    cores, grow = world.cores[own:], world.radii[own:] + world.clearance
+    added = _exposed(world, _vertex_circles(cores, grow))
+    t = base.tangents
+    keep = np.ones(len(t.a), dtype=bool)
+    if len(t.a):
+        lines = shapely.linestrings(np.stack([t.pa, t.pb], axis=1))
+        box = shapely.bounds(cores).reshape(-1, 4)
+        tree = shapely.STRtree(shapely.box(box[:, 0] - grow, box[:, 1] - grow, box[:, 2] + grow,
+                                           box[:, 3] + grow))
+        which, piece = tree.query(lines, predicate="intersects")
+        reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
+                                        + world.radii[own:][piece], -np.inf), 0.0)
+        keep[which[shapely.dwithin(lines[which], cores[piece], reach)]] = False
+    old, m = len(base.circles.radius), len(added.radius)
+    circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
+                        for f in Circles.__dataclass_fields__))
+    new = old + np.arange(m)
+    i = np.concatenate([np.repeat(new, old), *(np.full(m - 1 - k, old + k) for k in range(m))])
+    j = np.concatenate([np.tile(np.arange(old), m), *(old + np.arange(k + 1, m)
+                                                     for k in range(m))])
+    point = np.zeros(old + m, dtype=bool)
+    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point)
+    tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
+                        fresh])
+    state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
+    return Static(world, circles, tangents, state + bytearray(len(fresh.a)))
 
 
 class Graph:
@@ -568,23 +645,36 @@ class Graph:
             heap.append((g[u] + math.hypot(px[u] - gx, py[u] - gy), u))
         heapq.heapify(heap)
         closed = bytearray(self.size)
+        static_size, static_after = self.static.size, self.static.lists[1]
+        checked, arc_clear = self.static.checked, self.arc_clear
+        push, pop, hypot = heapq.heappush, heapq.heappop, math.hypot
         while heap:
-            _, u = heapq.heappop(heap)
+            _, u = pop(heap)
             if closed[u]:
                 continue
             closed[u] = 1
             if circle[u] == goal_circle:
                 return self._trace(previous, u), g[u]
-            steps = [(after[u], arc[u])] if after[u] >= 0 else []
-            steps += extra.get(u, ())
-            if u % 4 in (0, 3) and state[u // 4] != 2:  # u departs along its tangent
-                k = u // 4
-                steps.append((4 * k + 2 if u % 4 == 0 else 4 * k + 1, length[k]))
-            for v, d in steps:
-                if g[u] + d < g[v] and (v // 4 == u // 4 or self.arc_clear(u, v)):
-                    g[v] = g[u] + d
+            gu, v = g[u], after[u]
+            if v >= 0 and gu + arc[u] < g[v] and (
+                    checked.get(u, False) if u < static_size and v == static_after[u]
+                    and u in checked and u not in self.blocked else arc_clear(u, v)):
+                g[v] = gu + arc[u]
+                previous[v] = u
+                push(heap, (g[v] + hypot(px[v] - gx, py[v] - gy), v))
+            side = u & 3
+            if (side == 0 or side == 3) and state[u >> 2] != 2:  # u departs along its tangent
+                k = u >> 2
+                v = 4 * k + (2 if side == 0 else 1)
+                if gu + length[k] < g[v]:
+                    g[v] = gu + length[k]
                     previous[v] = u
-                    heapq.heappush(heap, (g[v] + math.hypot(px[v] - gx, py[v] - gy), v))
+                    push(heap, (g[v] + hypot(px[v] - gx, py[v] - gy), v))
+            for v, d in extra.get(u, ()):
+                if gu + d < g[v] and arc_clear(u, v):
+                    g[v] = gu + d
+                    previous[v] = u
+                    push(heap, (g[v] + hypot(px[v] - gx, py[v] - gy), v))
         return None
 
     def confirm(self, nodes: list[int]) -> bool:

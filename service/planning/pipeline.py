@@ -25,13 +25,14 @@ from planners.errors import MecaplanError
 from planners.geometry.world import World
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
+from planners.paths.tangent_graph import static_graph
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
 from service.planning import budget, render, validation
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
-from service.planning.convert import build_robot, build_world, obstacles_of
+from service.planning.convert import build_robot, build_world, map_world, obstacles_of
 from service.planning.map_data import MapData
 from sim import neighbourhood
 
@@ -132,6 +133,17 @@ def default_work(work: Work) -> Work:
                    own=_own_work(DEFAULT_REQUEST, robot.max_wheel_speed, work.distance))
 
 
+def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> None:
+    """The exact planning graph of a stored map (planners/paths/tangent_graph.py), built on a
+    worker's first search on it and cached with the map's World: key (map version uid,
+    footprint, heading) in convert.map_world's cache (MAP_WORLDS entries), then (clearance +
+    execution margin, bounds) in that World's memo. auto then plans on it, a request's own
+    obstacles extending it, instead of the grid route. bench/warehouse.py's map: see
+    docs/benchmarks.md (its build time and memory per entry)."""
+    static_graph(map_world(map_data, robot.outline, request.start.theta).with_clearance(
+        request.clearance + request.execution_margin))
+
+
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
         map_data: MapData | None = None) -> dict:
     """The whole pipeline for one validated request, on the map it names (resolved by the
@@ -160,6 +172,8 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     work = work_of(request, robot, world)
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
+    if map_data is not None and work.search and request.planner.algorithm == "auto":
+        map_graph(map_data, robot, request)
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
     # The path and the staircase keep the execution margin too, except on the stretches that

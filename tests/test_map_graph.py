@@ -1,0 +1,100 @@
+"""A stored map's exact planning graph, cached per worker (planners/paths/tangent_graph.py,
+service/planning/pipeline.py's map_graph): obstacles added to it extend it to the same answer
+as a graph built afresh on the union, and a goal the map walls in is refused as disconnected
+without a sampling planner."""
+
+import json
+
+import numpy as np
+import pytest
+
+from planners.errors import PlanningError
+from planners.geometry.world import Rectangle, World
+from planners.paths import global_path, tangent_graph
+from planners.paths.global_path import plan
+from planners.robot.body import Robot
+from service.contract.plan_request import PlanRequest
+from service.controllers.registry import REGISTRY
+from service.planning import convert, pipeline
+from service.planning.map_data import map_data
+
+BOUNDS = ((0.0, 0.0), (26.0, 18.0))
+RACKS = tuple(Rectangle((2 + c * 3.9, 3 + r * 3.9), (5 + c * 3.9, 4.2 + r * 3.9))
+              for r in range(4) for c in range(6))
+ADDED = (Rectangle((6.0, 5.0), (6.8, 6.0)), Rectangle((13.0, 9.0), (14.0, 9.6)),
+         Rectangle((9.5, 13.5), (10.2, 14.4)))
+PAIRS = (((0.5, 0.5), (25.0, 17.0)), ((1.0, 16.0), (24.0, 2.0)), ((12.0, 0.6), (12.5, 17.4)))
+WALLS = ((10.0, 5.0, 13.0, 5.4), (10.0, 6.8, 13.0, 7.2), (10.0, 5.0, 10.4, 7.2),
+         (12.6, 5.0, 13.0, 7.2))  # a box round (11.7, 6.1), between two rows of racks
+
+
+@pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])
+def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(footprint):
+    base = World(*BOUNDS, RACKS, footprint, 0.1)
+    cached = tangent_graph.static_graph(base)
+    joined = base.with_obstacles(ADDED)
+    fresh = World(*BOUNDS, RACKS + ADDED, footprint, 0.1)
+    extended = tangent_graph.static_graph(joined)
+    # the extension starts from the cached graph: its circles first, in order
+    count = len(cached.circles.radius)
+    assert np.array_equal(extended.circles.centre[:count], cached.circles.centre)
+    assert len(extended.circles.radius) > count
+    assert tangent_graph.static_graph(base) is cached
+    for start, goal in PAIRS:
+        on_map = plan(joined, start, goal)
+        afresh = plan(fresh, start, goal)
+        assert on_map.planner == afresh.planner == "auto:tangent"
+        assert on_map.optimum_length == pytest.approx(afresh.optimum_length, rel=0, abs=1e-9)
+        assert on_map.min_clearance >= joined.clearance - 1e-9
+        assert on_map.optimum_length <= on_map.length
+
+
+def _map(name: str, rectangles) -> object:
+    items = [{"type": "rectangle", "min": list(r[:2]), "max": list(r[2:])} for r in rectangles]
+    return map_data(name, 1, f"{name}-1", {"bounds": [list(BOUNDS[0]), list(BOUNDS[1])]},
+                    json.dumps(items))
+
+
+def _request(goal, obstacles=()) -> PlanRequest:
+    return PlanRequest.model_validate({
+        "start": {"x": 0.5, "y": 0.5}, "goal": {"x": goal[0], "y": goal[1]},
+        "map": {"id": "m"}, "validate": False, "controllers": [REGISTRY.defaults()[0]],
+        "robot": {"footprint": {"type": "circle", "radius": 0.2}},
+        "obstacles": [{"type": "rectangle", "min": list(r[:2]), "max": list(r[2:])}
+                      for r in obstacles]})
+
+
+@pytest.fixture
+def no_sampling(monkeypatch):
+    calls = []
+    real = global_path.ompl_path
+
+    def recorded(*args, **kwargs):
+        calls.append(args[3])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(global_path, "ompl_path", recorded)
+    return calls
+
+
+def test_a_goal_the_cached_map_walls_in_is_refused_as_disconnected(no_sampling):
+    racks = [(r.min[0], r.min[1], r.max[0], r.max[1]) for r in RACKS]
+    stored = _map("walled", racks + list(WALLS))
+    request = _request((25.0, 17.0))
+    answer = pipeline.run(request, map_data=stored)  # builds the map's graph
+    assert answer["path"]["planner"] == "auto:tangent"
+    world = convert.map_world(stored, convert.build_robot(request).outline, 0.0)
+    assert any(key[0] == "tangent graph" for key in world.memo if isinstance(key, tuple))
+    with pytest.raises(PlanningError) as info:
+        pipeline.run(_request((11.7, 6.1)), map_data=stored)
+    assert info.value.code == "NO_VALID_PATH" and info.value.reason == "disconnected"
+    assert no_sampling == []
+
+
+def test_walls_added_on_a_cached_map_refuse_the_goal_as_disconnected(no_sampling):
+    stored = _map("open", [(r.min[0], r.min[1], r.max[0], r.max[1]) for r in RACKS])
+    pipeline.run(_request((25.0, 17.0)), map_data=stored)
+    with pytest.raises(PlanningError) as info:
+        pipeline.run(_request((11.7, 6.1), WALLS), map_data=stored)
+    assert info.value.code == "NO_VALID_PATH" and info.value.reason == "disconnected"
+    assert no_sampling == []
