@@ -1,6 +1,7 @@
 """Planning on a warehouse-size ROS map: upload and conversion, then plans across the map.
 
     .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--validated N]
+        [--added N]
     .venv/bin/python -m bench.warehouse --compare-pieces [--plans 8] [--footprint body|disc]
 
 Generates a 100 m x 60 m occupancy grid at 5 cm (2000 x 1200 pixels): outer walls, rows of
@@ -216,6 +217,28 @@ def body_clearance(points: np.ndarray, footprint: Footprint, heading: float,
     return float(np.min(gaps))
 
 
+ADDED_BOX_M = 0.5
+
+
+def with_added(url: str, body: dict, points: np.ndarray, k: int) -> float:
+    """The same request with three boxes added inline across its map-only path (at a
+    quarter, half and three quarters of its length, where the start and goal stay free):
+    the map's cached graph extended by them. Its planning time."""
+    line = shapely.LineString(points)
+    boxes = [shapely.box(*(np.array(line.interpolate(f, normalized=True).coords[0])
+                           - ADDED_BOX_M / 2), *(np.array(line.interpolate(
+                               f, normalized=True).coords[0]) + ADDED_BOX_M / 2))
+             for f in (0.25, 0.5, 0.75)]
+    obstacles = [{"type": "rectangle", "min": list(b.bounds[:2]), "max": list(b.bounds[2:])}
+                 for b in boxes]
+    answer = httpx.post(f"{url}/v1/plans", json={**body, "obstacles": obstacles}, timeout=120)
+    assert answer.status_code == 200, answer.text
+    path = answer.json()["path"]
+    print(f"  added {k}: {path['length']:.2f} m, planning {path['planning_time_s']:.3f} s, "
+          f"{path['planner']}")
+    return path["planning_time_s"]
+
+
 def validated(url: str, body: dict, k: int) -> None:
     """The same request validated in MuJoCo (direct: a cross-map run is 70-90 m, and all three
     controllers validated are more work than the budget allows)."""
@@ -285,6 +308,9 @@ def main() -> None:
                          help="then this many of the plans again, direct validated in MuJoCo "
                               "(sim/neighbourhood.py at work)")
     options.add_argument("--compare-pieces", action="store_true")
+    options.add_argument("--added", type=int, default=0,
+                         help="then this many of the pairs again, each with boxes added inline "
+                              "across its map-only path (the cached map graph extended)")
     args = options.parse_args()
     grid = warehouse(args.seed)
     image = pgm(grid)
@@ -320,6 +346,7 @@ def main() -> None:
         print(f"upload PUT /v1/maps/warehouse (base64, JSON, conversion, database): "
               f"{upload_s:.3f} s -> version {put.json()['version']}")
         totals, planning, planning_first, ratios, margins = [], [], [], [], []
+        over, paths = [], []
         for k, (a, b) in enumerate(pairs):
             body = {"start": {"x": float(a[0]), "y": float(a[1])},
                     "goal": {"x": float(b[0]), "y": float(b[1])}, "clearance": CLEARANCE,
@@ -340,21 +367,35 @@ def main() -> None:
             else:
                 margin = body_clearance(points, footprint, 0.0, cells) - CLEARANCE
             ratio = math.nan if graph is None else path["length"] / lower_bound(graph, a, b)
+            optimum = path["optimum_length_m"]
             (totals if k else [None]).append(total)
             (planning if k else planning_first).append(path["planning_time_s"])
             ratios.append(ratio)
             margins.append(margin)
+            over.append(math.nan if optimum is None else path["length"] / optimum)
+            paths.append((body, points))
             print(f"  plan {k}: {path['length']:.2f} m, {path['vertex_count']} vertices, "
                   f"request {total:.3f} s, planning {path['planning_time_s']:.3f} s, "
-                  f"clearance margin {margin * 1000:+.2f} mm, length / lower bound {ratio:.4f}"
-                  + ("  (first: builds the map's World and grid)" if k == 0 else ""))
+                  f"clearance margin {margin * 1000:+.2f} mm, length / lower bound {ratio:.4f}, "
+                  f"/ geodesic {over[-1]:.5f}, {path['planner']}"
+                  + ("  (first: builds the map's World and graph)" if k == 0 else ""))
             if k < args.validated:
                 validated(url, body, k)
+        added = [with_added(url, body, points, k) for k, (body, points)
+                 in enumerate(paths[1:1 + args.added], 1)]
     first = planning_first[0] if planning_first else math.nan
     print(f"first plan on the fresh worker: planning {first:.3f} s (builds the map's World)")
     print(f"warm, after the first: request median {statistics.median(totals):.3f} s, max "
           f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
     print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")
+    good = [r for r in over if math.isfinite(r)]
+    if good:
+        print(f"length / the returned geodesic (optimum_length_m): median "
+              f"{statistics.median(good):.5f}, max {max(good):.5f} over {len(good)} plans")
+    if added:
+        print(f"with boxes added inline: planning median {statistics.median(added):.3f} s "
+              f"against {statistics.median(planning):.3f} s map-only (warm), "
+              f"{statistics.median(added) / statistics.median(planning):.2f}x")
     if graph is not None:
         good = [r for r in ratios if math.isfinite(r)]
         print(f"length / lower bound on the optimum: median {statistics.median(good):.4f}, "

@@ -265,19 +265,25 @@ def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi, point) -> list[
     centre, radius = circles.centre, circles.radius
     d = centre[b] - centre[a]
     dist = np.hypot(d[:, 0], d[:, 1])
-    a, b, d, dist = a[dist > 0], b[dist > 0], d[dist > 0], dist[dist > 0]
-    ux, uy = d[:, 0] / dist, d[:, 1] / dist
-    ra, rb = radius[a], radius[b]
     # A screen before the tangents: a tangent's normal is within delta of the direction
     # a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that direction must lie
-    # in each end's cone widened by delta.
-    heading = np.arctan2(uy, ux)
-    delta = np.arcsin(np.minimum((ra + rb) / dist, 1.0)) + CONE_SCREEN
+    # in each end's cone widened by delta (two circles on one centre have no tangent).
+    delta = np.arcsin(np.minimum((radius[a] + radius[b]) / np.maximum(dist, 1e-300), 1.0))
+    delta += CONE_SCREEN
+    heading = np.arctan2(d[:, 1], d[:, 0])
     sides = {}
     for end, c in (("a", a), ("b", b)):
+        turned = heading - circles.cone_start[c] + delta
+        width = circles.cone_span[c] + 2 * delta
         for sense in (1.0, -1.0):
-            sides[end, sense] = np.mod(heading - sense * math.pi / 2 - circles.cone_start[c]
-                                       + delta, TWO_PI) <= circles.cone_span[c] + 2 * delta
+            sides[end, sense] = np.mod(turned - sense * math.pi / 2, TWO_PI) <= width
+    rows = np.flatnonzero((sides["a", 1.0] | sides["a", -1.0]) & (sides["b", 1.0]
+                                                                   | sides["b", -1.0])
+                          & (dist > 0))
+    a, b, d, dist = a[rows], b[rows], d[rows], dist[rows]
+    sides = {key: value[rows] for key, value in sides.items()}
+    ux, uy = d[:, 0] / dist, d[:, 1] / dist
+    ra, rb = radius[a], radius[b]
     out = []
     for sa in (1.0, -1.0):
         for sb in (1.0, -1.0):
@@ -318,9 +324,8 @@ def _screened(world: World, found: Tangents) -> Tangents:
     pieces and the segment not crossing it. The World's exact test (_clear) is left to the
     search, which asks it only for the tangents of a path it found (on the 300-rack bench
     world every one of the 128 269 tangents these screens kept was clear)."""
-    clear = ~_inside(world, found.pa[:, 0], found.pa[:, 1])
-    clear &= ~_inside(world, found.pb[:, 0], found.pb[:, 1])
-    rows = np.flatnonzero(clear)
+    rows = np.flatnonzero(~_inside(world, found.pa[:, 0], found.pa[:, 1]))
+    rows = rows[~_inside(world, found.pb[rows, 0], found.pb[rows, 1])]
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     for union, _ in _inner(world):
         free = ~shapely.intersects(union, lines)
