@@ -488,6 +488,22 @@ def static_graph(world: World) -> Static:
     return world.memo[key]
 
 
+def _crosses_box(a: np.ndarray, b: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Whether each segment a -> b meets the box (min x, min y, max x, max y): Liang-Barsky
+    clipping, in bulk."""
+    low, high = np.zeros(len(a)), np.ones(len(a))
+    for axis in (0, 1):
+        d = b[:, axis] - a[:, axis]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (box[axis] - a[:, axis]) / d
+            t2 = (box[axis + 2] - a[:, axis]) / d
+        flat = d == 0
+        inside = (a[:, axis] >= box[axis]) & (a[:, axis] <= box[axis + 2])
+        low = np.where(flat, np.where(inside, low, np.inf), np.maximum(low, np.minimum(t1, t2)))
+        high = np.where(flat, high, np.minimum(high, np.maximum(t1, t2)))
+    return low <= high
+
+
 def prepared(world: World) -> bool:
     """Whether the world's Static graph is built, or its base's (so extending it is cheap)."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
@@ -505,15 +521,14 @@ def _extended(world: World, base: Static) -> Static:
     added = _exposed(world, _vertex_circles(cores, grow))
     t = base.tangents
     keep = np.ones(len(t.a), dtype=bool)
-    if len(t.a):
-        lines = shapely.linestrings(np.stack([t.pa, t.pb], axis=1))
-        box = shapely.bounds(cores).reshape(-1, 4)
-        tree = shapely.STRtree(shapely.box(box[:, 0] - grow, box[:, 1] - grow, box[:, 2] + grow,
-                                           box[:, 3] + grow))
-        which, piece = tree.query(lines, predicate="intersects")
-        reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
-                                        + world.radii[own:][piece], -np.inf), 0.0)
-        keep[which[shapely.dwithin(lines[which], cores[piece], reach)]] = False
+    box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
+    for piece in range(len(cores)):
+        which = np.flatnonzero(_crosses_box(t.pa, t.pb, box[piece]))
+        if len(which):
+            lines = shapely.linestrings(np.stack([t.pa[which], t.pb[which]], axis=1))
+            reach = max(float(np.nextafter(world.clearance - CLEAR_TOLERANCE
+                                           + world.radii[own + piece], -np.inf)), 0.0)
+            keep[which[shapely.dwithin(lines, cores[piece], reach)]] = False
     old, m = len(base.circles.radius), len(added.radius)
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
