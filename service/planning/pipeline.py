@@ -133,15 +133,23 @@ def default_work(work: Work) -> Work:
                    own=_own_work(DEFAULT_REQUEST, robot.max_wheel_speed, work.distance))
 
 
+# A map's planning graph is built only up to this many configuration-space pieces (map pieces
+# x footprint parts): its build grows with their square, once per worker, map version,
+# footprint, heading and clearance. bench/warehouse.py's map (2293 pieces): the disc's graph
+# (2293) took 3-5 s to build on a loaded machine, the body's (11465) 10-30 s, so the body keeps
+# the grid route there (docs/benchmarks.md, "map-graph").
+MAP_GRAPH_MAX_CORES = 4000
+
+
 def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> None:
     """The exact planning graph of a stored map (planners/paths/tangent_graph.py), built on a
     worker's first search on it and cached with the map's World: key (map version uid,
     footprint, heading) in convert.map_world's cache (MAP_WORLDS entries), then (clearance +
     execution margin, bounds) in that World's memo. auto then plans on it, a request's own
-    obstacles extending it, instead of the grid route. bench/warehouse.py's map: see
-    docs/benchmarks.md (its build time and memory per entry)."""
-    static_graph(map_world(map_data, robot.outline, request.start.theta).with_clearance(
-        request.clearance + request.execution_margin))
+    obstacles extending it, instead of the grid route."""
+    world = map_world(map_data, robot.outline, request.start.theta)
+    if len(world.cores) <= MAP_GRAPH_MAX_CORES:
+        static_graph(world.with_clearance(request.clearance + request.execution_margin))
 
 
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
