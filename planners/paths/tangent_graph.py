@@ -56,6 +56,12 @@ COVER_SAMPLE_M = 0.02  # a circle is dropped when samples this far apart are dee
 INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inner)
 CONE_TOLERANCE = 1e-9  # (a sine) a tangent along an offset edge lies on both cones' borders
 CONE_SCREEN = 1e-6  # (radians) the screen before the cone test is this much wider
+# A request's own tangents (from its start, to its goal, of its added pieces) are first screened
+# on a raster of cells wholly inside the union (_raster), cells of RASTER_CELL_M, when there are
+# at least RASTER_FROM of them: sampled by halving until the samples are RASTER_STOP_M apart.
+# Not the static graph's: on the 300-rack world most of those are clear, and the raster made
+# its build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples).
+RASTER_CELL_M, RASTER_STOP_M, RASTER_FROM, RASTER_BATCH = 0.1, 0.4, 2_000, 4_000_000
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
@@ -319,13 +325,61 @@ def _joined(parts: list[Tangents]) -> Tangents:
                       for f in Tangents.__dataclass_fields__))
 
 
-def _screened(world: World, found: Tangents) -> Tangents:
+def _raster(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (RASTER_CELL_M, from the lower bound) wholly inside the union drawn inside the
+    pieces: their centre lies in that union eroded by half a cell's diagonal (and 1 mm for the
+    chords of the erosion's arcs). Only evidence of blocking: a point in such a cell is
+    blocked. A World with added obstacles uses its base's (memoised per clearance)."""
+    key = ("raster", world.clearance)
+    if key not in world.memo:
+        if world.base is not None:
+            world.memo[key] = _raster(world.base.with_clearance(world.clearance))
+        else:
+            lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+            shape = np.ceil((hi - lo) / RASTER_CELL_M).astype(int) + 1
+            eroded = _inner(world)[0][0].buffer(-(RASTER_CELL_M * math.sqrt(0.5) + 1e-3),
+                                                quad_segs=INNER_QUAD)
+            x = lo[0] + (np.arange(shape[0]) + 0.5) * RASTER_CELL_M
+            y = lo[1] + (np.arange(shape[1]) + 0.5) * RASTER_CELL_M
+            grid = shapely.contains_xy(eroded, *np.meshgrid(x, y, indexing="ij"))
+            world.memo[key] = (lo, grid)
+    return world.memo[key]
+
+
+def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Segments proven blocked by a point in a full cell (_raster): sampled by halving, the
+    midpoints first, until the samples are RASTER_STOP_M apart, each round on the segments
+    not yet proven blocked."""
+    lo, grid = _raster(world)
+    blocked = np.zeros(len(a), dtype=bool)
+    length = np.hypot(*(b - a).T)
+    alive, level = np.arange(len(a)), 0
+    while len(alive):
+        count = 2 ** level
+        t = (2 * np.arange(count) + 1) / (2 * count)
+        batch = max(1, RASTER_BATCH // count)
+        for first in range(0, len(alive), batch):
+            rows = alive[first:first + batch]
+            points = a[rows, None, :] + t[None, :, None] * (b[rows] - a[rows])[:, None, :]
+            cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
+            inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
+            hit = np.zeros(inside.shape, dtype=bool)
+            hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
+            blocked[rows[hit.any(axis=1)]] = True
+        alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)]
+        level += 1
+    return blocked
+
+
+def _screened(world: World, found: Tangents, raster: bool = False) -> Tangents:
     """The tangents not proven blocked: both tangent points outside the union drawn inside the
     pieces and the segment not crossing it. The World's exact test (_clear) is left to the
     search, which asks it only for the tangents of a path it found (on the 300-rack bench
     world every one of the 128 269 tangents these screens kept was clear)."""
     rows = np.flatnonzero(~_inside(world, found.pa[:, 0], found.pa[:, 1]))
     rows = rows[~_inside(world, found.pb[rows, 0], found.pb[rows, 1])]
+    if raster and len(rows) >= RASTER_FROM:
+        rows = rows[~_raster_blocked(world, found.pa[rows], found.pb[rows])]
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     for union, _ in _inner(world):
         free = ~shapely.intersects(union, lines)
@@ -334,13 +388,14 @@ def _screened(world: World, found: Tangents) -> Tangents:
 
 
 def _pair_tangents(world: World, circles: Circles, i: np.ndarray, j: np.ndarray,
-                   point: np.ndarray) -> Tangents:
-    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time."""
+                   point: np.ndarray, raster: bool = False) -> Tangents:
+    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time (`raster`:
+    a request's own, see RASTER_FROM)."""
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     edges = _cone_edges(circles)
     return _joined([_screened(world, _joined(_tangents(
         circles, edges, i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK], lo, hi,
-        point))) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
+        point)), raster) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
 
 
 def _all_pairs(n: int):
@@ -504,6 +559,12 @@ def _crosses_box(a: np.ndarray, b: np.ndarray, box: np.ndarray) -> np.ndarray:
     return low <= high
 
 
+def prepare(world: World) -> None:
+    """Build what a stored map's requests share, once: its Static graph and its raster."""
+    static_graph(world)
+    _raster(world)
+
+
 def prepared(world: World) -> bool:
     """Whether the world's Static graph is built, or its base's (so extending it is cheap)."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
@@ -537,7 +598,7 @@ def _extended(world: World, base: Static) -> Static:
     j = np.concatenate([np.tile(np.arange(old), m), *(old + np.arange(k + 1, m)
                                                      for k in range(m))])
     point = np.zeros(old + m, dtype=bool)
-    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point)
+    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point, raster=True)
     tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
                         fresh])
     state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
@@ -560,7 +621,8 @@ class Graph:
         ends = np.arange(n)
         point = np.concatenate([np.zeros(n, dtype=bool), [True, True]])
         query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends]),
-                               np.concatenate([ends, np.full(n, n + 1)]), point)
+                               np.concatenate([ends, np.full(n, n + 1)]), point,
+                               raster=True)
         base = static.size // 4
         self.tangents = _joined([static.tangents, query])
         self.length = np.concatenate([static.length, np.linalg.norm(query.pb - query.pa, axis=1)])

@@ -25,7 +25,7 @@ from planners.errors import MecaplanError
 from planners.geometry.world import World
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
-from planners.paths.tangent_graph import static_graph
+from planners.paths.tangent_graph import prepare
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
@@ -149,7 +149,7 @@ def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> None:
     obstacles extending it, instead of the grid route."""
     world = map_world(map_data, robot.outline, request.start.theta)
     if len(world.cores) <= MAP_GRAPH_MAX_CORES:
-        static_graph(world.with_clearance(request.clearance + request.execution_margin))
+        prepare(world.with_clearance(request.clearance + request.execution_margin))
 
 
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
