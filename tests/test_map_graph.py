@@ -28,8 +28,14 @@ WALLS = ((10.0, 5.0, 13.0, 5.4), (10.0, 6.8, 13.0, 7.2), (10.0, 5.0, 10.4, 7.2),
          (12.6, 5.0, 13.0, 7.2))  # a box round (11.7, 6.1), between two rows of racks
 
 
+@pytest.mark.parametrize("raster_from", [tangent_graph.RASTER_FROM, 0],
+                         ids=["default", "raster-always"])
 @pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])
-def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(footprint):
+def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(
+        footprint, raster_from, monkeypatch):
+    # raster-always: a request's own tangents are screened on the map's raster first, as on a
+    # large map
+    monkeypatch.setattr(tangent_graph, "RASTER_FROM", raster_from)
     base = World(*BOUNDS, RACKS, footprint, 0.1)
     cached = tangent_graph.static_graph(base)
     joined = base.with_obstacles(ADDED)
