@@ -159,23 +159,36 @@ def _inside(world: World, x: np.ndarray, y: np.ndarray, eroded: bool = False) ->
 def apart(world: World, start, goal) -> bool:
     """Whether start and goal lie in different parts of the bounds minus the union drawn
     inside the pieces (_inner): that region holds the whole free space, so this proves them
-    disconnected, before any graph is built. Not tried on a World with added obstacles (its
-    union is in layers): there the search proves it."""
-    layers = _inner(world)
-    if len(layers) > 1:
-        return False
-    key = ("free parts", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
-    if key not in world.memo:
-        box = shapely.box(*world.bounds_min, *world.bounds_max)
-        parts = shapely.get_parts(box.difference(layers[0][0]))
-        shapely.prepare(parts)
-        world.memo[key] = parts
-    parts = world.memo[key]
+    disconnected, before any graph is built."""
+    parts = _free_parts(world)
     if len(parts) < 2:
         return False
     ends = np.array([start, goal], dtype=float)
     inside = [np.flatnonzero(shapely.intersects_xy(parts, *p)) for p in ends]
     return bool(len(inside[0]) and len(inside[1]) and not set(inside[0]) & set(inside[1]))
+
+
+def _free_parts(world: World) -> np.ndarray:
+    """The parts of the bounds minus the union drawn inside the pieces, prepared, memoised per
+    clearance and bounds; a World with obstacles added to a base of the same bounds cuts only
+    its base's parts that its own pieces touch (a few milliseconds on a warehouse map)."""
+    key = ("free parts", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
+    if key not in world.memo:
+        base = world.base
+        if base is not None and (base.bounds_min, base.bounds_max) == (world.bounds_min,
+                                                                        world.bounds_max):
+            parts = _free_parts(base.with_clearance(world.clearance))
+            own = _inner(world)[-1][0]
+            touched = shapely.intersects(parts, own)
+            parts = np.concatenate([parts[~touched], shapely.get_parts(
+                shapely.difference(parts[touched], own))])
+        else:
+            box = shapely.box(*world.bounds_min, *world.bounds_max)
+            parts = shapely.get_parts(box.difference(shapely.union_all(
+                [union for union, _ in _inner(world)])))
+        shapely.prepare(parts)
+        world.memo[key] = parts
+    return world.memo[key]
 
 
 def _clear(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -560,9 +573,11 @@ def _crosses_box(a: np.ndarray, b: np.ndarray, box: np.ndarray) -> np.ndarray:
 
 
 def prepare(world: World) -> None:
-    """Build what a stored map's requests share, once: its Static graph and its raster."""
+    """Build what a stored map's requests share, once: its Static graph, its raster and its
+    free parts."""
     static_graph(world)
     _raster(world)
+    _free_parts(world)
 
 
 def prepared(world: World) -> bool:
