@@ -104,3 +104,24 @@ def test_walls_added_on_a_cached_map_refuse_the_goal_as_disconnected(no_sampling
         pipeline.run(_request((11.7, 6.1), WALLS), map_data=stored)
     assert info.value.code == "NO_VALID_PATH" and info.value.reason == "disconnected"
     assert no_sampling == []
+
+
+def test_a_round_body_plans_at_any_heading_on_the_graph_one_heading_built():
+    """A disc is the same at every heading: a plan from another start heading reuses the map
+    graph the first plan built (and says its own heading), where a body's World is per
+    heading."""
+    stored = _map("headings", [(r.min[0], r.min[1], r.max[0], r.max[1]) for r in RACKS])
+    first = pipeline.run(_request((25.0, 17.0)), map_data=stored)
+    disc = convert.build_robot(_request((25.0, 17.0))).outline
+    built = convert.map_world(stored, disc, 0.0).memo
+    turned = PlanRequest.model_validate(_request((25.0, 17.0)).model_dump(mode="json") | {
+        "start": {"x": 0.5, "y": 0.5, "theta": 0.7}})
+    world = convert.map_world(stored, disc, 0.7)
+    assert world.heading == 0.7 and world.memo is built
+    second = pipeline.run(turned, map_data=stored)
+    assert second["path"]["waypoints"] == first["path"]["waypoints"]
+    assert len([key for key in built if isinstance(key, tuple) and key[0] == "tangent graph"]
+               ) == 1
+    body = Robot().outline
+    assert convert.map_world(stored, body, 0.7).memo is not convert.map_world(
+        stored, body, 0.0).memo

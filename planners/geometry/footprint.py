@@ -78,6 +78,12 @@ class Footprint:
                          source)
 
     @property
+    def round(self) -> bool:
+        """Discs about the reference point only (a circle footprint): the body is the same at
+        every heading, so nothing derived from it depends on the heading."""
+        return all(len(part.core) == 1 and part.core[0] == (0.0, 0.0) for part in self.parts)
+
+    @property
     def reach(self) -> float:
         """The largest distance of any point of the outline from the reference point."""
         return max(float(np.max(np.linalg.norm(np.asarray(p.core), axis=1))) + p.radius

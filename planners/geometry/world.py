@@ -239,6 +239,10 @@ class World:
         heading: kept in this world's memo)."""
         if heading == self.heading:
             return self
+        if self.footprint.round:  # the same pieces, and what planners derived from them
+            other = copy.copy(self)
+            object.__setattr__(other, "heading", float(heading))
+            return other
         key = ("at_heading", float(heading))
         if key not in self.memo:
             self.memo[key] = World(self.bounds_min, self.bounds_max, self.obstacles,

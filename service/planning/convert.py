@@ -82,15 +82,16 @@ def build_world(request: PlanRequest, robot: Robot, map_data: MapData | None = N
 
 
 def map_world(map_data: MapData, footprint: Footprint, heading: float) -> World:
-    """The map's obstacles as a World for this body and heading, from this worker's cache."""
-    key = (map_data.uid, footprint, heading)
+    """The map's obstacles as a World for this body and heading, from this worker's cache (a
+    round body's World, and the planning graph kept with it, serve every heading)."""
+    key = (map_data.uid, footprint, 0.0 if footprint.round else heading)
     if key in _map_worlds:
         _map_worlds.move_to_end(key)
-        return _map_worlds[key]
+        return _map_worlds[key].at_heading(heading)
     obstacles = map_data.obstacles()
     lo, hi = map_data.bounds or bounding_box([], obstacles, 1.0)
-    world = World(lo, hi, obstacles, footprint, 0.0, heading)
+    world = World(lo, hi, obstacles, footprint, 0.0, key[2])
     _map_worlds[key] = world
     while len(_map_worlds) > MAP_WORLDS:
         _map_worlds.popitem(last=False)
-    return world
+    return world.at_heading(heading)
