@@ -4,22 +4,47 @@ A map is uploaded as a ROS map_server YAML and its PGM or PNG (base64), as GeoJS
 as mecaplan obstacles, and converted once, at upload, into exact obstacles
 (service/formats/ros_map.py, geojson.py; planners/geometry/obstacles.py merges the others),
 which are stored as a new version (service/fleet/store.py) owned by the API key, as plans are.
-A plan request naming a map gets it through `resolve`: the version's MapData, from an LRU of
-this process, travels to the worker with the request.
+A plan request naming a map gets it through `resolve`: the version's head (names and summary,
+never its obstacles) checked here, and a StoredMap sent to the worker, which reads and parses
+the obstacles itself (`StoreReader`; service/planning/map_data.py `load`): the API process does
+no geometry and its work does not grow with the map.
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections import OrderedDict
+from dataclasses import dataclass
+
+from sqlalchemy import create_engine, select
 
 from planners.errors import MecaplanError
 from service.contract.plan_request import MapRef
 from service.fleet.store import Store
-from service.planning.map_data import MapData, map_data
+from service.fleet.store import maps as maps_table
+from service.planning.map_data import StoredMap
 
-CACHED_MAPS = 16  # MapData kept in this process, by version uid
-_cache: OrderedDict[str, MapData] = OrderedDict()
+_engines: dict = {}  # this process's engine per database URL (a worker's reads)
+
+
+@dataclass(frozen=True)
+class StoreReader:
+    """Reads a version's obstacles JSON from the database at `url`, in the process that calls
+    it (a worker): pickled with the job as its URL alone."""
+
+    url: str
+
+    def __call__(self, uid: str) -> str:
+        if self.url not in _engines:
+            sqlite = self.url.startswith("sqlite")
+            _engines[self.url] = create_engine(
+                self.url, connect_args={"timeout": 30} if sqlite else {},
+                pool_pre_ping=not sqlite)
+        with _engines[self.url].connect() as conn:
+            text = conn.scalar(select(maps_table.c.obstacles).where(maps_table.c.uid == uid))
+        if text is None:  # versions are never deleted: a store the worker cannot see
+            raise MecaplanError(f"map version {uid} is not in the store", "map",
+                                code="MAP_NOT_FOUND")
+        return text
 
 
 async def _head(store: Store, owner: str, ref: MapRef):
@@ -42,19 +67,11 @@ async def pin(store: Store, owner: str, ref: MapRef) -> MapRef:
     return MapRef(id=ref.id, version=head.version)
 
 
-async def resolve(store: Store, owner: str, ref: MapRef | None) -> MapData | None:
-    """The stored map a plan request names (None if none); MecaplanError MAP_NOT_FOUND naming
-    map.id or map.version otherwise."""
+async def resolve(store: Store, owner: str, ref: MapRef | None) -> StoredMap | None:
+    """The stored map a plan request names (None if none), as the worker reads it; MecaplanError
+    MAP_NOT_FOUND naming map.id or map.version otherwise."""
     if ref is None:
         return None
     head = await _head(store, owner, ref)
-    if head.uid in _cache:
-        _cache.move_to_end(head.uid)
-        return _cache[head.uid]
-    full = await asyncio.to_thread(store.get_map, owner, ref.id, head.version)
-    data = await asyncio.to_thread(map_data, full.map_id, full.version, full.uid, full.summary,
-                                   full.obstacles)
-    _cache[head.uid] = data
-    while len(_cache) > CACHED_MAPS:
-        _cache.popitem(last=False)
-    return data
+    url = store.engine.url.render_as_string(hide_password=False)
+    return StoredMap(head.map_id, head.version, head.uid, head.summary, StoreReader(url))

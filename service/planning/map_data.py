@@ -1,15 +1,18 @@
-"""A stored map version as planning takes it: one frozen, cheaply pickled value.
+"""A stored map version as planning takes it: one frozen value, read and parsed in the worker.
 
-The API process reads a version from the database once (an LRU keyed by its uid) and sends it
-with every plan request that names it; numpy arrays pickle in microseconds, so this is cheaper
-than a worker reading the database (see docs/benchmarks.md). The worker keeps the World built
-from it (service/planning/pipeline.py), so the obstacles are decomposed and grown once per worker,
-footprint and heading.
+The API process does no geometry and parses no obstacles (issue 20): it checks that the version
+exists and sends the worker a StoredMap (its names, its small summary and how to read its
+obstacles from the store, a few hundred bytes whatever the map's size). The worker reads and
+parses the version once into MapData (`load`, an LRU keyed by the version's uid) and keeps the
+World built from it (service/planning/convert.py), so the obstacles are decomposed and grown
+once per worker, footprint and heading.
 """
 
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +45,40 @@ class MapData:
     @property
     def ref(self) -> dict:
         return {"id": self.id, "version": self.version}
+
+
+@dataclass(frozen=True)
+class StoredMap:
+    """A stored version as the API process names it to a worker: never its obstacles."""
+
+    id: str
+    version: int
+    uid: str  # unique to this stored version: what the worker's LRU keys on
+    summary: dict  # as stored beside the obstacles: bounds, extent, counts
+    read: Callable[[str], str]  # picklable: the obstacles JSON of a version uid, from the store
+
+    @property
+    def ref(self) -> dict:
+        return {"id": self.id, "version": self.version}
+
+
+CACHED_MAPS = 16  # MapData this worker keeps, by version uid
+_loaded: OrderedDict[str, MapData] = OrderedDict()
+
+
+def load(value: MapData | StoredMap | None) -> MapData | None:
+    """The MapData of what a job names: a StoredMap read and parsed here (once per version, in
+    this worker), a MapData as it is (benches and tests build their own)."""
+    if not isinstance(value, StoredMap):
+        return value
+    if value.uid in _loaded:
+        _loaded.move_to_end(value.uid)
+        return _loaded[value.uid]
+    data = map_data(value.id, value.version, value.uid, value.summary, value.read(value.uid))
+    _loaded[value.uid] = data
+    while len(_loaded) > CACHED_MAPS:
+        _loaded.popitem(last=False)
+    return data
 
 
 def map_data(map_id: str, version: int, uid: str, summary: dict, obstacles: str) -> MapData:

@@ -9,7 +9,8 @@ is found before it is given work (checked when taken, and by a reaper every REAP
 and replaced, so no request is sent to a dead process.
 
 A worker serves three kinds of job, all under the same bound and deadline: a plan (`run`: the
-request as JSON, with the stored map it names), an export of a stored plan (`export`: a VDA
+request as JSON, with the stored map it names, which the worker reads from the store itself:
+service/planning/map_data.py `load`), an export of a stored plan (`export`: a VDA
 5050 order or a nav_msgs path or trajectory, service/planning/exports.py, with the map version
 the plan was made on), answered as the JSON bytes the edge sends on, and a map upload's
 conversion (`convert_map`, service/planning/map_upload.py).
@@ -100,16 +101,18 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     from service.contract.plan_request import PlanRequest
     from service.planning import exports, map_upload, pipeline, validation
+    from service.planning.map_data import load
 
     pipeline.warm_up()
     validation.attach(helper, busy, workers)
     conn.send(("ready", os.getpid()))
     while True:
         try:
-            kind, job, map_data = conn.recv()
+            kind, job, stored = conn.recv()
         except EOFError:
             return
         try:
+            map_data = load(stored)  # a StoredMap read and parsed here, once per version
             if kind == "export":
                 conn.send(("ok", exports.run_export(job, map_data, work_budget_s)))
                 continue
