@@ -2,6 +2,7 @@
 
     .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--seed 0] [--only NAME]
     .venv/bin/python -m bench.budget --exports [--repeat 3]
+    .venv/bin/python -m bench.budget --maps [--repeat 3]
 
 For a calibration set (the README example, a validated 3 m plan, "comb" polygons of 1000
 vertices along a corridor and across the way, 1000 circles, the 300-rack warehouse and
@@ -13,8 +14,9 @@ default budget, the median of --repeat runs, and their ratio. A refused request 
 long the refusal took and, where it is feasible, the CPU time of the same request run without
 a budget ("unbounded"), against which its estimate is compared. Then --sweep generated
 requests (fixed seed): each one's CPU time against the budget (none may pass 1.5 x) and its
-estimate. Timings come from this bench, never from tests (tests/test_budget.py asserts the
-behaviour).
+estimate. --exports and --maps print the estimates of exports and map conversions against the
+CPU time of the worker's job. Timings come from this bench, never from tests
+(tests/test_budget.py asserts the behaviour).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
 from service.controllers.registry import REGISTRY
 from service.formats import ros_map
 from service.formats.obstacles import obstacle_json
-from service.planning import budget, exports, pipeline
+from service.planning import budget, exports, map_upload, pipeline
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
 from service.planning.map_data import map_data
@@ -312,6 +314,100 @@ def exports_calibration(repeat: int) -> None:
                       f"{estimate / cpu:>7.2f}", flush=True)
 
 
+def ros_upload(grid: np.ndarray, png: bool = False) -> dict:
+    """A ROS map upload of an image-order grid (0 occupied, 254 free, 205 unknown), 5 cm cells."""
+    if png:
+        import io
+
+        from PIL import Image
+        out = io.BytesIO()
+        Image.fromarray(grid).save(out, format="PNG")
+        image = out.getvalue()
+    else:
+        from bench.warehouse import pgm
+        image = pgm(grid)
+    import base64
+    return {"format": "ros", "yaml": MAP_YAML, "image_base64": base64.b64encode(image).decode()}
+
+
+def speckle(side: int, share: float, seed: int = 0) -> np.ndarray:
+    """A side x side grid with `share` of its cells occupied at random: the most corners."""
+    rng = np.random.default_rng(seed)
+    return np.where(rng.random((side, side)) < share, 0, 254).astype(np.uint8)
+
+
+def hexagons(count: int, span: float, seed: int = 0) -> list[dict]:
+    """`count` random hexagons of 0.2-0.6 m in a span x span square (overlapping where dense)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for centre in rng.uniform(0.0, span, (count, 2)):
+        angles, radius = np.sort(rng.uniform(0.0, 2 * np.pi, 6)), rng.uniform(0.2, 0.6)
+        out.append({"type": "polygon", "points": [
+            [float(centre[0] + radius * np.cos(a)), float(centre[1] + radius * np.sin(a))]
+            for a in angles]})
+    return out
+
+
+def map_cases() -> list[tuple[str, dict]]:
+    """Uploads of every format, from a small grid to the limits' neighbourhood."""
+    walls = np.full((2000, 2000), 254, dtype=np.uint8)
+    walls[::100, :] = walls[:, ::100] = 0
+    rooms = [{"type": "rectangle", "min": [4.0 * (k % 50), 4.0 * (k // 50)],
+              "max": [4.0 * (k % 50) + 1.0, 4.0 * (k // 50) + 2.0]} for k in range(5000)]
+    collection = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {
+            "type": "Polygon", "coordinates": [h["points"] + [h["points"][0]]]}}
+        for h in hexagons(2000, 100.0, seed=1)]}
+    return [("ros warehouse 2000x1200", ros_upload(warehouse_grid(0))),
+            ("ros warehouse png", ros_upload(warehouse_grid(0), png=True)),
+            ("ros walls 2000x2000", ros_upload(walls)),
+            ("ros speckle 500x500 2%", ros_upload(speckle(500, 0.02))),
+            ("ros speckle 1000x1000 2%", ros_upload(speckle(1000, 0.02))),
+            ("ros speckle 1400x1400 2%", ros_upload(speckle(1400, 0.02))),
+            ("ros speckle 2000x2000 0.5%", ros_upload(speckle(2000, 0.005))),
+            ("obstacles 5000 rectangles", {"format": "obstacles", "obstacles": rooms}),
+            ("obstacles 300 hexagons apart", {"format": "obstacles",
+                                              "obstacles": hexagons(300, 100.0)}),
+            ("obstacles 3000 hexagons", {"format": "obstacles", "obstacles": hexagons(3000, 40.0)}),
+            ("obstacles 10000 hexagons", {"format": "obstacles",
+                                          "obstacles": hexagons(10000, 100.0)}),
+            ("obstacles 20 combs", {"format": "obstacles", "obstacles": comb_corridor(20)[
+                "obstacles"]}),
+            ("geojson 2000 hexagons", {"format": "geojson", "geojson": collection})]
+
+
+def maps_calibration(repeat: int) -> None:
+    """Each map upload's estimate (as map_upload.convert checks it) against the CPU time of
+    the worker's whole job (map_upload.read_upload: strict JSON, validation, conversion)."""
+    print(f"\nmap conversions: estimate against CPU s, median of {repeat}\n")
+    print(f"{'upload':32}{'kB':>7}{'estimate':>10}{'CPU':>8}{'ratio':>7}  outcome")
+    for name, body in map_cases():
+        raw = json.dumps(body).encode()
+        upload = map_upload.UPLOAD.validate_json(raw)
+        size = len(raw)
+        if upload.format == "ros":
+            import base64
+            grid = ros_map.occupancy_map(upload.yaml, base64.b64decode(upload.image_base64))
+            estimate = map_upload.grid_s(grid, upload.unknown_is_occupied, size)
+        else:
+            from service.formats import geojson
+            given = (geojson.obstacles_from_geojson(upload.geojson, ros_map.MAX_OBSTACLES)
+                     if upload.format == "geojson" else map_upload.obstacles_of(upload.obstacles))
+            estimate = map_upload.obstacles_s(given, size)
+        times, outcome = [], "ok"
+        for _ in range(repeat):
+            began = time.process_time()
+            try:
+                _, _, summary = map_upload.read_upload(raw)
+                outcome = f"ok, {summary['obstacles']} obstacles"
+            except MecaplanError as error:
+                outcome = f"{error.code} {error.field}"
+            times.append(time.process_time() - began)
+        cpu = statistics.median(times)
+        print(f"{name:32}{len(raw) / 1e3:7.0f}{estimate:10.3f}{cpu:8.3f}{estimate / cpu:7.2f}"
+              f"  {outcome}", flush=True)
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--repeat", type=int, default=3)
@@ -320,10 +416,15 @@ def main() -> None:
     options.add_argument("--only", help="only the calibration cases whose name holds this")
     options.add_argument("--exports", action="store_true",
                          help="the exports' estimates against their CPU time instead")
+    options.add_argument("--maps", action="store_true",
+                         help="the map conversions' estimates against their CPU time instead")
     args = options.parse_args()
     pipeline.warm_up()
     if args.exports:
         exports_calibration(args.repeat)
+        return
+    if args.maps:
+        maps_calibration(args.repeat)
         return
     calibration(args.repeat, args.only)
     if args.sweep:

@@ -233,3 +233,39 @@ def check_export(kind: str, poses: int, pieces: int, budget_s: float, field: str
             f"the export would take about {seconds:.3g} s of work ({poses} "
             f"{'nodes' if kind == 'order' else 'poses'}, {pieces} obstacle pieces), over the "
             f"budget of {budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")
+
+
+# A map upload's conversion (service/planning/map_upload.py) runs in a worker under the same
+# budget, estimated before the conversion proper: the body's bytes (strict JSON, validation,
+# base64), a grid's pixels (decoded, masked, scanned) and the corners of its blocked cells'
+# outline (ros_map.py's cover: a rectangle chosen per corner), or the obstacles' count and their
+# polygons' vertices, more for a concave one's (merged by exact union, decomposed into the
+# World's pieces). Fitted to `python -m bench.budget --maps` (CPU time of the worker's job,
+# warm): ROS grids of 0.25-4 Mpx with 84-151 000 corners, 300-10 000 hexagons apart and
+# overlapping, 5000 rectangles, 20 combs of 1000 vertices, 2000 GeoJSON polygons: 0.03-3.6 s,
+# every estimate within 0.75-1.9x.
+CONVERT_S_PER_BYTE = 8e-8
+CONVERT_S_PER_PIXEL = 1.3e-7
+CONVERT_S_PER_CORNER = 2e-5
+CONVERT_S_PER_OBSTACLE = 5e-5
+CONVERT_S_PER_VERTEX = 1.6e-5
+CONVERT_S_PER_CONCAVE_VERTEX = 2.3e-5
+CONVERT_SETUP_S = 0.005
+
+
+def conversion_s(size: int, pixels: int = 0, corners: int = 0, obstacles: int = 0,
+                 vertices: int = 0, concave: int = 0) -> float:
+    """Worker seconds of one map upload of `size` bytes: a grid of `pixels` whose outline has
+    `corners`, or `obstacles` whose polygons have `vertices` (`concave` of them in concave
+    polygons)."""
+    return (CONVERT_SETUP_S + CONVERT_S_PER_BYTE * size + CONVERT_S_PER_PIXEL * pixels
+            + CONVERT_S_PER_CORNER * corners + CONVERT_S_PER_OBSTACLE * obstacles
+            + CONVERT_S_PER_VERTEX * vertices + CONVERT_S_PER_CONCAVE_VERTEX * concave)
+
+
+def check_conversion(seconds: float, budget_s: float, field: str) -> None:
+    """Raise WORK_TOO_LARGE naming `field` if a conversion's estimate exceeds the budget."""
+    if seconds > budget_s:
+        raise MecaplanError(
+            f"converting the map would take about {seconds:.3g} s of work, over the budget of "
+            f"{budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")

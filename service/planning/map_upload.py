@@ -5,7 +5,11 @@ A ROS map_server grid's occupied (and, by default, unknown) cells merged into re
 their overlaps merged (planners/geometry/obstacles.py); the pieces the World makes of them are
 what the limit counts. It runs in a worker (service/planning/pool.py, the `map` job), from the
 body as sent (its strict JSON check and validation too), so a large or hostile upload costs a
-worker under the deadline, never the API process or its event loop.
+worker under the deadline, never the API process or its event loop. Before the conversion proper
+(a grid's cover, the merge and the World's pieces) its estimate in worker seconds is checked
+against the worker's budget (service/planning/budget.py `conversion_s`, from the pixels and the
+outline's corners of a grid, or the obstacles and their vertices), and refused with
+WORK_TOO_LARGE naming the field that carries them.
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import math
 
+import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from planners.errors import MecaplanError
 from planners.geometry.footprint import POINT
 from planners.geometry.obstacles import merge
-from planners.geometry.world import World, bounding_box
+from planners.geometry.world import Circle, Rectangle, World, bounding_box
 from service.contract import strictjson
 from service.contract.maps import (
     MAX_MAP_OBSTACLES,
@@ -32,12 +38,13 @@ from service.contract.problems import validation_errors
 from service.controllers.wire import COORDINATE_LIMIT_M
 from service.formats import geojson, ros_map
 from service.formats.obstacles import obstacle_json
+from service.planning import budget
 from service.planning.convert import obstacles_of
 
 UPLOAD = TypeAdapter(MapUpload)
 
 
-def read_upload(body: bytes) -> tuple[str, str, dict]:
+def read_upload(body: bytes, work_budget_s: float = math.inf) -> tuple[str, str, dict]:
     """The upload's body, as the client sent it, checked as strict JSON, validated and
     converted: its format, its obstacles as the stored JSON text, and the summary stored with
     them. A body
@@ -51,13 +58,15 @@ def read_upload(body: bytes) -> tuple[str, str, dict]:
     except ValidationError as error:
         code, detail, fields = validation_errors(error.errors())
         raise MecaplanError(detail, fields[0]["field"], code, tuple(fields)) from None
-    obstacles, summary = convert(upload)
+    obstacles, summary = convert(upload, work_budget_s, len(body))
     return upload.format, json.dumps([obstacle_json(o) for o in obstacles]), summary
 
 
-def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, dict]:
+def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn, work_budget_s: float = math.inf,
+            size: int = 0) -> tuple[tuple, dict]:
     """The upload's obstacles and the summary stored with them; MecaplanError naming the
-    request field otherwise."""
+    request field otherwise (WORK_TOO_LARGE before the conversion proper if its estimate,
+    `size` bytes of body read, exceeds `work_budget_s`)."""
     if isinstance(upload, RosMapIn):
         try:
             image = base64.b64decode(upload.image_base64, validate=True)
@@ -66,6 +75,8 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
                                 code="INVALID_MAP") from error
         try:
             grid = ros_map.occupancy_map(upload.yaml, image, COORDINATE_LIMIT_M)
+            budget.check_conversion(grid_s(grid, upload.unknown_is_occupied, size),
+                                    work_budget_s, "image_base64")
             obstacles = ros_map.obstacles_from_grid(grid, upload.unknown_is_occupied)
         except MecaplanError as error:
             error.field = "image_base64" if error.field == "image" else error.field
@@ -82,6 +93,7 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
                                                    coordinate_limit_m=COORDINATE_LIMIT_M)
         else:
             given = obstacles_of(upload.obstacles)
+        budget.check_conversion(obstacles_s(given, size), work_budget_s, upload.format)
         merged = merge(given)
         obstacles = merged.obstacles
         lo, hi = bounding_box([], obstacles, 0.0)
@@ -99,3 +111,26 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn) -> tuple[tuple, di
     summary |= {"obstacles": len(obstacles),
                 "extent": None if lo is None else [list(lo), list(hi)]}
     return obstacles, summary
+
+
+def grid_s(grid: ros_map.OccupancyMap, unknown_is_occupied: bool, size: int = 0) -> float:
+    """The estimate of a grid's conversion: its pixels and its blocked cells' outline corners
+    (ros_map.py's cover takes one rectangle per corner), counted in one pass over the pixels."""
+    mask = ros_map.blocked(grid, unknown_is_occupied)
+    return budget.conversion_s(size, pixels=mask.size, corners=4 * ros_map.least_pieces(mask))
+
+
+def obstacles_s(obstacles: tuple, size: int = 0) -> float:
+    """The estimate of merging the obstacles and decomposing them into the World's pieces:
+    their count, their polygons' vertices and those of concave polygons (triangulated)."""
+    vertices = concave = 0
+    for o in obstacles:
+        if isinstance(o, Circle | Rectangle):
+            continue
+        xy = np.asarray(o.points, dtype=float)
+        edges = np.roll(xy, -1, axis=0) - xy
+        turns = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+        vertices += len(xy)
+        concave += 0 if np.all(turns >= 0) or np.all(turns <= 0) else len(xy)
+    return budget.conversion_s(size, obstacles=len(obstacles), vertices=vertices,
+                               concave=concave)

@@ -117,7 +117,8 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
                 conn.send(("ok", exports.run_export(job, map_data, work_budget_s)))
                 continue
             if kind == "map":
-                conn.send(("ok", map_upload.read_upload(Path(job).read_bytes())))
+                conn.send(("ok", map_upload.read_upload(Path(job).read_bytes(),
+                                                        work_budget_s)))
                 continue
             request = PlanRequest.model_validate_json(job)
             conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
