@@ -1,6 +1,7 @@
 """The work budget against the work: estimate and measured worker CPU time, per request.
 
-    .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--seed 0] [--only NAME]
+    .venv/bin/python -m bench.budget [--repeat 3] [--sweep 300] [--schema 300] [--seed 0]
+                                     [--only NAME]
     .venv/bin/python -m bench.budget --exports [--repeat 3]
     .venv/bin/python -m bench.budget --maps [--repeat 3]
 
@@ -13,10 +14,11 @@ before each run, as a new request finds it) of service.planning.pipeline.run und
 default budget, the median of --repeat runs, and their ratio. A refused request shows how
 long the refusal took and, where it is feasible, the CPU time of the same request run without
 a budget ("unbounded"), against which its estimate is compared. Then --sweep generated
-requests (fixed seed): each one's CPU time against the budget (none may pass 1.5 x) and its
-estimate. --exports and --maps print the estimates of exports and map conversions against the
-CPU time of the worker's job. Timings come from this bench, never from tests
-(tests/test_budget.py asserts the behaviour).
+requests and --schema requests that schemathesis draws from openapi/openapi.json's PlanRequest
+(fixed seed): each one's CPU time against the budget (none may pass 1.5 x; the worst ratio is
+printed) and its estimate; --repeat 0 skips the calibration. --exports and --maps print the
+estimates of exports and map conversions against the CPU time of the worker's job. Timings
+come from this bench, never from tests (tests/test_budget.py asserts the behaviour).
 """
 
 from __future__ import annotations
@@ -236,11 +238,34 @@ def generated(rng: random.Random) -> dict:
     return body
 
 
-def sweep(count: int, seed: int) -> None:
-    rng = random.Random(seed)
+def schema_generated(count: int, seed: int) -> list[dict]:
+    """`count` bodies of POST /v1/plans drawn by schemathesis (pinned) from openapi/openapi.json,
+    hypothesis seeded with `seed` (no example database): the same bodies on every run. A
+    stored map named is dropped (there is no store here)."""
+    import schemathesis
+    from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis import seed as seeded
+
+    from bench.common import ROOT
+    operation = schemathesis.openapi.from_path(ROOT / "openapi/openapi.json")["/v1/plans"]["POST"]
+    bodies = []
+
+    @seeded(seed)
+    @settings(max_examples=count, database=None, deadline=None, phases=[Phase.generate],
+              suppress_health_check=list(HealthCheck))
+    @given(operation.as_strategy())
+    def collect(case):
+        bodies.append({k: v for k, v in case.body.items() if k != "map"})
+
+    collect()
+    return bodies[:count]
+
+
+def sweep(bodies: list[dict], title: str) -> None:
+    """Each body's worker CPU time under the default budget (none may pass 1.5 x) and, for
+    the served ones, the estimate before planning against it."""
     worst, outcomes, ratios = [], {}, []
-    for k in range(count):
-        body = generated(rng)
+    for k, body in enumerate(bodies):
         try:
             request = PlanRequest.model_validate(body)
         except ValueError:
@@ -255,11 +280,12 @@ def sweep(count: int, seed: int) -> None:
             ratios.append((budget.total_s(work) / max(cpu, 1e-3), k))
         worst.append((cpu, k, outcome))
     worst.sort(reverse=True)
-    print(f"\nsweep: {count} generated requests (seed {seed}): "
-          + ", ".join(f"{n} {c}" for c, n in sorted(outcomes.items())))
+    print(f"\nsweep: {title}: " + ", ".join(f"{n} {c}" for c, n in sorted(outcomes.items())))
     print("  most CPU: " + "; ".join(f"#{k} {cpu:.2f} s ({o})" for cpu, k, o in worst[:5]))
-    print(f"  over 1.5 x the budget ({1.5 * DEFAULT_WORK_BUDGET_S:g} s): "
-          f"{sum(cpu > 1.5 * DEFAULT_WORK_BUDGET_S for cpu, _, _ in worst)}")
+    if worst:
+        print(f"  worst CPU / budget: {worst[0][0] / DEFAULT_WORK_BUDGET_S:.3f}; over 1.5 x the "
+              f"budget ({1.5 * DEFAULT_WORK_BUDGET_S:g} s): "
+              f"{sum(cpu > 1.5 * DEFAULT_WORK_BUDGET_S for cpu, _, _ in worst)}")
     served = sorted(r for r, _ in ratios)
     if served:
         print(f"  served: estimate / CPU median {statistics.median(served):.2f}, min "
@@ -413,6 +439,8 @@ def main() -> None:
     options.add_argument("--repeat", type=int, default=3)
     options.add_argument("--sweep", type=int, default=300)
     options.add_argument("--seed", type=int, default=0)
+    options.add_argument("--schema", type=int, default=300,
+                         help="bodies schemathesis generates from the OpenAPI for the sweep")
     options.add_argument("--only", help="only the calibration cases whose name holds this")
     options.add_argument("--exports", action="store_true",
                          help="the exports' estimates against their CPU time instead")
@@ -426,9 +454,15 @@ def main() -> None:
     if args.maps:
         maps_calibration(args.repeat)
         return
-    calibration(args.repeat, args.only)
+    if args.repeat:
+        calibration(args.repeat, args.only)
     if args.sweep:
-        sweep(args.sweep, args.seed)
+        rng = random.Random(args.seed)
+        sweep([generated(rng) for _ in range(args.sweep)],
+              f"{args.sweep} generated requests (seed {args.seed})")
+    if args.schema:
+        sweep(schema_generated(args.schema, args.seed),
+              f"{args.schema} schema-generated requests (schemathesis, seed {args.seed})")
 
 
 if __name__ == "__main__":
