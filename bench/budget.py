@@ -308,11 +308,17 @@ def staircase(segments: int, pieces: int) -> tuple[PlanRequest, dict]:
         "decomposition": {"segments": segments}, "controllers": ["decomposition"],
         "validate": False, "obstacles": obstacles,
         "bounds": {"min": [-10, -10], "max": [14, 12]}})
+    for _ in range(2):  # planning's 10 s is wall time: a loaded machine may pass it
+        try:
+            return request, pipeline.run(request, math.inf)
+        except MecaplanError as error:
+            if error.field != "planner.time_limit":
+                raise
     return request, pipeline.run(request, math.inf)
 
 
 def exports_calibration(repeat: int) -> None:
-    """Each export's estimate (service/planning/budget.py export_s, as run_export checks it)
+    """Each export's estimate (exports.order_s and budget.export_s, as run_export checks them)
     against its CPU time in this process, warm, the median of `repeat`: the orders and
     trajectories of staircases of 20, 200 and 1000 steps a leg among 1, 300 and 1000 pieces."""
     print(f"\nexports: estimate against CPU s, median of {repeat}\n")
@@ -329,7 +335,12 @@ def exports_calibration(repeat: int) -> None:
                        "timestamp": "2026-01-01T00:00:00+00:00", "format": form,
                        "rate_hz": 20.0}
                 poses = exports.poses_of(plan, "decomposition", form, 20.0)
-                estimate = budget.export_s(kind, poses, pieces if kind == "order" else 0)
+                if kind == "order":
+                    robot = build_robot(request)
+                    estimate = exports.order_s(plan, request, "decomposition", robot,
+                                               build_world(request, robot))
+                else:
+                    estimate = budget.export_s(kind, poses)
                 times = []
                 for _ in range(repeat):
                     began = time.process_time()

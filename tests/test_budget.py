@@ -189,8 +189,9 @@ def test_the_estimate_before_the_world_counts_what_the_world_will_hold():
 
 
 def test_an_export_over_the_budget_is_refused_naming_the_controller(tmp_path):
-    """An order of a long staircase is estimated before any geometry (its nodes, as kept, and
-    the obstacle pieces) and refused when that passes the worker's budget; the same plan's
+    """An order of a long staircase is estimated before any corridor is measured (its nodes,
+    as kept, its tracks' bands and the pieces they reach) and refused when that passes the
+    worker's budget; the same plan's
     order for a controller with few nodes is served."""
     body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 1.6},
             "obstacles": [{"type": "circle", "center": [2.0, 0.8], "radius": 0.1}],

@@ -16,10 +16,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
+
 from planners.errors import MecaplanError
 from planners.paths.global_path import DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
+from service.formats.vda5050 import CORRIDOR_RESOLUTION_M
 from sim.model import TIMESTEP
 from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
@@ -86,18 +89,21 @@ COMPILE_S_PER_VERTEX = 5e-6
 
 
 # Exports run in a worker under the same budget (service/planning/exports.py). A VDA 5050
-# order's cost is its corridors: every edge's band bisected on exact tests against the obstacle
-# pieces the bands reach, so it grows with its nodes and with the pieces; a nav_msgs path or
-# trajectory costs its poses. `python -m bench.budget --exports` (CPU time, warm, idle):
-# staircases of 81-3112 nodes among 1-1000 pieces took 0.3-4.4 ms a node, more with more
-# pieces but set by how far the bands reach, not by their count (14 of 18 estimates within 2x:
-# 0.29x and 0.63x on orders among 300 pieces, 2.27x among 1000, 3.5x on a 121-node order of
-# 0.03 s); trajectories 5e-5 to 1.3e-4 s a pose. An order's nodes are counted as it keeps them
-# (a step under 1 mm merged), from the plan's own points.
-ORDER_S_PER_NODE = 9e-4
-ORDER_S_PER_NODE_PIECE = 1.2e-6
+# order's cost is its corridors: each edge's band (service/formats/vda5050.py Bands: a piece per
+# segment of its sampled track and per bend's wedge) bisected on exact tests, each test meeting
+# the obstacle pieces within its width; so it grows with the band pieces, and with the pieces
+# the wide tests reach (`corridor_reach`: the bisection's tested widths, known without a test
+# up to the track's sure width and beyond the bounds, foreseen from each edge's free distance,
+# against the obstacles' density in the bounds). A nav_msgs path or trajectory costs its poses.
+# `python -m bench.budget --exports` (CPU time of run_export, warm): staircases of 81-3112 nodes
+# among 1-1000 pieces, 0.04-6 s, fitted to 1.5e-4 s a node, 1.3e-4 s a band piece and 9e-7 s
+# a piece reached; trajectories 5e-5 to 1.3e-4 s a pose. The World of the request's own
+# obstacles (WORLD_S_PER_VERTEX; a map's is kept) is counted too.
+ORDER_S_PER_NODE = 1.5e-4
+ORDER_S_PER_BAND_PIECE = 1.3e-4
+ORDER_S_PER_REACHED = 9e-7
 POSE_S = 7e-5
-EXPORT_SETUP_S = 0.01  # the robot, the World (a map's is kept), the JSON
+EXPORT_SETUP_S = 0.03  # the robot, the motion, the JSON
 
 # The request field each generic parameter of Work comes from; each controller names its own
 # (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
@@ -217,22 +223,51 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
     return work.obstacles_field if base - total_s(bare, durations) > base / 2 else "goal"
 
 
-def export_s(kind: str, poses: int, pieces: int) -> float:
-    """Worker seconds of one export: an order of `poses` nodes among `pieces` obstacle pieces,
-    or a path or trajectory of `poses` poses."""
+def corridor_reach(world, bands, ends) -> float:
+    """The obstacle pieces an order's corridor tests are expected to meet, without a test:
+    per edge (`bands`, service/formats/vda5050.py Bands of the edges' tracks; `ends`, each
+    edge's end node), the widths its bisection tests (above the sure width, within the
+    bounds; those beyond the edge's free distance fail, narrowing it), each reaching the
+    pieces of the bounds' density within that width, clearance and largest radius, times the
+    edge's band pieces."""
+    if not len(world.radii):
+        return 0.0
+    low, high = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
+    density = len(world.radii) / float(np.prod(high - low))
+    most = bands.bounds_limit(world)
+    sure = np.minimum(bands.sure_width(world), most)
+    free = np.minimum(world.segments_clearance(ends, ends) - world.clearance, most)
+    lo, hi = np.zeros(bands.count), np.full(bands.count, math.dist(low, high))
+    reached = np.zeros(bands.count)
+    todo = sure > -np.inf
+    while np.any(todo):
+        mid = (lo + hi) / 2
+        tested = todo & (mid > sure) & (mid <= most)
+        reached += tested * (mid + world.clearance + world.max_radius) ** 2
+        passed = mid <= free
+        lo, hi = np.where(todo & passed, mid, lo), np.where(todo & ~passed, mid, hi)
+        todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
+    return float(density * np.bincount(bands.owner, minlength=bands.count) @ reached)
+
+
+def export_s(kind: str, poses: int, band_pieces: int = 0, reached: float = 0.0,
+             vertices: int = 0) -> float:
+    """Worker seconds of one export: an order of `poses` nodes whose corridors' bands have
+    `band_pieces` and reach `reached` obstacle pieces (corridor_reach), over a World of the
+    request's own `vertices`; or a path or trajectory of `poses` poses."""
     if kind == "order":
-        return EXPORT_SETUP_S + poses * (ORDER_S_PER_NODE + ORDER_S_PER_NODE_PIECE * pieces)
+        return (EXPORT_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
+                + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached)
     return EXPORT_SETUP_S + poses * POSE_S
 
 
-def check_export(kind: str, poses: int, pieces: int, budget_s: float, field: str) -> None:
+def check_export(seconds: float, poses: int, kind: str, budget_s: float, field: str) -> None:
     """Raise WORK_TOO_LARGE naming `field` if the export's estimate exceeds the budget."""
-    seconds = export_s(kind, poses, pieces)
     if seconds > budget_s:
         raise MecaplanError(
             f"the export would take about {seconds:.3g} s of work ({poses} "
-            f"{'nodes' if kind == 'order' else 'poses'}, {pieces} obstacle pieces), over the "
-            f"budget of {budget_s:g} s; {field} drives it", field, "WORK_TOO_LARGE")
+            f"{'nodes' if kind == 'order' else 'poses'}), over the budget of {budget_s:g} s; "
+            f"{field} drives it", field, "WORK_TOO_LARGE")
 
 
 # A map upload's conversion (service/planning/map_upload.py) runs in a worker under the same

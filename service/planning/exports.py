@@ -17,11 +17,13 @@ import math
 
 import numpy as np
 
+from planners.geometry.world import World
+from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
-from service.formats.motion import PATH
+from service.formats.motion import PATH, motion_of
 from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
-from service.formats.vda5050 import kept_nodes, order_from_plan
+from service.formats.vda5050 import Bands, kept_nodes, order_from_plan, sampled, trajectory_of
 from service.planning import budget
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
@@ -35,17 +37,31 @@ def nodes_at_waypoints(controller: str) -> bool:
         controller).nodes_are_waypoints
 
 
-def vda5050_order(plan: dict, request: PlanRequest, controller: str, *, manufacturer: str,
-                  serial_number: str, order_id: str, order_update_id: int, map_id: str,
-                  timestamp: dt.datetime, map_data: MapData | None = None) -> dict:
+def vda5050_order(plan: dict, controller: str, *, robot: Robot, world: World,
+                  manufacturer: str, serial_number: str, order_id: str, order_update_id: int,
+                  map_id: str, timestamp: dt.datetime) -> dict:
     """The plan as a VDA 5050 2.1 order for one controller's motion, its corridors and node
-    margins measured in the plan's World (over `map_data`, the map version it was made on)."""
-    robot = build_robot(request)
-    return order_from_plan(plan, controller, robot=robot,
-                           world=build_world(request, robot, map_data),
+    margins measured in the plan's World (over the map version it was made on)."""
+    return order_from_plan(plan, controller, robot=robot, world=world,
                            manufacturer=manufacturer, serial_number=serial_number,
                            order_id=order_id, order_update_id=order_update_id, map_id=map_id,
                            timestamp=timestamp, nodes_at_waypoints=nodes_at_waypoints(controller))
+
+
+def order_s(plan: dict, request: PlanRequest, controller: str, robot: Robot,
+            world: World) -> float:
+    """The order's estimate (service/planning/budget.py export_s) from its motion's nodes and
+    the bands of its edges' tracks, built as order_from_plan builds them, before any corridor
+    is measured."""
+    motion = motion_of(plan, controller, robot, world.heading, nodes_at_waypoints(controller))
+    kept = kept_nodes(motion.points)
+    bands = Bands.of([sampled(trajectory_of(motion.piece(a, b)))
+                      for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
+                   for o in request.obstacles)
+    return budget.export_s("order", len(kept), len(bands.owner),
+                           budget.corridor_reach(world, bands, motion.points[kept[1:]]),
+                           vertices)
 
 
 def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
@@ -75,24 +91,26 @@ def run_export(job: dict, map_data: MapData | None = None,
     """One export job as the pool sends it (`kind` "order" or "path", the plan's stored
     request and payload as JSON text, the query's values): the answer's JSON, encoded as the
     edge's JSONResponse would, so the API process only passes bytes on. Refused with
-    WORK_TOO_LARGE before any geometry when its estimate (service/planning/budget.py
-    `export_s`) exceeds the worker's budget."""
+    WORK_TOO_LARGE when its estimate (service/planning/budget.py `export_s`) exceeds the
+    worker's budget: a path's before any geometry, an order's before any corridor is
+    measured (from its tracks' bands, `order_s`)."""
     request = PlanRequest.model_validate_json(job["request"])
     plan = json.loads(job["plan"])
     form = "order" if job["kind"] == "order" else job["format"]
     poses = poses_of(plan, job["controller"], form, job.get("rate_hz", 0.0))
-    pieces = 0
-    if job["kind"] == "order":  # the pieces its corridors are measured against
-        pieces = len(request.obstacles) + (0 if map_data is None else map_data.pieces)
-    budget.check_export("order" if job["kind"] == "order" else "path", poses, pieces,
-                        work_budget_s, "rate_hz" if form == "trajectory" else "controller")
     if job["kind"] == "order":
+        robot = build_robot(request)
+        world = build_world(request, robot, map_data)
+        budget.check_export(order_s(plan, request, job["controller"], robot, world), poses,
+                            "order", work_budget_s, "controller")
         body = vda5050_order(
-            plan, request, job["controller"], manufacturer=job["manufacturer"],
-            serial_number=job["serial_number"], order_id=job["order_id"],
-            order_update_id=job["order_update_id"], map_id=job["map_id"],
-            timestamp=dt.datetime.fromisoformat(job["timestamp"]), map_data=map_data)
+            plan, job["controller"], robot=robot, world=world,
+            manufacturer=job["manufacturer"], serial_number=job["serial_number"],
+            order_id=job["order_id"], order_update_id=job["order_update_id"],
+            map_id=job["map_id"], timestamp=dt.datetime.fromisoformat(job["timestamp"]))
     else:
+        budget.check_export(budget.export_s("path", poses), poses, "path", work_budget_s,
+                            "rate_hz" if form == "trajectory" else "controller")
         body = ros_path(plan, request, job["controller"], job["format"], job["rate_hz"])
     return json.dumps(body, ensure_ascii=False, allow_nan=False, indent=None,
                       separators=(",", ":")).encode("utf-8")
