@@ -1,0 +1,60 @@
+"""An order's estimate follows its corridors' work (issue 20, item 2): the band pieces of its
+edges' tracks and the obstacle pieces its corridor tests reach, on the real planner and the
+real corridor bands (service/formats/vda5050.py Bands)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from service.contract.plan_request import PlanRequest
+from service.formats import vda5050
+from service.formats.motion import motion_of
+from service.planning import budget, exports, pipeline
+from service.planning.convert import build_robot, build_world
+
+BOUNDS = {"min": [-6.0, -6.0], "max": [10.0, 8.0]}
+BASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 1.6}, "bounds": BOUNDS,
+        "obstacles": [{"type": "circle", "center": [2.0, 0.8], "radius": 0.1}],
+        "decomposition": {"segments": 30}, "controllers": ["decomposition"], "validate": False}
+
+
+def beside(count: int) -> list[dict]:
+    """`count` small circles at least 2 m off the straight line, within the bounds."""
+    rng, out = np.random.default_rng(3), []
+    while len(out) < count:
+        x, y = rng.uniform([-5.5, -5.5], [9.5, 7.5])
+        if abs(1.6 * x - 4.0 * y) / math.hypot(1.6, 4.0) > 2.0:
+            out.append({"type": "circle", "center": [float(x), float(y)], "radius": 0.05})
+    return out
+
+
+def test_the_corridor_tests_reach_more_pieces_among_more_obstacles():
+    request = PlanRequest.model_validate(BASE)
+    plan = pipeline.run(request)
+    crowded = PlanRequest.model_validate(BASE | {"obstacles": BASE["obstacles"] + beside(200)})
+    robot = build_robot(request)
+    motion = motion_of(plan, "decomposition", robot, 0.0, exports.nodes_at_waypoints(
+        "decomposition"))
+    kept = vda5050.kept_nodes(motion.points)
+    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
+                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    ends = motion.points[kept[1:]]
+    few = budget.corridor_reach(build_world(request, robot), bands, ends)
+    many = budget.corridor_reach(build_world(crowded, robot), bands, ends)
+    assert 0.0 < few < many
+    empty = PlanRequest.model_validate(BASE | {"obstacles": []})
+    assert budget.corridor_reach(build_world(empty, robot), bands, ends) == 0.0
+    assert exports.order_s(plan, request, "decomposition", robot, build_world(request, robot)) \
+        < exports.order_s(plan, crowded, "decomposition", robot, build_world(crowded, robot))
+
+
+def test_an_order_is_estimated_above_the_path_of_the_same_plan():
+    """The order measures corridors; the nav_msgs path of the same nodes only writes poses."""
+    request = PlanRequest.model_validate(BASE)
+    plan = pipeline.run(request)
+    robot = build_robot(request)
+    order = exports.order_s(plan, request, "decomposition", robot, build_world(request, robot))
+    poses = exports.poses_of(plan, "decomposition", "path")
+    assert order > budget.export_s("path", poses)
