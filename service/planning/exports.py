@@ -23,7 +23,14 @@ from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
 from service.formats.motion import PATH, motion_of
 from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
-from service.formats.vda5050 import Bands, kept_nodes, order_from_plan, sampled, trajectory_of
+from service.formats.vda5050 import (
+    MAX_NODES,
+    Bands,
+    kept_nodes,
+    order_from_plan,
+    sampled,
+    trajectory_of,
+)
 from service.planning import budget
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
@@ -54,6 +61,8 @@ def order_s(plan: dict, request: PlanRequest, controller: str, robot: Robot,
     the bands of its edges' tracks, built as order_from_plan builds them, before any corridor
     is measured."""
     motion = motion_of(plan, controller, robot, world.heading, nodes_at_waypoints(controller))
+    if len(motion.points) > MAX_NODES:  # order_from_plan refuses it: ORDER_TOO_LARGE
+        return budget.export_s("order", len(motion.points))
     kept = kept_nodes(motion.points)
     bands = Bands.of([sampled(trajectory_of(motion.piece(a, b)))
                       for a, b in zip(kept[:-1], kept[1:], strict=True)])
