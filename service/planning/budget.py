@@ -103,7 +103,8 @@ ORDER_S_PER_NODE = 1.5e-4
 ORDER_S_PER_BAND_PIECE = 1.3e-4
 ORDER_S_PER_REACHED = 9e-7
 POSE_S = 7e-5
-EXPORT_SETUP_S = 0.03  # the robot, the motion, the JSON
+EXPORT_SETUP_S = 0.01  # the robot, the JSON
+ORDER_SETUP_S = 0.03  # and an order's motion, kept nodes and World
 
 # The request field each generic parameter of Work comes from; each controller names its own
 # (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
@@ -256,7 +257,7 @@ def export_s(kind: str, poses: int, band_pieces: int = 0, reached: float = 0.0,
     `band_pieces` and reach `reached` obstacle pieces (corridor_reach), over a World of the
     request's own `vertices`; or a path or trajectory of `poses` poses."""
     if kind == "order":
-        return (EXPORT_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
+        return (ORDER_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
                 + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached)
     return EXPORT_SETUP_S + poses * POSE_S
 
