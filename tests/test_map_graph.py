@@ -125,3 +125,25 @@ def test_a_round_body_plans_at_any_heading_on_the_graph_one_heading_built():
     body = Robot().outline
     assert convert.map_world(stored, body, 0.7).memo is not convert.map_world(
         stored, body, 0.0).memo
+
+
+def test_the_estimate_counts_the_map_graph_build_on_the_first_plan_only(monkeypatch):
+    """The work estimate knows whether this worker keeps the map's graph: the first plan
+    builds it (its configuration-space pieces counted), the next only searches it, and a map
+    past MAP_GRAPH_MAX_CORES keeps the grid route's estimate."""
+    from dataclasses import replace
+
+    from service.planning import budget
+    stored = _map("estimate", [(r.min[0], r.min[1], r.max[0], r.max[1]) for r in RACKS])
+    request = _request((25.0, 17.0))
+    robot = convert.build_robot(request)
+    world = convert.build_world(request, robot, stored)
+    work = pipeline.work_of(request, robot, world)
+    first = pipeline.map_graph(stored, robot, request)
+    assert first == len(world.cores) > 0
+    pipeline.run(request, map_data=stored)
+    assert pipeline.map_graph(stored, robot, request) == 0
+    assert budget.planning_s(replace(work, map_graph=first)) > budget.planning_s(
+        replace(work, map_graph=0))
+    monkeypatch.setattr(pipeline, "MAP_GRAPH_MAX_CORES", len(world.cores) - 1)
+    assert pipeline.map_graph(stored, robot, request) is None

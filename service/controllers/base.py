@@ -58,6 +58,10 @@ class Work:
     # Planning searches: not when auto takes the clear straight line, and not counted before the
     # World exists (that check weighs building it and the schedules; the next one, the search).
     search: bool = True
+    # auto on a stored map (service/planning/pipeline.py map_graph): None the grid route (or no
+    # map), 0 the worker keeps the map's planning graph, else the configuration-space pieces
+    # this request builds it over.
+    map_graph: int | None = None
 
     def of(self, controller: str) -> Any:
         """The controller's own options, as its plugin resolved them (None: it has none)."""

@@ -60,6 +60,14 @@ AUTO_S, AUTO_S_PER_PIECE, AUTO_S_PER_SEARCH = 0.25, 3.2e-3, 1e-2
 # today's map has 2919 pieces and a worker keeps its World and grid: a 7 m plan on it took 0.75 s,
 # a 109 m one 1.1 s, tightening included (bench/budget.py).
 AUTO_GRID_S_PER_PIECE = 3e-4
+# On a stored map whose planning graph a worker keeps (service/planning/pipeline.py map_graph),
+# a plan searches it: 0.15-0.2 s of CPU across bench/warehouse.py's map (2293 pieces, a disc),
+# 0.21-0.24 s with 6 boxes added and 0.33-0.36 s with 30 (their tangents and the tangents they
+# block: 1e-3 s a vertex of the request's own; the World of those vertices is counted apart).
+# The first plan builds the graph: 3.9-4.3 s for those 2293 configuration-space pieces, 1.9e-3
+# s a piece (the body's 11465 took 10.5 s on a loaded machine, docs/benchmarks.md
+# "map-graph"; the body keeps the grid route there).
+AUTO_MAP_S, AUTO_MAP_S_PER_OWN_VERTEX, MAP_GRAPH_S_PER_CORE = 0.2, 1e-3, 1.9e-3
 # Merging, triangulating and indexing the request's own obstacles (a map's World is built once
 # per worker and kept): 1.3-1.6e-4 s a vertex on combs of 1000 and 2000 vertices, each making
 # about one triangle, its body cores, grown outlines and tree entries (bench/budget.py).
@@ -120,6 +128,9 @@ def planning_s(work: Work) -> float:
     world = WORLD_S_PER_VERTEX * work.vertices
     if not work.search:  # auto takes the clear straight line (or the World is not built yet)
         return world
+    if work.algorithm == "auto" and work.map_graph is not None:  # exact: nothing to tighten
+        return world + AUTO_MAP_S + AUTO_MAP_S_PER_OWN_VERTEX * work.vertices + (
+            MAP_GRAPH_S_PER_CORE * work.map_graph)
     if work.algorithm == "auto":
         world += TIGHTEN_S_PER_NEAR_PIECE * simulated_pieces(work)
     if work.algorithm in TIMED_IN_CPP:

@@ -25,7 +25,7 @@ from planners.errors import MecaplanError
 from planners.geometry.world import World
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
-from planners.paths.tangent_graph import prepare
+from planners.paths.tangent_graph import prepare, prepared
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
@@ -141,15 +141,19 @@ def default_work(work: Work) -> Work:
 MAP_GRAPH_MAX_CORES = 4000
 
 
-def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> None:
+def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> int | None:
     """The exact planning graph of a stored map (planners/paths/tangent_graph.py), built on a
     worker's first search on it and cached with the map's World: key (map version uid,
-    footprint, heading) in convert.map_world's cache (MAP_WORLDS entries), then (clearance +
-    execution margin, bounds) in that World's memo. auto then plans on it, a request's own
-    obstacles extending it, instead of the grid route."""
-    world = map_world(map_data, robot.outline, request.start.theta)
-    if len(world.cores) <= MAP_GRAPH_MAX_CORES:
-        prepare(world.with_clearance(request.clearance + request.execution_margin))
+    footprint, heading; a round body any heading) in convert.map_world's cache (MAP_WORLDS
+    entries), then (clearance + execution margin, bounds) in that World's memo. auto then
+    plans on it, a request's own obstacles extending it, instead of the grid route. What the
+    work estimate needs (Work.map_graph): None when the map keeps the grid route, 0 when this
+    worker keeps the graph, else the configuration-space pieces its build grows over."""
+    world = map_world(map_data, robot.outline, request.start.theta).with_clearance(
+        request.clearance + request.execution_margin)
+    if len(world.cores) > MAP_GRAPH_MAX_CORES:
+        return None
+    return 0 if prepared(world) else len(world.cores)
 
 
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
@@ -178,10 +182,14 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
         budget.check(early, work_budget_s, "before planning", default_work(early))
     world = build_world(request, robot, map_data)
     work = work_of(request, robot, world)
+    on_graph = map_data is not None and work.search and request.planner.algorithm == "auto"
+    if on_graph:
+        work = replace(work, map_graph=map_graph(map_data, robot, request))
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
-    if map_data is not None and work.search and request.planner.algorithm == "auto":
-        map_graph(map_data, robot, request)
+    if on_graph and work.map_graph is not None:
+        prepare(map_world(map_data, robot.outline, request.start.theta).with_clearance(
+            request.clearance + request.execution_margin))
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
     # The path and the staircase keep the execution margin too, except on the stretches that
