@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 from fastapi.testclient import TestClient
 
+from planners.paths import global_path
 from service.app import create_app
 from service.fleet.settings import FleetSettings
 from tests.support.broker import Broker, broker_binary
@@ -38,3 +39,18 @@ def broker():
     running = Broker(broker_binary()).start()
     yield running
     running.close()
+
+
+@pytest.fixture
+def no_sampling(monkeypatch):
+    """The sampling planners' names, as auto calls OMPL (planners/paths/global_path.py): a
+    refusal proven without sampling leaves it empty."""
+    calls = []
+    real = global_path.ompl_path
+
+    def recorded(*args, **kwargs):
+        calls.append(args[3])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(global_path, "ompl_path", recorded)
+    return calls

@@ -10,7 +10,7 @@ import pytest
 
 from planners.errors import PlanningError
 from planners.geometry.world import Rectangle, World
-from planners.paths import global_path, tangent_graph
+from planners.paths import tangent_graph
 from planners.paths.global_path import plan
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
@@ -68,19 +68,6 @@ def _request(goal, obstacles=()) -> PlanRequest:
         "robot": {"footprint": {"type": "circle", "radius": 0.2}},
         "obstacles": [{"type": "rectangle", "min": list(r[:2]), "max": list(r[2:])}
                       for r in obstacles]})
-
-
-@pytest.fixture
-def no_sampling(monkeypatch):
-    calls = []
-    real = global_path.ompl_path
-
-    def recorded(*args, **kwargs):
-        calls.append(args[3])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(global_path, "ompl_path", recorded)
-    return calls
 
 
 def test_a_goal_the_cached_map_walls_in_is_refused_as_disconnected(no_sampling):

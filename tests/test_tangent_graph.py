@@ -18,7 +18,6 @@ import pytest
 from planners.errors import PlanningError
 from planners.geometry.footprint import Footprint
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
-from planners.paths import global_path
 from planners.paths.global_path import plan
 from planners.paths.tangent_graph import LENGTH_TARGET
 from planners.robot.body import Robot
@@ -96,20 +95,12 @@ WALLED = (Rectangle((6.0, 4.0), (8.0, 4.3)), Rectangle((6.0, 5.7), (8.0, 6.0)),
           Rectangle((6.0, 4.0), (6.3, 6.0)), Rectangle((7.7, 4.0), (8.0, 6.0)))
 
 
-def test_a_walled_in_goal_is_refused_as_disconnected_without_sampling(monkeypatch):
-    calls = []
-    real = global_path.ompl_path
-
-    def recorded(*args, **kwargs):
-        calls.append(args[3])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(global_path, "ompl_path", recorded)
+def test_a_walled_in_goal_is_refused_as_disconnected_without_sampling(no_sampling):
     world = World(*BOUNDS, WALLED, Robot().outline, 0.1)
     with pytest.raises(PlanningError) as info:
         plan(world, (1.0, 1.0), (7.0, 5.0))
     assert info.value.code == "NO_VALID_PATH" and info.value.reason == "disconnected"
-    assert calls == []
+    assert no_sampling == []
 
 
 def test_a_search_that_runs_out_says_budget():
