@@ -109,21 +109,26 @@ def _yaw(quat: np.ndarray) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _instability(data: mujoco.MjData, chassis: int, rest_z: float) -> str | None:
-    if not np.all(np.isfinite(data.qpos)):
+def _instability(qpos: np.ndarray, chassis_xmat: np.ndarray, chassis_xpos: np.ndarray,
+                 rest_z: float) -> str | None:
+    """Why the physics is no longer to be trusted, from views into the run's MjData."""
+    if not np.isfinite(qpos).all():
         return "physics diverged (NaN state)"
-    if data.xmat[chassis][8] < TIP_COS:
+    if chassis_xmat[8] < TIP_COS:
         return "robot tipped over"
-    if data.xpos[chassis][2] > rest_z + LIFT_M:
+    if chassis_xpos[2] > rest_z + LIFT_M:
         return "robot left the floor"
     return None
 
 
 def _obstacles_touched(data: mujoco.MjData, robot_geom, obstacle_geom) -> set[int]:
-    """Obstacle geoms in contact with any robot geom right now."""
+    """Obstacle geoms in contact with any robot geom right now. Most chunks have only the
+    rollers' floor contacts: one look at the contacts' geoms says so."""
     if data.ncon == 0:
         return set()
     pairs = data.contact.geom[: data.ncon]
+    if not obstacle_geom[pairs].any():
+        return set()
     hit = (robot_geom[pairs[:, 0]] & obstacle_geom[pairs[:, 1]]) | (
         robot_geom[pairs[:, 1]] & obstacle_geom[pairs[:, 0]])
     return {int(g) for g in pairs[hit].ravel() if obstacle_geom[g]}
@@ -187,8 +192,9 @@ class Run:
             data.qpos[model.jnt_qposadr[model.joint(name).id]] = wheel_phase_rad
         mujoco.mj_forward(model, data)
         self.model, self.data = model, data
-        self.actuators = [model.actuator(name).id for name in WHEEL_ORDER]
-        self.wheel_dofs = [model.jnt_dofadr[model.joint(name).id] for name in WHEEL_ORDER]
+        self.actuators = np.array([model.actuator(name).id for name in WHEEL_ORDER], np.intp)
+        self.wheel_dofs = np.array([model.jnt_dofadr[model.joint(name).id]
+                                    for name in WHEEL_ORDER], np.intp)
         self.chassis = model.body("chassis").id
         self.robot_geom = robot_geoms(model)
         obstacles, points = obstacle_geoms(model, world)
@@ -227,31 +233,39 @@ class Run:
         stop = [(int(round(STOP_S / TIMESTEP)), np.zeros(4))]
         touching = set()
         self.clearance.update(data)
+        # Views into data (its memory, for its life), so that a chunk's reads cost no lookups;
+        # each chunk's yaw, read after its steps, is the next chunk's yaw before them.
+        qpos, qvel, ctrl, torque = data.qpos, data.qvel, data.ctrl, data.actuator_force
+        pos, quat = data.xpos[self.chassis], data.xquat[self.chassis]
+        turn, push = data.xmat[self.chassis], data.xfrc_applied[self.chassis]
+        actuators, wheels = self.actuators, self.wheel_dofs
+        yaw, pushed = _yaw(quat), True
         for remaining, command in itertools.chain(settle, plan, stop):
             calibrated = self.drive.command(command, self.robot)
             moving = bool(np.any(command))  # wheel noise only then: at rest the drive holds
             while remaining > 0 and self.reason is None:
                 noise = disturbance.noise(self.t) if moving else None
-                data.ctrl[self.actuators] = calibrated if noise is None else self.drive.command(
+                ctrl[actuators] = calibrated if noise is None else self.drive.command(
                     command + noise, self.robot)
-                force = disturbance.force(self.t, _yaw(data.xquat[self.chassis]))
-                data.xfrc_applied[self.chassis, :3] = 0.0 if force is None else force
+                force = disturbance.force(self.t, yaw)
+                if force is not None or pushed:  # cleared once after a push, then left clear
+                    push[:3] = 0.0 if force is None else force
+                    pushed = force is not None
                 chunk = min(CHUNK, remaining)
                 mujoco.mj_step(model, data, nstep=chunk)
                 remaining -= chunk
                 self.step += chunk
-                self.reason = _instability(data, self.chassis, self.rest_z)
-                self.energy += float(np.sum(np.abs(
-                    data.actuator_force[self.actuators] * data.qvel[self.wheel_dofs]))
-                ) * chunk * TIMESTEP
+                self.reason = _instability(qpos, turn, pos, self.rest_z)
+                self.energy += float(np.abs(torque[actuators] * qvel[wheels]).sum()
+                                     ) * chunk * TIMESTEP
                 now = _obstacles_touched(data, self.robot_geom, self.obstacle_geom)
                 self.collisions += len(now - touching)
                 touching = now
+                yaw = _yaw(quat)
                 if self.reason is None:
                     self.clearance.update(data)
                 if self.t >= 0 and self.reason is None:
-                    pos = data.xpos[self.chassis]
-                    self.samples.append((self.t, pos[0], pos[1], _yaw(data.xquat[self.chassis])))
+                    self.samples.append((self.t, pos[0], pos[1], yaw))
             if self.reason is not None:
                 break
 
