@@ -1,14 +1,20 @@
 """Validations run two at a time in a helper process give the same answers as one after another
-(issue 21 item 5), and the helper is used only while another worker is idle."""
+(issue 21 item 5), the helper is used only while another worker is idle, and a helper that
+dies is replaced."""
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import time
 
+import httpx
 import pytest
 
 from service.contract.plan_request import PlanRequest
 from service.planning import pipeline, pool, validation
+from tests.support.server import cpu_seconds, serve
 
 README = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5},
           "obstacles": [{"type": "circle", "center": [0.75, 0.0], "radius": 0.0}],
@@ -107,3 +113,31 @@ def test_a_dead_helper_hands_its_validation_back(helper, monkeypatch):
     finally:
         validation._lane = saved
     assert timeless(parallel["controllers"]) == timeless(sequential["controllers"])
+
+
+def test_a_helper_that_dies_is_replaced_while_its_worker_lives():
+    """A helper killed beside a live worker: the next validated request still answers, the
+    worker gets a new helper (counted as a restart), and the new one runs validations."""
+    with serve(workers=2, queue_size=2) as (url, app):
+        pool = app.state.pool
+        worker = pool.workers[0]
+        before = httpx.post(f"{url}/v1/plans", json=README, timeout=120).json()
+        dead = worker.helper.pid
+        os.kill(dead, signal.SIGKILL)
+        reply = httpx.post(f"{url}/v1/plans", json=README, timeout=120)
+        assert reply.status_code == 200, reply.text
+        assert timeless(reply.json()["controllers"]) == timeless(before["controllers"])
+        for _ in range(100):  # taken for that request, or found by the reaper
+            if worker.helper.pid != dead:
+                break
+            time.sleep(0.1)
+        assert worker.helper.pid != dead and worker.helper.is_alive()
+        assert worker.pid in pool.pids()  # the worker itself was not replaced
+        assert 'mecaplan_worker_restarts_total{reason="helper_died"} 1.0' in httpx.get(
+            f"{url}/metrics").text
+        warm = cpu_seconds(worker.helper.pid)
+        while (time.sleep(1.0), cpu_seconds(worker.helper.pid))[1] != warm:  # warming up
+            warm = cpu_seconds(worker.helper.pid)
+        for _ in range(4):  # one at a time: the workers in turn, the other one idle
+            assert httpx.post(f"{url}/v1/plans", json=README, timeout=120).status_code == 200
+        assert cpu_seconds(worker.helper.pid) > warm  # it ran some of its worker's validations

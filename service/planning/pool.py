@@ -17,7 +17,9 @@ conversion (`convert_map`, service/planning/map_upload.py).
 In a pool of two or more, each worker has a helper process for its MuJoCo validations
 (service/planning/validation.py), started, retired and replaced with it; the pool keeps its
 count of busy workers in shared memory (`busy_shared`), which a worker reads to use its helper
-only while another worker is idle.
+only while another worker is idle. A helper that dies while its worker lives is replaced when
+the worker is next found idle (taken, or by the reaper): a fresh helper's pipe is sent to the
+worker, which warms nothing and answers nothing for it.
 """
 
 from __future__ import annotations
@@ -109,6 +111,9 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             kind, job, map_data = conn.recv()
         except EOFError:
             return
+        if kind == "helper":  # a fresh helper in place of a dead one (Worker.mend)
+            validation.attach(job, busy, workers)
+            continue
         try:
             if kind == "export":
                 conn.send(("ok", exports.run_export(job, map_data, work_budget_s)))
@@ -153,6 +158,7 @@ class Worker:
     def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1):
         """A worker process; with `busy` (the pool's shared count of busy workers) and
         `workers` > 1, its validation helper too."""
+        self._context = context
         self.conn, child = context.Pipe()
         self.helper, ends = None, (None, None)
         if busy is not None and workers > 1:
@@ -167,6 +173,21 @@ class Worker:
         for end in (child, *ends):
             if end is not None:
                 end.close()
+
+    def mend(self) -> bool:
+        """Start a fresh helper in place of a dead one and send its pipe to the worker, which
+        must be idle (it reads the pipe before its next job); whether one was started."""
+        if self.helper is None or self.helper.is_alive():
+            return False
+        self.helper.join(timeout=0)
+        ours, theirs = self._context.Pipe()
+        self.helper = self._context.Process(target=_help, args=(theirs,), daemon=True)
+        with _environment(SINGLE_THREADED):
+            self.helper.start()
+        theirs.close()
+        self.conn.send(("helper", ours, None))  # pickled as a duplicate of its descriptor
+        ours.close()
+        return True
 
     def wait_ready(self) -> None:
         tag, _ = self.conn.recv()
@@ -265,6 +286,7 @@ class WorkerPool:
         idle = [self._idle.get_nowait() for _ in range(self._idle.qsize())]
         for worker in idle:
             if worker.alive():
+                self._mend(worker)
                 self._idle.put_nowait(worker)
             else:
                 self._retire(worker, "died_idle")
@@ -279,8 +301,15 @@ class WorkerPool:
         while True:
             worker = await self._idle.get()
             if worker.alive():
+                self._mend(worker)
                 return worker
             self._retire(worker, "died_idle")
+
+    def _mend(self, worker: Worker) -> None:
+        """Replace the idle `worker`'s helper if it has died (counted as a restart)."""
+        if worker.mend():
+            self._restarts += 1
+            self.on_restart("helper_died")
 
     def pids(self) -> list[int]:
         return [w.pid for w in self.workers]

@@ -12,7 +12,8 @@ shared memory, says another worker is idle: its core is then free, and a loaded 
 validation in its worker, one after another, as before. Either way each validation is the same
 call on the same values (sim/closed_loop.py `validate_motion`, whose runs are deterministic), so
 the answers do not depend on where they ran; a helper that fails or dies hands its validation
-back to the worker, which runs it itself (and raises its error, if it has one, in order).
+back to the worker, which runs it itself (and raises its error, if it has one, in order); the
+pool starts a new helper for a live worker whose helper died (pool.py `Worker.mend`).
 Only a world MuJoCo simulates whole (sim/neighbourhood.py, up to SIMULATE_ALL_UP_TO pieces) is
 sent: a warehouse map's World pickles to 2.2 MB in 0.18 s and loads in 0.20 s.
 """
@@ -88,8 +89,9 @@ _lane: _Lane | None = None
 
 
 def attach(conn: Connection | None, busy, workers: int) -> None:
-    """Give this worker its helper (pool.py, at the worker's start); None: no helper."""
-    global _lane
+    """Give this worker its helper (pool.py, at the worker's start and when it replaces a dead
+    one); None: no helper."""
+    global _lane  # a lane replaced is collected, and its pipe closed with it
     _lane = None if conn is None else _Lane(conn, busy, workers)
 
 
@@ -129,7 +131,7 @@ def _send(check: Check) -> bool:
     try:
         _lane.conn.send(check)
         return True
-    except (OSError, ValueError):  # the helper is gone: no helper from now on
+    except (OSError, ValueError):  # the helper is gone: none until the pool sends a new one
         _lane = None
         return False
 
