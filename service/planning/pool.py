@@ -306,9 +306,9 @@ class WorkerPool:
             self._retire(worker, "died_idle")
 
     def _mend(self, worker: Worker) -> None:
-        """Replace the idle `worker`'s helper if it has died (counted as a restart)."""
+        """Replace the idle `worker`'s helper if it has died (in the restart metric by its own
+        reason; health's count stays the workers')."""
         if worker.mend():
-            self._restarts += 1
             self.on_restart("helper_died")
 
     def pids(self) -> list[int]:
