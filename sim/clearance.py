@@ -10,15 +10,22 @@ distance found so far, and then with that as `distmax`.
 
 The bounds are half-planes: every point x of the plane is at least max_n (n . x - h(n)) from an
 obstacle whose points all have n . o <= h(n), over the obstacle's edge normals (exact beside
-an edge) and DIRECTIONS fixed ones (off a corner or a circle, within 2 % of the distance). For
-a robot geom that is its centre's bound less its bounding radius; for the whole body, a box
-about the chassis frame that holds every robot geom at any wheel angle, grown by what a tilt
-can add (its height times sin tilt, plus a second-order term, checked numerically to 25
-degrees). Measured on generated worlds whose paths hug obstacles at the clearance (CPU time of
-validate with and without the distance, alternated): bounds from bounding circles and a body
-disc with a fixed 4 cm tilt allowance asked 44-52 thousand pairs a run and added 29-42 % to
-it; these ask 1.3-4.5 thousand and add 18 % (past bench/sim.py's 6 obstacles 13-16 % -> 4-5 %),
-most of it numpy's per-call cost, which is why the arrays are laid out for few calls.
+an edge) and DIRECTIONS fixed ones (off a corner or a circle, within 0.5 % of the distance). For
+a robot geom that is its centre's bound less its bounding radius; for the whole body at a read,
+a disc about one geom's centre that holds every geom's bounding sphere.
+
+The reads are bounded in batches (Tracker): a read keeps the robot geoms' poses, and every
+BATCH reads (and whenever the least is asked) the kept reads are bounded together and their
+pairs asked nearest bound first. The least is the one a check at every read finds, since a
+pair whose bound is not below the least found so far cannot lower it, whenever it is asked;
+but while the body closes on an obstacle, which a check at every read must follow one read at
+a time, a batch asks its nearest read first and the rest are bounded off. Measured on 19
+validations (the README example plain, pushed, with wheel noise, on slip and mpc open loop;
+bench/service.py's full case; a post passed 2 cm off the line), the two alternated, a busy
+machine: a check at every read (skipped while a box about
+the chassis, allowing for tilt, stayed clear) cost 65-69 us a read and asked 45 850 pairs with
+16 fixed directions; batches of 32 cost 45-47 us and ask 15 168 with 32 (30 760 with 16), every
+result the same to the bit.
 
 A point obstacle (radius 0) is a POINT_OBSTACLE_RADIUS post in the model, so it can be touched;
 the distance to the point is the distance to the post plus that radius (exact for convex geoms
@@ -34,13 +41,10 @@ import mujoco
 import numpy as np
 import shapely
 
-from planners.robot.body import Robot, body_outline
-from sim.model import HUB_TRAVEL, POINT_OBSTACLE_RADIUS, robot_geoms
+from sim.model import POINT_OBSTACLE_RADIUS, robot_geoms
 
-DIRECTIONS = 16  # fixed bound directions, 22.5 degrees apart: a bound >= cos(11.25) = 98 %
-# The box is grown for tilts up to this (or the tilt at the check, if more); a check made
-# while the chassis is tilted further is not skipped.
-TILT_COS = math.cos(math.radians(2.0))
+DIRECTIONS = 32  # fixed bound directions, 11.25 degrees apart: a bound >= cos(5.625) = 99.5 %
+BATCH = 32  # reads bounded together (a read keeps 73 geoms' poses: 7 kB)
 
 
 @dataclass(frozen=True)
@@ -49,23 +53,11 @@ class Probe:
 
     robot_geoms: np.ndarray  # (G,) chassis box and rollers
     robot_bounds: np.ndarray  # (G,) bounding radius about each geom's centre
-    half_extents: np.ndarray  # (2,) a box about the chassis frame holding every level geom
-    height: float  # every robot geom lies within this above or below the chassis frame
-    reach: float  # the box's corner distance from the frame's origin
     obstacle_geoms: np.ndarray  # (K,)
     # (K, E, 3): unit bound directions n (repeated to E) and -h(n), where points o of the
     # obstacle have n . o <= h(n); one matrix product bounds every direction at once.
     planes: np.ndarray
     obstacle_offsets: np.ndarray  # (K,) added to MuJoCo's distance: a point's post radius
-    chassis: int  # body id
-
-    def tilt_allowance(self, cos_tilt: float) -> float:
-        """How far a tilt moves any robot geom's point in the plane from where the level body
-        at the same heading has it, at most: height sin t for the vertical offsets and, for the
-        box's turn out of the plane, reach times a matrix norm of second order in t (under
-        2 (1 - cos t) up to 30 degrees; validate gives up on a run beyond 20)."""
-        return self.height * math.sqrt(max(0.0, 1 - cos_tilt ** 2)) + 2 * self.reach * (
-            1 - cos_tilt)
 
 
 def _half_planes(model: mujoco.MjModel, g: int, point: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -90,12 +82,11 @@ def _half_planes(model: mujoco.MjModel, g: int, point: bool) -> tuple[np.ndarray
     return normals, np.max(normals @ corners.T, axis=1)
 
 
-def probe(model: mujoco.MjModel, robot: Robot, obstacle_geoms: np.ndarray,
+def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
           point_obstacles: np.ndarray) -> Probe:
     """Bounds for the robot's colliding geoms and the given obstacle geoms (static, in bodies at
     the origin, so their model pose is their place); `point_obstacles` marks the posts that
     stand for radius-0 obstacles."""
-    chassis = model.body("chassis").id
     geoms = np.flatnonzero(robot_geoms(model) & (model.geom_contype != 0))
     planes = [_half_planes(model, int(g), bool(point))
               for g, point in zip(obstacle_geoms, point_obstacles, strict=True)]
@@ -104,80 +95,81 @@ def probe(model: mujoco.MjModel, robot: Robot, obstacle_geoms: np.ndarray,
     for k, (n, h) in enumerate(planes):  # padded by repeating the first direction
         rows[k] = [*n[0], -h[0]]
         rows[k, :len(n)] = np.column_stack([n, -h])
-    # The outline planning uses holds the rollers at any wheel angle, and the chassis.
-    parts = body_outline(robot).parts
-    half = np.max([np.abs(np.asarray(p.core)).max(axis=0) + p.radius for p in parts], axis=0)
     return Probe(
         robot_geoms=geoms,
         robot_bounds=model.geom_rbound[geoms].copy(),
-        half_extents=half,
-        height=robot.wheel_radius + HUB_TRAVEL,  # the rollers' bottom with the hub sprung up
-        reach=float(np.hypot(*half)),
         obstacle_geoms=np.asarray(obstacle_geoms, dtype=int),
         planes=rows,
         obstacle_offsets=np.where(point_obstacles, POINT_OBSTACLE_RADIUS, 0.0),
-        chassis=chassis,
     )
 
 
 class Tracker:
-    """The least body-obstacle distance over a run so far (inf without obstacles).
-
-    While the chassis frame has moved less than `slack` since it was last checked (its move
-    plus `reach` times its turn) and is tilted no further than the check allowed for, no
-    obstacle can be nearer than the least found (each obstacle's bound falls at most that
-    fast), so the check costs a few arithmetic operations.
-    """
+    """The least body-obstacle distance over a run's reads so far (inf without obstacles):
+    `update` reads, `least` answers (bounding the reads kept, see the module's note)."""
 
     def __init__(self, model: mujoco.MjModel, p: Probe) -> None:
         self.model, self.p = model, p
-        self.least = math.inf
-        self._anchor = (0.0, 0.0, 0.0)  # x, y, heading
-        self._slack = -math.inf
-        self._tilt_cos = 1.0  # the tilt the last check's bounds allow for
-        # Python lists for the loop over pairs, and the level box's corners in its frame.
-        self._geoms, self._obstacles = p.robot_geoms.tolist(), p.obstacle_geoms.tolist()
-        self._offsets = p.obstacle_offsets.tolist()
-        # (3, E K), direction-major, so both reductions below run across whole rows: numpy's
-        # reductions along a short inner axis cost 12 us each here, across rows about 2.
-        self._columns = p.planes.transpose(1, 0, 2).reshape(-1, 3).T
-        hx, hy = p.half_extents.tolist()
-        self._box = ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+        self._least = math.inf
+        self._data: mujoco.MjData | None = None
+        self._kept = 0
+        # A read copies the run of geoms from the first robot geom to the last (two slices
+        # cost less than picking the geoms out), hubs included; `_bound` picks them.
+        self._run = slice(int(p.robot_geoms.min(initial=0)), int(p.robot_geoms.max(initial=0)) + 1)
+        self._picked = p.robot_geoms - self._run.start
+        size = self._run.stop - self._run.start
+        self._xpos, self._xmat = np.empty((BATCH, size, 3)), np.empty((BATCH, size, 9))
+        self._columns = p.planes.reshape(-1, 3).T  # (3, K E), obstacle-major
 
     def update(self, data: mujoco.MjData) -> None:
-        p = self.p
-        x, y, _ = data.xpos[p.chassis].tolist()
-        ux, _, _, uy, _, _, _, _, tilt = data.xmat[p.chassis].tolist()
-        heading = math.atan2(uy, ux)
-        moved = math.hypot(x - self._anchor[0], y - self._anchor[1]) + p.reach * abs(
-            math.remainder(heading - self._anchor[2], math.tau))
-        if not self._obstacles or (moved < self._slack and tilt >= self._tilt_cos):
+        """Keep this read (the robot geoms' poses in `data`)."""
+        if not len(self.p.obstacle_geoms):
             return
-        # The level box at this heading lies beyond n . o = h(n) by at least the least of
-        # n . corner - h(n) over its corners; less what the tilt can add.
-        tilt_cos = min(tilt, TILT_COS)
-        c, s = math.cos(heading), math.sin(heading)
-        corners = [(x + c * bx - s * by, y + s * bx + c * by, 1.0) for bx, by in self._box]
+        self._data = data
+        self._xpos[self._kept] = data.geom_xpos[self._run]
+        self._xmat[self._kept] = data.geom_xmat[self._run]
+        self._kept += 1
+        if self._kept == BATCH:
+            self._bound()
+
+    @property
+    def least(self) -> float:
+        if self._kept:
+            self._bound()
+        return self._least
+
+    def _bound(self) -> None:
+        """Lower the least by the kept reads' pairs that can, nearest bound first."""
+        p, data = self.p, self._data
+        xpos, xmat = self._xpos[:self._kept, self._picked], self._xmat[:self._kept, self._picked]
+        self._kept = 0
         k, e, _ = p.planes.shape
-        gaps = (np.array(corners) @ self._columns).min(axis=0).reshape(e, k).max(axis=0) \
-            - p.tilt_allowance(tilt_cos)
-        best = self.least
-        near = np.flatnonzero(gaps < best)
-        if len(near):
-            points = data.geom_xpos[p.robot_geoms]  # a copy: z becomes the 1 that adds -h(n)
-            points[:, 2] = 1.0
-            bounds = ((p.planes[near] @ points.T).max(axis=1) - p.robot_bounds).ravel()
-            pairs = np.flatnonzero(bounds < best)
-            for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):
-                if bound >= best:  # sorted: no later pair can be nearer
-                    break
-                obstacle, geom = divmod(at, len(self._geoms))
-                offset = self._offsets[near[obstacle]]
-                distance = mujoco.mj_geomDistance(self.model, data, self._geoms[geom],
-                                                  self._obstacles[near[obstacle]],
-                                                  best - offset, None)
-                best = min(best, distance + offset)
-        self.least = best
-        self._anchor = (x, y, heading)
-        self._slack = float(gaps.min()) - best
-        self._tilt_cos = tilt_cos
+        points = xpos.copy()  # z becomes the 1 that adds -h(n)
+        points[:, :, 2] = 1.0
+        # Each read's disc about its first geom's centre, holding every geom's sphere.
+        radii = (np.linalg.norm(points[:, :, :2] - points[:, :1, :2], axis=2)
+                 + p.robot_bounds).max(axis=1)
+        discs = (points[:, 0] @ self._columns).reshape(-1, k, e).max(axis=2) - radii[:, None]
+        best = self._least
+        reads, obstacles = np.nonzero(discs < best)
+        if not len(reads):
+            return
+        bounds = ((p.planes[obstacles] @ points[reads].transpose(0, 2, 1)).max(axis=1)
+                  - p.robot_bounds).ravel()
+        pairs = np.flatnonzero(bounds < best)
+        geoms = p.robot_geoms.tolist()
+        now = data.geom_xpos[self._run].copy(), data.geom_xmat[self._run].copy()
+        for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):
+            if bound >= best:  # sorted: no later pair can be nearer
+                break
+            candidate, geom = divmod(at, len(geoms))
+            read, obstacle = int(reads[candidate]), int(obstacles[candidate])
+            data.geom_xpos[geoms[geom]] = xpos[read, geom]  # the pose as it was read
+            data.geom_xmat[geoms[geom]] = xmat[read, geom]
+            offset = float(p.obstacle_offsets[obstacle])
+            distance = mujoco.mj_geomDistance(self.model, data, geoms[geom],
+                                              int(p.obstacle_geoms[obstacle]), best - offset,
+                                              None)
+            best = min(best, distance + offset)
+        data.geom_xpos[self._run], data.geom_xmat[self._run] = now
+        self._least = best

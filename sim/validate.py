@@ -201,7 +201,7 @@ class Run:
         self.obstacle_geom = np.zeros(model.ngeom, dtype=bool)
         self.obstacle_geom[obstacles] = True
         self.clearance = body_clearance.Tracker(
-            model, body_clearance.probe(model, robot, obstacles, points))
+            model, body_clearance.probe(model, obstacles, points))
         self.drive = calibration(robot) if drive is None else drive
         self.settle_steps = int(round(SETTLE_S / TIMESTEP))
         self.step = 0

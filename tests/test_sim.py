@@ -181,7 +181,7 @@ def test_the_clearance_broadphase_never_skips_the_nearest_pair():
     model = compiled(ROBOT, world)
     data = mujoco.MjData(model)
     ids, points = obstacle_geoms(model, world)
-    tracker = clearance.Tracker(model, clearance.probe(model, ROBOT, ids, points))
+    tracker = clearance.Tracker(model, clearance.probe(model, ids, points))
     brute = math.inf
     for x, y, heading in [(0.0, 0.0, 0.0), (-0.2, -0.3, 0.4), (-0.1, 0.05, 1.0),
                           (0.15, -0.1, 2.5), (0.0, 0.1, 0.0)]:
@@ -197,9 +197,10 @@ def test_the_clearance_broadphase_never_skips_the_nearest_pair():
         assert tracker.least == pytest.approx(brute, abs=1e-12)
 
 
-def test_the_clearance_tracker_skipping_checks_while_driving_and_turning_misses_nothing():
-    # Driven and turning past a box, a circle, a point and a triangle piece, the tracker
-    # (which skips checks while its bounds allow) keeps the least of every pair at every read.
+def test_the_clearance_tracker_bounding_reads_in_batches_misses_nothing():
+    # Driven and turning past a box, a circle, a point and a triangle piece, the tracker (which
+    # bounds its reads in batches and asks only the pairs its bounds allow) keeps the least of
+    # every pair at every read: asked at every read, and asked once after all of them.
     obstacles = tuple(OBSTACLES.values()) + (PolygonObstacle(((-0.9, -0.9), (-0.3, -1.0),
                                                               (-0.5, -0.6), (-0.62, -0.8))),)
     world = World((-2.0, -2.0), (2.0, 2.0), obstacles, ROBOT.outline, 0.0)
@@ -208,22 +209,24 @@ def test_the_clearance_tracker_skipping_checks_while_driving_and_turning_misses_
     data.qpos[:3] = [-0.1, -0.2, chassis_height(ROBOT)]
     mujoco.mj_forward(model, data)
     ids, points = obstacle_geoms(model, world)
-    tracker = clearance.Tracker(model, clearance.probe(model, ROBOT, ids, points))
+    tracker = clearance.Tracker(model, clearance.probe(model, ids, points))
+    batched = clearance.Tracker(model, clearance.probe(model, ids, points))
     offsets = np.where(points, clearance.POINT_OBSTACLE_RADIUS, 0.0)
-    brute, skipped = math.inf, 0
+    brute, reads = math.inf, 0
     for twist in ([0.3, 0.0, 1.5], [-0.2, 0.25, -2.0], [0.0, -0.3, 0.8]):
         data.ctrl[[model.actuator(n).id for n in WHEEL_ORDER]] = inverse(ROBOT, np.array(twist))
         for _ in range(150):
             mujoco.mj_step(model, data, nstep=2)
-            anchor = tracker._anchor
             tracker.update(data)
-            skipped += tracker._anchor == anchor
+            batched.update(data)
+            reads += 1
             brute = min(brute, *(mujoco.mj_geomDistance(model, data, int(g), int(o), math.inf,
                                                         None) + offset
                                  for o, offset in zip(ids, offsets, strict=True)
                                  for g in tracker.p.robot_geoms))
             assert tracker.least == pytest.approx(brute, abs=1e-12)
-    assert skipped > 0  # the skipping was exercised
+    assert reads > 2 * clearance.BATCH  # several whole batches and a part
+    assert batched.least == pytest.approx(brute, abs=1e-12)
 
 
 def test_on_a_large_world_only_the_obstacles_near_the_path_are_simulated_with_the_same_result():
