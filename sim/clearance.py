@@ -45,6 +45,7 @@ from sim.model import POINT_OBSTACLE_RADIUS, robot_geoms
 
 DIRECTIONS = 32  # fixed bound directions, 11.25 degrees apart: a bound >= cos(5.625) = 99.5 %
 BATCH = 32  # reads bounded together (a read keeps 73 geoms' poses: 7 kB)
+CANDIDATES = 64  # (read, obstacle) pairs whose geoms are bounded at once (64 x E x 65 floats)
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,9 @@ class Tracker:
         return self._least
 
     def _bound(self) -> None:
-        """Lower the least by the kept reads' pairs that can, nearest bound first."""
+        """Lower the least by the kept reads' pairs that can: the (read, obstacle) candidates
+        in order of their disc's bound, CANDIDATES at a time (so that the geoms' bounds take
+        bounded memory whatever the count of obstacles), each one's pairs nearest bound first."""
         p, data = self.p, self._data
         xpos, xmat = self._xpos[:self._kept, self._picked], self._xmat[:self._kept, self._picked]
         self._kept = 0
@@ -149,27 +152,35 @@ class Tracker:
         # Each read's disc about its first geom's centre, holding every geom's sphere.
         radii = (np.linalg.norm(points[:, :, :2] - points[:, :1, :2], axis=2)
                  + p.robot_bounds).max(axis=1)
-        discs = (points[:, 0] @ self._columns).reshape(-1, k, e).max(axis=2) - radii[:, None]
+        discs = ((points[:, 0] @ self._columns).reshape(-1, k, e).max(axis=2)
+                 - radii[:, None]).ravel()
         best = self._least
-        reads, obstacles = np.nonzero(discs < best)
-        if not len(reads):
+        candidates = np.flatnonzero(discs < best)
+        if not len(candidates):
             return
-        bounds = ((p.planes[obstacles] @ points[reads].transpose(0, 2, 1)).max(axis=1)
-                  - p.robot_bounds).ravel()
-        pairs = np.flatnonzero(bounds < best)
+        candidates = candidates[np.argsort(discs[candidates], kind="stable")]
         geoms = p.robot_geoms.tolist()
         now = data.geom_xpos[self._run].copy(), data.geom_xmat[self._run].copy()
-        for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):
-            if bound >= best:  # sorted: no later pair can be nearer
+        for first in range(0, len(candidates), CANDIDATES):
+            some = candidates[first:first + CANDIDATES]
+            some = some[discs[some] < best]
+            if not len(some):  # in order: none after them can be nearer
                 break
-            candidate, geom = divmod(at, len(geoms))
-            read, obstacle = int(reads[candidate]), int(obstacles[candidate])
-            data.geom_xpos[geoms[geom]] = xpos[read, geom]  # the pose as it was read
-            data.geom_xmat[geoms[geom]] = xmat[read, geom]
-            offset = float(p.obstacle_offsets[obstacle])
-            distance = mujoco.mj_geomDistance(self.model, data, geoms[geom],
-                                              int(p.obstacle_geoms[obstacle]), best - offset,
-                                              None)
-            best = min(best, distance + offset)
+            reads, obstacles = np.divmod(some, k)
+            bounds = ((p.planes[obstacles] @ points[reads].transpose(0, 2, 1)).max(axis=1)
+                      - p.robot_bounds).ravel()
+            pairs = np.flatnonzero(bounds < best)
+            for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):
+                if bound >= best:  # sorted: no later pair can be nearer
+                    break
+                candidate, geom = divmod(at, len(geoms))
+                read, obstacle = int(reads[candidate]), int(obstacles[candidate])
+                data.geom_xpos[geoms[geom]] = xpos[read, geom]  # the pose as it was read
+                data.geom_xmat[geoms[geom]] = xmat[read, geom]
+                offset = float(p.obstacle_offsets[obstacle])
+                distance = mujoco.mj_geomDistance(self.model, data, geoms[geom],
+                                                  int(p.obstacle_geoms[obstacle]),
+                                                  best - offset, None)
+                best = min(best, distance + offset)
         data.geom_xpos[self._run], data.geom_xmat[self._run] = now
         self._least = best
