@@ -13,7 +13,8 @@ a repeat of another. The 1- and 2-worker runs are side by side in one run, so th
 meaningful on a noisy machine. With --against, the service of git revision REV (unpacked, run
 with this tree's environment) runs beside this tree's, requests alternating between the two
 (each pair the same jittered request) and the throughput batches taken in the order A B B A,
-so their ratio holds too.
+so their ratio holds too. Beside each throughput, the CPU time its batches took in the server's
+processes (API, workers, helpers) per request: on a shared machine the steadier figure.
 
 --gil: whether MuJoCo's mj_step lets two threads run at once (two models stepped in two threads
 against one after the other), the reason validations run in processes.
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import psutil
 
 from bench.common import FULL, PLAN_ONLY, ROOT, parser, serve, unpacked
 
@@ -75,6 +77,19 @@ def throughput(url: str, bodies: list[dict], concurrency: int) -> float:
             return len(bodies) / (time.perf_counter() - began)
 
     return asyncio.run(main())
+
+
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time of process `pid` and every process under it, now."""
+    total = 0.0
+    root = psutil.Process(pid)
+    for process in [root, *root.children(recursive=True)]:
+        try:
+            times = process.cpu_times()
+        except psutil.NoSuchProcess:
+            continue
+        total += times.user + times.system
+    return total
 
 
 def gil() -> None:
@@ -137,7 +152,7 @@ CASES = {"plan-only": PLAN_ONLY, "README example (3 controllers, validated)": RE
 
 
 def measure(trees: dict[str, Path], rng: np.random.Generator, rounds: int) -> None:
-    rates, p50 = {}, {}
+    rates, p50, cpu = {}, {}, {}
     for workers in (1, 2):
         servers = {name: start(workers, tree) for name, tree in trees.items()}
         try:
@@ -153,9 +168,11 @@ def measure(trees: dict[str, Path], rng: np.random.Generator, rounds: int) -> No
             batch = [jittered(FULL, rng) for _ in range(8)]
             turns = [*servers.items(), *reversed(servers.items())]  # A B B A: the same load
             for name in trees:
-                rates[name, workers] = 0.0
-            for name, (_, url) in turns:
+                rates[name, workers], cpu[name, workers] = 0.0, 0.0
+            for name, (process, url) in turns:
+                began = cpu_seconds(process.pid)
                 rates[name, workers] += throughput(url, batch, 4) / 2
+                cpu[name, workers] += (cpu_seconds(process.pid) - began) / (2 * len(batch))
         finally:
             for process, _ in servers.values():
                 process.terminate()
@@ -166,8 +183,8 @@ def measure(trees: dict[str, Path], rng: np.random.Generator, rounds: int) -> No
             print(f"{name}, {workers} worker(s): " + "; ".join(
                 f"{case} p50 {p50[case, name, workers]:.3f} s, p95 "
                 f"{np.percentile(times[case, name], 95):.3f} s" for case in CASES)
-                + f"; throughput {rates[name, workers]:.2f} full requests/s (4 at a time)",
-                flush=True)
+                + f"; throughput {rates[name, workers]:.2f} full requests/s (4 at a time), "
+                f"{cpu[name, workers]:.3f} s of CPU a request", flush=True)
     for name in trees:
         print(f"{name}: 2 workers / 1 worker throughput: "
               f"{rates[name, 2] / rates[name, 1]:.2f}x")
@@ -177,7 +194,8 @@ def measure(trees: dict[str, Path], rng: np.random.Generator, rounds: int) -> No
             print(f"{workers} worker(s), {new} / {old}: " + ", ".join(
                 f"{case} p50 {p50[case, new, workers] / p50[case, old, workers]:.2f}"
                 for case in CASES) + f", throughput "
-                f"{rates[new, workers] / rates[old, workers]:.2f}")
+                f"{rates[new, workers] / rates[old, workers]:.2f}, CPU a full request "
+                f"{cpu[new, workers] / cpu[old, workers]:.2f}")
 
 
 if __name__ == "__main__":
