@@ -625,7 +625,9 @@ def test_readme_answers_are_identical(tmp_path):
     validation.drive_calibration's turn_gain and turn_loss_rad_s; checked likewise with those
     keys removed. Issue 20 drew footprint.outline's arcs with half the chords (a drawing aid;
     the README example's compact answer had grown past 40 kB with the exact planner's extra
-    leg); checked equal without `outline`.
+    leg); checked equal without `outline`. Issue 21's map graph (the tangent graph built once
+    per World, queried apart) changed path.optimum_length_m in its last bit
+    (1.6991617964843362 -> ...364: the same geodesic summed in another order); nothing else.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))
