@@ -84,6 +84,7 @@ SAMPLES_PER_SPAN = 32
 END_STEP_M = 1e-7
 DEGREE = 3
 NO_CORRIDOR = "no corridor"  # how an edge's description starts when it has none
+NEAR_GRID_CELLS = 256  # Near's grid over the bounds' longer side
 GAUSS_POINTS = 16  # per knot span: |C'| of a cubic span is smooth, this is exact to < 1 nm
 
 
@@ -298,10 +299,10 @@ def edge_corridors_at(worlds: list[World], tracks: list[np.ndarray]) -> list[dic
 def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
     """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
     else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
-    bands = Bands.of(tracks)
-    clear = bands.clear(world, np.zeros(len(tracks)))  # the tracks themselves, either side's
+    bands, near = Bands.of(tracks), Near.of(world)
+    clear = bands.clear(near, np.zeros(len(tracks)))  # the tracks themselves, either side's
     sure = bands.sure_width(world)  # the same on both sides
-    left, right = (corridor_widths(world, side, sure, clear)
+    left, right = (corridor_widths(near, side, sure, clear)
                    for side in (bands, bands.mirrored()))
     out = []
     for lw, rw in zip(left, right, strict=True):
@@ -405,11 +406,12 @@ def sampled(curve: dict) -> np.ndarray:
                       points[-1]])
 
 
-def corridor_widths(world: World, bands: Bands, sure: np.ndarray, clear: np.ndarray
+def corridor_widths(near: Near, bands: Bands, sure: np.ndarray, clear: np.ndarray
                     ) -> np.ndarray:
     """Per edge, the widest of `bands` (one side of every edge's track) that keeps the
     clearance and the bounds, by bisection on exact band tests (all edges at once); `sure`
     and `clear` are Bands.sure_width and the tracks' own test, which both sides share."""
+    world = near.world
     lo = np.zeros(bands.count)
     hi = np.full(bands.count, math.dist(world.bounds_min, world.bounds_max))
     # Widths whose answer is known without a test: up to `sure` every band is clear, beyond
@@ -422,7 +424,7 @@ def corridor_widths(world: World, bands: Bands, sure: np.ndarray, clear: np.ndar
         mid = (lo + hi) / 2
         known = (mid <= sure) | (mid > most)
         ok = mid <= sure
-        ok[todo & ~known] = bands.clear(world, mid, todo & ~known)[todo & ~known]
+        ok[todo & ~known] = bands.clear(near, mid, todo & ~known)[todo & ~known]
         lo = np.where(todo & ok, mid, lo)
         hi = np.where(todo & ~ok, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
@@ -535,29 +537,92 @@ class Bands:
         free = (own - world.clearance) * np.where(bends, math.cos(math.pi / 8), 1.0) - 1e-9
         return np.where(own >= world.clearance, free, -np.inf)
 
-    def clear(self, world: World, width: np.ndarray, chosen: np.ndarray | None = None
+    def clear(self, near: Near, width: np.ndarray, chosen: np.ndarray | None = None
               ) -> np.ndarray:
         """Per track, whether the reference point may be anywhere in its band of `width` with
         the body keeping the clearance and the reference point in bounds (each piece's exact
-        distance to the C-space pieces); only the `chosen` tracks are tested (the others are
-        False). A band of no width is the track itself."""
+        distance to the C-space pieces of near.world); only the `chosen` tracks are tested
+        (the others are False). A band of no width is the track itself.
+
+        Every answer is the exact test's: band pieces whose box meets no C-space piece's reach
+        (`near.meets`) have no piece within it; a track with a point of a C-space piece inside
+        one of its band pieces is refused by that one pair's distance (most of the wide tests
+        of a bisection), and only the tracks left get the full test."""
+        world = near.world
         chosen = np.ones(self.count, dtype=bool) if chosen is None else chosen
         w = width[self.owner]
         take = chosen[self.owner] & (self.segment | (w > 0.0))
         corners = self.base[take] + w[take, None, None] * self.offset[take]
         owner, flat = self.owner[take], w[take] == 0.0
-        shapes = np.empty(len(corners), dtype=object)
-        shapes[~flat] = shapely.polygons(corners[~flat])
-        shapes[flat] = shapely.linestrings(corners[flat][:, :2])
         clear = chosen.copy()
         lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
         inside = np.all((corners >= lo) & (corners <= hi), axis=(1, 2))  # convex: corners
         np.logical_and.at(clear, owner, inside)
-        if not len(world.radii) or not len(shapes):
+        if not len(world.radii) or not len(corners):
             return clear
+        keep = clear[owner] & near.meets(corners.min(axis=1), corners.max(axis=1))
+        corners, owner, flat = corners[keep], owner[keep], flat[keep]
+        shapes = np.empty(len(corners), dtype=object)
+        shapes[~flat] = shapely.polygons(corners[~flat])
+        shapes[flat] = shapely.linestrings(corners[flat][:, :2])
         limit = world.clearance - CLEAR_TOLERANCE
+        which, piece = near.points.query(shapes, predicate="intersects")
+        tracks, first = np.unique(owner[which], return_index=True)
+        which, piece = which[first], piece[first]
+        gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
+        clear[tracks[gaps < limit]] = False
+        rest = clear[owner]
+        shapes, owner = shapes[rest], owner[rest]
         which, piece = world.tree.query(shapes, predicate="dwithin",
                                         distance=limit + world.max_radius)
         gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
         np.logical_and.at(clear, owner[which], gaps >= limit)
         return clear
+
+
+@dataclass(frozen=True)
+class Near:
+    """Where a World's configuration-space pieces are, so that a band test skips what cannot
+    meet them: a grid over the bounds marking the cells that some piece's box, grown by its
+    reach (the clearance plus its radius), touches, as a summed-area table (any marked cell
+    in a box's range, in four lookups); and a tree of one point inside each piece."""
+
+    world: World
+    origin: np.ndarray
+    cell: float
+    table: np.ndarray  # (rows + 1, columns + 1) counts of marked cells
+    points: shapely.STRtree
+
+    @classmethod
+    def of(cls, world: World) -> Near:
+        origin = np.asarray(world.bounds_min, dtype=float)
+        cell = float(np.max(np.asarray(world.bounds_max) - origin)) / NEAR_GRID_CELLS
+        shape = np.ceil((np.asarray(world.bounds_max) - origin) / cell).astype(int) + 1
+        grow = np.maximum(world.clearance - CLEAR_TOLERANCE + world.radii, 0.0) + 1e-9
+        box = shapely.bounds(world.cores).reshape(-1, 4)
+        near = cls(world, origin, cell, np.zeros(shape + 1, dtype=np.int64),
+                   shapely.STRtree(shapely.point_on_surface(world.cores)))
+        low, high = (near._cells(box[:, :2] - grow[:, None], shape),
+                     near._cells(box[:, 2:] + grow[:, None], shape))
+        marks = np.zeros(shape + 1, dtype=np.int64)
+        for (i, j), sign in (((low[:, 0], low[:, 1]), 1), ((high[:, 0] + 1, low[:, 1]), -1),
+                             ((low[:, 0], high[:, 1] + 1), -1),
+                             ((high[:, 0] + 1, high[:, 1] + 1), 1)):
+            np.add.at(marks, (i, j), sign)
+        covered = marks.cumsum(axis=0).cumsum(axis=1)[:-1, :-1] > 0
+        near.table[1:, 1:] = covered.cumsum(axis=0).cumsum(axis=1)
+        return near
+
+    def _cells(self, points: np.ndarray, shape: np.ndarray) -> np.ndarray:
+        """The grid cell of each point, those outside the bounds in the nearest edge's cells
+        (monotone, so boxes that overlap have cell ranges that do)."""
+        return np.clip(np.floor((points - self.origin) / self.cell), 0, shape - 1).astype(int)
+
+    def meets(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Whether each box (low and high corners) meets a marked cell: if not, no C-space
+        piece is within its reach of anything in the box."""
+        shape = np.array(self.table.shape) - 1
+        a, b = self._cells(low, shape), self._cells(high, shape) + 1
+        t = self.table
+        return (t[b[:, 0], b[:, 1]] - t[a[:, 0], b[:, 1]] - t[b[:, 0], a[:, 1]]
+                + t[a[:, 0], a[:, 1]]) > 0
