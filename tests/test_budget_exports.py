@@ -58,3 +58,27 @@ def test_an_order_is_estimated_above_the_path_of_the_same_plan():
     order = exports.order_s(plan, request, "decomposition", robot, build_world(request, robot))
     poses = exports.poses_of(plan, "decomposition", "path")
     assert order > budget.export_s("path", poses)
+
+
+def test_a_turning_edge_is_estimated_against_the_pieces_of_its_swept_body():
+    """A turning edge's corridor is tested against the body swept over its headings: as many
+    configuration-space pieces per obstacle piece as the sweep has steps, counted so."""
+    request = PlanRequest.model_validate(BASE)
+    plan = pipeline.run(request)
+    robot = build_robot(request)
+    world = build_world(request, robot)
+    steps = vda5050.sweep_steps(world, 0.0, vda5050.MAX_EDGE_TURN_RAD)
+    assert steps > 1
+    assert len(vda5050.swept_world(world, 0.0, vda5050.MAX_EDGE_TURN_RAD).radii) \
+        == steps * len(world.radii)
+    motion = motion_of(plan, "decomposition", robot, 0.0, exports.nodes_at_waypoints(
+        "decomposition"))
+    kept = vda5050.kept_nodes(motion.points)
+    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
+                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    ends = motion.points[kept[1:]]
+    held = budget.corridor_reach(world, bands, ends)
+    turning = np.ones(len(kept) - 1)
+    turning[0] = steps
+    assert held < budget.corridor_reach(world, bands, ends, turning) \
+        < budget.corridor_reach(world, bands, ends, np.full(len(kept) - 1, steps))

@@ -242,11 +242,7 @@ def swept_world(world: World, lo: float, hi: float) -> World:
     keep the bulge within SWEEP_BULGE_M (the default body: 2.7 degrees), the cover's only
     excess over the swept body; more steps would make more configuration-space pieces to
     test for every band."""
-    reach = max(float(np.max(np.linalg.norm(np.asarray(p.core, dtype=float), axis=1)))
-                for p in world.footprint.parts)
-    step = 2 * math.acos(max(-1.0, 1 - SWEEP_BULGE_M / reach)) if reach > 0 else math.inf
-    count = max(1, math.ceil((hi - lo) / step))
-    angles = np.linspace(lo, hi, count + 1)
+    angles = np.linspace(lo, hi, sweep_steps(world, lo, hi) + 1)
     parts = []
     for part in world.footprint.parts:
         reach = float(np.max(np.linalg.norm(np.asarray(part.core, dtype=float), axis=1)))
@@ -260,6 +256,16 @@ def swept_world(world: World, lo: float, hi: float) -> World:
                       f"{world.footprint.source}, swept over headings [{lo:.6f}, {hi:.6f}]")
     return World(world.bounds_min, world.bounds_max, world.obstacles, swept, world.clearance,
                  0.0)
+
+
+def sweep_steps(world: World, lo: float, hi: float) -> int:
+    """How many steps swept_world cuts the heading span [lo, hi] into: each convex part of
+    the body becomes this many parts, so the swept World has as many times the held one's
+    configuration-space pieces (the budget counts them, service/planning/budget.py)."""
+    reach = max(float(np.max(np.linalg.norm(np.asarray(p.core, dtype=float), axis=1)))
+                for p in world.footprint.parts)
+    step = 2 * math.acos(max(-1.0, 1 - SWEEP_BULGE_M / reach)) if reach > 0 else math.inf
+    return max(1, math.ceil((hi - lo) / step))
 
 
 def node_margins(worlds: list[World] | None, points: np.ndarray,

@@ -102,17 +102,20 @@ COMPILE_S_PER_VERTEX = 5e-6
 # the obstacle pieces within its width; so it grows with the band pieces, and with the pieces
 # the wide tests reach (`corridor_reach`: the bisection's tested widths, known without a test
 # up to the track's sure width and beyond the bounds, foreseen from each edge's free distance,
-# against the obstacles' density in the bounds). A nav_msgs path or trajectory costs its poses.
-# `python -m bench.budget --exports` (CPU time of run_export, warm): staircases of 81-3112 nodes
-# among 1-1000 pieces, 0.04-6 s, fitted to 1.5e-4 s a node, 1.3e-4 s a band piece and 9e-7 s
-# a piece reached; trajectories 5e-5 to 1.3e-4 s a pose. The World of the request's own
-# obstacles (WORLD_S_PER_VERTEX; a map's is kept) is counted too.
-ORDER_S_PER_NODE = 1.5e-4
+# against the obstacles' density in the bounds; a turning edge's swept body has as many times
+# the pieces as its sweep has steps). A nav_msgs path or trajectory costs its poses.
+# `python -m bench.budget --exports` and bench/turning_export.py's orders (CPU time of
+# run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces and turning orders of
+# optimal and the MPC, 0.01-3.7 s, fitted (order-speed, after the band tests stopped paying for
+# the pieces deep inside a wide band: Bands.clear) to 1.8e-4 s a node, 1.3e-4 s a band piece
+# and 3e-7 s a piece reached; trajectories 5e-5 to 1.3e-4 s a pose. The World of the request's
+# own obstacles (WORLD_S_PER_VERTEX; a map's is kept) is counted too.
+ORDER_S_PER_NODE = 1.8e-4
 ORDER_S_PER_BAND_PIECE = 1.3e-4
-ORDER_S_PER_REACHED = 9e-7
+ORDER_S_PER_REACHED = 3e-7
 POSE_S = 7e-5
 EXPORT_SETUP_S = 0.01  # the robot, the JSON
-ORDER_SETUP_S = 0.03  # and an order's motion, kept nodes and World
+ORDER_SETUP_S = 0.015  # and an order's motion, kept nodes and World
 
 # The request field each generic parameter of Work comes from; each controller names its own
 # (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
@@ -235,13 +238,14 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
     return work.obstacles_field if base - total_s(bare, durations) > base / 2 else "goal"
 
 
-def corridor_reach(world, bands, ends) -> float:
+def corridor_reach(world, bands, ends, sweeps=None) -> float:
     """The obstacle pieces an order's corridor tests are expected to meet, without a test:
     per edge (`bands`, service/formats/vda5050.py Bands of the edges' tracks; `ends`, each
     edge's end node), the widths its bisection tests (above the sure width, within the
     bounds; those beyond the edge's free distance fail, narrowing it), each reaching the
     pieces of the bounds' density within that width, clearance and largest radius, times the
-    edge's band pieces."""
+    edge's band pieces, times its `sweeps` (a turning edge is tested against the body swept
+    over its headings: that many times the configuration-space pieces; 1 for a held one)."""
     if not len(world.radii):
         return 0.0
     low, high = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
@@ -259,6 +263,8 @@ def corridor_reach(world, bands, ends) -> float:
         passed = mid <= free
         lo, hi = np.where(todo & passed, mid, lo), np.where(todo & ~passed, mid, hi)
         todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
+    if sweeps is not None:
+        reached *= sweeps
     return float(density * np.bincount(bands.owner, minlength=bands.count) @ reached)
 
 

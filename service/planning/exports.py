@@ -21,15 +21,18 @@ from planners.geometry.world import World
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
-from service.formats.motion import PATH, motion_of
+from service.formats.motion import HELD_HEADING_RAD, PATH, motion_of
 from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
 from service.formats.vda5050 import (
     MAX_NODES,
     Bands,
+    heading_spans,
     kept_nodes,
     order_from_plan,
     sampled,
+    sweep_steps,
     trajectory_of,
+    turn_nodes,
 )
 from service.planning import budget
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
@@ -58,18 +61,21 @@ def vda5050_order(plan: dict, controller: str, *, robot: Robot, world: World,
 def order_s(plan: dict, request: PlanRequest, controller: str, robot: Robot,
             world: World) -> float:
     """The order's estimate (service/planning/budget.py export_s) from its motion's nodes and
-    the bands of its edges' tracks, built as order_from_plan builds them, before any corridor
-    is measured."""
+    the bands of its edges' tracks, built as order_from_plan builds them (nodes added where
+    an edge would turn too far), before any corridor is measured; a turning edge's tests meet
+    as many times the pieces as its swept body has steps (vda5050.sweep_steps)."""
     motion = motion_of(plan, controller, robot, world.heading, nodes_at_waypoints(controller))
     if len(motion.points) > MAX_NODES:  # order_from_plan refuses it: ORDER_TOO_LARGE
         return budget.export_s("order", len(motion.points))
-    kept = kept_nodes(motion.points)
+    motion, kept = turn_nodes(motion, kept_nodes(motion.points))
     bands = Bands.of([sampled(trajectory_of(motion.piece(a, b)))
                       for a, b in zip(kept[:-1], kept[1:], strict=True)])
     vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
                    for o in request.obstacles)
+    sweeps = np.array([sweep_steps(world, lo, hi) if hi - lo > HELD_HEADING_RAD else 1
+                       for lo, hi in heading_spans(motion, kept)])
     return budget.export_s("order", len(kept), len(bands.owner),
-                           budget.corridor_reach(world, bands, motion.points[kept[1:]]),
+                           budget.corridor_reach(world, bands, motion.points[kept[1:]], sweeps),
                            vertices)
 
 

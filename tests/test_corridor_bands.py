@@ -1,0 +1,63 @@
+"""A corridor band test answers as the exact test of every band piece against every
+configuration-space piece would (service/formats/vda5050.py Bands.clear, which skips the
+pieces out of reach (Near) and refuses a track from one pair), on the real planner's
+staircase among real circles, for the held and the swept body."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from planners.geometry.world import CLEAR_TOLERANCE
+from service.contract.plan_request import PlanRequest
+from service.formats import vda5050
+from service.formats.motion import motion_of
+from service.planning import exports, pipeline
+from service.planning.convert import build_robot, build_world
+from tests.test_budget_exports import BASE, beside
+
+
+def every_pair(world, bands: vda5050.Bands, width: np.ndarray) -> np.ndarray:
+    """Per track: every band piece in bounds and at the clearance from every piece."""
+    w = width[bands.owner]
+    take = bands.segment | (w > 0.0)
+    corners = bands.base[take] + w[take, None, None] * bands.offset[take]
+    shapes = np.array([shapely.LineString(c[:2]) if s == 0.0 else shapely.Polygon(c)
+                       for c, s in zip(corners, w[take], strict=True)], dtype=object)
+    gaps = shapely.distance(shapes[:, None], world.cores[None, :]) - world.radii[None, :]
+    fine = np.all(gaps >= world.clearance - CLEAR_TOLERANCE, axis=1) & np.all(
+        (corners >= world.bounds_min) & (corners <= world.bounds_max), axis=(1, 2))
+    out = np.ones(bands.count, dtype=bool)
+    np.logical_and.at(out, bands.owner[take], fine)
+    return out
+
+
+@pytest.fixture(scope="module")
+def staircase():
+    crowded = PlanRequest.model_validate(BASE | {"obstacles": BASE["obstacles"] + beside(150)})
+    plan = pipeline.run(PlanRequest.model_validate(BASE))
+    robot = build_robot(crowded)
+    motion = motion_of(plan, "decomposition", robot, 0.0,
+                       exports.nodes_at_waypoints("decomposition"))
+    kept = vda5050.kept_nodes(motion.points)
+    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
+                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    return build_world(crowded, robot), bands
+
+
+@pytest.mark.parametrize("swept", [False, True])
+def test_band_tests_answer_as_every_pair_would(staircase, swept):
+    world, bands = staircase
+    if swept:
+        world = vda5050.swept_world(world, 0.0, 0.25)
+    near = vda5050.Near.of(world)
+    rng = np.random.default_rng(0)
+    answers = set()
+    for side in (bands, bands.mirrored()):
+        for scale in (0.0, 0.02, 0.2, 1.0, 3.0, 12.0):
+            width = scale * rng.uniform(0.5, 1.5, side.count)
+            got = side.clear(near, width)
+            assert np.array_equal(got, every_pair(world, side, width))
+            answers.update(got.tolist())
+    assert answers == {True, False}  # both answers were met
