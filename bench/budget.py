@@ -32,6 +32,8 @@ import time
 import numpy as np
 
 from bench.common import FULL, parser
+from bench.turning_export import BODY as TURNING
+from bench.turning_export import GOAL_THETAS
 from bench.warehouse import MAP_YAML
 from bench.warehouse import warehouse as warehouse_grid
 from planners.errors import MecaplanError
@@ -320,35 +322,46 @@ def staircase(segments: int, pieces: int) -> tuple[PlanRequest, dict]:
 def exports_calibration(repeat: int) -> None:
     """Each export's estimate (exports.order_s and budget.export_s, as run_export checks them)
     against its CPU time in this process, warm, the median of `repeat`: the orders and
-    trajectories of staircases of 20, 200 and 1000 steps a leg among 1, 300 and 1000 pieces."""
+    trajectories of staircases of 20, 200 and 1000 steps a leg among 1, 300 and 1000 pieces,
+    then bench/turning_export.py's orders (optimal with a free heading and the MPC following
+    it, whose edges turn, and `direct`, held)."""
     print(f"\nexports: estimate against CPU s, median of {repeat}\n")
     print(f"{'export':<11}{'pieces':>7}{'poses':>7}{'estimate':>10}{'CPU':>8}{'ratio':>7}")
     for pieces in (1, 300, 1000):
         for segments in (20, 200, 1000):
             request, plan = staircase(segments, pieces)
             for form in ("order", "trajectory"):
-                kind = "order" if form == "order" else "path"
-                job = {"kind": kind, "request": request.model_dump_json(by_alias=True),
-                       "plan": json.dumps(plan), "controller": "decomposition",
-                       "manufacturer": "bench", "serial_number": "0", "order_id": "o",
-                       "order_update_id": 0, "map_id": "map",
-                       "timestamp": "2026-01-01T00:00:00+00:00", "format": form,
-                       "rate_hz": 20.0}
-                poses = exports.poses_of(plan, "decomposition", form, 20.0)
-                if kind == "order":
-                    robot = build_robot(request)
-                    estimate = exports.order_s(plan, request, "decomposition", robot,
-                                               build_world(request, robot))
-                else:
-                    estimate = budget.export_s(kind, poses)
-                times = []
-                for _ in range(repeat):
-                    began = time.process_time()
-                    exports.run_export(job, None, math.inf)
-                    times.append(time.process_time() - began)
-                cpu = statistics.median(times)
-                print(f"{form:<11}{pieces:>7}{poses:>7}{estimate:>10.3f}{cpu:>8.3f}"
-                      f"{estimate / cpu:>7.2f}", flush=True)
+                export_row(request, plan, "decomposition", form, form, repeat)
+    for theta in GOAL_THETAS:
+        request = PlanRequest.model_validate(TURNING | {"goal": TURNING["goal"] | {
+            "theta": theta}})
+        plan = pipeline.run(request, math.inf)
+        for controller in TURNING["controllers"]:
+            export_row(request, plan, controller, "order", f"{controller} {theta:g}", repeat)
+
+
+def export_row(request: PlanRequest, plan: dict, controller: str, form: str, name: str,
+               repeat: int) -> None:
+    """One line: the export's estimate, its median CPU time over `repeat` and their ratio."""
+    kind = "order" if form == "order" else "path"
+    job = {"kind": kind, "request": request.model_dump_json(by_alias=True),
+           "plan": json.dumps(plan), "controller": controller, "manufacturer": "bench",
+           "serial_number": "0", "order_id": "o", "order_update_id": 0, "map_id": "map",
+           "timestamp": "2026-01-01T00:00:00+00:00", "format": form, "rate_hz": 20.0}
+    poses = exports.poses_of(plan, controller, form, 20.0)
+    if kind == "order":
+        robot = build_robot(request)
+        estimate = exports.order_s(plan, request, controller, robot, build_world(request, robot))
+    else:
+        estimate = budget.export_s(kind, poses)
+    times = []
+    for _ in range(repeat):
+        began = time.process_time()
+        exports.run_export(job, None, math.inf)
+        times.append(time.process_time() - began)
+    cpu = statistics.median(times)
+    print(f"{name:<11}{len(request.obstacles):>7}{poses:>7}{estimate:>10.3f}{cpu:>8.3f}"
+          f"{estimate / cpu:>7.2f}", flush=True)
 
 
 def ros_upload(grid: np.ndarray, png: bool = False) -> dict:
