@@ -38,7 +38,8 @@ BODY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.0, "y": 1.5},
 def main() -> None:
     parser(__doc__).parse_args()
     print(f"{'goal theta':>10} {'controller':<10}{'export s':>9}{'nodes':>6}{'turning':>8}"
-          f"{'max turn':>9}{'schedule s':>11}{'vehicle s':>10}{'end mm':>8}{'theta deg':>10}"
+          f"{'max turn':>9}{'schedule s':>11}{'vehicle s':>10}{'ratio':>7}{'ref':>7}{'end mm':>8}"
+          f"{'theta deg':>10}"
           "  errors")
     for theta in GOAL_THETAS:
         body = BODY | {"goal": BODY["goal"] | {"theta": theta}}
@@ -51,15 +52,17 @@ def main() -> None:
                 order_from_plan, plan, controller, robot=robot, world=world, order_id="bench"), 1)
             thetas = np.unwrap([n["nodePosition"]["theta"] for n in order["nodes"]])
             turning = sum(e["rotationAllowed"] for e in order["edges"])
-            driven, state = drive(order, request)
+            schedule = plan["controllers"][controller]["metrics"]["duration_s"]
+            driven, reference, state = drive(order, request)
             goal = order["nodes"][-1]["nodePosition"]
             end = state["agvPosition"]
             off = math.hypot(end["x"] - goal["x"], end["y"] - goal["y"])
             turn = math.remainder(end["theta"] - goal["theta"], 2 * math.pi)
             print(f"{theta:>10.2f} {controller:<10}{seconds:>9.2f}{len(order['nodes']):>6}"
                   f"{turning:>8}{math.degrees(np.max(np.abs(np.diff(thetas)))):>9.2f}"
-                  f"{plan['controllers'][controller]['metrics']['duration_s']:>11.2f}"
-                  f"{driven:>10.2f}{1000 * off:>8.2f}{math.degrees(turn):>10.3f}  "
+                  f"{schedule:>11.2f}"
+                  f"{driven:>10.2f}{driven / schedule:>7.3f}{reference / schedule:>7.3f}"
+                  f"{1000 * off:>8.2f}{math.degrees(turn):>10.3f}  "
                   f"{[e['errorType'] for e in state['errors']] or 'none'}")
 
 
