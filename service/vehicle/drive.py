@@ -19,8 +19,9 @@ import mujoco
 import numpy as np
 
 from planners.control.base import WheelSchedule
-from planners.control.mpc import CLOSED_LOOP, MpcSettings, Tracker
+from planners.control.mpc import CLOSED_LOOP, MpcSettings, Tracker, wheel_map
 from planners.geometry.world import World, bounding_box
+from planners.robot import kinematics
 from planners.robot.body import Robot
 from service.vehicle.track import Chain, Track
 from sim.model import TIMESTEP
@@ -37,6 +38,8 @@ ARENA_M = 1000.0  # the floor around the start and the obstacles; the body has n
 SETTINGS = MpcSettings(position_weight=20000.0)
 PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
 PERIOD_S = PERIOD_STEPS * TIMESTEP
+GOAL_M = CLOSED_LOOP["goal_tolerance"]  # the closed loop's goal tolerance, at the corners too
+REST = CLOSED_LOOP["rest_speed"]  # rad/s on every wheel: at rest
 
 
 class Body:
@@ -75,6 +78,7 @@ class Driver:
 
     def __init__(self, robot: Robot, chain: Chain, s0: float = 0.0, v0: float = 0.0):
         self.robot, self.chain = robot, chain
+        self.wheel_map = wheel_map(robot)
         self.progress = 0  # the chain step the vehicle is on (it only grows)
         self.retarget(s0, v0)
 
@@ -94,11 +98,39 @@ class Driver:
         return self.track.at(self.t)
 
     def wheels(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """The wheel speeds for the next period; zeros once the reference is done."""
-        command = None if self.done else self.tracker(self.t, pose, velocity)
+        """The wheel speeds for the next period; zeros once the reference is done, and while
+        the body, its reference ended, is at the goal (braking onto it, see `_landed`)."""
+        command = None
+        if not self.done and not self._landed(pose):
+            command = self.tracker(self.t, pose, velocity)
+            self.done = command is None
+        elif not self.done:
+            spinning = self._wheel_speeds(pose, velocity)
+            self.done = bool(np.max(np.abs(spinning)) <= REST)
+            # towards zero at the wheels' acceleration limit
+            command = np.sign(spinning) * np.maximum(
+                np.abs(spinning) - self.robot.max_wheel_accel * PERIOD_S, 0.0)
         self.t += PERIOD_S
-        self.done = command is None
-        return np.zeros(4) if command is None else command
+        return np.zeros(4) if command is None or self.done else command
+
+    def _landed(self, pose: np.ndarray) -> bool:
+        """The reference has ended and the body is at its goal within the closed loop's
+        tolerance (GOAL_M, the heading within the angle that moves the wheels' corners by as
+        much). From there the vehicle brakes (zero wheels) rather than let the MPC settle it:
+        the MPC keeps correcting a heading error far inside the tolerance, and that wobble
+        kept a wheel over REST for three or four more periods (bench/vehicle.py). The order
+        finishes once the wheels are at rest there; a body that leaves the tolerance while
+        braking is tracked again."""
+        ref = self.tracker.ref
+        turned = abs(math.remainder(float(pose[2]) - ref.goal_heading, 2 * math.pi))
+        return bool(self.t >= self.track.duration
+                    and np.linalg.norm(pose[:2] - ref.goal) <= GOAL_M
+                    and turned * self.robot.k <= GOAL_M)
+
+    def _wheel_speeds(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The wheel speeds of the measured velocity (world frame)."""
+        return self.wheel_map @ np.r_[kinematics.rotation(-float(pose[2])) @ velocity[:2],
+                                      velocity[2]]
 
 
 def _cut(chain: Chain, end: float) -> Chain:
