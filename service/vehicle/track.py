@@ -42,7 +42,13 @@ from planners.robot.body import Robot
 
 SAMPLES_PER_SPAN = 32
 STEP_M = 0.01  # the reference's resolution along the chain
-CORNER_RAD = math.radians(10.0)
+# A bend may be rounded by CUT_M (the MPC rounds it as it follows; at most the edge's
+# narrower corridor side), judged on the path resampled every GRID_M over windows of 1 cm to
+# 0.32 m; a point turning more than SHARP_RAD at once is a corner, passed at rest.
+CUT_M = 0.005
+GRID_M = 0.0025
+WINDOWS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)  # grid steps
+SHARP_RAD = math.radians(60.0)
 SOURCE = "order"
 
 
@@ -265,15 +271,61 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         before, after = direction[:-1], direction[1:]
         turn = np.abs(np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
                                  np.sum(before * after, axis=1)))
-        # the turn is spread over the curve's samples, not over the steps cut between them
-        turning = np.r_[0.0, s[1:-1][turn > 1e-9], s[-1]]
-        at = np.searchsorted(turning, s[1:-1])
-        span = (turning[np.minimum(at + 1, len(turning) - 1)]
-                - turning[np.maximum(at - 1, 0)]) / 2
-        bend = np.sqrt(np.minimum(accel_cap[:-1], accel_cap[1:]) * span / np.maximum(turn, 1e-12))
-        vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
+        corridors = np.array([min(e.corridor) if e.corridor is not None else math.inf
+                              for e in edges])
+        cut = np.minimum(CUT_M, corridors[owner])  # per step
+        vertex_cap[1:-1] = _bends(points, s, turn, np.minimum(accel_cap[:-1], accel_cap[1:]),
+                                  np.minimum(cut[:-1], cut[1:]))
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
                  accel_cap, vertex_cap, headings, body)
+
+
+def _bends(points: np.ndarray, s: np.ndarray, turn: np.ndarray, accel: np.ndarray,
+           cut: np.ndarray) -> np.ndarray:
+    """The speed cap at each of the chain's inner points (turning by `turn` rad there) for a
+    body of acceleration cap `accel` that may round the path by `cut` m.
+
+    The path, resampled every GRID_M, is matched about each point by circles through three of
+    its points (a window's ends and its middle) over windows of WINDOWS grid steps: the widest
+    circle that stays within `cut` of every point of its window gives the radius R, and the
+    point is passed at sqrt(accel R). On a smooth curve each window finds its own radius; a
+    sharp bend (between two straight edges, or a NURBS fitted to a motion whose velocity
+    turns between two intervals of constant wheel speeds, as `optimal`'s does) is rounded
+    within `cut`, so a 20 degree bend is passed at speed (about 0.6 m/s for the default robot)
+    where a fixed rule stopped at every bend over 10 degrees; the ripples of a fitted curve
+    and a jog (two opposite turns) are measured, not summed. A point turning more than
+    SHARP_RAD at once is a corner, passed at rest."""
+    grid = np.linspace(0.0, s[-1], max(2, math.ceil(s[-1] / GRID_M) + 1))
+    path = np.column_stack([np.interp(grid, s, points[:, 0]), np.interp(grid, s, points[:, 1])])
+    best = np.zeros(len(grid))
+    for width in WINDOWS:
+        half = width // 2
+        if len(grid) <= width:
+            break
+        centres = np.arange(half, len(grid) - half)
+        a, m, b = path[centres - half], path[centres], path[centres + half]
+        ab, am = b - a, m - a
+        twice = ab[:, 0] * am[:, 1] - ab[:, 1] * am[:, 0]  # twice the triangle's signed area
+        chord = np.linalg.norm(ab, axis=1)
+        straight = np.abs(twice) <= 1e-12 * np.maximum(chord, 1e-12) ** 2
+        # the circle through a, m and b (its centre solved relative to a)
+        sq_b, sq_m = np.sum(ab * ab, axis=1), np.sum(am * am, axis=1)
+        safe = np.where(straight, 1.0, twice)
+        centre = np.column_stack([am[:, 1] * sq_b - ab[:, 1] * sq_m,
+                                  ab[:, 0] * sq_m - am[:, 0] * sq_b]) / (2 * safe[:, None])
+        radius = np.linalg.norm(centre, axis=1)
+        unit = ab / np.maximum(chord, 1e-12)[:, None]
+        worst = np.zeros(len(centres))
+        for j in range(-half, half + 1):
+            rel = path[centres + j] - a
+            off = np.where(straight, np.abs(unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]),
+                           np.abs(np.linalg.norm(rel - centre, axis=1) - radius))
+            worst = np.maximum(worst, off)
+        fits = worst <= np.interp(grid[centres], s[1:-1], cut)
+        best[centres] = np.maximum(best[centres], np.where(
+            fits, np.where(straight, math.inf, radius), 0.0))
+    radius = np.interp(s[1:-1], grid, best)  # inf where a straight window fits
+    return np.where(turn > SHARP_RAD, 0.0, np.sqrt(accel * radius))
 
 
 def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
