@@ -10,8 +10,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from planners.robot import kinematics
 from planners.robot.body import Robot
-from service.vehicle.track import Edge, chain
+from service.vehicle.drive import GOAL_M, PERIOD_S, REST, Body, Driver
+from service.vehicle.track import CUT_M, SHARP_RAD, Edge, chain, lateral
+from sim.validate import TOLERANCES
 
 ROBOT = Robot()
 
@@ -88,3 +91,68 @@ def test_a_turn_across_the_wheel_axes_leaves_the_wheels_more_to_speed_up_with():
     loose, normal = wheel_accelerations(bound, 0.5)
     assert np.max(loose[normal > 0.2 * share * ROBOT.wheel_radius]) < 0.97 * share
     assert exact.duration < bound.duration
+
+
+def bend(turn_deg: float, leg: float = 1.0) -> list[Edge]:
+    """Two straight edges of `leg` m meeting at a bend of `turn_deg` (a node there)."""
+    corner = np.array([leg, 0.0])
+    turn = math.radians(turn_deg)
+    end = corner + leg * np.array([math.cos(turn), math.sin(turn)])
+    return [Edge("e0", 1, "n1", 2, np.array([[0.0, 0.0], corner]), None, None),
+            Edge("e1", 3, "n2", 4, np.array([corner, end]), None, None)]
+
+
+def drive(route, limit_s: float = 20.0):
+    """The chain driven by the MPC on the MuJoCo body to the end: per period the measured pose,
+    velocity and the wheel speeds of that velocity, and the Driver."""
+    body = Body(ROBOT, np.array([0.0, 0.0, 0.0]))
+    driver = Driver(ROBOT, route)
+    poses, velocities = [], []
+    while not driver.done and len(poses) * PERIOD_S < limit_s:
+        pose, velocity = body.state()
+        poses.append(pose)
+        velocities.append(velocity)
+        body.step(driver.wheels(pose, velocity))
+    pose, velocity = body.state()
+    return np.array(poses + [pose]), np.array(velocities + [velocity]), driver
+
+
+def test_a_20_degree_bend_is_driven_at_speed_within_the_wheel_limits():
+    """A bend of 20 degrees between two straight edges is no corner to stop at: the reference
+    passes it at the speed at which a circle rounding it within CUT_M turns the velocity
+    with the acceleration cap (the widest such circle has R (1 - cos(turn / 2)) = CUT_M), and
+    the body driven in MuJoCo keeps moving through it, inside the wheel limits and near the
+    path, to rest at the goal."""
+    route = chain(np.zeros(2), bend(20.0), ROBOT, heading=0.0)
+    track = route.timed(0.0, 0.0)
+    at_bend = float(np.interp(1.0, track.s, track.speeds))
+    widest = CUT_M / (1 - math.cos(math.radians(10.0)))
+    assert 0.2 * float(np.max(track.speeds)) < at_bend <= math.sqrt(
+        float(np.max(route.accel_cap)) * widest) * 1.001
+    poses, velocities, driver = drive(route)
+    assert driver.done
+    speed = np.linalg.norm(velocities[:, :2], axis=1)
+    near = np.linalg.norm(poses[:, :2] - [1.0, 0.0], axis=1) < 0.05
+    assert np.min(speed[near]) > 0.5 * at_bend  # it does not stop there
+    twists = np.column_stack([np.einsum("ij,ij->i", velocities[:, :2], np.column_stack(
+        [np.cos(poses[:, 2]), np.sin(poses[:, 2])])), np.einsum("ij,ij->i", velocities[:, :2],
+        np.column_stack([-np.sin(poses[:, 2]), np.cos(poses[:, 2])])), velocities[:, 2]])
+    wheels = kinematics.inverse(ROBOT, twists)
+    assert np.max(np.abs(wheels)) <= ROBOT.max_wheel_speed
+    # near the path: within the rounding allowed plus the simulator's 5 mm tolerance
+    off = [abs(lateral(route, p[:2], 0, len(route.points))[1]) for p in poses]
+    assert max(off) <= CUT_M + TOLERANCES.clearance_m
+    goal = route.points[-1]
+    assert np.linalg.norm(poses[-1, :2] - goal) <= GOAL_M
+    assert np.max(np.abs(wheels[-1])) <= REST
+
+
+def test_a_right_angle_is_rounded_slowly_and_a_sharper_corner_passed_at_rest():
+    """A staircase's right angle is rounded within CUT_M (slower than a 20 degree bend); a
+    corner sharper than SHARP_RAD (towards a reversal) is stopped at."""
+    def at_bend(turn_deg: float) -> float:
+        track = chain(np.zeros(2), bend(turn_deg), ROBOT, heading=0.0).timed(0.0, 0.0)
+        return float(np.interp(1.0, track.s, track.speeds))
+
+    assert 0.0 < at_bend(90.0) < at_bend(20.0)
+    assert at_bend(math.degrees(SHARP_RAD) + 10.0) == 0.0

@@ -19,7 +19,7 @@ from planners.robot.body import Robot
 from service.formats.vda5050_mqtt import Broker, Headers
 from service.vehicle import orders
 from service.vehicle.agent import ACTION_STATES, Identity, Vehicle
-from service.vehicle.drive import PERIOD_S, Driver
+from service.vehicle.drive import GOAL_M, PERIOD_S, REST, Driver
 from service.vehicle.orders import Rejected
 from service.vehicle.track import Edge, Unusable, chain, curve_points
 from tests.test_vehicle import straight
@@ -49,7 +49,7 @@ def test_an_unusable_nurbs_is_refused(broken):
 
 def test_the_profile_keeps_the_wheel_limits_and_stops_only_at_corners():
     legs = [np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[1.0, 0.0], [2.0, 0.0]]),
-            np.array([[2.0, 0.0], [2.0, 1.0]])]
+            np.array([[2.0, 0.0], [2.0 - math.sqrt(0.5), math.sqrt(0.5)]])]  # a corner of 135 deg
     edges = [Edge(f"e{i}", 2 * i + 1, f"n{i + 1}", 2 * i + 2, p, 0.5 if i == 2 else None, None)
              for i, p in enumerate(legs)]
     route = chain(np.zeros(2), edges, ROBOT, heading=0.3)
@@ -129,6 +129,39 @@ def test_an_edge_of_no_length_is_nothing_to_drive():
     driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0))
     assert driver.done
     assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)
+
+
+def test_an_order_finishes_at_rest_at_the_goal_braking_onto_it():
+    """The finish rule: once the reference has ended, a body at the goal within the closed
+    loop's tolerance (position and heading) brakes its wheels towards zero at their
+    acceleration limit and the drive is done once every wheel is under REST; a body outside
+    the tolerance is tracked by the MPC, and nothing finishes before the reference ends."""
+    edges = [Edge("e0", 1, "n1", 2, np.array([[0.0, 0.0], [0.5, 0.0]]), None, None)]
+    route = chain(np.zeros(2), edges, ROBOT, 0.0)
+
+    def ended() -> Driver:
+        driver = Driver(ROBOT, route)
+        driver.t = driver.track.duration
+        return driver
+
+    goal = np.array([0.5, 0.0, 0.0])
+    still = np.zeros(3)
+    for off in (np.array([0.01, 0.0, 0.0]), np.array([0.0, 0.0, 3 * GOAL_M / ROBOT.k])):
+        driver = ended()
+        assert np.max(np.abs(driver.wheels(goal + off, still))) > 0.0 and not driver.done
+    moving = np.array([0.05, 0.0, 0.0])  # 5 cm/s at the goal: 1 rad/s on every wheel
+    spinning = kinematics.inverse(ROBOT, moving)
+    driver = ended()
+    command = driver.wheels(goal + [GOAL_M / 2, 0.0, 0.0], moving)
+    assert not driver.done
+    assert np.all(np.abs(command) < np.abs(spinning))
+    assert np.all(np.abs(spinning - command) <= ROBOT.max_wheel_accel * PERIOD_S + 1e-9)
+    assert np.all(np.sign(command) * np.sign(spinning) >= 0)
+    slow = moving * 0.9 * REST / np.max(np.abs(spinning))
+    assert np.all(driver.wheels(goal, slow) == 0.0) and driver.done
+    early = Driver(ROBOT, route)
+    early.wheels(goal, still)
+    assert not early.done
 
 
 def test_the_state_keeps_the_newest_instant_action_states_only():

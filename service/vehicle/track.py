@@ -48,7 +48,7 @@ STEP_M = 0.01  # the reference's resolution along the chain
 CUT_M = 0.005
 GRID_M = 0.0025
 WINDOWS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)  # grid steps
-SHARP_RAD = math.radians(60.0)
+SHARP_RAD = math.radians(100.0)
 SOURCE = "order"
 
 
