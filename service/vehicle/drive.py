@@ -8,7 +8,8 @@ collide with each other. The tracker is the MPC's (planners/control/mpc.Tracker)
 chain's timed reference (track.py), its heading included: where an edge turns, the MPC
 follows the turning heading over its horizon, in closed loop on the measured pose; a new
 reference (an order update, a pause, a cancel) starts from where the old reference is now, at
-its speed, so the wheels never see a jump.
+its speed, so the wheels never see a jump. The drive ends when the reference has ended and
+the body, at its goal within the closed loop's tolerance, has braked to rest (`_landed`).
 """
 
 from __future__ import annotations

@@ -14,11 +14,13 @@ speed cap is the wheel cap over that factor (and maxRotationSpeed over |dtheta/d
 acceleration cap the
 same for the wheel acceleration, both at the MPC's share of the limits (speeds at
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
-the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
-cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
-cap can turn along it (the normal direction's wheel factor is the tangent's), its curvature
-the turn over the curve's samples (the steps cut between two samples do not turn: over one
-step it was up to the samples' spacing / STEP_M too sharp). While it turns, the speed change
+the edge's maxSpeed. A bend limits the speed to what the acceleration cap can turn along
+the widest circle that rounds it within CUT_M (the edge's narrower corridor side if less;
+`_bends`), the normal direction's wheel factor being the tangent's: on a smooth curve that
+is its own radius, and a sharp bend is rounded rather than stopped at (a fixed rule stopped
+at every bend over 10 degrees, though `optimal`'s schedule does not: its NURBS follow a
+motion whose velocity turns between intervals of constant wheel speeds). Only a corner
+sharper than SHARP_RAD (towards a reversal) is passed at rest. While it turns, the speed change
 gets what the wheels have left, exactly: the body's acceleration a t + a_n n needs
 max(|a (t_x + t_y) + a_n (n_x + n_y)|, |a (t_x - t_y) + a_n (n_x - n_y)|) / r of wheel
 acceleration (Chain._left). Along a body axis that is the cap less the turn's share, as
