@@ -48,8 +48,8 @@ STEP_M = 0.01  # the reference's resolution along the chain
 # narrower corridor side), judged on the path resampled every GRID_M over windows of 1 cm to
 # 0.32 m; a point turning more than SHARP_RAD at once is a corner, passed at rest.
 CUT_M = 0.005
-GRID_M = 0.0025
-WINDOWS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)  # grid steps
+GRID_M = 0.005
+WINDOWS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)  # grid steps
 SHARP_RAD = math.radians(100.0)
 SOURCE = "order"
 
@@ -293,7 +293,7 @@ def _bends(points: np.ndarray, s: np.ndarray, turn: np.ndarray, accel: np.ndarra
     point is passed at sqrt(accel R). On a smooth curve each window finds its own radius; a
     sharp bend (between two straight edges, or a NURBS fitted to a motion whose velocity
     turns between two intervals of constant wheel speeds, as `optimal`'s does) is rounded
-    within `cut`, so a 20 degree bend is passed at speed (about 0.6 m/s for the default robot)
+    within `cut`, so a 20 degree bend is passed at speed (about 0.5 m/s for the default robot)
     where a fixed rule stopped at every bend over 10 degrees; the ripples of a fitted curve
     and a jog (two opposite turns) are measured, not summed. A point turning more than
     SHARP_RAD at once is a corner, passed at rest."""
