@@ -287,47 +287,52 @@ def _bends(points: np.ndarray, s: np.ndarray, turn: np.ndarray, accel: np.ndarra
     """The speed cap at each of the chain's inner points (turning by `turn` rad there) for a
     body of acceleration cap `accel` that may round the path by `cut` m.
 
-    The path, resampled every GRID_M, is matched about each point by circles through three of
-    its points (a window's ends and its middle) over windows of WINDOWS grid steps: the widest
-    circle that stays within `cut` of every point of its window gives the radius R, and the
-    point is passed at sqrt(accel R). On a smooth curve each window finds its own radius; a
+    The path about each turning point is matched by circles through the point and the path's
+    points half a window before and after it, over windows of WINDOWS steps of GRID_M: the
+    widest circle that stays within `cut` of the path (checked every GRID_M over the window)
+    gives the radius R, and the point is passed at sqrt(accel R). Each window is centred on
+    the point itself: a window between two of a polyline's vertices is straight, and would
+    hide the vertex it was not centred on. On a smooth curve each window finds its own radius; a
     sharp bend (between two straight edges, or a NURBS fitted to a motion whose velocity
     turns between two intervals of constant wheel speeds, as `optimal`'s does) is rounded
     within `cut`, so a 20 degree bend is passed at speed (about 0.5 m/s for the default robot)
     where a fixed rule stopped at every bend over 10 degrees; the ripples of a fitted curve
     and a jog (two opposite turns) are measured, not summed. A point turning more than
     SHARP_RAD at once is a corner, passed at rest."""
-    grid = np.linspace(0.0, s[-1], max(2, math.ceil(s[-1] / GRID_M) + 1))
-    path = np.column_stack([np.interp(grid, s, points[:, 0]), np.interp(grid, s, points[:, 1])])
-    best = np.zeros(len(grid))
+    caps = np.full(len(turn), math.inf)
+    where = np.flatnonzero(turn > 1e-9)
+    if len(where) == 0:
+        return caps
+    at, centre_points = s[1:-1][where], points[1:-1][where]
+
+    def along(x: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(x, s, points[:, 0]), np.interp(x, s, points[:, 1])])
+
+    best, allowed = np.zeros(len(where)), cut[where]
     for width in WINDOWS:
         half = width // 2
-        if len(grid) <= width:
-            break
-        centres = np.arange(half, len(grid) - half)
-        a, m, b = path[centres - half], path[centres], path[centres + half]
-        ab, am = b - a, m - a
+        a, b = along(at - half * GRID_M), along(at + half * GRID_M)
+        ab, am = b - a, centre_points - a
         twice = ab[:, 0] * am[:, 1] - ab[:, 1] * am[:, 0]  # twice the triangle's signed area
         chord = np.linalg.norm(ab, axis=1)
         straight = np.abs(twice) <= 1e-12 * np.maximum(chord, 1e-12) ** 2
-        # the circle through a, m and b (its centre solved relative to a)
+        # the circle through a, the point and b (its centre relative to a)
         sq_b, sq_m = np.sum(ab * ab, axis=1), np.sum(am * am, axis=1)
         safe = np.where(straight, 1.0, twice)
         centre = np.column_stack([am[:, 1] * sq_b - ab[:, 1] * sq_m,
                                   ab[:, 0] * sq_m - am[:, 0] * sq_b]) / (2 * safe[:, None])
         radius = np.linalg.norm(centre, axis=1)
         unit = ab / np.maximum(chord, 1e-12)[:, None]
-        worst = np.zeros(len(centres))
+        worst = np.zeros(len(where))
         for j in range(-half, half + 1):
-            rel = path[centres + j] - a
+            rel = along(at + j * GRID_M) - a
             off = np.where(straight, np.abs(unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]),
                            np.abs(np.linalg.norm(rel - centre, axis=1) - radius))
             worst = np.maximum(worst, off)
-        fits = worst <= np.interp(grid[centres], s[1:-1], cut)
-        best[centres] = np.maximum(best[centres], np.where(
-            fits, np.where(straight, math.inf, radius), 0.0))
-    radius = np.interp(s[1:-1], grid, best)  # inf where a straight window fits
-    return np.where(turn > SHARP_RAD, 0.0, np.sqrt(accel * radius))
+        best = np.maximum(best, np.where(worst <= allowed, np.where(straight, math.inf, radius),
+                                         0.0))
+    caps[where] = np.where(turn[where] > SHARP_RAD, 0.0, np.sqrt(accel[where] * best))
+    return caps
 
 
 def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
