@@ -117,7 +117,8 @@ class Driver:
     def _landed(self, pose: np.ndarray) -> bool:
         """The reference has ended and the body is at its goal within the closed loop's
         tolerance (GOAL_M, the heading within the angle that moves the wheels' corners by as
-        much). From there the vehicle brakes (zero wheels) rather than let the MPC settle it:
+        much). From there the vehicle brakes its wheels to zero at their acceleration limit
+        rather than let the MPC settle it:
         the MPC keeps correcting a heading error far inside the tolerance, and that wobble
         kept a wheel over REST for three or four more periods (bench/vehicle.py). The order
         finishes once the wheels are at rest there; a body that leaves the tolerance while
