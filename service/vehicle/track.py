@@ -14,11 +14,13 @@ speed cap is the wheel cap over that factor (and maxRotationSpeed over |dtheta/d
 acceleration cap the
 same for the wheel acceleration, both at the MPC's share of the limits (speeds at
 DEFAULT_SPEED_FRACTION, accelerations at its square, the rest is left for feedback) and under
-the edge's maxSpeed. A bend of more than CORNER_RAD is a corner, passed at rest (the wheels
-cannot turn the velocity instantly); a gentler bend limits the speed to what the acceleration
-cap can turn along it (the normal direction's wheel factor is the tangent's), its curvature
-the turn over the curve's samples (the steps cut between two samples do not turn: over one
-step it was up to the samples' spacing / STEP_M too sharp). While it turns, the speed change
+the edge's maxSpeed. A bend limits the speed to what the acceleration cap can turn along
+the widest circle that rounds it within CUT_M (the edge's narrower corridor side if less;
+`_bends`), the normal direction's wheel factor being the tangent's: on a smooth curve that
+is its own radius, and a sharp bend is rounded rather than stopped at (a fixed rule stopped
+at every bend over 10 degrees, though `optimal`'s schedule does not: its NURBS follow a
+motion whose velocity turns between intervals of constant wheel speeds). Only a corner
+sharper than SHARP_RAD (towards a reversal) is passed at rest. While it turns, the speed change
 gets what the wheels have left, exactly: the body's acceleration a t + a_n n needs
 max(|a (t_x + t_y) + a_n (n_x + n_y)|, |a (t_x - t_y) + a_n (n_x - n_y)|) / r of wheel
 acceleration (Chain._left). Along a body axis that is the cap less the turn's share, as
@@ -42,7 +44,13 @@ from planners.robot.body import Robot
 
 SAMPLES_PER_SPAN = 32
 STEP_M = 0.01  # the reference's resolution along the chain
-CORNER_RAD = math.radians(10.0)
+# A bend may be rounded by CUT_M (the MPC rounds it as it follows; at most the edge's
+# narrower corridor side), judged on the path resampled every GRID_M over windows of 1 cm to
+# 0.32 m; a point turning more than SHARP_RAD at once is a corner, passed at rest.
+CUT_M = 0.005
+GRID_M = 0.005
+WINDOWS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)  # grid steps
+SHARP_RAD = math.radians(100.0)
 SOURCE = "order"
 
 
@@ -265,15 +273,66 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         before, after = direction[:-1], direction[1:]
         turn = np.abs(np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
                                  np.sum(before * after, axis=1)))
-        # the turn is spread over the curve's samples, not over the steps cut between them
-        turning = np.r_[0.0, s[1:-1][turn > 1e-9], s[-1]]
-        at = np.searchsorted(turning, s[1:-1])
-        span = (turning[np.minimum(at + 1, len(turning) - 1)]
-                - turning[np.maximum(at - 1, 0)]) / 2
-        bend = np.sqrt(np.minimum(accel_cap[:-1], accel_cap[1:]) * span / np.maximum(turn, 1e-12))
-        vertex_cap[1:-1] = np.where(turn > CORNER_RAD, 0.0, bend)
+        corridors = np.array([min(e.corridor) if e.corridor is not None else math.inf
+                              for e in edges])
+        cut = np.minimum(CUT_M, corridors[owner])  # per step
+        vertex_cap[1:-1] = _bends(points, s, turn, np.minimum(accel_cap[:-1], accel_cap[1:]),
+                                  np.minimum(cut[:-1], cut[1:]))
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
                  accel_cap, vertex_cap, headings, body)
+
+
+def _bends(points: np.ndarray, s: np.ndarray, turn: np.ndarray, accel: np.ndarray,
+           cut: np.ndarray) -> np.ndarray:
+    """The speed cap at each of the chain's inner points (turning by `turn` rad there) for a
+    body of acceleration cap `accel` that may round the path by `cut` m.
+
+    The path about each turning point is matched by circles through the point and the path's
+    points half a window before and after it, over windows of WINDOWS steps of GRID_M: the
+    widest circle that stays within `cut` of the path (checked every GRID_M over the window)
+    gives the radius R, and the point is passed at sqrt(accel R). Each window is centred on
+    the point itself: a window between two of a polyline's vertices is straight, and would
+    hide the vertex it was not centred on. On a smooth curve each window finds its own radius; a
+    sharp bend (between two straight edges, or a NURBS fitted to a motion whose velocity
+    turns between two intervals of constant wheel speeds, as `optimal`'s does) is rounded
+    within `cut`, so a 20 degree bend is passed at speed (about 0.5 m/s for the default robot)
+    where a fixed rule stopped at every bend over 10 degrees; the ripples of a fitted curve
+    and a jog (two opposite turns) are measured, not summed. A point turning more than
+    SHARP_RAD at once is a corner, passed at rest."""
+    caps = np.full(len(turn), math.inf)
+    where = np.flatnonzero(turn > 1e-9)
+    if len(where) == 0:
+        return caps
+    at, centre_points = s[1:-1][where], points[1:-1][where]
+
+    def along(x: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(x, s, points[:, 0]), np.interp(x, s, points[:, 1])])
+
+    best, allowed = np.zeros(len(where)), cut[where]
+    for width in WINDOWS:
+        half = width // 2
+        a, b = along(at - half * GRID_M), along(at + half * GRID_M)
+        ab, am = b - a, centre_points - a
+        twice = ab[:, 0] * am[:, 1] - ab[:, 1] * am[:, 0]  # twice the triangle's signed area
+        chord = np.linalg.norm(ab, axis=1)
+        straight = np.abs(twice) <= 1e-12 * np.maximum(chord, 1e-12) ** 2
+        # the circle through a, the point and b (its centre relative to a)
+        sq_b, sq_m = np.sum(ab * ab, axis=1), np.sum(am * am, axis=1)
+        safe = np.where(straight, 1.0, twice)
+        centre = np.column_stack([am[:, 1] * sq_b - ab[:, 1] * sq_m,
+                                  ab[:, 0] * sq_m - am[:, 0] * sq_b]) / (2 * safe[:, None])
+        radius = np.linalg.norm(centre, axis=1)
+        unit = ab / np.maximum(chord, 1e-12)[:, None]
+        worst = np.zeros(len(where))
+        for j in range(-half, half + 1):
+            rel = along(at + j * GRID_M) - a
+            off = np.where(straight, np.abs(unit[:, 0] * rel[:, 1] - unit[:, 1] * rel[:, 0]),
+                           np.abs(np.linalg.norm(rel - centre, axis=1) - radius))
+            worst = np.maximum(worst, off)
+        best = np.maximum(best, np.where(worst <= allowed, np.where(straight, math.inf, radius),
+                                         0.0))
+    caps[where] = np.where(turn[where] > SHARP_RAD, 0.0, np.sqrt(accel[where] * best))
+    return caps
 
 
 def lateral(chain_: Chain, point: np.ndarray, near: int, window: int = 400) -> tuple[int, float]:
