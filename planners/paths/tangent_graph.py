@@ -59,9 +59,13 @@ CONE_SCREEN = 1e-6  # (radians) the screen before the cone test is this much wid
 # A request's own tangents (from its start, to its goal, of its added pieces) are first screened
 # on a raster of cells wholly inside the union (_raster), cells of RASTER_CELL_M, when there are
 # at least RASTER_FROM of them: sampled by halving until the samples are RASTER_STOP_M apart.
-# Not the static graph's: on the 300-rack world most of those are clear, and the raster made
-# its build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples).
+# The static graph's only for STATIC_LEVELS rounds (15 samples), and only from STATIC_RASTER
+# circles: on the 300-rack world most of its tangents are clear, and the full sampling made its
+# build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples); on
+# bench/warehouse.py's map (4397 circles) 4 rounds leave 19 000 of 437 000 tangents to the
+# exact screens (the disc's build 3.7 s -> 2.3 s of CPU).
 RASTER_CELL_M, RASTER_STOP_M, RASTER_FROM, RASTER_BATCH = 0.1, 0.4, 2_000, 4_000_000
+RASTER_LEVELS, STATIC_LEVELS, STATIC_RASTER = 64, 4, 1_000
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
@@ -359,10 +363,11 @@ def _raster(world: World) -> tuple[np.ndarray, np.ndarray]:
     return world.memo[key]
 
 
-def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray,
+                    levels: int) -> np.ndarray:
     """Segments proven blocked by a point in a full cell (_raster): sampled by halving, the
-    midpoints first, until the samples are RASTER_STOP_M apart, each round on the segments
-    not yet proven blocked."""
+    midpoints first, until the samples are RASTER_STOP_M apart (or after `levels` rounds),
+    each round on the segments not yet proven blocked."""
     lo, grid = _raster(world)
     blocked = np.zeros(len(a), dtype=bool)
     length = np.hypot(*(b - a).T)
@@ -379,20 +384,23 @@ def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
             hit = np.zeros(inside.shape, dtype=bool)
             hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
             blocked[rows[hit.any(axis=1)]] = True
-        alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)]
         level += 1
+        alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)
+                      & (level < levels)]
     return blocked
 
 
-def _screened(world: World, found: Tangents, raster: bool = False) -> Tangents:
+def _screened(world: World, found: Tangents, levels: int) -> Tangents:
     """The tangents not proven blocked: both tangent points outside the union drawn inside the
     pieces and the segment not crossing it. The World's exact test (_clear) is left to the
     search, which asks it only for the tangents of a path it found (on the 300-rack bench
-    world every one of the 128 269 tangents these screens kept was clear)."""
-    rows = np.flatnonzero(~_inside(world, found.pa[:, 0], found.pa[:, 1]))
+    world every one of the 128 269 tangents these screens kept was clear). First, from
+    RASTER_FROM of them, the raster for `levels` rounds (0: none)."""
+    rows = np.arange(len(found.a))
+    if levels and len(rows) >= RASTER_FROM:
+        rows = rows[~_raster_blocked(world, found.pa, found.pb, levels)]
+    rows = rows[~_inside(world, found.pa[rows, 0], found.pa[rows, 1])]
     rows = rows[~_inside(world, found.pb[rows, 0], found.pb[rows, 1])]
-    if raster and len(rows) >= RASTER_FROM:
-        rows = rows[~_raster_blocked(world, found.pa[rows], found.pb[rows])]
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     for union, _ in _inner(world):
         free = ~shapely.intersects(union, lines)
@@ -401,14 +409,14 @@ def _screened(world: World, found: Tangents, raster: bool = False) -> Tangents:
 
 
 def _pair_tangents(world: World, circles: Circles, i: np.ndarray, j: np.ndarray,
-                   point: np.ndarray, raster: bool = False) -> Tangents:
-    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time (`raster`:
-    a request's own, see RASTER_FROM)."""
+                   point: np.ndarray, levels: int = RASTER_LEVELS) -> Tangents:
+    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time, `levels`
+    rounds of the raster (see RASTER_FROM)."""
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     edges = _cone_edges(circles)
     return _joined([_screened(world, _joined(_tangents(
         circles, edges, i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK], lo, hi,
-        point)), raster) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
+        point)), levels) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
 
 
 def _all_pairs(n: int):
@@ -549,9 +557,10 @@ def static_graph(world: World) -> Static:
         else:
             circles = _exposed(world, _vertex_circles(world.cores,
                                                       world.radii + world.clearance))
-            point = np.zeros(len(circles.radius), dtype=bool)
+            n = len(circles.radius)
+            point, levels = np.zeros(n, dtype=bool), STATIC_LEVELS if n >= STATIC_RASTER else 0
             world.memo[key] = Static(world, circles, _joined([
-                _pair_tangents(world, circles, i, j, point)
+                _pair_tangents(world, circles, i, j, point, levels)
                 for i, j in _all_pairs(len(circles.radius))]))
     return world.memo[key]
 
@@ -613,7 +622,7 @@ def _extended(world: World, base: Static) -> Static:
     j = np.concatenate([np.tile(np.arange(old), m), *(old + np.arange(k + 1, m)
                                                      for k in range(m))])
     point = np.zeros(old + m, dtype=bool)
-    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point, raster=True)
+    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point)
     tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
                         fresh])
     state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
@@ -636,8 +645,7 @@ class Graph:
         ends = np.arange(n)
         point = np.concatenate([np.zeros(n, dtype=bool), [True, True]])
         query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends]),
-                               np.concatenate([ends, np.full(n, n + 1)]), point,
-                               raster=True)
+                               np.concatenate([ends, np.full(n, n + 1)]), point)
         base = static.size // 4
         self.tangents = _joined([static.tangents, query])
         self.length = np.concatenate([static.length, np.linalg.norm(query.pb - query.pa, axis=1)])
