@@ -286,24 +286,34 @@ def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi, point) -> list[
     ccw only), the bitangent leaving a with sense sa and reaching b with sense sb, kept if it
     exists, touches both cones and stays in the bounds (cheapest tests first)."""
     centre, radius = circles.centre, circles.radius
-    d = centre[b] - centre[a]
-    dist = np.hypot(d[:, 0], d[:, 1])
-    # A screen before the tangents: a tangent's normal is within delta of the direction
-    # a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that direction must lie
-    # in each end's cone widened by delta (two circles on one centre have no tangent).
-    delta = np.arcsin(np.minimum((radius[a] + radius[b]) / np.maximum(dist, 1e-300), 1.0))
-    delta += CONE_SCREEN
-    heading = np.arctan2(d[:, 1], d[:, 0])
+    dx = centre[b, 0] - centre[a, 0]
+    dy = centre[b, 1] - centre[a, 1]
+    dist2 = dx * dx + dy * dy
+    # A screen before the tangents: a tangent's normal is within delta = asin((ra + rb) /
+    # dist) of the direction a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that
+    # direction must lie within half the cone's span plus delta of each end's cone bisector:
+    # its dot product with the bisector at least cos(half span + delta), all scaled by dist
+    # (no angle computed; CONE_SCREEN wider; a cone over pi admits every direction; two
+    # circles on one centre have no tangent).
+    reach = radius[a] + radius[b]
+    along = np.sqrt(np.maximum(dist2 - reach * reach, 0.0))  # dist cos(delta)
+    slack = CONE_SCREEN * (np.abs(dx) + np.abs(dy))
+    half = circles.cone_span / 2
+    bisector = circles.cone_start + half
+    bx, by, ch, sh = np.cos(bisector), np.sin(bisector), np.cos(half), np.sin(half)
+    wide = circles.cone_span > math.pi
     sides = {}
     for end, c in (("a", a), ("b", b)):
-        turned = heading - circles.cone_start[c] + delta
-        width = circles.cone_span[c] + 2 * delta
-        for sense in (1.0, -1.0):
-            sides[end, sense] = np.mod(turned - sense * math.pi / 2, TWO_PI) <= width
+        turned = dy * bx[c] - dx * by[c]  # dist times the sense +1 direction's dot product
+        least = ch[c] * along - sh[c] * reach - slack  # at most dist cos(half span + delta)
+        sides[end, 1.0] = (turned >= least) | wide[c]
+        sides[end, -1.0] = (-turned >= least) | wide[c]
     rows = np.flatnonzero((sides["a", 1.0] | sides["a", -1.0]) & (sides["b", 1.0]
                                                                    | sides["b", -1.0])
-                          & (dist > 0))
-    a, b, d, dist = a[rows], b[rows], d[rows], dist[rows]
+                          & (dist2 > 0))
+    a, b = a[rows], b[rows]
+    d = np.stack([dx[rows], dy[rows]], axis=1)
+    dist = np.sqrt(dist2[rows])
     sides = {key: value[rows] for key, value in sides.items()}
     ux, uy = d[:, 0] / dist, d[:, 1] / dist
     ra, rb = radius[a], radius[b]
