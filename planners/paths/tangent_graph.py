@@ -373,12 +373,21 @@ def _raster(world: World) -> tuple[np.ndarray, np.ndarray]:
     return world.memo[key]
 
 
+def _in_full_cell(world: World, points: np.ndarray) -> np.ndarray:
+    """Whether each point (..., 2) lies in a full cell of the raster (so it is blocked)."""
+    lo, grid = _raster(world)
+    cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
+    inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
+    hit = np.zeros(inside.shape, dtype=bool)
+    hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
+    return hit
+
+
 def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray,
                     levels: int) -> np.ndarray:
     """Segments proven blocked by a point in a full cell (_raster): sampled by halving, the
     midpoints first, until the samples are RASTER_STOP_M apart (or after `levels` rounds),
     each round on the segments not yet proven blocked."""
-    lo, grid = _raster(world)
     blocked = np.zeros(len(a), dtype=bool)
     length = np.hypot(*(b - a).T)
     alive, level = np.arange(len(a)), 0
@@ -389,11 +398,7 @@ def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray,
         for first in range(0, len(alive), batch):
             rows = alive[first:first + batch]
             points = a[rows, None, :] + t[None, :, None] * (b[rows] - a[rows])[:, None, :]
-            cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
-            inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
-            hit = np.zeros(inside.shape, dtype=bool)
-            hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
-            blocked[rows[hit.any(axis=1)]] = True
+            blocked[rows[_in_full_cell(world, points).any(axis=1)]] = True
         level += 1
         alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)
                       & (level < levels)]
@@ -408,7 +413,8 @@ def _screened(world: World, found: Tangents, levels: int) -> Tangents:
     RASTER_FROM of them, the raster for `levels` rounds (0: none)."""
     rows = np.arange(len(found.a))
     if levels and len(rows) >= RASTER_FROM:
-        rows = rows[~_raster_blocked(world, found.pa, found.pb, levels)]
+        rows = rows[~(_in_full_cell(world, found.pa) | _in_full_cell(world, found.pb))]
+        rows = rows[~_raster_blocked(world, found.pa[rows], found.pb[rows], levels)]
     rows = rows[~_inside(world, found.pa[rows, 0], found.pa[rows, 1])]
     rows = rows[~_inside(world, found.pb[rows, 0], found.pb[rows, 1])]
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
@@ -575,22 +581,6 @@ def static_graph(world: World) -> Static:
     return world.memo[key]
 
 
-def _crosses_box(a: np.ndarray, b: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """Whether each segment a -> b meets the box (min x, min y, max x, max y): Liang-Barsky
-    clipping, in bulk."""
-    low, high = np.zeros(len(a)), np.ones(len(a))
-    for axis in (0, 1):
-        d = b[:, axis] - a[:, axis]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1 = (box[axis] - a[:, axis]) / d
-            t2 = (box[axis + 2] - a[:, axis]) / d
-        flat = d == 0
-        inside = (a[:, axis] >= box[axis]) & (a[:, axis] <= box[axis + 2])
-        low = np.where(flat, np.where(inside, low, np.inf), np.maximum(low, np.minimum(t1, t2)))
-        high = np.where(flat, high, np.minimum(high, np.maximum(t1, t2)))
-    return low <= high
-
-
 def prepare(world: World) -> None:
     """Build what a stored map's requests share, once: its Static graph, its raster and its
     free parts."""
@@ -617,13 +607,13 @@ def _extended(world: World, base: Static) -> Static:
     t = base.tangents
     keep = np.ones(len(t.a), dtype=bool)
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
-    for piece in range(len(cores)):
-        which = np.flatnonzero(_crosses_box(t.pa, t.pb, box[piece]))
-        if len(which):
-            lines = shapely.linestrings(np.stack([t.pa[which], t.pb[which]], axis=1))
-            reach = max(float(np.nextafter(world.clearance - CLEAR_TOLERANCE
-                                           + world.radii[own + piece], -np.inf)), 0.0)
-            keep[which[shapely.dwithin(lines, cores[piece], reach)]] = False
+    boxes = shapely.STRtree(shapely.box(*box.T))
+    if len(t.a):
+        lines = shapely.linestrings(np.stack([t.pa, t.pb], axis=1))
+        which, piece = boxes.query(lines, predicate="intersects")
+        reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
+                                        + world.radii[own + piece], -np.inf), 0.0)
+        keep[which[shapely.dwithin(lines[which], cores[piece], reach)]] = False
     old, m = len(base.circles.radius), len(added.radius)
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
@@ -636,7 +626,31 @@ def _extended(world: World, base: Static) -> Static:
     tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
                         fresh])
     state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
-    return Static(world, circles, tangents, state + bytearray(len(fresh.a)))
+    static = Static(world, circles, tangents, state + bytearray(len(fresh.a)))
+    _inherit_arcs(static, base, keep, boxes)
+    return static
+
+
+def _inherit_arcs(static: Static, base: Static, keep: np.ndarray, boxes) -> None:
+    """The base's screened arcs that the extended graph keeps unchanged (both ends kept, no
+    new node between them): a blocked one stays blocked (the union only grew), a clear one
+    stays clear when its circle's box meets no added piece's grown box (`boxes`)."""
+    if not base.checked:
+        return
+    index = np.cumsum(keep) - 1
+    node = np.fromiter(base.checked.keys(), dtype=int, count=len(base.checked))
+    ok = np.fromiter(base.checked.values(), dtype=bool, count=len(base.checked))
+    after = base.next_on_arc[node]
+    live = keep[node >> 2] & keep[after >> 2]
+    node, after, ok = node[live], after[live], ok[live]
+    u, v = 4 * index[node >> 2] + (node & 3), 4 * index[after >> 2] + (after & 3)
+    circle = base.circle[node]
+    centre, radius = base.circles.centre[circle], base.circles.radius[circle]
+    near = np.zeros(len(circle), dtype=bool)
+    near[boxes.query(shapely.box(*(centre - radius[:, None]).T, *(centre + radius[:, None]).T),
+                     predicate="intersects")[0]] = True
+    carry = (static.next_on_arc[u] == v) & (~ok | ~near)
+    static.checked.update(zip(u[carry].tolist(), ok[carry].tolist(), strict=True))
 
 
 class Graph:
