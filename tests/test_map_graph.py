@@ -55,6 +55,34 @@ def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(
         assert on_map.optimum_length <= on_map.length
 
 
+@pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])
+def test_arcs_screened_on_the_map_before_boxes_are_added_on_its_paths_give_a_fresh_builds_answer(
+        footprint):
+    # the map's searches screen its arcs first; the boxes then sit across the paths they found
+    base = World(*BOUNDS, RACKS, footprint, 0.1)
+    boxes = []
+    for start, goal in PAIRS:
+        points = plan(base, start, goal).polyline.points
+        longest = int(np.argmax(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+        for at in ((points[longest] + points[longest + 1]) / 2, points[1]):  # a corner: an arc
+            boxes.append(Rectangle(tuple(at - 0.25), tuple(at + 0.25)))
+    assert tangent_graph.static_graph(base).checked
+    joined = base.with_obstacles(tuple(boxes))
+    fresh = World(*BOUNDS, RACKS + tuple(boxes), footprint, 0.1)
+    extended = tangent_graph.static_graph(joined)
+    inherited = dict(extended.checked)  # from the map's searches: each as a fresh screen says
+    assert inherited
+    extended.checked.clear()
+    for circle in {int(extended.circle[u]) for u in inherited}:
+        extended.check_circle(circle)
+    assert {u: extended.checked[u] for u in inherited} == inherited
+    for start, goal in PAIRS:
+        on_map, afresh = plan(joined, start, goal), plan(fresh, start, goal)
+        assert on_map.planner == afresh.planner == "auto:tangent"
+        assert on_map.optimum_length == pytest.approx(afresh.optimum_length, rel=0, abs=1e-9)
+        assert on_map.min_clearance >= joined.clearance - 1e-9
+
+
 def _map(name: str, rectangles) -> object:
     items = [{"type": "rectangle", "min": list(r[:2]), "max": list(r[2:])} for r in rectangles]
     return map_data(name, 1, f"{name}-1", {"bounds": [list(BOUNDS[0]), list(BOUNDS[1])]},
