@@ -64,10 +64,11 @@ AUTO_GRID_S_PER_PIECE = 3e-4
 # a plan searches it: 0.15-0.2 s of CPU across bench/warehouse.py's map (2293 pieces, a disc),
 # 0.21-0.24 s with 6 boxes added and 0.33-0.36 s with 30 (their tangents and the tangents they
 # block: 1e-3 s a vertex of the request's own; the World of those vertices is counted apart).
-# The first plan builds the graph: 3.9-4.3 s for those 2293 configuration-space pieces, 1.9e-3
-# s a piece (the body's 11465 took 10.5 s on a loaded machine, docs/benchmarks.md
-# "map-graph"; the body keeps the grid route there).
-AUTO_MAP_S, AUTO_MAP_S_PER_OWN_VERTEX, MAP_GRAPH_S_PER_CORE = 0.2, 1e-3, 1.9e-3
+# The first plan builds the graph: 1.7-1.9 s of CPU for those 2293 configuration-space pieces
+# (8e-4 s a piece), the body's 11465 4.4-4.8 s (4e-4 s a piece: the build grows with the
+# exposed circles, not the pieces), both on a loaded machine (docs/benchmarks.md,
+# "graph-build"); 8e-4 covers the disc and counts the body's twice.
+AUTO_MAP_S, AUTO_MAP_S_PER_OWN_VERTEX, MAP_GRAPH_S_PER_CORE = 0.2, 1e-3, 8e-4
 # Merging, triangulating and indexing the request's own obstacles (a map's World is built once
 # per worker and kept): 1.3-1.6e-4 s a vertex on combs of 1000 and 2000 vertices, each making
 # about one triangle, its body cores, grown outlines and tree entries (bench/budget.py).

@@ -136,9 +136,10 @@ def default_work(work: Work) -> Work:
 # A map's planning graph is built only up to this many configuration-space pieces (map pieces
 # x footprint parts): its build grows with their square, once per worker, map version,
 # footprint, heading and clearance. bench/warehouse.py's map (2293 pieces): the disc's graph
-# (2293) took 3-5 s to build on a loaded machine, the body's (11465) 10-30 s, so the body keeps
-# the grid route there (docs/benchmarks.md, "map-graph").
-MAP_GRAPH_MAX_CORES = 4000
+# (2293) builds in 1.7-1.9 s of CPU, the body's (11465) in 4.4-4.8 s, on a loaded machine; the
+# body's first plan there took 4.9 s against the grid route's 2.4 s, its warm plans 0.14 s
+# against 0.90 s (docs/benchmarks.md, "graph-build"), so the body plans on the graph too.
+MAP_GRAPH_MAX_CORES = 12_000
 
 
 def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> int | None:
