@@ -3,6 +3,7 @@
     .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--validated N]
         [--added N]
     .venv/bin/python -m bench.warehouse --compare-pieces [--plans 8] [--footprint body|disc]
+    .venv/bin/python -m bench.warehouse --build 2 [--footprint body|disc]
 
 Generates a 100 m x 60 m occupancy grid at 5 cm (2000 x 1200 pixels): outer walls, rows of
 double racks with aisles and cross aisles, round columns, and clutter (turned pallets and
@@ -19,6 +20,9 @@ exact conversions of the same cells: the row runs (the conversion before issue 2
 overlapping rectangles (ros_map.cover, the conversion now), and the cells' outline as polygons
 with holes along the grid lines, split as the World splits a concave polygon (constrained
 Delaunay triangles): pieces, World build, first plan and warm plans of each.
+
+--build N builds the map's planning graph (tangent_graph.prepare: what a worker builds before its
+first plan there) N times in process, each on a fresh World, and prints its CPU time.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from scipy.sparse.csgraph import dijkstra
 from bench.common import parser
 from planners.geometry.footprint import Footprint
 from planners.geometry.world import PolygonObstacle, Rectangle, World
+from planners.paths import tangent_graph
 from planners.paths.global_path import plan
 from planners.robot.body import Robot
 from service.fleet.settings import FleetSettings
@@ -298,6 +303,20 @@ def compare_pieces(grid: ros_map.OccupancyMap, footprint: Footprint, plans: int,
               f" s, max {max(times[name][1:]):.3f} s; length sum {lengths[name]:.2f} m")
 
 
+def graph_builds(obstacles, footprint: Footprint, count: int) -> None:
+    """The map graph's build CPU (tangent_graph.prepare) on fresh Worlds, as pipeline.map_graph
+    builds it."""
+    for _ in range(count):
+        world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, 0.0)
+        world = world.with_clearance(CLEARANCE + MARGIN)
+        began = time.process_time()
+        tangent_graph.prepare(world)
+        static = tangent_graph.static_graph(world)
+        print(f"map graph: {len(world.cores)} configuration-space pieces, "
+              f"{len(static.circles.radius)} exposed circles, {len(static.tangents.a)} tangents, "
+              f"built in {time.process_time() - began:.3f} s CPU")
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--plans", type=int, default=20)
@@ -308,6 +327,8 @@ def main() -> None:
                          help="then this many of the plans again, direct validated in MuJoCo "
                               "(sim/neighbourhood.py at work)")
     options.add_argument("--compare-pieces", action="store_true")
+    options.add_argument("--build", type=int, default=0,
+                         help="only build the map's planning graph this many times (CPU)")
     options.add_argument("--added", type=int, default=0,
                          help="then this many of the pairs again, each with boxes added inline "
                               "across its map-only path (the cached map graph extended)")
@@ -326,6 +347,9 @@ def main() -> None:
           f"{len(base64.b64encode(image)) / 1e6:.2f} MB; {len(obstacles)} obstacle pieces")
     print(f"conversion (ros_map, in process): {convert_s:.3f} s")
     spec, footprint = footprint_of(args.footprint)
+    if args.build:
+        graph_builds(obstacles, footprint, args.build)
+        return
     world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, CLEARANCE + MARGIN)
     pairs = queries(world, args.plans, args.seed + 1)
     cells = shapely.STRtree([shapely.box(*o.min, *o.max) for o in obstacles])
