@@ -59,9 +59,13 @@ CONE_SCREEN = 1e-6  # (radians) the screen before the cone test is this much wid
 # A request's own tangents (from its start, to its goal, of its added pieces) are first screened
 # on a raster of cells wholly inside the union (_raster), cells of RASTER_CELL_M, when there are
 # at least RASTER_FROM of them: sampled by halving until the samples are RASTER_STOP_M apart.
-# Not the static graph's: on the 300-rack world most of those are clear, and the raster made
-# its build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples).
+# The static graph's only for STATIC_LEVELS rounds (15 samples), and only from STATIC_RASTER
+# circles: on the 300-rack world most of its tangents are clear, and the full sampling made its
+# build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples); on
+# bench/warehouse.py's map (4397 circles) 4 rounds leave 19 000 of 437 000 tangents to the
+# exact screens (the disc's build 3.7 s -> 2.3 s of CPU).
 RASTER_CELL_M, RASTER_STOP_M, RASTER_FROM, RASTER_BATCH = 0.1, 0.4, 2_000, 4_000_000
+RASTER_LEVELS, STATIC_LEVELS, STATIC_RASTER = 64, 4, 1_000
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
@@ -282,24 +286,34 @@ def _tangents(circles: Circles, edges: np.ndarray, a, b, lo, hi, point) -> list[
     ccw only), the bitangent leaving a with sense sa and reaching b with sense sb, kept if it
     exists, touches both cones and stays in the bounds (cheapest tests first)."""
     centre, radius = circles.centre, circles.radius
-    d = centre[b] - centre[a]
-    dist = np.hypot(d[:, 0], d[:, 1])
-    # A screen before the tangents: a tangent's normal is within delta of the direction
-    # a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that direction must lie
-    # in each end's cone widened by delta (two circles on one centre have no tangent).
-    delta = np.arcsin(np.minimum((radius[a] + radius[b]) / np.maximum(dist, 1e-300), 1.0))
-    delta += CONE_SCREEN
-    heading = np.arctan2(d[:, 1], d[:, 0])
+    dx = centre[b, 0] - centre[a, 0]
+    dy = centre[b, 1] - centre[a, 1]
+    dist2 = dx * dx + dy * dy
+    # A screen before the tangents: a tangent's normal is within delta = asin((ra + rb) /
+    # dist) of the direction a -> b turned by -90 degrees (sense +1) or +90 (sense -1), so that
+    # direction must lie within half the cone's span plus delta of each end's cone bisector:
+    # its dot product with the bisector at least cos(half span + delta), all scaled by dist
+    # (no angle computed; CONE_SCREEN wider; a cone over pi admits every direction; two
+    # circles on one centre have no tangent).
+    reach = radius[a] + radius[b]
+    along = np.sqrt(np.maximum(dist2 - reach * reach, 0.0))  # dist cos(delta)
+    slack = CONE_SCREEN * (np.abs(dx) + np.abs(dy))
+    half = circles.cone_span / 2
+    bisector = circles.cone_start + half
+    bx, by, ch, sh = np.cos(bisector), np.sin(bisector), np.cos(half), np.sin(half)
+    wide = circles.cone_span > math.pi
     sides = {}
     for end, c in (("a", a), ("b", b)):
-        turned = heading - circles.cone_start[c] + delta
-        width = circles.cone_span[c] + 2 * delta
-        for sense in (1.0, -1.0):
-            sides[end, sense] = np.mod(turned - sense * math.pi / 2, TWO_PI) <= width
+        turned = dy * bx[c] - dx * by[c]  # dist times the sense +1 direction's dot product
+        least = ch[c] * along - sh[c] * reach - slack  # at most dist cos(half span + delta)
+        sides[end, 1.0] = (turned >= least) | wide[c]
+        sides[end, -1.0] = (-turned >= least) | wide[c]
     rows = np.flatnonzero((sides["a", 1.0] | sides["a", -1.0]) & (sides["b", 1.0]
                                                                    | sides["b", -1.0])
-                          & (dist > 0))
-    a, b, d, dist = a[rows], b[rows], d[rows], dist[rows]
+                          & (dist2 > 0))
+    a, b = a[rows], b[rows]
+    d = np.stack([dx[rows], dy[rows]], axis=1)
+    dist = np.sqrt(dist2[rows])
     sides = {key: value[rows] for key, value in sides.items()}
     ux, uy = d[:, 0] / dist, d[:, 1] / dist
     ra, rb = radius[a], radius[b]
@@ -359,11 +373,21 @@ def _raster(world: World) -> tuple[np.ndarray, np.ndarray]:
     return world.memo[key]
 
 
-def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Segments proven blocked by a point in a full cell (_raster): sampled by halving, the
-    midpoints first, until the samples are RASTER_STOP_M apart, each round on the segments
-    not yet proven blocked."""
+def _in_full_cell(world: World, points: np.ndarray) -> np.ndarray:
+    """Whether each point (..., 2) lies in a full cell of the raster (so it is blocked)."""
     lo, grid = _raster(world)
+    cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
+    inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
+    hit = np.zeros(inside.shape, dtype=bool)
+    hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
+    return hit
+
+
+def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray,
+                    levels: int) -> np.ndarray:
+    """Segments proven blocked by a point in a full cell (_raster): sampled by halving, the
+    midpoints first, until the samples are RASTER_STOP_M apart (or after `levels` rounds),
+    each round on the segments not yet proven blocked."""
     blocked = np.zeros(len(a), dtype=bool)
     length = np.hypot(*(b - a).T)
     alive, level = np.arange(len(a)), 0
@@ -374,25 +398,25 @@ def _raster_blocked(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for first in range(0, len(alive), batch):
             rows = alive[first:first + batch]
             points = a[rows, None, :] + t[None, :, None] * (b[rows] - a[rows])[:, None, :]
-            cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
-            inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
-            hit = np.zeros(inside.shape, dtype=bool)
-            hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
-            blocked[rows[hit.any(axis=1)]] = True
-        alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)]
+            blocked[rows[_in_full_cell(world, points).any(axis=1)]] = True
         level += 1
+        alive = alive[~blocked[alive] & (length[alive] / count > RASTER_STOP_M)
+                      & (level < levels)]
     return blocked
 
 
-def _screened(world: World, found: Tangents, raster: bool = False) -> Tangents:
+def _screened(world: World, found: Tangents, levels: int) -> Tangents:
     """The tangents not proven blocked: both tangent points outside the union drawn inside the
     pieces and the segment not crossing it. The World's exact test (_clear) is left to the
     search, which asks it only for the tangents of a path it found (on the 300-rack bench
-    world every one of the 128 269 tangents these screens kept was clear)."""
-    rows = np.flatnonzero(~_inside(world, found.pa[:, 0], found.pa[:, 1]))
+    world every one of the 128 269 tangents these screens kept was clear). First, from
+    RASTER_FROM of them, the raster for `levels` rounds (0: none)."""
+    rows = np.arange(len(found.a))
+    if levels and len(rows) >= RASTER_FROM:
+        rows = rows[~(_in_full_cell(world, found.pa) | _in_full_cell(world, found.pb))]
+        rows = rows[~_raster_blocked(world, found.pa[rows], found.pb[rows], levels)]
+    rows = rows[~_inside(world, found.pa[rows, 0], found.pa[rows, 1])]
     rows = rows[~_inside(world, found.pb[rows, 0], found.pb[rows, 1])]
-    if raster and len(rows) >= RASTER_FROM:
-        rows = rows[~_raster_blocked(world, found.pa[rows], found.pb[rows])]
     lines = shapely.linestrings(np.stack([found.pa[rows], found.pb[rows]], axis=1))
     for union, _ in _inner(world):
         free = ~shapely.intersects(union, lines)
@@ -401,14 +425,14 @@ def _screened(world: World, found: Tangents, raster: bool = False) -> Tangents:
 
 
 def _pair_tangents(world: World, circles: Circles, i: np.ndarray, j: np.ndarray,
-                   point: np.ndarray, raster: bool = False) -> Tangents:
-    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time (`raster`:
-    a request's own, see RASTER_FROM)."""
+                   point: np.ndarray, levels: int = RASTER_LEVELS) -> Tangents:
+    """The screened tangents of the circle pairs (i, j), PAIR_CHUNK pairs at a time, `levels`
+    rounds of the raster (see RASTER_FROM)."""
     lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     edges = _cone_edges(circles)
     return _joined([_screened(world, _joined(_tangents(
         circles, edges, i[first:first + PAIR_CHUNK], j[first:first + PAIR_CHUNK], lo, hi,
-        point)), raster) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
+        point)), levels) for first in range(0, max(len(i), 1), PAIR_CHUNK)])
 
 
 def _all_pairs(n: int):
@@ -549,27 +573,12 @@ def static_graph(world: World) -> Static:
         else:
             circles = _exposed(world, _vertex_circles(world.cores,
                                                       world.radii + world.clearance))
-            point = np.zeros(len(circles.radius), dtype=bool)
+            n = len(circles.radius)
+            point, levels = np.zeros(n, dtype=bool), STATIC_LEVELS if n >= STATIC_RASTER else 0
             world.memo[key] = Static(world, circles, _joined([
-                _pair_tangents(world, circles, i, j, point)
+                _pair_tangents(world, circles, i, j, point, levels)
                 for i, j in _all_pairs(len(circles.radius))]))
     return world.memo[key]
-
-
-def _crosses_box(a: np.ndarray, b: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """Whether each segment a -> b meets the box (min x, min y, max x, max y): Liang-Barsky
-    clipping, in bulk."""
-    low, high = np.zeros(len(a)), np.ones(len(a))
-    for axis in (0, 1):
-        d = b[:, axis] - a[:, axis]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1 = (box[axis] - a[:, axis]) / d
-            t2 = (box[axis + 2] - a[:, axis]) / d
-        flat = d == 0
-        inside = (a[:, axis] >= box[axis]) & (a[:, axis] <= box[axis + 2])
-        low = np.where(flat, np.where(inside, low, np.inf), np.maximum(low, np.minimum(t1, t2)))
-        high = np.where(flat, high, np.minimum(high, np.maximum(t1, t2)))
-    return low <= high
 
 
 def prepare(world: World) -> None:
@@ -598,13 +607,13 @@ def _extended(world: World, base: Static) -> Static:
     t = base.tangents
     keep = np.ones(len(t.a), dtype=bool)
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
-    for piece in range(len(cores)):
-        which = np.flatnonzero(_crosses_box(t.pa, t.pb, box[piece]))
-        if len(which):
-            lines = shapely.linestrings(np.stack([t.pa[which], t.pb[which]], axis=1))
-            reach = max(float(np.nextafter(world.clearance - CLEAR_TOLERANCE
-                                           + world.radii[own + piece], -np.inf)), 0.0)
-            keep[which[shapely.dwithin(lines, cores[piece], reach)]] = False
+    boxes = shapely.STRtree(shapely.box(*box.T))
+    if len(t.a):
+        lines = shapely.linestrings(np.stack([t.pa, t.pb], axis=1))
+        which, piece = boxes.query(lines, predicate="intersects")
+        reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
+                                        + world.radii[own + piece], -np.inf), 0.0)
+        keep[which[shapely.dwithin(lines[which], cores[piece], reach)]] = False
     old, m = len(base.circles.radius), len(added.radius)
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
@@ -613,11 +622,35 @@ def _extended(world: World, base: Static) -> Static:
     j = np.concatenate([np.tile(np.arange(old), m), *(old + np.arange(k + 1, m)
                                                      for k in range(m))])
     point = np.zeros(old + m, dtype=bool)
-    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point, raster=True)
+    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point)
     tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
                         fresh])
     state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
-    return Static(world, circles, tangents, state + bytearray(len(fresh.a)))
+    static = Static(world, circles, tangents, state + bytearray(len(fresh.a)))
+    _inherit_arcs(static, base, keep, boxes)
+    return static
+
+
+def _inherit_arcs(static: Static, base: Static, keep: np.ndarray, boxes) -> None:
+    """The base's screened arcs that the extended graph keeps unchanged (both ends kept, no
+    new node between them): a blocked one stays blocked (the union only grew), a clear one
+    stays clear when its circle's box meets no added piece's grown box (`boxes`)."""
+    if not base.checked:
+        return
+    index = np.cumsum(keep) - 1
+    node = np.fromiter(base.checked.keys(), dtype=int, count=len(base.checked))
+    ok = np.fromiter(base.checked.values(), dtype=bool, count=len(base.checked))
+    after = base.next_on_arc[node]
+    live = keep[node >> 2] & keep[after >> 2]
+    node, after, ok = node[live], after[live], ok[live]
+    u, v = 4 * index[node >> 2] + (node & 3), 4 * index[after >> 2] + (after & 3)
+    circle = base.circle[node]
+    centre, radius = base.circles.centre[circle], base.circles.radius[circle]
+    near = np.zeros(len(circle), dtype=bool)
+    near[boxes.query(shapely.box(*(centre - radius[:, None]).T, *(centre + radius[:, None]).T),
+                     predicate="intersects")[0]] = True
+    carry = (static.next_on_arc[u] == v) & (~ok | ~near)
+    static.checked.update(zip(u[carry].tolist(), ok[carry].tolist(), strict=True))
 
 
 class Graph:
@@ -636,8 +669,7 @@ class Graph:
         ends = np.arange(n)
         point = np.concatenate([np.zeros(n, dtype=bool), [True, True]])
         query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends]),
-                               np.concatenate([ends, np.full(n, n + 1)]), point,
-                               raster=True)
+                               np.concatenate([ends, np.full(n, n + 1)]), point)
         base = static.size // 4
         self.tangents = _joined([static.tangents, query])
         self.length = np.concatenate([static.length, np.linalg.norm(query.pb - query.pa, axis=1)])
