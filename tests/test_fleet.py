@@ -419,7 +419,10 @@ def _items(url: str, job_id: str) -> list:
 
 
 def test_two_replicas_on_postgres_run_each_item_once_and_sigterm_hands_back(postgres):
-    options = ("--database-url", postgres, "--job-lease-s", "5")
+    # A lease long enough that a loaded machine's late heartbeat does not expire it (an
+    # expired lease is run again, by design: that is another test's case); SIGTERM hands the
+    # items back at once whatever the lease.
+    options = ("--database-url", postgres, "--job-lease-s", "15")
     with server(*options) as (first, first_process), server(*options) as (second, _):
         job_id = httpx.post(f"{first}/v1/jobs", json={"items": [slow(0.8)] * 8}).json()["id"]
         job = poll(second, job_id, finished)  # the queue is shared: either replica answers
