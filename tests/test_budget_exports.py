@@ -30,17 +30,22 @@ def beside(count: int) -> list[dict]:
     return out
 
 
-def test_the_corridor_tests_reach_more_pieces_among_more_obstacles():
-    request = PlanRequest.model_validate(BASE)
-    plan = pipeline.run(request)
-    crowded = PlanRequest.model_validate(BASE | {"obstacles": BASE["obstacles"] + beside(200)})
-    robot = build_robot(request)
+def _bands(plan: dict, robot) -> tuple:
+    """The decomposition order's bands and edge ends, as exports.order_s builds them."""
     motion = motion_of(plan, "decomposition", robot, 0.0, exports.nodes_at_waypoints(
         "decomposition"))
     kept = vda5050.kept_nodes(motion.points)
     bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
                               for a, b in zip(kept[:-1], kept[1:], strict=True)])
-    ends = motion.points[kept[1:]]
+    return bands, motion.points[kept[1:]]
+
+
+def test_the_corridor_tests_reach_more_pieces_among_more_obstacles():
+    request = PlanRequest.model_validate(BASE)
+    plan = pipeline.run(request)
+    crowded = PlanRequest.model_validate(BASE | {"obstacles": BASE["obstacles"] + beside(200)})
+    robot = build_robot(request)
+    bands, ends = _bands(plan, robot)
     few = budget.corridor_reach(build_world(request, robot), bands, ends)
     many = budget.corridor_reach(build_world(crowded, robot), bands, ends)
     assert 0.0 < few < many
@@ -71,14 +76,9 @@ def test_a_turning_edge_is_estimated_against_the_pieces_of_its_swept_body():
     assert steps > 1
     assert len(vda5050.swept_world(world, 0.0, vda5050.MAX_EDGE_TURN_RAD).radii) \
         == steps * len(world.radii)
-    motion = motion_of(plan, "decomposition", robot, 0.0, exports.nodes_at_waypoints(
-        "decomposition"))
-    kept = vda5050.kept_nodes(motion.points)
-    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
-                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
-    ends = motion.points[kept[1:]]
+    bands, ends = _bands(plan, robot)
     held = budget.corridor_reach(world, bands, ends)
-    turning = np.ones(len(kept) - 1)
+    turning = np.ones(len(ends))
     turning[0] = steps
     assert held < budget.corridor_reach(world, bands, ends, turning) \
-        < budget.corridor_reach(world, bands, ends, np.full(len(kept) - 1, steps))
+        < budget.corridor_reach(world, bands, ends, np.full(len(ends), steps))
