@@ -628,6 +628,10 @@ def test_readme_answers_are_identical(tmp_path):
     leg); checked equal without `outline`. Issue 21's map graph (the tangent graph built once
     per World, queried apart) changed path.optimum_length_m in its last bit
     (1.6991617964843362 -> ...364: the same geodesic summed in another order); nothing else.
+    Then its pair screen by dot products (graph-build) put the polyline round the obstacle's
+    arc at other tangent points: the same 6 vertices and length (1.70053547199628 m, to the
+    bit; optimum_length_m back to ...362), direct 4.650 -> 4.629 s, decomposition 6.032 ->
+    5.972 s, every validation passing; all schedules and exports follow the new vertices.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))
