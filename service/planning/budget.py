@@ -235,7 +235,7 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
             best, field = seconds, request_field
     if field is not None:
         return field
-    bare = replace(work, pieces=0, vertices=0, near_pieces=0, near_vertices=0)
+    bare = replace(work, pieces=0, vertices=0, near_pieces=0, near_vertices=0, map_graph=None)
     return work.obstacles_field if base - total_s(bare, durations) > base / 2 else "goal"
 
 
