@@ -93,6 +93,16 @@ def position(state: dict) -> np.ndarray:
     return np.array([state["agvPosition"]["x"], state["agvPosition"]["y"]])
 
 
+def assert_finished_at_goal(last: dict, order: dict) -> None:
+    """The vehicle's last state: no errors, at the order's last node, within the validation's
+    final error for the order's length and within the node's own deviation."""
+    goal = order["nodes"][-1]["nodePosition"]
+    length = sum(e["length"] for e in order["edges"])
+    assert last["errors"] == [] and last["lastNodeId"] == order["nodes"][-1]["nodeId"]
+    assert np.linalg.norm(position(last) - (goal["x"], goal["y"])) <= min(
+        TOLERANCES.final_error_m(length), goal["allowedDeviationXY"])
+
+
 def assert_all_valid(master: Master) -> None:
     assert master.messages
     assert master.invalid() == []
@@ -202,11 +212,7 @@ def test_an_exported_order_is_finished_at_its_goal(master, vehicles, exported):
     master.send("v4", "order", {k: exported[k] for k in ("orderId", "orderUpdateId", "nodes",
                                                           "edges")})
     last = master.state("v4", lambda s: s["orderId"] == "plan" and finished(s), timeout=180)
-    goal = exported["nodes"][-1]["nodePosition"]
-    length = sum(e["length"] for e in exported["edges"])
-    assert last["errors"] == [] and last["lastNodeId"] == exported["nodes"][-1]["nodeId"]
-    assert np.linalg.norm(position(last) - (goal["x"], goal["y"])) <= min(
-        TOLERANCES.final_error_m(length), goal["allowedDeviationXY"])
+    assert_finished_at_goal(last, exported)
     assert_all_valid(master)
 
 

@@ -21,15 +21,14 @@ from service.formats.vda5050_mqtt import Headers
 from service.planning import convert, pipeline
 from service.vehicle import orders
 from service.vehicle.orders import Rejected
-from sim.validate import TOLERANCES
 from tests.support.geometry import wrapped
 from tests.test_vehicle import (  # noqa: F401 (master and vehicles are fixtures)
     FAST,
     assert_all_valid,
+    assert_finished_at_goal,
     finished,
     master,
     online,
-    position,
     straight,
     vehicles,
 )
@@ -63,11 +62,7 @@ def test_a_turning_order_is_driven(master, vehicles, tmp_path, turning_order):  
     accepted = master.state("vt", lambda s: s["orderId"] == "turn")
     assert accepted["errors"] == []
     last = master.state("vt", lambda s: s["orderId"] == "turn" and finished(s), timeout=240)
-    goal = turning_order["nodes"][-1]["nodePosition"]
-    length = sum(e["length"] for e in turning_order["edges"])
-    assert last["errors"] == [] and last["lastNodeId"] == turning_order["nodes"][-1]["nodeId"]
-    assert np.linalg.norm(position(last) - (goal["x"], goal["y"])) <= min(
-        TOLERANCES.final_error_m(length), goal["allowedDeviationXY"])
+    assert_finished_at_goal(last, turning_order)
     assert abs(wrapped(last["agvPosition"]["theta"] - GOAL_THETA)) <= math.radians(1.0)
     # It turned as it drove: the headings it showed rise from the start's to the goal's.
     shown = np.unwrap([v["agvPosition"]["theta"] for v in master.of("vt", "visualization")])
