@@ -14,7 +14,6 @@ import httpx
 import numpy as np
 import pytest
 import shapely
-import sqlalchemy as sa
 from PIL import Image
 
 from planners.errors import MecaplanError
@@ -28,6 +27,7 @@ from service.http.guard import MAX_MAP_BODY_BYTES
 from service.planning import pipeline
 from service.planning.map_data import map_data
 from tests.support.server import serve
+from tests.support.store import left_at_version
 
 RESOLUTION, ORIGIN = 0.1, (-2.0, -1.0)
 FAST = {"controllers": ["direct"], "validate": False, "clearance": 0.1,
@@ -328,11 +328,7 @@ def test_a_map_is_only_seen_with_the_key_that_stored_it(tmp_path):
 
 def test_a_version_2_database_gains_the_maps_table(tmp_path):
     url = f"sqlite:///{tmp_path / 'mecaplan.db'}"
-    store = Store(url, retention_s=86400)
-    with store.engine.begin() as conn:  # as a v2 server left it
-        conn.execute(sa.text("DROP TABLE maps"))
-        conn.execute(sa.text("UPDATE schema_version SET version = 2"))
-    store.close()
+    left_at_version(url, 2, "DROP TABLE maps")
     store = Store(url, retention_s=86400)
     assert store.version() == SCHEMA_VERSION == 6
     stored = store.put_map("", "m", "obstacles", {"obstacles": 0}, "[]")

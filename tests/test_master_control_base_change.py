@@ -10,11 +10,11 @@ from dataclasses import replace
 
 import httpx
 import pytest
-import sqlalchemy as sa
 
 from service.fleet import dispatch as rules
 from service.fleet.store import SCHEMA_VERSION, Store
 from tests import test_master_control as master_tests
+from tests.support.store import left_at_version
 from tests.test_master_control import (
     CONTROLLER,
     _stored,
@@ -176,13 +176,8 @@ def test_a_base_is_not_extended_while_a_cancel_is_pending():
 
 def test_a_version_4_database_gains_the_replan_links(tmp_path):
     url = f"sqlite:///{tmp_path / 'mecaplan.db'}"
-    Store(url, retention_s=86400).close()
-    engine = sa.create_engine(url)
-    with engine.begin() as conn:  # as a v4 server left it
-        conn.execute(sa.text("ALTER TABLE dispatches DROP COLUMN replaces"))
-        conn.execute(sa.text("ALTER TABLE dispatches DROP COLUMN replaced_by"))
-        conn.execute(sa.text("UPDATE schema_version SET version = 4"))
-    engine.dispose()
+    left_at_version(url, 4, "ALTER TABLE dispatches DROP COLUMN replaces",
+                    "ALTER TABLE dispatches DROP COLUMN replaced_by")
     store = Store(url, retention_s=86400)
     assert store.version() == SCHEMA_VERSION == 6
     order = {"orderId": "o2", "nodes": [{"nodeId": "n0"}], "edges": []}

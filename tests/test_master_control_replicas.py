@@ -14,6 +14,7 @@ from service.fleet.store import SCHEMA_VERSION, Store
 from tests.support.broker import Broker as MosquittoBroker
 from tests.support.broker import broker_binary
 from tests.support.server import serve
+from tests.support.store import left_at_version
 from tests.test_fleet import postgres  # noqa: F401  (the fixture)
 from tests.test_master_control import (
     CONTROLLER,
@@ -95,12 +96,7 @@ def test_headerids_are_counted_in_the_store_per_vehicle_and_topic(tmp_path):
 
 def test_a_version_5_database_gains_the_headerid_counts(tmp_path):
     url = f"sqlite:///{tmp_path / 'mecaplan.db'}"
-    Store(url, retention_s=86400).close()
-    engine = sa.create_engine(url)
-    with engine.begin() as conn:  # as a v5 server left it
-        conn.execute(sa.text("DROP TABLE header_ids"))
-        conn.execute(sa.text("UPDATE schema_version SET version = 5"))
-    engine.dispose()
+    left_at_version(url, 5, "DROP TABLE header_ids")
     store = Store(url, retention_s=86400)
     assert store.version() == SCHEMA_VERSION == 6
     assert [store.next_header_id("acme", "1", "order") for _ in range(2)] == [0, 1]
