@@ -21,9 +21,19 @@ from tests.support.server import free_port, raw_exchange, serve, wait_healthy
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = {"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5},
         "controllers": ["decomposition"], "validate": False}
-SLOW = {"start": {"x": 0, "y": 0}, "goal": {"x": 30.0, "y": 3.0}, "controllers": ["direct"],
-        "validate": True}  # about 3 s of work on an idle machine
+# A straight run simulated: about 1.5 s of work on CI's machine and 7 s on a slower one. The
+# tests wait until a worker has it, never a fixed time: 30 m once ended within the 0.5 s
+# such a test slept.
+SLOW = {"start": {"x": 0, "y": 0}, "goal": {"x": 90.0, "y": 3.0}, "controllers": ["direct"],
+        "validate": True}
 PROBLEM_JSON = "application/problem+json"
+
+
+def wait_until(condition, bound_s=30.0):
+    began = time.perf_counter()
+    while not condition():
+        assert time.perf_counter() - began < bound_s
+        time.sleep(0.02)
 
 
 def assert_problem(reply: httpx.Response, status: int, code: str, field: str | None = None):
@@ -195,7 +205,7 @@ def test_a_worker_that_dies_idle_is_replaced_before_it_gets_work(guarded):
 
 
 def test_readyz_and_retry_after_when_full(guarded):
-    url, _, _ = guarded
+    url, app, _ = guarded
     client = httpx.Client(base_url=url, timeout=120)
     assert client.get("/readyz").json() == {"status": "ready"}
     reply = {}
@@ -203,7 +213,7 @@ def test_readyz_and_retry_after_when_full(guarded):
         f"{url}/v1/plans", json=SLOW, timeout=120)))
     long.start()
     try:
-        time.sleep(0.5)
+        wait_until(lambda: app.state.pool.busy == 1)
         for answer in (client.get("/readyz"), client.post("/v1/plans", json=PLAN)):
             assert_problem(answer, 503, "OVERLOADED")
             assert int(answer.headers["retry-after"]) > 0
@@ -230,7 +240,9 @@ def test_sigterm_finishes_the_request_in_flight_then_exits_0():
             async with httpx.AsyncClient(timeout=120) as client:
                 long = asyncio.create_task(client.post(f"{url}/v1/plans", json=SLOW,
                                                        headers={"x-request-id": "in-flight"}))
-                await asyncio.sleep(1.0)
+                while (await client.get(f"{url}/healthz")).json()["busy"] == 0:
+                    await asyncio.sleep(0.05)
+                assert not long.done()  # in flight when the signal comes
                 process.send_signal(signal.SIGTERM)
                 await asyncio.sleep(0.5)
                 with pytest.raises(httpx.ConnectError):  # no longer accepting

@@ -192,7 +192,10 @@ def test_healthz_answers_while_plans_run(url):
     assert all(asyncio.run(main()))
 
 
-LONG = {"start": {"x": 0, "y": 0}, "goal": {"x": 120.0, "y": 3.0}, "controllers": ["direct"],
+# Far beyond the 2 s deadline on any machine: ten times the 120 m that took 8-12 s here and
+# finished within 2 s on CI's faster machine. The deadline kills its worker long before it
+# ends, so its length costs the test nothing.
+LONG = {"start": {"x": 0, "y": 0}, "goal": {"x": 1200.0, "y": 3.0}, "controllers": ["direct"],
         "validate": True}
 
 
@@ -206,7 +209,7 @@ def wait_until_healthy(url, bound_s=60.0):
 
 
 def test_overload_timeout_and_a_crashed_worker():
-    with serve(workers=1, queue_size=0, deadline_s=2.0) as (small, app):
+    with serve(workers=1, queue_size=0, deadline_s=2.0, work_budget_s=3600.0) as (small, app):
         pool = app.state.pool
         results = {}
 
