@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -126,7 +127,9 @@ def test_refusals(case, kind):
 
 def test_an_edge_of_no_length_is_nothing_to_drive():
     edges = [Edge("e0", 1, "n1", 2, np.array([[1.0, 1.0], [1.0, 1.0]]), None, None)]
-    driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no speed computed as inf * 0 on the way
+        driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0))
     assert driver.done
     assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)
 

@@ -104,6 +104,12 @@ class Edge:
         return float(np.sum(np.linalg.norm(np.diff(self.points, axis=0), axis=1)))
 
 
+def _reached(v: float, a: float, step: float) -> float:
+    """The speed reached from `v` over `step` metres at acceleration `a`; a step of no length
+    changes nothing, whatever `a` (a bend's unbounded acceleration times 0 is not a number)."""
+    return math.sqrt(v ** 2 + 2 * a * step) if step > 0 else v
+
+
 @dataclass(frozen=True)
 class Chain:
     """The released edges from the node the vehicle last reached, cut into short steps."""
@@ -139,11 +145,9 @@ class Chain:
         left = self._left(i, len(steps), bends)
         v = caps.copy()
         for k in range(len(steps)):  # forward: what the acceleration left by the bend reaches
-            a = left(k, k, v[k], 1.0)
-            v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * a * steps[k]))
+            v[k + 1] = min(v[k + 1], _reached(v[k], left(k, k, v[k], 1.0), steps[k]))
         for k in range(len(steps) - 1, -1, -1):  # backward: what it can stop from
-            a = left(k, k + 1, v[k + 1], -1.0)
-            v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * a * steps[k]))
+            v[k] = min(v[k], _reached(v[k + 1], left(k, k + 1, v[k + 1], -1.0), steps[k]))
         mean = (v[:-1] + v[1:]) / 2
         durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
                              2 * np.sqrt(steps / accel_cap))
