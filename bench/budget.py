@@ -351,7 +351,9 @@ def export_row(request: PlanRequest, plan: dict, controller: str, form: str, nam
     poses = exports.poses_of(plan, controller, form, 20.0)
     if kind == "order":
         robot = build_robot(request)
-        estimate = exports.order_s(plan, request, controller, robot, build_world(request, robot))
+        world = build_world(request, robot)
+        estimate = exports.order_s(exports.order_route(plan, controller, robot, world), request,
+                                   world)
     else:
         estimate = budget.export_s(kind, poses)
     times = []

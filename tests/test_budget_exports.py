@@ -10,7 +10,6 @@ import numpy as np
 
 from service.contract.plan_request import PlanRequest
 from service.formats import vda5050
-from service.formats.motion import motion_of
 from service.planning import budget, exports, pipeline
 from service.planning.convert import build_robot, build_world
 
@@ -30,14 +29,17 @@ def beside(count: int) -> list[dict]:
     return out
 
 
-def _bands(plan: dict, robot) -> tuple:
-    """The decomposition order's bands and edge ends, as exports.order_s builds them."""
-    motion = motion_of(plan, "decomposition", robot, 0.0, exports.nodes_at_waypoints(
-        "decomposition"))
-    kept = vda5050.kept_nodes(motion.points)
-    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
-                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
-    return bands, motion.points[kept[1:]]
+def _bands(plan: dict, robot, world) -> tuple:
+    """The decomposition order's bands and edge ends, as exports.order_s reads them."""
+    route = exports.order_route(plan, "decomposition", robot, world)
+    return route.bands, route.motion.points[route.kept[1:]]
+
+
+def _order_s(plan: dict, request: PlanRequest) -> float:
+    robot = build_robot(request)
+    world = build_world(request, robot)
+    return exports.order_s(exports.order_route(plan, "decomposition", robot, world), request,
+                           world)
 
 
 def test_the_corridor_tests_reach_more_pieces_among_more_obstacles():
@@ -45,22 +47,20 @@ def test_the_corridor_tests_reach_more_pieces_among_more_obstacles():
     plan = pipeline.run(request)
     crowded = PlanRequest.model_validate(BASE | {"obstacles": BASE["obstacles"] + beside(200)})
     robot = build_robot(request)
-    bands, ends = _bands(plan, robot)
+    bands, ends = _bands(plan, robot, build_world(request, robot))
     few = budget.corridor_reach(build_world(request, robot), bands, ends)
     many = budget.corridor_reach(build_world(crowded, robot), bands, ends)
     assert 0.0 < few < many
     empty = PlanRequest.model_validate(BASE | {"obstacles": []})
     assert budget.corridor_reach(build_world(empty, robot), bands, ends) == 0.0
-    assert exports.order_s(plan, request, "decomposition", robot, build_world(request, robot)) \
-        < exports.order_s(plan, crowded, "decomposition", robot, build_world(crowded, robot))
+    assert _order_s(plan, request) < _order_s(plan, crowded)
 
 
 def test_an_order_is_estimated_above_the_path_of_the_same_plan():
     """The order measures corridors; the nav_msgs path of the same nodes only writes poses."""
     request = PlanRequest.model_validate(BASE)
     plan = pipeline.run(request)
-    robot = build_robot(request)
-    order = exports.order_s(plan, request, "decomposition", robot, build_world(request, robot))
+    order = _order_s(plan, request)
     poses = exports.poses_of(plan, "decomposition", "path")
     assert order > budget.export_s("path", poses)
 
@@ -76,7 +76,7 @@ def test_a_turning_edge_is_estimated_against_the_pieces_of_its_swept_body():
     assert steps > 1
     assert len(vda5050.swept_world(world, 0.0, vda5050.MAX_EDGE_TURN_RAD).radii) \
         == steps * len(world.radii)
-    bands, ends = _bands(plan, robot)
+    bands, ends = _bands(plan, robot, world)
     held = budget.corridor_reach(world, bands, ends)
     turning = np.ones(len(ends))
     turning[0] = steps

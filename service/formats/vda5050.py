@@ -57,6 +57,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -105,23 +106,62 @@ def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float
         if world is None:
             raise MecaplanError("the start heading is needed: give heading or world", "heading")
         heading = world.heading
-    motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
-    if len(motion.points) > MAX_NODES:
-        raise MecaplanError(f"{len(motion.points)} nodes exceed the order limit of {MAX_NODES}",
+    return order_from_route(OrderRoute.of(plan, controller, robot, heading, nodes_at_waypoints),
+                            world=world, manufacturer=manufacturer, serial_number=serial_number,
+                            order_id=order_id, order_update_id=order_update_id, map_id=map_id,
+                            header_id=header_id, timestamp=timestamp)
+
+
+@dataclass(frozen=True)
+class OrderRoute:
+    """One controller's motion cut into an order's edges (nodes added where an edge would turn
+    too far), each edge's NURBS and that curve sampled: built once for both the order's
+    estimate (service/planning/exports.py `order_s`) and the order written from it."""
+
+    controller: str
+    motion: Motion
+    kept: list[int]  # the motion's points that are nodes
+    curves: list[dict]  # per edge, its trajectory
+    tracks: list[np.ndarray]  # per edge, its trajectory sampled: what corridors are measured on
+
+    @classmethod
+    def of(cls, plan: dict, controller: str, robot: Robot, heading: float,
+           nodes_at_waypoints: bool = False) -> OrderRoute:
+        """Refused as ORDER_TOO_LARGE beyond MAX_NODES nodes, before any edge is built."""
+        motion = motion_of(plan, controller, robot, heading, nodes_at_waypoints)
+        _within_node_limit(len(motion.points))
+        motion, kept = turn_nodes(motion, kept_nodes(motion.points))
+        _within_node_limit(len(kept))
+        curves = [trajectory_of(motion.piece(a, b))
+                  for a, b in zip(kept[:-1], kept[1:], strict=True)]
+        return cls(controller, motion, kept, curves, [sampled(c) for c in curves])
+
+    @cached_property
+    def bands(self) -> Bands:
+        """The bands beside every edge's track (all held at one heading: one World)."""
+        return Bands.of(self.tracks)
+
+    @cached_property
+    def spans(self) -> list[tuple[float, float]]:
+        return heading_spans(self.motion, self.kept)
+
+
+def _within_node_limit(nodes: int) -> None:
+    if nodes > MAX_NODES:
+        raise MecaplanError(f"{nodes} nodes exceed the order limit of {MAX_NODES}",
                             "controller", code="ORDER_TOO_LARGE")
-    motion, kept = turn_nodes(motion, kept_nodes(motion.points))
-    if len(kept) > MAX_NODES:
-        raise MecaplanError(f"{len(kept)} nodes exceed the order limit of {MAX_NODES}",
-                            "controller", code="ORDER_TOO_LARGE")
+
+
+def order_from_route(route: OrderRoute, *, world: World | None, manufacturer: str,
+                     serial_number: str, order_id: str, order_update_id: int, map_id: str,
+                     header_id: int | None, timestamp: dt.datetime | None) -> dict:
+    """The order of order_from_plan from its route, already built."""
+    motion, kept, curves, spans = route.motion, route.kept, route.curves, route.spans
     points, thetas = motion.points[kept], motion.headings[kept]
     node_ids = [f"{order_id}-n{i}" for i in range(len(points))]
-    pieces = [motion.piece(a, b) for a, b in zip(kept[:-1], kept[1:], strict=True)]
-    curves = [trajectory_of(piece) for piece in pieces]
-    spans = heading_spans(motion, kept)
-    speeds = None if controller == PATH else edge_speeds(motion, kept)
+    speeds = None if route.controller == PATH else edge_speeds(motion, kept)
     worlds = None if world is None else edge_worlds(world, spans)
-    corridors = None if world is None else edge_corridors_at(worlds,
-                                                             [sampled(c) for c in curves])
+    corridors = None if world is None else edge_corridors_at(worlds, route)
     margins = node_margins(worlds, points, corridors)
     nodes = [{
         "nodeId": node_ids[i], "sequenceId": 2 * i, "released": True, "actions": [],
@@ -290,23 +330,24 @@ def node_margins(worlds: list[World] | None, points: np.ndarray,
     return np.clip(np.minimum(free, beside), DEVIATION_XY_MIN_M, DEVIATION_XY_MAX_M)
 
 
-def edge_corridors_at(worlds: list[World], tracks: list[np.ndarray]) -> list[dict]:
-    """edge_corridors with each edge measured in its own World (edge_worlds), the edges that
-    share one measured together."""
-    out = [None] * len(tracks)
+def edge_corridors_at(worlds: list[World], route: OrderRoute) -> list[dict]:
+    """edge_corridors with each edge of the route measured in its own World (edge_worlds),
+    the edges that share one measured together (on the route's own bands when that is all)."""
+    out = [None] * len(route.tracks)
     for w in {id(w): w for w in worlds}.values():
         mine = [i for i, v in enumerate(worlds) if v is w]
-        for i, corridor in zip(mine, edge_corridors(w, [tracks[i] for i in mine]),
-                               strict=True):
+        bands = (route.bands if len(mine) == len(route.tracks)
+                 else Bands.of([route.tracks[i] for i in mine]))
+        for i, corridor in zip(mine, edge_corridors(w, bands), strict=True):
             out[i] = corridor
     return out
 
 
-def edge_corridors(world: World, tracks: list[np.ndarray]) -> list[dict]:
-    """Per edge, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M of room,
-    else {"edgeDescription": ...} saying which side has none (see the module docstring)."""
-    bands, near = Bands.of(tracks), Near.of(world)
-    clear = bands.clear(near, np.zeros(len(tracks)))  # the tracks themselves, either side's
+def edge_corridors(world: World, bands: Bands) -> list[dict]:
+    """Per edge of `bands`, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M
+    of room, else {"edgeDescription": ...} saying which side has none (module docstring)."""
+    near = Near.of(world)
+    clear = bands.clear(near, np.zeros(bands.count))  # the tracks themselves, either side's
     sure = bands.sure_width(world)  # the same on both sides
     left, right = (corridor_widths(near, side, sure, clear)
                    for side in (bands, bands.mirrored()))

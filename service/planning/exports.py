@@ -21,19 +21,9 @@ from planners.geometry.world import World
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
-from service.formats.motion import HELD_HEADING_RAD, PATH, motion_of
+from service.formats.motion import HELD_HEADING_RAD, PATH
 from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
-from service.formats.vda5050 import (
-    MAX_NODES,
-    Bands,
-    heading_spans,
-    kept_nodes,
-    order_from_plan,
-    sampled,
-    sweep_steps,
-    trajectory_of,
-    turn_nodes,
-)
+from service.formats.vda5050 import OrderRoute, kept_nodes, order_from_route, sweep_steps
 from service.planning import budget
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
@@ -47,36 +37,23 @@ def nodes_at_waypoints(controller: str) -> bool:
         controller).nodes_are_waypoints
 
 
-def vda5050_order(plan: dict, controller: str, *, robot: Robot, world: World,
-                  manufacturer: str, serial_number: str, order_id: str, order_update_id: int,
-                  map_id: str, timestamp: dt.datetime) -> dict:
-    """The plan as a VDA 5050 2.1 order for one controller's motion, its corridors and node
-    margins measured in the plan's World (over the map version it was made on)."""
-    return order_from_plan(plan, controller, robot=robot, world=world,
-                           manufacturer=manufacturer, serial_number=serial_number,
-                           order_id=order_id, order_update_id=order_update_id, map_id=map_id,
-                           timestamp=timestamp, nodes_at_waypoints=nodes_at_waypoints(controller))
+def order_route(plan: dict, controller: str, robot: Robot, world: World) -> OrderRoute:
+    """The controller's motion cut into the order's edges (formats/vda5050.py `OrderRoute`),
+    once for both the estimate and the order; ORDER_TOO_LARGE beyond the node limit."""
+    return OrderRoute.of(plan, controller, robot, world.heading, nodes_at_waypoints(controller))
 
 
-def order_s(plan: dict, request: PlanRequest, controller: str, robot: Robot,
-            world: World) -> float:
-    """The order's estimate (service/planning/budget.py export_s) from its motion's nodes and
-    the bands of its edges' tracks, built as order_from_plan builds them (nodes added where
-    an edge would turn too far), before any corridor is measured; a turning edge's tests meet
-    as many times the pieces as its swept body has steps (vda5050.sweep_steps)."""
-    motion = motion_of(plan, controller, robot, world.heading, nodes_at_waypoints(controller))
-    if len(motion.points) > MAX_NODES:  # order_from_plan refuses it: ORDER_TOO_LARGE
-        return budget.export_s("order", len(motion.points))
-    motion, kept = turn_nodes(motion, kept_nodes(motion.points))
-    bands = Bands.of([sampled(trajectory_of(motion.piece(a, b)))
-                      for a, b in zip(kept[:-1], kept[1:], strict=True)])
+def order_s(route: OrderRoute, request: PlanRequest, world: World) -> float:
+    """The order's estimate (service/planning/budget.py export_s) from its route's nodes and
+    the bands of its edges' tracks, before any corridor is measured; a turning edge's tests
+    meet as many times the pieces as its swept body has steps (vda5050.sweep_steps)."""
     vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
                    for o in request.obstacles)
     sweeps = np.array([sweep_steps(world, lo, hi) if hi - lo > HELD_HEADING_RAD else 1
-                       for lo, hi in heading_spans(motion, kept)])
-    return budget.export_s("order", len(kept), len(bands.owner),
-                           budget.corridor_reach(world, bands, motion.points[kept[1:]], sweeps),
-                           vertices)
+                       for lo, hi in route.spans])
+    ends = route.motion.points[route.kept[1:]]
+    return budget.export_s("order", len(route.kept), len(route.bands.owner),
+                           budget.corridor_reach(world, route.bands, ends, sweeps), vertices)
 
 
 def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
@@ -108,7 +85,8 @@ def run_export(job: dict, map_data: MapData | None = None,
     edge's JSONResponse would, so the API process only passes bytes on. Refused with
     WORK_TOO_LARGE when its estimate (service/planning/budget.py `export_s`) exceeds the
     worker's budget: a path's before any geometry, an order's before any corridor is
-    measured (from its tracks' bands, `order_s`)."""
+    measured (from its tracks' bands, `order_s`, on the route the order is then written
+    from)."""
     request = PlanRequest.model_validate_json(job["request"])
     plan = json.loads(job["plan"])
     form = "order" if job["kind"] == "order" else job["format"]
@@ -116,13 +94,14 @@ def run_export(job: dict, map_data: MapData | None = None,
     if job["kind"] == "order":
         robot = build_robot(request)
         world = build_world(request, robot, map_data)
-        budget.check_export(order_s(plan, request, job["controller"], robot, world), poses,
-                            "order", work_budget_s, "controller")
-        body = vda5050_order(
-            plan, job["controller"], robot=robot, world=world,
-            manufacturer=job["manufacturer"], serial_number=job["serial_number"],
-            order_id=job["order_id"], order_update_id=job["order_update_id"],
-            map_id=job["map_id"], timestamp=dt.datetime.fromisoformat(job["timestamp"]))
+        route = order_route(plan, job["controller"], robot, world)
+        budget.check_export(order_s(route, request, world), poses, "order", work_budget_s,
+                            "controller")
+        body = order_from_route(
+            route, world=world, manufacturer=job["manufacturer"],
+            serial_number=job["serial_number"], order_id=job["order_id"],
+            order_update_id=job["order_update_id"], map_id=job["map_id"], header_id=None,
+            timestamp=dt.datetime.fromisoformat(job["timestamp"]))
     else:
         budget.check_export(budget.export_s("path", poses), poses, "path", work_budget_s,
                             "rate_hz" if form == "trajectory" else "controller")
