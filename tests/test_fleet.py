@@ -336,12 +336,13 @@ def test_a_version_1_database_is_migrated(tmp_path):
 
 
 @contextmanager
-def server(*options: str):
-    """`mecaplan serve` in a process group of its own, so kill -9 takes its workers too."""
+def server(*options: str, log: Path | None = None):
+    """`mecaplan serve` in a process group of its own, so kill -9 takes its workers too; its
+    log in `log` when given (else dropped)."""
     port = free_port()
     process = subprocess.Popen([MECAPLAN, "serve", "--port", str(port), "--workers", "2",
                                 *options], start_new_session=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+                               stderr=subprocess.DEVNULL if log is None else log.open("w"))
     url = f"http://127.0.0.1:{port}"
     try:
         wait_healthy(url, process)
@@ -409,6 +410,12 @@ def postgres():
     shutil.rmtree(directory, ignore_errors=True)
 
 
+def _warnings(logs: list[Path]) -> str:
+    """The replicas' log records above INFO: why an item ran again, if it did."""
+    return "\n".join(line for path in logs for line in path.read_text().splitlines()
+                     if '"level": "INFO"' not in line)
+
+
 def _items(url: str, job_id: str) -> list:
     engine = sa.create_engine(url)
     with engine.connect() as conn:
@@ -418,17 +425,20 @@ def _items(url: str, job_id: str) -> list:
     return rows
 
 
-def test_two_replicas_on_postgres_run_each_item_once_and_sigterm_hands_back(postgres):
+def test_two_replicas_on_postgres_run_each_item_once_and_sigterm_hands_back(postgres, tmp_path):
     # A lease long enough that a loaded machine's late heartbeat does not expire it (an
-    # expired lease is run again, by design: that is another test's case); SIGTERM hands the
-    # items back at once whatever the lease.
-    options = ("--database-url", postgres, "--job-lease-s", "15")
-    with server(*options) as (first, first_process), server(*options) as (second, _):
+    # expired lease is run again, by design: that is another test's case; with 15 s a busy CI
+    # run still ran an item twice); SIGTERM hands the items back at once whatever the lease.
+    options = ("--database-url", postgres, "--job-lease-s", "120", "--log-format", "json")
+    logs = [tmp_path / "first.log", tmp_path / "second.log"]
+    with server(*options, log=logs[0]) as (first, first_process), \
+            server(*options, log=logs[1]) as (second, _):
         job_id = httpx.post(f"{first}/v1/jobs", json={"items": [slow(0.8)] * 8}).json()["id"]
-        job = poll(second, job_id, finished)  # the queue is shared: either replica answers
+        # the queue is shared: either replica answers (8 items: 30-40 s on a slow, busy machine)
+        job = poll(second, job_id, finished, timeout=120)
         assert job["status"] == "succeeded"
         rows = _items(postgres, job_id)
-        assert [r.attempts for r in rows] == [1] * 8
+        assert [r.attempts for r in rows] == [1] * 8, _warnings(logs)
         assert len({r.lease_owner for r in rows}) == 2  # both replicas took items
         assert len({r.plan_id for r in rows}) == 8
 
@@ -436,7 +446,7 @@ def test_two_replicas_on_postgres_run_each_item_once_and_sigterm_hands_back(post
         poll(first, job_id, lambda job: job["progress"]["running"] == 4)
         first_process.send_signal(signal.SIGTERM)  # graceful: its items go back to the queue
         first_process.wait(timeout=30)
-        job = poll(second, job_id, finished, timeout=60)
+        job = poll(second, job_id, finished, timeout=180)  # 6 items on its 2 workers
         assert job["status"] == "succeeded"
         rows = _items(postgres, job_id)
         assert len({r.plan_id for r in rows}) == 6
