@@ -33,10 +33,10 @@ GZIP_MIN_BYTES, GZIP_LEVEL = 1000, 6  # level 9 took 2.5x as long for 3 % less (
 
 
 def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
-               work_budget_s: float = 15.0, fleet_settings: FleetSettings | None = None
-               ) -> FastAPI:
+               work_budget_s: float = 15.0, fleet_settings: FleetSettings | None = None,
+               work_cpu_limit_s: float | None = None) -> FastAPI:
     settings = fleet_settings or FleetSettings()
-    pool = WorkerPool(workers, queue_size, deadline_s, work_budget_s)
+    pool = WorkerPool(workers, queue_size, deadline_s, work_budget_s, work_cpu_limit_s)
     metrics = Metrics(busy=lambda: pool.busy, queued=lambda: pool.queued)
     pool.on_restart = lambda reason: metrics.restarts.labels(reason).inc()
 

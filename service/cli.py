@@ -48,6 +48,10 @@ def main(argv: list[str] | None = None) -> None:
     serve.add_argument("--work-budget", type=float, default=15.0,
                        help="seconds of work one request may need (passed to the pipeline, "
                             "which refuses more with 422 WORK_TOO_LARGE)")
+    serve.add_argument("--work-cpu-limit", type=float, default=None,
+                       help="seconds of worker CPU time one request may use (default: no "
+                            "limit but --deadline); beyond: 422 WORK_TOO_LARGE, the worker "
+                            "replaced")
     serve.add_argument("--read-timeout", type=float, default=10.0,
                        help="seconds for a request's headers and body to arrive; beyond: 408")
     serve.add_argument("--max-connections", type=int, default=256,
@@ -87,11 +91,14 @@ def main(argv: list[str] | None = None) -> None:
         refused = fleet_cli.refusal(args.host, settings, args.insecure)
         if refused:
             parser.error(refused)
+        if args.work_cpu_limit is not None and not args.work_cpu_limit > 0:
+            parser.error("--work-cpu-limit must be a positive number of seconds")
         serve(ServerSettings(host=args.host, port=args.port, read_timeout_s=args.read_timeout,
                              max_connections=args.max_connections,
                              grace_period_s=args.grace_period),
               workers=args.workers, queue_size=args.queue_size, deadline_s=args.deadline,
-              work_budget_s=args.work_budget, fleet_settings=settings)
+              work_budget_s=args.work_budget, fleet_settings=settings,
+              work_cpu_limit_s=args.work_cpu_limit)
 
 
 if __name__ == "__main__":

@@ -238,6 +238,24 @@ def test_overload_timeout_and_a_crashed_worker():
         assert post(small, BASE).status_code == 200
 
 
+def test_work_over_the_cpu_limit_is_stopped_and_its_worker_replaced():
+    """The budget's estimate is a machine's seconds; the CPU-time limit holds on any machine:
+    a request that uses more is WORK_TOO_LARGE, saying so, and its worker, which may
+    hold half-written caches, is replaced. 0.05 s is far below the README example's three
+    validated schedules on any machine."""
+    with serve(workers=1, work_cpu_limit_s=0.05) as (small, app):
+        before = httpx.get(f"{small}/healthz").json()["restarts"]
+        reply = post(small, CASE)
+        assert reply.status_code == 422, reply.text
+        body = reply.json()
+        assert body["code"] == "WORK_TOO_LARGE" and body["errors"][0]["field"] == "body"
+        assert "0.05 s of worker CPU time" in body["detail"]
+        wait_until_healthy(small)
+        assert httpx.get(f"{small}/healthz").json()["restarts"] == before + 1
+        assert 'mecaplan_worker_restarts_total{reason="cpu_limit"} 1.0' in httpx.get(
+            f"{small}/metrics").text
+
+
 def test_openapi_document_matches_the_app():
     committed = json.loads((ROOT / "openapi" / "openapi.json").read_text())
     assert committed == json.loads(json.dumps(create_app().openapi()))

@@ -3,7 +3,10 @@
 OMPL's solve() holds the GIL and a native crash (OMPL, MuJoCo) kills its process, so every
 request runs in a worker process of its own, never in the server. The pool is bounded: beyond
 `workers + queue_size` requests in flight the caller is told at once (Overloaded). A request
-past its deadline has its worker killed and replaced (Timeout); a worker that dies while
+past its deadline has its worker killed and replaced (Timeout); one that uses more worker CPU
+time than the optional limit (the budget's estimate is a machine's seconds; the limit holds on
+any) is stopped in the worker (SIGPROF) as WORK_TOO_LARGE and its worker replaced; a worker
+that dies while
 serving is replaced and its request fails with WorkerCrashed. A worker that dies while idle
 is found before it is given work (checked when taken, and by a reaper every REAP_INTERVAL_S)
 and replaced, so no request is sent to a dead process.
@@ -26,6 +29,7 @@ worker, which warms nothing and answers nothing for it.
 from __future__ import annotations
 
 import asyncio
+import math
 import multiprocessing
 import os
 import signal
@@ -56,6 +60,15 @@ class Timeout(Exception):
 
 class WorkerCrashed(Exception):
     pass
+
+
+class _OverCpu(BaseException):
+    """Raised in a worker by SIGPROF once a job has used its CPU time (ITIMER_PROF). Not an
+    Exception, so that no `except Exception` on the way swallows it."""
+
+
+def _over_cpu(signum, frame) -> None:
+    raise _OverCpu()
 
 
 @dataclass(frozen=True)
@@ -98,13 +111,29 @@ class Health:
 
 
 def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = None,
-           busy=None, workers: int = 1) -> None:
-    """Worker main loop: warm up, then answer one job at a time until the pipe closes."""
+           busy=None, workers: int = 1, cpu_limit_s: float | None = None) -> None:
+    """Worker main loop: warm up, then answer one job at a time until the pipe closes. A job
+    that uses more than `cpu_limit_s` of this process's CPU time (the estimate let it in, the
+    machine is slower than the budget's, or the estimate is wrong) is stopped: WORK_TOO_LARGE,
+    and the worker exits, since the job may have left its caches half-written; the pool
+    replaces it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    signal.signal(signal.SIGPROF, _over_cpu)
     from service.contract.plan_request import PlanRequest
     from service.planning import exports, map_upload, pipeline, validation
     from service.planning.map_data import load
 
+    def answer(kind: str, job, stored) -> tuple[str, object]:
+        map_data = load(stored)  # a StoredMap read and parsed here, once per version
+        if kind == "export":
+            return "ok", exports.run_export(job, map_data, work_budget_s)
+        if kind == "map":
+            return "ok", map_upload.read_upload(Path(job).read_bytes(), work_budget_s)
+        request = PlanRequest.model_validate_json(job)
+        return "ok", pipeline.run(request, work_budget_s, map_data)
+
+    limit = math.inf if cpu_limit_s is None else cpu_limit_s
+    armed = limit if math.isfinite(limit) else 0.0  # 0 disarms: no limit
     pipeline.warm_up()
     validation.attach(helper, busy, workers)
     conn.send(("ready", os.getpid()))
@@ -117,21 +146,23 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             validation.attach(job, busy, workers)
             continue
         try:
-            map_data = load(stored)  # a StoredMap read and parsed here, once per version
-            if kind == "export":
-                conn.send(("ok", exports.run_export(job, map_data, work_budget_s)))
-                continue
-            if kind == "map":
-                conn.send(("ok", map_upload.read_upload(Path(job).read_bytes(),
-                                                        work_budget_s)))
-                continue
-            request = PlanRequest.model_validate_json(job)
-            conn.send(("ok", pipeline.run(request, work_budget_s, map_data)))
+            try:
+                signal.setitimer(signal.ITIMER_PROF, armed)
+                reply = answer(kind, job, stored)
+            finally:
+                signal.setitimer(signal.ITIMER_PROF, 0.0)
+        except _OverCpu:
+            conn.send(("over_cpu", DomainFailure(
+                "WORK_TOO_LARGE", f"stopped after {limit:g} s of worker CPU time, the limit "
+                f"(--work-cpu-limit), though its estimate was within the work budget",
+                "body")))
+            return
         except MecaplanError as error:
-            conn.send(("domain", DomainFailure(error.code, error.detail, error.field,
-                                               error.errors, error.reason)))
+            reply = ("domain", DomainFailure(error.code, error.detail, error.field,
+                                             error.errors, error.reason))
         except Exception:  # a bug, not bad input: reported as such, the worker lives on
-            conn.send(("error", traceback.format_exc(limit=5)))
+            reply = ("error", traceback.format_exc(limit=5))
+        conn.send(reply)
 
 
 def _help(conn: Connection) -> None:
@@ -159,7 +190,8 @@ def _environment(values: dict[str, str]):
 
 
 class Worker:
-    def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1):
+    def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1,
+                 cpu_limit_s: float | None = None):
         """A worker process; with `busy` (the pool's shared count of busy workers) and
         `workers` > 1, its validation helper too."""
         self._context = context
@@ -169,7 +201,7 @@ class Worker:
             ends = context.Pipe()
             self.helper = context.Process(target=_help, args=(ends[1],), daemon=True)
         self.process = context.Process(target=_serve, args=(
-            child, work_budget_s, ends[0], busy, workers), daemon=True)
+            child, work_budget_s, ends[0], busy, workers, cpu_limit_s), daemon=True)
         with _environment(SINGLE_THREADED):
             self.process.start()
             if self.helper is not None:
@@ -226,9 +258,11 @@ class Worker:
 
 class WorkerPool:
     def __init__(self, workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
-                 work_budget_s: float = 15.0):
+                 work_budget_s: float = 15.0, cpu_limit_s: float | None = None):
+        """`cpu_limit_s`: the worker CPU time a job may use (default: no limit, the deadline
+        alone); beyond it the job is WORK_TOO_LARGE and its worker replaced."""
         self.size, self.queue_size, self.deadline_s = workers, queue_size, deadline_s
-        self.work_budget_s = work_budget_s
+        self.work_budget_s, self.cpu_limit_s = work_budget_s, cpu_limit_s
         self.on_restart: Callable[[str], None] = lambda reason: None
         self._context = multiprocessing.get_context("spawn")
         self._idle: asyncio.Queue[Worker] | None = None
@@ -259,7 +293,8 @@ class WorkerPool:
         self.workers.clear()
 
     def _worker(self) -> Worker:
-        return Worker(self._context, self.work_budget_s, self.busy_shared, self.size)
+        return Worker(self._context, self.work_budget_s, self.busy_shared, self.size,
+                      self.cpu_limit_s)
 
     def _spawn(self, coroutine) -> None:
         task = asyncio.ensure_future(coroutine)
@@ -395,6 +430,9 @@ class WorkerPool:
         except asyncio.CancelledError:
             self._retire(worker, "cancelled")  # its answer would go to the next request
             raise
+        if tag == "over_cpu":  # it has exited: its caches may be half-written
+            self._retire(worker, "cpu_limit")
+            return value
         self._idle.put_nowait(worker)
         if tag == "error":
             raise RuntimeError(value)
