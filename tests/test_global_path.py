@@ -16,6 +16,7 @@ from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.paths.global_path import ALGORITHMS, plan
 from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
 from service.planning import pipeline
+from service.planning.convert import build_robot, build_world
 
 CASE = World((-1.0, -2.0), (4.0, 2.0), (Circle(tuple(paper.CASE_OBSTACLE), 0.0),), 0.0,
              paper.CLEARANCE)
@@ -217,14 +218,20 @@ def test_merge_keeps_a_ring_of_obstacles_that_encloses_free_space():
     assert set(merge(ring).obstacles) == set(ring)
 
 
-def test_300_repeated_obstacles_answer_in_under_two_seconds():
+def test_300_repeated_obstacles_are_planned_as_one():
+    """300 copies of one obstacle cost what one does: the World holds the one's pieces (this
+    asserted an answer within 2 s of wall time, which is a machine's speed, not the merge)."""
     body = {**PLAN_EXAMPLE, "obstacles": PLAN_EXAMPLE["obstacles"] * 300,
             "controllers": ["decomposition"], "validate": False}
-    single = pipeline.run(PlanRequest.model_validate({**body, "obstacles": body["obstacles"][:1]}))
-    began = time.perf_counter()
+    one = {**body, "obstacles": body["obstacles"][:1]}
+    single = pipeline.run(PlanRequest.model_validate(one))
     out = pipeline.run(PlanRequest.model_validate(body))
-    assert time.perf_counter() - began < 2.0
     assert out["path"]["waypoints"] == single["path"]["waypoints"]  # merged to the one obstacle
+    worlds = []
+    for each in (one, body):
+        request = PlanRequest.model_validate(each)
+        worlds.append(build_world(request, build_robot(request)))
+    assert len(worlds[1].radii) == len(worlds[0].radii)
 
 
 def racks_of_slats(gap_low: float) -> tuple:

@@ -217,9 +217,8 @@ def test_readyz_and_retry_after_when_full(guarded):
         for answer in (client.get("/readyz"), client.post("/v1/plans", json=PLAN)):
             assert_problem(answer, 503, "OVERLOADED")
             assert int(answer.headers["retry-after"]) > 0
-        began = time.perf_counter()
         assert client.get("/healthz").json()["busy"] == 1  # the only worker
-        assert time.perf_counter() - began < 0.1
+        assert long.is_alive()  # answered while that worker was busy, not after it
     finally:
         long.join()
     assert reply["r"].status_code == 200
