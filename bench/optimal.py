@@ -1,7 +1,7 @@
 """The optimal controller against direct on the benchmark worlds, per solver, and the compute
 time on a 10-leg slalom.
 
-    .venv/bin/python -m bench.optimal [cases] [--first-seed N] [--turning-only]
+    .venv/bin/python -m bench.optimal [cases] [--first-seed N] [--turning-only | --held-only]
         [--worlds suite|bearings|aisles] [--against REVISION] [--freeze]
 
 Worlds: bench/worlds.py's suite (default 20 cases; its starts and goals lie near 45 degrees),
@@ -11,8 +11,8 @@ body as footprint and the suite's clearance. Paths by planners.global_path.plan(
 are not reproducible run to run, so they are frozen in bench/frozen/optimal_polylines.json
 (planned on main, commit f07057c): a case found there is solved on its stored polyline, one
 that is not is planned (and stored with --freeze). --against REVISION solves the turning table
-also with planners/control/optimal.py as of that git revision, on the same polylines, side by
-side. Every returned motion is
+(or, --held-only, the held solves alone) also with planners/control/optimal.py as of that git
+revision, on the same polylines, side by side. Every returned motion is
 measured with schedule.measure (exact body clearance) when the heading is held; with the heading
 free the controller's own lower bound on the turned body is reported. Solve times are of the
 second call on the same problem, so the solver comes from the cache (its build time is listed
@@ -241,6 +241,35 @@ def turning(cases, robot: Robot, against=None) -> None:
               f"{100 * max(free_change):+.2f} %")
 
 
+def held_only(cases, robot: Robot, against=None) -> None:
+    """The default held solve per case (second call, solver cached), now and, `against`, as of
+    another revision on the same polyline, alternating: solve ms, iterations, solver, duration;
+    then p50 / p95 of each and the worst duration change."""
+    print(f"\nHeading held, solver {OptimalController().solver}, per case:")
+    print(f"{'seed':>5}{'legs':>5}{'solver':>8}{'it':>5}{'ms':>8}{'duration':>10}"
+          + (f"{'then':>8}{'it':>5}{'ms':>8}{'duration':>10}{'change %':>10}" if against else ""))
+    now_ms, then_ms, changes = [], [], []
+    for seed, world, path in cases:
+        now = run(OptimalController(), path, robot, world)[1]
+        now_ms.append(now.solve_time_ms)
+        line = (f"{seed:>5}{len(path.legs):>5}{now.solver:>8}{now.iterations or 0:>5}"
+                f"{now.solve_time_ms:>8.0f}{now.duration_s:>10.4f}")
+        if against:
+            then = run(against(), path, robot, world)[1]
+            then_ms.append(then.solve_time_ms)
+            changes.append(now.duration_s / then.duration_s - 1)
+            line += (f"{then.solver:>8}{then.iterations or 0:>5}{then.solve_time_ms:>8.0f}"
+                     f"{then.duration_s:>10.4f}{100 * changes[-1]:>+10.4f}")
+        print(line + (f"  {now.reason}" if now.fallback else ""), flush=True)
+    for label, ms in (("now", now_ms), ("then", then_ms)):
+        if ms:
+            print(f"{label}: held solve ms p50 {np.median(ms):.0f} p95 {np.percentile(ms, 95):.0f}")
+    if against:
+        print(f"now / then: p50 {np.median(now_ms) / np.median(then_ms):.2f}, p95 "
+              f"{np.percentile(now_ms, 95) / np.percentile(then_ms, 95):.2f}; worst duration "
+              f"change {100 * max(changes, key=abs):+.4f} %")
+
+
 def budget_fit(cpus, robot: Robot) -> None:
     """The optimal plugin's estimate (service/controllers/optimal.py) against the CPU time of
     each case's held run and of its free run (the held solve again, then turning; builds
@@ -270,6 +299,8 @@ def main() -> None:
     options.add_argument("--first-seed", type=int, default=0, help="the suite's first seed")
     options.add_argument("--turning-only", action="store_true",
                          help="only the heading-free table")
+    options.add_argument("--held-only", action="store_true",
+                         help="only the held solves (side by side with --against)")
     options.add_argument("--worlds", choices=WORLDS, default="suite")
     options.add_argument("--against", help="a git revision whose optimal.py is solved beside")
     options.add_argument("--freeze", action="store_true",
@@ -287,6 +318,9 @@ def main() -> None:
     against = controller_at(args.against) if args.against else None
     if args.turning_only:
         turning(cases, robot, against)
+        return
+    if args.held_only:
+        held_only(cases, robot, against)
         return
 
     print("\nHeading held, per case (ratio = optimal / direct duration; clearance exact):")
