@@ -34,8 +34,9 @@ faster. A free final heading (final_heading "free") is drawn toward the start's 
 The NLP is built once per shape (regions, intervals, rows, solver) in a bounded cache; the
 world, robot and limits are parameters. It is warm-started from the direct controller's motion
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
-solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
-turning NLP by IPOPT alone, TURNING_CHAIN). It falls back to direct's motion, flagged with the
+solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; a
+held NLP of LONG_INTERVALS or more, where fatrop rarely converges, by IPOPT first; the turning
+NLP by IPOPT alone, TURNING_CHAIN). It falls back to direct's motion, flagged with the
 reason, whenever the held solve fails, its result is slower, or the returned motion does not
 keep the clearance (checked exactly on its rollout; turning, by its certified bound).
 """
@@ -101,6 +102,11 @@ SAME_TIME_S = 1e-4  # two motions this close in duration are equally fast (the t
 FINAL_HEADINGS = ("goal", "free")
 SOLVER_CHAINS = {"ipopt": ("ipopt",), "fatrop": ("fatrop",), "auto": ("fatrop", "ipopt")}
 FATROP_MAX_ITER = 150  # fatrop converged within ~60 iterations whenever it converged
+LONG_INTERVALS = 40  # held, an NLP of this many intervals is solved by IPOPT first, LONG_CHAIN:
+# on the 72 frozen bench polylines fatrop converged on 1 of the 15 that long (all 6 of 9 legs
+# or more failed, at 150 iterations) and on 21 of the 57 shorter ones, so auto's fatrop try
+# was time lost before the same IPOPT solve (docs/benchmarks.md, held-speed)
+LONG_CHAIN = ("ipopt", "fatrop")
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
 # far fewer IPOPT iterations (and more solves that converge) than the guess at the limits
 IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
@@ -760,8 +766,10 @@ class OptimalController:
         lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
             heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
-        chain = SOLVER_CHAINS[self.solver] if not free or self.solver != DEFAULT_SOLVER else (
-            TURNING_CHAIN)
+        chain = SOLVER_CHAINS[self.solver]
+        if self.solver == DEFAULT_SOLVER:
+            chain = TURNING_CHAIN if free else LONG_CHAIN if sum(counts) >= LONG_INTERVALS else (
+                chain)
         for name in chain:  # the next only when the one before failed
             limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
             limit *= TURNING_ITER_FACTOR if free else 1
