@@ -135,6 +135,11 @@ def footprint_of(name: str) -> tuple[dict, Footprint]:
     return {"type": "body"}, Robot().outline
 
 
+def planning_world(obstacles, footprint: Footprint) -> World:
+    """The World the map's plans are made on: the map's bounds, clearance and margin."""
+    return World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, CLEARANCE + MARGIN)
+
+
 def queries(world: World, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Free start and goal pairs at least 60 m apart (the map is 100 m x 60 m)."""
     rng = np.random.default_rng(seed)
@@ -286,8 +291,7 @@ def compare_pieces(grid: ros_map.OccupancyMap, footprint: Footprint, plans: int,
     worlds, build = {}, {}
     for name, obstacles in conversions(grid).items():
         began = time.perf_counter()
-        worlds[name] = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint,
-                             CLEARANCE + MARGIN)
+        worlds[name] = planning_world(obstacles, footprint)
         build[name] = time.perf_counter() - began
     times = {name: [] for name in worlds}
     lengths = {name: 0.0 for name in worlds}
@@ -350,7 +354,7 @@ def main() -> None:
     if args.build:
         graph_builds(obstacles, footprint, args.build)
         return
-    world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, CLEARANCE + MARGIN)
+    world = planning_world(obstacles, footprint)
     pairs = queries(world, args.plans, args.seed + 1)
     cells = shapely.STRtree([shapely.box(*o.min, *o.max) for o in obstacles])
     graph = None
