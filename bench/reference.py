@@ -124,6 +124,8 @@ def on_warehouse(args) -> None:
         coarser = marched(world, a, b, 4 * args.cell, within)
         error, extrap = abs(fine - coarse), 2 * fine - coarse
         drift = abs(extrap - (2 * coarse - coarser))
+        # A coarser grid can close a passage the body just fits: no extrapolation then.
+        error, extrap, drift = (x if math.isfinite(x) else math.nan for x in (error, extrap, drift))
         focal = np.linalg.norm(b - a)
         cells = within * np.sqrt(within ** 2 - focal ** 2) / args.cell ** 2 / 1e6
         rows.append((path.length, optimum, extrap, error, drift))
@@ -131,16 +133,21 @@ def on_warehouse(args) -> None:
               f"{fine / optimum:>9.5f}{error / optimum:>10.1e}{extrap / optimum:>11.5f}"
               f"{drift / optimum:>9.1e}{path.length / extrap:>11.5f}{cells:>7.1f}"
               f"{seconds:>7.1f}  {path.planner}", flush=True)
-    n = len(rows)
+    print(f"closed at 2x the cell (no extrapolation): "
+          f"{[k for k, r in enumerate(rows) if math.isnan(r[2])]}; at 4x only (no drift): "
+          f"{[k for k, r in enumerate(rows) if math.isnan(r[4]) and not math.isnan(r[2])]}; "
+          "each left out where it lacks the figure")
     for name, slack in (("extrapolated", 0), ("extrapolated - drift", 4),
                         ("extrapolated - error estimate", 3)):
-        within = sum(r[0] <= TARGET * (r[2] - (r[slack] if slack else 0.0)) for r in rows)
-        print(f"planner length <= {TARGET:g} x ({name}): {within}/{n}")
+        kept = [r for r in rows if math.isfinite(r[2] - r[slack] if slack else r[2])]
+        within = sum(r[0] <= TARGET * (r[2] - (r[slack] if slack else 0.0)) for r in kept)
+        print(f"planner length <= {TARGET:g} x ({name}): {within}/{len(kept)}")
     for name, slack in (("error estimate", 3), ("drift", 4)):
-        apart = [k for k, r in enumerate(rows) if not abs(r[1] - r[2]) <= r[slack]]
-        shorter = [k for k, r in enumerate(rows) if r[2] + r[slack] < r[1]]
-        print(f"planner optimum outside extrapolated +- {name}: {len(apart)}/{n} {apart}; the "
-              f"reference shorter than the optimum (a shorter path?): {shorter}")
+        kept = [(k, r) for k, r in enumerate(rows) if math.isfinite(r[2] - r[slack])]
+        apart = [k for k, r in kept if not abs(r[1] - r[2]) <= r[slack]]
+        shorter = [k for k, r in kept if r[2] + r[slack] < r[1]]
+        print(f"planner optimum outside extrapolated +- {name}: {len(apart)}/{len(kept)} {apart}; "
+              f"the reference shorter than the optimum (a shorter path?): {shorter}")
 
 
 def main() -> None:
