@@ -3,7 +3,7 @@
     .venv/bin/python -m bench.reference [--worlds 5] [--first-seed 0] [--footprint disc|body]
         [--cell 0.01]
     .venv/bin/python -m bench.reference --warehouse [--plans 20] [--footprint disc|body]
-        [--cell 0.01] [--seed 0]
+        [--cell 0.01] [--seed 0] [--first-plan 0]
 
 For each of bench/worlds.py's worlds the free cells are those whose centre lies outside every
 configuration-space piece (each piece's core buffered by its radius and the clearance, with
@@ -26,7 +26,9 @@ every path no longer than the planner's (the true shortest among them) lies in t
 the window drops no path that could be shorter than the planner's. Its free cells are a subset
 of the map's, so the window can only lengthen the marched distance, never shorten it; a
 marched distance below the planner's optimum is a shorter path, exactly as on the whole map.
-The slack leaves the discrete front room along the ellipse's rim.
+The slack leaves the discrete front room along the ellipse's rim. It marches at 4x the cell
+too: the drift, |extrapolation - the same extrapolation one level coarser|, shows how far the
+extrapolation itself still moves; a coarser grid that closes a passage gives no extrapolation.
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ def on_warehouse(args) -> None:
           f"{'error est':>10}{'extrap/opt':>11}{'drift':>9}{'len/extrap':>11}{'Mcells':>7}"
           f"{'fmm s':>7}  planner", flush=True)
     rows = []
-    for k, (a, b) in enumerate(pairs):
+    for k, (a, b) in enumerate(pairs[args.first_plan:], args.first_plan):
         path = plan(world, a, b)
         optimum = path.optimum_length if path.optimum_length is not None else math.nan
         within = WINDOW_SLACK * path.length
@@ -133,9 +135,10 @@ def on_warehouse(args) -> None:
               f"{fine / optimum:>9.5f}{error / optimum:>10.1e}{extrap / optimum:>11.5f}"
               f"{drift / optimum:>9.1e}{path.length / extrap:>11.5f}{cells:>7.1f}"
               f"{seconds:>7.1f}  {path.planner}", flush=True)
+    numbered = list(enumerate(rows, args.first_plan))
     print(f"closed at 2x the cell (no extrapolation): "
-          f"{[k for k, r in enumerate(rows) if math.isnan(r[2])]}; at 4x only (no drift): "
-          f"{[k for k, r in enumerate(rows) if math.isnan(r[4]) and not math.isnan(r[2])]}; "
+          f"{[k for k, r in numbered if math.isnan(r[2])]}; at 4x only (no drift): "
+          f"{[k for k, r in numbered if math.isnan(r[4]) and not math.isnan(r[2])]}; "
           "each left out where it lacks the figure")
     for name, slack in (("extrapolated", 0), ("extrapolated - drift", 4),
                         ("extrapolated - error estimate", 3)):
@@ -143,7 +146,7 @@ def on_warehouse(args) -> None:
         within = sum(r[0] <= TARGET * (r[2] - (r[slack] if slack else 0.0)) for r in kept)
         print(f"planner length <= {TARGET:g} x ({name}): {within}/{len(kept)}")
     for name, slack in (("error estimate", 3), ("drift", 4)):
-        kept = [(k, r) for k, r in enumerate(rows) if math.isfinite(r[2] - r[slack])]
+        kept = [(k, r) for k, r in numbered if math.isfinite(r[2] - r[slack])]
         apart = [k for k, r in kept if not abs(r[1] - r[2]) <= r[slack]]
         shorter = [k for k, r in kept if r[2] + r[slack] < r[1]]
         print(f"planner optimum outside extrapolated +- {name}: {len(apart)}/{len(kept)} {apart}; "
@@ -159,6 +162,8 @@ def main() -> None:
                          help="bench/warehouse.py's map and queries instead of the suite")
     options.add_argument("--plans", type=int, default=20, help="--warehouse: how many queries")
     options.add_argument("--seed", type=int, default=0, help="--warehouse: the map's seed")
+    options.add_argument("--first-plan", type=int, default=0,
+                         help="--warehouse: start at this query (the earlier ones skipped)")
     args = options.parse_args()
     if args.warehouse:
         on_warehouse(args)
