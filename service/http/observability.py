@@ -56,7 +56,8 @@ class Metrics:
         self.refusals = Counter("mecaplan_refusals", "problem+json answers by code", ["code"],
                                 registry=r)
         self.restarts = Counter("mecaplan_worker_restarts",
-                                "Workers replaced after a crash, a deadline, the CPU-time limit or dying idle",
+                                "Workers replaced after a crash, a deadline, the CPU-time "
+                                "limit or dying idle",
                                 ["reason"], registry=r)
         Gauge("mecaplan_busy_workers", "Workers serving a request",
               registry=r).set_function(busy)
