@@ -22,6 +22,7 @@ each vehicle are counted here too (header_ids), so that a replica taking over go
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 import uuid
@@ -53,7 +54,26 @@ from sqlalchemy import (
     text,
     update,
 )
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
+
+DEADLOCK_TRIES = 3
+
+
+def _deadlock_retried(method):
+    """Runs the transaction `method` again when PostgreSQL aborts it as one side of a deadlock
+    (SQLSTATE 40P01: two replicas settling the same job's row). Left raised, a runner's finish
+    left its item running until the lease ran out, and the item ran twice."""
+    @functools.wraps(method)
+    def retried(*args, **kwargs):
+        for attempt in range(DEADLOCK_TRIES):
+            try:
+                return method(*args, **kwargs)
+            except OperationalError as error:
+                if getattr(error.orig, "sqlstate", None) != "40P01" or (
+                        attempt == DEADLOCK_TRIES - 1):
+                    raise
+    return retried
+
 
 SCHEMA_VERSION = 6
 ACTIVE = ("sent", "accepted")  # a dispatch master control still drives
@@ -526,6 +546,7 @@ class Store:
                         callback_state=_pending_if_callback())).rowcount
             return _job(conn, job_id, owner), bool(cancelled)
 
+    @_deadlock_retried
     def claim(self, replica: str, limit: int, lease_s: float) -> list[Claim]:
         """Up to `limit` queued items, oldest first, leased to `replica`."""
         now = time.time()
@@ -550,6 +571,7 @@ class Store:
                     _settle(conn, row.job_id, now)
             return claimed
 
+    @_deadlock_retried
     def heartbeat(self, claim: Claim, replica: str, lease_s: float) -> bool:
         """Extends the lease; False when the item is no longer this replica's to run
         (cancelled, or re-queued after the lease ran out)."""
@@ -557,6 +579,7 @@ class Store:
             return bool(conn.execute(update(job_items).where(
                 *_held(claim, replica)).values(lease_until=time.time() + lease_s)).rowcount)
 
+    @_deadlock_retried
     def finish(self, claim: Claim, replica: str, request: str, response: dict | None,
                problem: dict | None) -> bool:
         """Records the item's plan or problem; False (and nothing recorded) when the item was
@@ -578,6 +601,7 @@ class Store:
             _settle(conn, claim.job_id, now)
             return True
 
+    @_deadlock_retried
     def release(self, replica: str, claim: Claim | None = None, ran: bool = True) -> int:
         """Hands items back to the queue: `claim`, or every item `replica` holds. An item that
         never ran (`ran=False`: the pool was full) gets its claim back: it is no attempt."""
@@ -586,6 +610,7 @@ class Store:
         with self.engine.begin() as conn:
             return self._requeue(conn, where, time.time(), 0 if ran else 1)
 
+    @_deadlock_retried
     def requeue_expired(self) -> int:
         """Items whose replica stopped renewing its lease (it died) go back to the queue."""
         now = time.time()
