@@ -132,8 +132,8 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
         request = PlanRequest.model_validate_json(job)
         return "ok", pipeline.run(request, work_budget_s, map_data)
 
-    limit = math.inf if cpu_limit_s is None else cpu_limit_s
-    armed = limit if math.isfinite(limit) else 0.0  # 0 disarms: no limit
+    armed = cpu_limit_s if cpu_limit_s is not None and math.isfinite(cpu_limit_s) else 0.0
+    # (0 disarms the timer: no limit)
     pipeline.warm_up()
     validation.attach(helper, busy, workers)
     conn.send(("ready", os.getpid()))
@@ -153,7 +153,7 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
                 signal.setitimer(signal.ITIMER_PROF, 0.0)
         except _OverCpu:
             conn.send(("over_cpu", DomainFailure(
-                "WORK_TOO_LARGE", f"stopped after {limit:g} s of worker CPU time, the limit "
+                "WORK_TOO_LARGE", f"stopped after {armed:g} s of worker CPU time, the limit "
                 f"(--work-cpu-limit), though its estimate was within the work budget",
                 "body")))
             return
