@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from service.server import ServerSettings
-from tests.support.server import free_port, raw_exchange, serve, wait_healthy
+from tests.support.server import free_port, raw_exchange, serve, wait_healthy, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = {"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5},
@@ -27,13 +27,6 @@ PLAN = {"start": {"x": 0, "y": 0}, "goal": {"x": 1.5, "y": -0.5},
 SLOW = {"start": {"x": 0, "y": 0}, "goal": {"x": 90.0, "y": 3.0}, "controllers": ["direct"],
         "validate": True}
 PROBLEM_JSON = "application/problem+json"
-
-
-def wait_until(condition, bound_s=30.0):
-    began = time.perf_counter()
-    while not condition():
-        assert time.perf_counter() - began < bound_s
-        time.sleep(0.02)
 
 
 def assert_problem(reply: httpx.Response, status: int, code: str, field: str | None = None):

@@ -12,7 +12,7 @@ import pytest
 
 from planners import paper
 from service.app import create_app
-from tests.support.server import serve
+from tests.support.server import serve, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE = {  # the README's worked example: the paper's case study with the default robot
@@ -202,10 +202,7 @@ LONG = {"start": {"x": 0, "y": 0}, "goal": {"x": 1200.0, "y": 3.0}, "controllers
 def wait_until_healthy(url, bound_s=60.0):
     """A killed worker is replaced in the background: its 504/500 is not held up by the
     replacement's warm-up, so the next request waits for that instead (beyond a 2 s deadline)."""
-    began = time.perf_counter()
-    while httpx.get(f"{url}/healthz").json()["status"] != "ok":
-        assert time.perf_counter() - began < bound_s
-        time.sleep(0.1)
+    wait_until(lambda: httpx.get(f"{url}/healthz").json()["status"] == "ok", bound_s)
 
 
 def test_overload_timeout_and_a_crashed_worker():

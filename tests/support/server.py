@@ -22,6 +22,14 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+def wait_until(condition, bound_s: float = 30.0) -> None:
+    """Until `condition()` holds; fails after `bound_s` (a bound on a hang, not a timing)."""
+    began = time.perf_counter()
+    while not condition():
+        assert time.perf_counter() - began < bound_s
+        time.sleep(0.02)
+
+
 def wait_healthy(url: str, process=None, seconds: float = 60.0) -> None:
     """Until /healthz says 200; fails if `process` (a served subprocess) exits first."""
     for _ in range(int(seconds * 10)):
