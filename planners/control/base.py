@@ -159,23 +159,19 @@ def twist_displacement(twist: np.ndarray, tau: np.ndarray) -> np.ndarray:
 
 
 def rollout(schedule: WheelSchedule, robot: Robot) -> Rollout:
-    """Integrate exactly: within an interval the body twist is constant."""
+    """Integrate exactly: within an interval the body twist is constant. All intervals at
+    once, summed in order (accumulate), as a loop over them would."""
     body = kinematics.forward(robot, schedule.speeds)
     dt = schedule.durations
     moves = twist_displacement(body, dt)
-    positions = [np.array(schedule.start, dtype=float)]
-    headings = [float(schedule.heading)]
-    velocities = []
-    for (vx, vy, wz), step, local in zip(body, dt, moves, strict=True):
-        theta = headings[-1]
-        rot = kinematics.rotation(theta)
-        velocities.append(rot @ np.array([vx, vy]))
-        positions.append(positions[-1] + rot @ local)
-        headings.append(theta + wz * step)
+    headings = np.add.accumulate(np.r_[float(schedule.heading), body[:, 2] * dt])
+    c, s = np.cos(headings[:-1]), np.sin(headings[:-1])
+    turn = np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=1)
+    steps = (turn @ moves[:, :, None])[:, :, 0]
     return Rollout(
-        positions=np.array(positions),
-        headings=np.array(headings),
-        world_velocities=np.array(velocities).reshape(-1, 2),
+        positions=np.add.accumulate(np.vstack([np.asarray(schedule.start, float)[None], steps])),
+        headings=headings,
+        world_velocities=(turn @ body[:, :2, None])[:, :, 0].reshape(-1, 2),
     )
 
 
