@@ -632,6 +632,10 @@ def test_readme_answers_are_identical(tmp_path):
     arc at other tangent points: the same 6 vertices and length (1.70053547199628 m, to the
     bit; optimum_length_m back to ...362), direct 4.650 -> 4.629 s, decomposition 6.032 ->
     5.972 s, every validation passing; all schedules and exports follow the new vertices.
+    Issue 20 made each corridor side exact to the millimetre (the widest whole millimetre
+    that keeps the clearance, the next one failing; the bisection had stopped up to 1.5 mm
+    short): 41 values changed, every one a corridor width or an allowedDeviationXY (capped by
+    the corridors beside its node), every one 1 mm wider; nothing else.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

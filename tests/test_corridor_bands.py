@@ -41,8 +41,9 @@ def staircase():
     motion = motion_of(plan, "decomposition", robot, 0.0,
                        exports.nodes_at_waypoints("decomposition"))
     kept = vda5050.kept_nodes(motion.points)
-    bands = vda5050.Bands.of([vda5050.sampled(vda5050.trajectory_of(motion.piece(a, b)))
-                              for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    curves = vda5050.trajectories([motion.piece(a, b)
+                                   for a, b in zip(kept[:-1], kept[1:], strict=True)])
+    bands = vda5050.Bands.of([vda5050.sampled(c) for c in curves])
     return build_world(crowded, robot), bands
 
 
@@ -61,3 +62,48 @@ def test_band_tests_answer_as_every_pair_would(staircase, swept):
             assert np.array_equal(got, every_pair(world, side, width))
             answers.update(got.tolist())
     assert answers == {True, False}  # both answers were met
+
+
+@pytest.mark.parametrize("swept", [False, True])
+def test_the_room_a_band_test_proves_holds(staircase, swept):
+    """Bands.test's room: a clear band stays clear that much wider, a refused one stays
+    refused that much narrower, by the test of every pair; and the tests do prove room,
+    both ways."""
+    world, bands = staircase
+    if swept:
+        world = vda5050.swept_world(world, 0.0, 0.25)
+    near = vda5050.Near.of(world)
+    rng = np.random.default_rng(1)
+    proved = set()
+    for side in (bands, bands.mirrored()):
+        for scale in (0.02, 0.2, 1.0, 3.0):
+            width = scale * rng.uniform(0.5, 1.5, side.count)
+            reach = rng.uniform(0.0, 0.1, side.count)
+            ok, room = side.test(near, width, reach=reach)
+            assert np.all(room >= 0) and np.all(room[ok] <= reach[ok])
+            wider = np.where(ok, width + room, width)
+            assert np.all(every_pair(world, side, wider)[ok])
+            narrower = width - room
+            shown = ~ok & (room > 0)
+            assert not np.any(every_pair(world, side, narrower)[shown])
+            proved.update({"wider"} if np.any(room[ok] > 0) else set())
+            proved.update({"narrower"} if np.any(shown) else set())
+    assert proved == {"wider", "narrower"}
+
+
+@pytest.mark.parametrize("swept", [False, True])
+def test_corridor_widths_are_the_widest_whole_millimetre(staircase, swept):
+    """Each side's corridor is exact: its band keeps the clearance at the width found and
+    not one step (1 mm) wider, by the test of every pair."""
+    world, bands = staircase
+    if swept:
+        world = vda5050.swept_world(world, 0.0, 0.25)
+    near = vda5050.Near.of(world)
+    clear = bands.clear(near, np.zeros(bands.count))
+    sure = bands.sure_width(world)
+    for side in (bands, bands.mirrored()):
+        width = vda5050.corridor_widths(near, side, sure, clear)
+        assert np.all(every_pair(world, side, width)[clear])
+        wider = width + vda5050.CORRIDOR_RESOLUTION_M
+        assert not np.any(every_pair(world, side, wider)[clear])
+        assert np.all(width[~clear] == 0.0) and np.any(width[clear] > 0.1)

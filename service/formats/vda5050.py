@@ -40,8 +40,8 @@ Choices the spec leaves open (docs/vda5050.md says them for integrators):
   edge's trajectory in which the reference point may be anywhere and the body still keeps the
   clearance from every obstacle and stays in bounds: the band (beside each piece of the
   trajectory the rectangle its normal sweeps, mitred wedges at its bends; one rectangle for a
-  straight edge) is tested exactly (GEOS distance to the configuration-space obstacles),
-  bisected down to CORRIDOR_RESOLUTION_M, rounded down. An edge with less than
+  straight edge) is tested exactly (GEOS distance to the configuration-space obstacles):
+  the widest whole CORRIDOR_RESOLUTION_M that keeps it, the next one failing. An edge with less than
   DEVIATION_XY_MIN_M on a side (a taut side, or both when the trajectory itself does not keep
   the clearance) gets no corridor, since no node beside it could have a positive deviation
   within it; its edgeDescription says which side has no room. Left out without a World.
@@ -86,6 +86,10 @@ END_STEP_M = 1e-7
 DEGREE = 3
 NO_CORRIDOR = "no corridor"  # how an edge's description starts when it has none
 NEAR_GRID_CELLS = 256  # Near's grid over the bounds' longer side
+FEW_PIECES = 64  # in a world of no more C-space pieces, most bands end at the bounds
+ROOM_REACH_M = 0.05  # the most room a clear test proves: asking more meets more pieces
+ROOM_ROUNDING_M = 1e-9  # the room a test proves, less what rounding its distances may cost
+SPREAD = 1 / math.cos(math.pi / 8)  # how far a band piece's points move per metre of width
 GAUSS_POINTS = 16  # per knot span: |C'| of a cubic span is smooth, this is exact to < 1 nm
 
 
@@ -132,8 +136,8 @@ class OrderRoute:
         _within_node_limit(len(motion.points))
         motion, kept = turn_nodes(motion, kept_nodes(motion.points))
         _within_node_limit(len(kept))
-        curves = [trajectory_of(motion.piece(a, b))
-                  for a, b in zip(kept[:-1], kept[1:], strict=True)]
+        curves = trajectories([motion.piece(a, b) for a, b in zip(kept[:-1], kept[1:],
+                                                                   strict=True)])
         return cls(controller, motion, kept, curves, [sampled(c) for c in curves])
 
     @cached_property
@@ -402,15 +406,36 @@ def _polyline(points: np.ndarray) -> dict:
     return _nurbs(1, np.r_[0.0, share, 1.0], points)
 
 
-def trajectory_of(piece: np.ndarray) -> dict:
-    """The NURBS of one edge's motion (see the module docstring)."""
-    chord = piece[-1] - piece[0]
-    length = np.linalg.norm(chord)
-    rel = piece - piece[0]
-    along = rel @ chord / length
-    off = np.abs(rel[:, 0] * chord[1] - rel[:, 1] * chord[0]) / length
-    if len(piece) == 2 or (np.all(off <= STRAIGHT_M) and np.all(np.diff(along) >= -STRAIGHT_M)):
-        return _nurbs(1, [0.0, 0.0, 1.0, 1.0], piece[[0, -1]])
+def trajectories(pieces: list[np.ndarray]) -> list[dict]:
+    """The NURBS of each edge's motion (see the module docstring): the straight ones, found
+    all at once, as the exact line between their ends, the others fitted."""
+    return [_nurbs(1, [0.0, 0.0, 1.0, 1.0], p[[0, -1]]) if s else _fitted(p)
+            for p, s in zip(pieces, _straight(pieces), strict=True)]
+
+
+def _straight(pieces: list[np.ndarray]) -> np.ndarray:
+    """Whether each motion is its chord: two points, or every point within STRAIGHT_M of the
+    chord and none going back along it by more."""
+    sizes = np.array([len(p) for p in pieces])
+    points = np.concatenate(pieces)
+    owner = np.repeat(np.arange(len(pieces)), sizes)
+    start = np.cumsum(sizes) - sizes
+    chord = points[start + sizes - 1] - points[start]
+    rel = points - points[start][owner]
+    with np.errstate(divide="ignore", invalid="ignore"):  # no chord: not straight
+        length = np.linalg.norm(chord, axis=1)[owner]
+        along = np.sum(rel * chord[owner], axis=1) / length
+        off = np.abs(rel[:, 0] * chord[owner, 1] - rel[:, 1] * chord[owner, 0]) / length
+    onward = np.r_[True, np.diff(along) >= -STRAIGHT_M]
+    onward[start] = True
+    out = np.ones(len(pieces), dtype=bool)
+    np.logical_and.at(out, owner, (off <= STRAIGHT_M) & onward)
+    return out | (sizes == 2)
+
+
+def _fitted(piece: np.ndarray) -> dict:
+    """A curved motion's NURBS: the fewest-span clamped cubic within the tolerance, else its
+    polyline."""
     motion = shapely.LineString(piece)
     corners = np.asarray(motion.simplify(STRAIGHT_M, preserve_topology=False).coords)
     run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
@@ -456,31 +481,45 @@ def sampled(curve: dict) -> np.ndarray:
 def corridor_widths(near: Near, bands: Bands, sure: np.ndarray, clear: np.ndarray
                     ) -> np.ndarray:
     """Per edge, the widest of `bands` (one side of every edge's track) that keeps the
-    clearance and the bounds, by bisection on exact band tests (all edges at once); `sure`
-    and `clear` are Bands.sure_width and the tracks' own test, which both sides share."""
+    clearance and the bounds, in whole CORRIDOR_RESOLUTION_M, by bisection on exact band
+    tests (all edges at once); `sure` and `clear` are Bands.sure_width and the tracks' own
+    test, which both sides share. The bracket's low end is always a width proven clear, its
+    high end one proven not to be; once it is narrower than two steps the next whole step
+    is tested itself, so the answer is exact: that step clear, the one above not. Each test's
+    distances prove room on its side of the width tested (Bands.test), so the bracket closes
+    in fewer tests than halving alone. A band out of every piece's reach at the bounds is as
+    wide as they allow, untested; in a world of few pieces, where most bands end at the
+    bounds, the first test is there."""
     world = near.world
-    lo = np.zeros(bands.count)
+    step = CORRIDOR_RESOLUTION_M
+    most = bands.bounds_limit(world)  # beyond it a band leaves the bounds
     hi = np.full(bands.count, math.dist(world.bounds_min, world.bounds_max))
-    # Widths whose answer is known without a test: up to `sure` every band is clear, beyond
-    # `most` one leaves the bounds. Skipping their tests keeps every answer as the full
-    # bisection's, and most rounds need tests of few edges only.
-    most = bands.bounds_limit(world)
-    sure = np.minimum(sure, most)
-    todo = clear.copy()
+    hi = np.where(most < hi, most + CLEAR_TOLERANCE, hi)
+    at_bounds = np.minimum(most, hi)
+    lo = np.where(clear, np.clip(sure, 0.0, hi), 0.0)
+    lo = np.where(clear & bands.out_of_reach(near, at_bounds), at_bounds, lo)
+
+    def whole(width: np.ndarray) -> np.ndarray:  # the whole steps in a width
+        return np.floor(width / step + 1e-9)
+
+    todo = clear & ((whole(lo) + 1) * step < hi)  # the next whole step is not known to fail
+    mid = at_bounds if len(world.radii) <= FEW_PIECES else (lo + hi) / 2
     while np.any(todo):
-        mid = (lo + hi) / 2
-        known = (mid <= sure) | (mid > most)
-        ok = mid <= sure
-        ok[todo & ~known] = bands.clear(near, mid, todo & ~known)[todo & ~known]
-        lo = np.where(todo & ok, mid, lo)
-        hi = np.where(todo & ~ok, mid, hi)
-        todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
-    return np.round(np.floor(lo / CORRIDOR_RESOLUTION_M + 1e-9) * CORRIDOR_RESOLUTION_M, 9)
+        reach = np.where(todo, np.minimum(hi - mid, ROOM_REACH_M), 0.0)
+        ok, room = bands.test(near, mid, todo, reach)
+        lo = np.where(todo & ok, mid + room, lo)
+        hi = np.where(todo & ~ok, np.maximum(mid - room, lo), hi)
+        mark = (whole(lo) + 1) * step
+        todo &= mark < hi
+        mid = np.where(hi - lo < 2 * step, mark, (lo + hi) / 2)
+    return np.round(whole(lo) * step, 9)
 
 
 def _distinct(track: np.ndarray) -> np.ndarray:
     """The track without repeated points, nor points inside a straight run (within 1e-12 of
     its chord, going on the same way): their band is the chord's, with fewer pieces."""
+    if len(track) == 2 and math.dist(*track) > 1e-12:
+        return track
     track = track[np.r_[True, np.linalg.norm(np.diff(track, axis=0), axis=1) > 1e-12]]
     if len(track) < 3:
         return track
@@ -551,6 +590,24 @@ class Bands:
         """The bands on the other side of the same tracks: every normal turned round."""
         return replace(self, offset=-self.offset)
 
+    def out_of_reach(self, near: Near, width: np.ndarray) -> np.ndarray:
+        """Per track, whether no piece of its band of `width` has a box that meets a C-space
+        piece's reach (so the band keeps the clearance, wherever it is in the bounds)."""
+        w = width[self.owner]
+        corners = self.base + w[:, None, None] * self.offset
+        meets = near.meets(corners.min(axis=1), corners.max(axis=1))
+        out = np.ones(self.count, dtype=bool)
+        np.logical_and.at(out, self.owner, ~meets)
+        return out
+
+    def out_of(self, pieces: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """How wide each of the band `pieces` must be to hold its point of `points` (which it
+        holds at its width): a rectangle's offset along its normal, a wedge's scale from its
+        corner (its far sides lie along its two side normals at distance 1)."""
+        rel = points - self.base[pieces, 0]
+        along = lambda k: np.sum(rel * self.offset[pieces, k], axis=1)  # noqa: E731
+        return np.where(self.segment[pieces], along(2), np.maximum(along(1), along(3)))
+
     def bounds_limit(self, world: World) -> np.ndarray:
         """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
         track itself leaves them)."""
@@ -587,44 +644,83 @@ class Bands:
     def clear(self, near: Near, width: np.ndarray, chosen: np.ndarray | None = None
               ) -> np.ndarray:
         """Per track, whether the reference point may be anywhere in its band of `width` with
+        the body keeping the clearance and the reference point in bounds (`test`'s first
+        answer, with no room asked for)."""
+        return self.test(near, width, chosen)[0]
+
+    def test(self, near: Near, width: np.ndarray, chosen: np.ndarray | None = None,
+             reach: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per track, whether the reference point may be anywhere in its band of `width` with
         the body keeping the clearance and the reference point in bounds (each piece's exact
         distance to the C-space pieces of near.world); only the `chosen` tracks are tested
-        (the others are False). A band of no width is the track itself.
+        (the others are False). A band of no width is the track itself. And per track the
+        room the distances prove (less ROOM_ROUNDING_M), up to `reach` (per track, default 0):
+        for a clear band, how much wider it surely stays clear (in bounds too); for one that
+        is not, how much narrower it surely is not (0 for what the distances do not show, as
+        a corner out of bounds).
 
-        Every answer is the exact test's: band pieces whose box meets no C-space piece's reach
-        (`near.meets`) have no piece within it; a track with a point of a C-space piece inside
-        one of its band pieces is refused by that one pair's distance (most of the wide tests
-        of a bisection), and only the tracks left get the full test."""
+        The room holds because a band piece of width w + d lies within d * SPREAD of the
+        piece of width w (a rectangle's far side moves along its normal; a wedge scales from
+        its corner, whose far vertex is 1 / cos 22.5 degrees out at most), so each distance
+        changes by at most that much.
+
+        Every answer is the exact test's: band pieces whose box, grown by the reach, meets no
+        C-space piece's reach (`near.meets`) have no piece within it; a track with a point
+        of a C-space piece inside one of its band pieces is refused by that one pair's
+        distance (most of the wide tests of a search), and only the tracks left get the full
+        test."""
         world = near.world
         chosen = np.ones(self.count, dtype=bool) if chosen is None else chosen
+        reach = np.zeros(self.count) if reach is None else reach
         w = width[self.owner]
         take = chosen[self.owner] & (self.segment | (w > 0.0))
         corners = self.base[take] + w[take, None, None] * self.offset[take]
         owner, flat = self.owner[take], w[take] == 0.0
+        spread = np.where(self.segment[take], 1.0, SPREAD)
         clear = chosen.copy()
         lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
         inside = np.all((corners >= lo) & (corners <= hi), axis=(1, 2))  # convex: corners
         np.logical_and.at(clear, owner, inside)
+        room = np.where(clear, np.minimum(reach, self.bounds_limit(world) - width), 0.0)
         if not len(world.radii) or not len(corners):
-            return clear
-        keep = clear[owner] & near.meets(corners.min(axis=1), corners.max(axis=1))
-        corners, owner, flat = corners[keep], owner[keep], flat[keep]
+            return clear, np.maximum(room - ROOM_ROUNDING_M, 0.0)
+        grow = reach[owner, None] * spread[:, None]
+        keep = clear[owner] & near.meets(corners.min(axis=1) - grow, corners.max(axis=1) + grow)
+        corners, owner, flat, spread = corners[keep], owner[keep], flat[keep], spread[keep]
+        index = np.flatnonzero(take)[keep]  # each shape's band piece
         shapes = np.empty(len(corners), dtype=object)
         shapes[~flat] = shapely.polygons(corners[~flat])
         shapes[flat] = shapely.linestrings(corners[flat][:, :2])
         limit = world.clearance - CLEAR_TOLERANCE
+        # A C-space piece's point inside a band piece is at distance 0 from that piece: the
+        # band fails by the piece's radius and the clearance. So does every band wider than
+        # where the point lies out in its piece, less that much over the spread.
         which, piece = near.points.query(shapes, predicate="intersects")
-        tracks, first = np.unique(owner[which], return_index=True)
-        which, piece = which[first], piece[first]
-        gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
-        clear[tracks[gaps < limit]] = False
+        hit = -world.radii[piece] < limit
+        which, piece = which[hit], piece[hit]
+        band = index[which]
+        out = self.out_of(band, near.anchors[piece])
+        fails_above = np.full(self.count, np.inf)
+        np.minimum.at(fails_above, owner[which],
+                      out - (limit + world.radii[piece]) / spread[which])
+        refused = np.isfinite(fails_above)
+        clear &= ~refused
+        room[refused] = np.maximum(width[refused] - fails_above[refused], 0.0)
         rest = clear[owner]
-        shapes, owner = shapes[rest], owner[rest]
-        which, piece = world.tree.query(shapes, predicate="dwithin",
-                                        distance=limit + world.max_radius)
+        shapes, owner, spread, corners = shapes[rest], owner[rest], spread[rest], corners[rest]
+        # the pieces whose box is within the reach of each band piece's box: the distance is
+        # measured anyway, so a box query (no GEOS predicate) is all the tree needs to do
+        grow = (limit + world.max_radius + reach[owner] * spread)[:, None]
+        low, high = corners.min(axis=1) - grow, corners.max(axis=1) + grow
+        which, piece = world.tree.query(shapely.box(low[:, 0], low[:, 1], high[:, 0], high[:, 1]))
         gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
-        np.logical_and.at(clear, owner[which], gaps >= limit)
-        return clear
+        entered, mine = clear.copy(), owner[which]
+        np.logical_and.at(clear, mine, gaps >= limit)
+        proven = (gaps - limit) / spread[which]
+        np.minimum.at(room, mine, proven)  # a clear band: the least any pair proves
+        room[entered & ~clear] = 0.0  # a band refused here: the most any failing pair proves
+        np.maximum.at(room, mine[proven < 0], -proven[proven < 0])
+        return clear, np.maximum(room - ROOM_ROUNDING_M, 0.0)
 
 
 @dataclass(frozen=True)
@@ -639,6 +735,7 @@ class Near:
     cell: float
     table: np.ndarray  # (rows + 1, columns + 1) counts of marked cells
     points: shapely.STRtree
+    anchors: np.ndarray  # (pieces, 2): the point of each piece in `points`
 
     @classmethod
     def of(cls, world: World) -> Near:
@@ -647,8 +744,9 @@ class Near:
         shape = np.ceil((np.asarray(world.bounds_max) - origin) / cell).astype(int) + 1
         grow = np.maximum(world.clearance - CLEAR_TOLERANCE + world.radii, 0.0) + 1e-9
         box = shapely.bounds(world.cores).reshape(-1, 4)
+        anchors = shapely.point_on_surface(world.cores)
         near = cls(world, origin, cell, np.zeros(shape + 1, dtype=np.int64),
-                   shapely.STRtree(shapely.point_on_surface(world.cores)))
+                   shapely.STRtree(anchors), shapely.get_coordinates(anchors))
         low, high = (near._cells(box[:, :2] - grow[:, None], shape),
                      near._cells(box[:, 2:] + grow[:, None], shape))
         marks = np.zeros(shape + 1, dtype=np.int64)
