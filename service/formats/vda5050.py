@@ -438,6 +438,8 @@ def _fitted(piece: np.ndarray) -> dict:
     polyline."""
     motion = shapely.LineString(piece)
     corners = np.asarray(motion.simplify(STRAIGHT_M, preserve_topology=False).coords)
+    if 1 + DEGREE >= len(corners):  # no cubic has fewer control points than its corners
+        return _polyline(corners)
     run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
     u = np.linspace(0.0, 1.0, max(8 * len(piece), 64))  # evenly along it, as the fit needs
     xy = np.stack([np.interp(u * run[-1], run, piece[:, k]) for k in (0, 1)], axis=1)
