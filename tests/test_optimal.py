@@ -1,13 +1,16 @@
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
 
+from bench.worlds import random_world
 from planners.control import base as schedule
 from planners.control.direct import DirectController
 from planners.control.metrics import measure
-from planners.control.optimal import OptimalController, _leg_rows, corridor
+from planners.control.optimal import EXACT_IPOPT, OptimalController, _leg_rows, corridor
 from planners.geometry.footprint import Footprint
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, Rectangle, World
@@ -147,3 +150,19 @@ def test_a_leg_that_crosses_between_two_obstacles_is_split_and_still_blended():
     metrics = measure(sched, robot, path, world)
     assert metrics.keeps_clearance
     assert np.allclose(metrics.end_point, path.points[-1], atol=1e-5)
+
+
+def test_a_taut_path_keeps_its_optimum_though_ipopt_relaxes_its_bounds():
+    """Bench suite world 109 on its frozen polyline (taut: corners on the rows): IPOPT's
+    answer came back 1e-8 m inside the clearance and the optimum was refused for direct's.
+    Solved once more without bound relaxation it keeps the exact clearance and beats direct."""
+    frozen = json.loads((Path(__file__).parents[1] / "bench" / "frozen"
+                         / "optimal_polylines.json").read_text())
+    world = random_world(np.random.default_rng(109), ROBOT.outline)
+    path = Polyline(np.array(frozen["suite:109"]["points"]))
+    sched, stats = OptimalController().run(path, ROBOT, 0.0, world)
+    assert not stats.fallback, stats.reason
+    assert stats.solver == EXACT_IPOPT
+    assert stats.duration_s < stats.direct_duration_s
+    clearance = measure(sched, ROBOT, path, world).min_clearance_m
+    assert clearance >= world.clearance - 1e-9

@@ -36,9 +36,11 @@ world, robot and limits are parameters. It is warm-started from the direct contr
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
 solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; a
 held NLP of LONG_INTERVALS or more, where fatrop rarely converges, by IPOPT first; the turning
-NLP by IPOPT alone, TURNING_CHAIN). It falls back to direct's motion, flagged with the
-reason, whenever the held solve fails, its result is slower, or the returned motion does not
-keep the clearance (checked exactly on its rollout; turning, by its certified bound).
+NLP by IPOPT alone, TURNING_CHAIN). A held motion that misses the clearance by no more than
+IPOPT's bound relaxation is solved once more from itself with none (EXACT_IPOPT). It falls back
+to direct's motion, flagged with the reason, whenever the held solve fails, its result is
+slower, or the returned motion does not keep the clearance (checked exactly on its rollout;
+turning, by its certified bound).
 """
 
 from __future__ import annotations
@@ -110,6 +112,13 @@ LONG_CHAIN = ("ipopt", "fatrop")
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
 # far fewer IPOPT iterations (and more solves that converge) than the guess at the limits
 IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
+# IPOPT relaxes every bound by 1e-8 by default, so a held motion along a taut path (its corners
+# on rows no margin may raise, _shrunk) can come back up to ~1e-8 m inside the clearance: such a
+# motion, short by at most TAUT_SHORT_M, is solved once more from itself with no relaxation
+# (EXACT_IPOPT). Unrelaxed from the start it converged less (suite seed 3 failed) and slower.
+EXACT_IPOPT = "ipopt-exact"
+EXACT_OPTIONS = {"bound_relax_factor": 0.0}
+TAUT_SHORT_M = 1e-6
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
@@ -451,16 +460,17 @@ def build(shape: Shape) -> Nlp:
     nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*g),
            "p": ca.vertcat(start, goal, ca.vec(normals), offsets, ca.vec(turns), reach,
                            ca.vec(speed_map), ca.vec(accel_map))}
-    if shape.solver == "ipopt":
+    exact = EXACT_OPTIONS if shape.solver == EXACT_IPOPT else {}
+    if shape.solver in ("ipopt", EXACT_IPOPT):
         options = {"print_time": False, "error_on_fail": False,
                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": shape.max_iter,
-                             **IPOPT_OPTIONS}}
+                             **IPOPT_OPTIONS, **exact}}
     else:
         options = {"print_time": False, "error_on_fail": False, "structure_detection": "auto",
                    "equality": [lo == hi for lo, hi in zip(lbg, ubg, strict=True)],
                    "expand": True,
                    "fatrop": {"print_level": 0, "max_iter": shape.max_iter, **FATROP_OPTIONS}}
-    solver = ca.nlpsol("optimal", shape.solver, nlp, options)
+    solver = ca.nlpsol("optimal", "ipopt" if exact else shape.solver, nlp, options)
     return Nlp(solver, np.array(lbg), np.array(ubg), 1000.0 * (time.perf_counter() - began))
 
 
@@ -770,29 +780,45 @@ class OptimalController:
         if self.solver == DEFAULT_SOLVER:
             chain = TURNING_CHAIN if free else LONG_CHAIN if sum(counts) >= LONG_INTERVALS else (
                 chain)
-        for name in chain:  # the next only when the one before failed
-            limit = self.max_iter if name == "ipopt" else min(self.max_iter, FATROP_MAX_ITER)
+
+        def run(name: str, x0: np.ndarray) -> tuple[dict, np.ndarray]:
+            nonlocal solve_ms, built
+            limit = self.max_iter if name != "fatrop" else min(self.max_iter, FATROP_MAX_ITER)
             limit *= TURNING_ITER_FACTOR if free else 1
             misses = build.cache_info().misses
             nlp = build(Shape(free, counts, lanes.widths, name, limit, final_free))
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
             began = time.perf_counter()
             try:
-                result = nlp.solver(x0=guess, p=params, lbg=nlp.lbg, ubg=nlp.ubg, lbx=lbx,
+                result = nlp.solver(x0=x0, p=params, lbg=nlp.lbg, ubg=nlp.ubg, lbx=lbx,
                                     ubx=ubx)
-                info, solution = nlp.solver.stats(), np.array(result["x"]).ravel()
+                out = nlp.solver.stats(), np.array(result["x"]).ravel()
             except RuntimeError as error:  # a solver that throws is one that failed
-                info, solution = {"return_status": str(error).splitlines()[-1]}, guess
+                out = {"return_status": str(error).splitlines()[-1]}, x0
             solve_ms += 1000.0 * (time.perf_counter() - began)
-            if info.get("success", False) and np.all(np.isfinite(solution)):
+            return out
+
+        def solved(info: dict, solution: np.ndarray) -> bool:
+            return info.get("success", False) and bool(np.all(np.isfinite(solution)))
+
+        for name in chain:  # the next only when the one before failed
+            info, solution = run(name, guess)
+            if solved(info, solution):
                 break
         motion = clearance = None
-        if not info.get("success", False) or not np.all(np.isfinite(solution)):
+        if not solved(info, solution):
             reason, solution = f"solver: {info.get('return_status', 'failed')}", None
         else:
             build_schedule = _free_schedule if free else _held_schedule
             motion = build_schedule(solution, robot, heading, path.points[0])
             reason, clearance = self._check(motion, robot, path, world, direct_s, free)
+            if reason and not free and clearance is not None and (
+                    clearance >= world.clearance - TAUT_SHORT_M):
+                exact_info, exact = run(EXACT_IPOPT, solution)
+                if solved(exact_info, exact):
+                    name, info, solution = EXACT_IPOPT, exact_info, exact
+                    motion = build_schedule(solution, robot, heading, path.points[0])
+                    reason, clearance = self._check(motion, robot, path, world, direct_s, free)
         return Attempt(motion, reason, clearance, solution, name, info.get("iter_count"),
                        str(info.get("return_status", "")), solve_ms, built, sum(counts),
                        len(counts), guess_name)
