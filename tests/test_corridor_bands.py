@@ -47,12 +47,18 @@ def staircase():
     return build_world(crowded, robot), bands
 
 
-@pytest.mark.parametrize("swept", [False, True])
-def test_band_tests_answer_as_every_pair_would(staircase, swept):
+@pytest.fixture(params=[False, True], ids=["held", "swept"])
+def held_or_swept(staircase, request):
+    """(world, bands, Near): the staircase's World for the held body, or for the body swept
+    over a quarter radian."""
     world, bands = staircase
-    if swept:
+    if request.param:
         world = vda5050.swept_world(world, 0.0, 0.25)
-    near = vda5050.Near.of(world)
+    return world, bands, vda5050.Near.of(world)
+
+
+def test_band_tests_answer_as_every_pair_would(held_or_swept):
+    world, bands, near = held_or_swept
     rng = np.random.default_rng(0)
     answers = set()
     for side in (bands, bands.mirrored()):
@@ -64,15 +70,11 @@ def test_band_tests_answer_as_every_pair_would(staircase, swept):
     assert answers == {True, False}  # both answers were met
 
 
-@pytest.mark.parametrize("swept", [False, True])
-def test_the_room_a_band_test_proves_holds(staircase, swept):
+def test_the_room_a_band_test_proves_holds(held_or_swept):
     """Bands.test's room: a clear band stays clear that much wider, a refused one stays
     refused that much narrower, by the test of every pair; and the tests do prove room,
     both ways."""
-    world, bands = staircase
-    if swept:
-        world = vda5050.swept_world(world, 0.0, 0.25)
-    near = vda5050.Near.of(world)
+    world, bands, near = held_or_swept
     rng = np.random.default_rng(1)
     proved = set()
     for side in (bands, bands.mirrored()):
@@ -91,14 +93,10 @@ def test_the_room_a_band_test_proves_holds(staircase, swept):
     assert proved == {"wider", "narrower"}
 
 
-@pytest.mark.parametrize("swept", [False, True])
-def test_corridor_widths_are_the_widest_whole_millimetre(staircase, swept):
+def test_corridor_widths_are_the_widest_whole_millimetre(held_or_swept):
     """Each side's corridor is exact: its band keeps the clearance at the width found and
     not one step (1 mm) wider, by the test of every pair."""
-    world, bands = staircase
-    if swept:
-        world = vda5050.swept_world(world, 0.0, 0.25)
-    near = vda5050.Near.of(world)
+    world, bands, near = held_or_swept
     clear = bands.clear(near, np.zeros(bands.count))
     sure = bands.sure_width(world)
     for side in (bands, bands.mirrored()):
