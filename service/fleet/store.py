@@ -61,8 +61,9 @@ DEADLOCK_TRIES = 3
 
 def _deadlock_retried(method):
     """Runs the transaction `method` again when PostgreSQL aborts it as one side of a deadlock
-    (SQLSTATE 40P01: two replicas settling the same job's row). Left raised, a runner's finish
-    left its item running until the lease ran out, and the item ran twice."""
+    (SQLSTATE 40P01). Left raised, a runner's finish left its item running until the lease ran
+    out, and the item ran twice. The job rows are locked in one order (_settle_all) and items
+    before jobs everywhere, so none should arise; this stays as the last line of defence."""
     @functools.wraps(method)
     def retried(*args, **kwargs):
         for attempt in range(DEADLOCK_TRIES):
@@ -568,7 +569,7 @@ class Store:
                     owner = conn.scalar(select(jobs.c.owner).where(jobs.c.id == row.job_id))
                     claimed.append(Claim(row.job_id, row.idx, row.request, owner,
                                          row.attempts + 1))
-                    _settle(conn, row.job_id, now)
+            _settle_all(conn, {c.job_id for c in claimed}, now)
             return claimed
 
     @_deadlock_retried
@@ -646,8 +647,7 @@ class Store:
                 job_items.c.status == "running").values(
                 status="queued", lease_owner=None, lease_until=None,
                 attempts=job_items.c.attempts - refund))
-        for job_id in {row.job_id for row in rows}:
-            _settle(conn, job_id, now)
+        _settle_all(conn, {row.job_id for row in rows}, now)
         return len(rows)
 
     def purge_expired(self) -> None:
@@ -751,6 +751,14 @@ def _put_plan(conn: Connection, owner: str, request: str, response: dict,
 def _held(claim: Claim, replica: str) -> tuple:
     return (job_items.c.job_id == claim.job_id, job_items.c.idx == claim.index,
             job_items.c.status == "running", job_items.c.lease_owner == replica)
+
+
+def _settle_all(conn: Connection, job_ids: set[str], now: float) -> None:
+    """_settle for several jobs, their rows locked in one order (by id) in every transaction:
+    a claim and a re-queue that each hold some jobs' rows and wait for another's would
+    deadlock (a set's own order differs from process to process)."""
+    for job_id in sorted(job_ids):
+        _settle(conn, job_id, now)
 
 
 def _settle(conn: Connection, job_id: str, now: float) -> str:
