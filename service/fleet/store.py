@@ -62,8 +62,10 @@ DEADLOCK_TRIES = 3
 def _deadlock_retried(method):
     """Runs the transaction `method` again when PostgreSQL aborts it as one side of a deadlock
     (SQLSTATE 40P01). Left raised, a runner's finish left its item running until the lease ran
-    out, and the item ran twice. The job rows are locked in one order (_settle_all) and items
-    before jobs everywhere, so none should arise; this stays as the last line of defence."""
+    out, and the item ran twice. The deadlock seen (two finishes of one job's items, each
+    holding a KEY SHARE lock on the job's row from a foreign-key check) is gone (`finish`
+    updates its item once), the job rows are locked in one order (_settle_all) and items before
+    jobs everywhere; this stays as the last line of defence."""
     @functools.wraps(method)
     def retried(*args, **kwargs):
         for attempt in range(DEADLOCK_TRIES):
@@ -587,18 +589,20 @@ class Store:
         cancelled or taken over meanwhile."""
         now = time.time()
         with self.engine.begin() as conn:
-            held = conn.execute(update(job_items).where(*_held(claim, replica)).values(
-                status="succeeded" if problem is None else "failed",
-                problem=None if problem is None else json.dumps(problem),
-                lease_until=None)).rowcount
-            if not held:
+            held = conn.execute(select(job_items.c.idx).where(*_held(claim, replica))
+                                .with_for_update()).first()
+            if held is None:
                 return False
             owner = conn.scalar(select(jobs.c.owner).where(jobs.c.id == claim.job_id))
-            if response is not None:
-                plan_id = _put_plan(conn, owner, request, response, self.retention_s)
-                conn.execute(update(job_items).where(
-                    job_items.c.job_id == claim.job_id, job_items.c.idx == claim.index)
-                    .values(plan_id=plan_id))
+            # One UPDATE of the item: PostgreSQL checks the foreign key of a row this
+            # transaction already updated, which takes a KEY SHARE lock on the job's row, and
+            # two replicas finishing items of one job then each wait in _settle for the other.
+            conn.execute(update(job_items).where(*_held(claim, replica)).values(
+                status="succeeded" if problem is None else "failed",
+                problem=None if problem is None else json.dumps(problem),
+                lease_until=None,
+                plan_id=None if response is None else _put_plan(
+                    conn, owner, request, response, self.retention_s)))
             _settle(conn, claim.job_id, now)
             return True
 
