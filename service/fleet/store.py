@@ -594,15 +594,15 @@ class Store:
             if held is None:
                 return False
             owner = conn.scalar(select(jobs.c.owner).where(jobs.c.id == claim.job_id))
+            plan_id = None if response is None else _put_plan(conn, owner, request, response,
+                                                              self.retention_s)
             # One UPDATE of the item: PostgreSQL checks the foreign key of a row this
             # transaction already updated, which takes a KEY SHARE lock on the job's row, and
             # two replicas finishing items of one job then each wait in _settle for the other.
             conn.execute(update(job_items).where(*_held(claim, replica)).values(
                 status="succeeded" if problem is None else "failed",
                 problem=None if problem is None else json.dumps(problem),
-                lease_until=None,
-                plan_id=None if response is None else _put_plan(
-                    conn, owner, request, response, self.retention_s)))
+                lease_until=None, plan_id=plan_id))
             _settle(conn, claim.job_id, now)
             return True
 

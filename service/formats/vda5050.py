@@ -41,10 +41,11 @@ Choices the spec leaves open (docs/vda5050.md says them for integrators):
   clearance from every obstacle and stays in bounds: the band (beside each piece of the
   trajectory the rectangle its normal sweeps, mitred wedges at its bends; one rectangle for a
   straight edge) is tested exactly (GEOS distance to the configuration-space obstacles):
-  the widest whole CORRIDOR_RESOLUTION_M that keeps it, the next one failing. An edge with less than
-  DEVIATION_XY_MIN_M on a side (a taut side, or both when the trajectory itself does not keep
-  the clearance) gets no corridor, since no node beside it could have a positive deviation
-  within it; its edgeDescription says which side has no room. Left out without a World.
+  the widest whole CORRIDOR_RESOLUTION_M that keeps it, the next one failing. An edge with
+  less than DEVIATION_XY_MIN_M on a side (a taut side, or both when the trajectory itself does
+  not keep the clearance) gets no corridor, since no node beside it could have a positive
+  deviation within it; its edgeDescription says which side has no room. Left out without a
+  World.
 - length is the arc length of the edge's own NURBS (Gauss-Legendre per knot span).
 - headerId: an export is not sent on a topic, so there is nothing to count; it is the
   orderUpdateId unless the caller gives one (the updates of one order rise with it).
@@ -606,9 +607,8 @@ class Bands:
         """How wide each of the band `pieces` must be to hold its point of `points` (which it
         holds at its width): a rectangle's offset along its normal, a wedge's scale from its
         corner (its far sides lie along its two side normals at distance 1)."""
-        rel = points - self.base[pieces, 0]
-        along = lambda k: np.sum(rel * self.offset[pieces, k], axis=1)  # noqa: E731
-        return np.where(self.segment[pieces], along(2), np.maximum(along(1), along(3)))
+        along = np.sum((points - self.base[pieces, 0])[:, None, :] * self.offset[pieces], axis=2)
+        return np.where(self.segment[pieces], along[:, 2], np.maximum(along[:, 1], along[:, 3]))
 
     def bounds_limit(self, world: World) -> np.ndarray:
         """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
@@ -667,10 +667,10 @@ class Bands:
         changes by at most that much.
 
         Every answer is the exact test's: band pieces whose box, grown by the reach, meets no
-        C-space piece's reach (`near.meets`) have no piece within it; a track with a point
-        of a C-space piece inside one of its band pieces is refused by that one pair's
-        distance (most of the wide tests of a search), and only the tracks left get the full
-        test."""
+        C-space piece's reach (`near.meets`) have no piece within it; a track with a C-space
+        piece's point (Near.anchors) inside one of its band pieces is refused by that point,
+        at distance 0 from its piece (most of the wide tests of a search), and only the tracks
+        left get the full test."""
         world = near.world
         chosen = np.ones(self.count, dtype=bool) if chosen is None else chosen
         reach = np.zeros(self.count) if reach is None else reach
