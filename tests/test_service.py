@@ -239,18 +239,23 @@ def test_work_over_the_cpu_limit_is_stopped_and_its_worker_replaced():
     """The budget's estimate is a machine's seconds; the CPU-time limit holds on any machine:
     a request that uses more is WORK_TOO_LARGE, saying so, and its worker, which may
     hold half-written caches, is replaced. 0.05 s is far below the README example's three
-    validated schedules on any machine."""
+    validated schedules on any machine. The `optimal` motion alone spends most of its time in
+    IPOPT, which catches the limit's signal and reports a failed solve (the controller would
+    fall back and answer 200): it is stopped all the same."""
     with serve(workers=1, work_cpu_limit_s=0.05) as (small, app):
         before = httpx.get(f"{small}/healthz").json()["restarts"]
-        reply = post(small, CASE)
-        assert reply.status_code == 422, reply.text
-        body = reply.json()
-        assert body["code"] == "WORK_TOO_LARGE" and body["errors"][0]["field"] == "body"
-        assert "0.05 s of worker CPU time" in body["detail"]
-        wait_until_healthy(small)
-        assert httpx.get(f"{small}/healthz").json()["restarts"] == before + 1
-        assert 'mecaplan_worker_restarts_total{reason="cpu_limit"} 1.0' in httpx.get(
-            f"{small}/metrics").text
+        for count, body in enumerate(
+                [CASE, {**CASE, "controllers": ["optimal"], "validate": False}], start=1):
+            reply = post(small, body)
+            assert reply.status_code == 422, reply.text[:2000]
+            problem = reply.json()
+            assert problem["code"] == "WORK_TOO_LARGE"
+            assert problem["errors"][0]["field"] == "body"
+            assert "0.05 s of worker CPU time" in problem["detail"]
+            wait_until_healthy(small)
+            assert httpx.get(f"{small}/healthz").json()["restarts"] == before + count
+            assert f'mecaplan_worker_restarts_total{{reason="cpu_limit"}} {count}.0' in (
+                httpx.get(f"{small}/metrics").text)
 
 
 def test_openapi_document_matches_the_app():

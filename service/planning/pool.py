@@ -33,6 +33,7 @@ import math
 import multiprocessing
 import os
 import signal
+import threading
 import traceback
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -67,7 +68,14 @@ class _OverCpu(BaseException):
     Exception, so that no `except Exception` on the way swallows it."""
 
 
+_CPU_SPENT = threading.Event()  # set with the raise: native code may swallow the exception
+
+
 def _over_cpu(signum, frame) -> None:
+    """CasADi checks for signals during a solve and turns this raise into a failed solve
+    (`NonIpopt_Exception_Thrown`), which a controller answers with its fallback; the event
+    outlives that, so the job is stopped all the same (pool.py `_serve`)."""
+    _CPU_SPENT.set()
     raise _OverCpu()
 
 
@@ -147,10 +155,13 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             continue
         try:
             try:
+                _CPU_SPENT.clear()
                 signal.setitimer(signal.ITIMER_PROF, armed)
                 reply = answer(kind, job, stored)
             finally:
                 signal.setitimer(signal.ITIMER_PROF, 0.0)
+                if _CPU_SPENT.is_set():  # the raise was swallowed or turned into another error
+                    raise _OverCpu()
         except _OverCpu:
             conn.send(("over_cpu", DomainFailure(
                 "WORK_TOO_LARGE", f"stopped after {armed:g} s of worker CPU time, the limit "
