@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -92,6 +92,7 @@ ROOM_REACH_M = 0.05  # the most room a clear test proves: asking more meets more
 ROOM_ROUNDING_M = 1e-9  # the room a test proves, less what rounding its distances may cost
 SPREAD = 1 / math.cos(math.pi / 8)  # how far a band piece's points move per metre of width
 GAUSS_POINTS = 16  # per knot span: |C'| of a cubic span is smooth, this is exact to < 1 nm
+_GAUSS = np.polynomial.legendre.leggauss(GAUSS_POINTS)
 
 
 def order_from_plan(plan: dict, controller: str, *, robot: Robot, heading: float | None = None,
@@ -388,7 +389,7 @@ def arc_length(curve: dict) -> float:
         return float(np.sum(np.linalg.norm(np.diff(control, axis=0), axis=1)))
     knots = np.asarray(curve["knotVector"])
     speed = BSpline(knots, control, curve["degree"]).derivative()
-    x, w = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    x, w = _GAUSS
     breaks = np.unique(knots)
     lo, hi = breaks[:-1, None], breaks[1:, None]
     u = (lo + hi) / 2 + (hi - lo) / 2 * x
@@ -409,9 +410,22 @@ def _polyline(points: np.ndarray) -> dict:
 
 def trajectories(pieces: list[np.ndarray]) -> list[dict]:
     """The NURBS of each edge's motion (see the module docstring): the straight ones, found
-    all at once, as the exact line between their ends, the others fitted."""
-    return [_nurbs(1, [0.0, 0.0, 1.0, 1.0], p[[0, -1]]) if s else _fitted(p)
-            for p, s in zip(pieces, _straight(pieces), strict=True)]
+    all at once, as the exact line between their ends, the others fitted, their corners
+    (the motion simplified to STRAIGHT_M) found all at once too."""
+    straight = _straight(pieces)
+    out = [_nurbs(1, [0.0, 0.0, 1.0, 1.0], p[[0, -1]]) if s else None
+           for p, s in zip(pieces, straight, strict=True)]
+    bent = np.flatnonzero(~straight)
+    if len(bent):
+        sizes = [len(pieces[i]) for i in bent]
+        motions = shapely.linestrings(np.concatenate([pieces[i] for i in bent]),
+                                      indices=np.repeat(np.arange(len(bent)), sizes))
+        points, which = shapely.get_coordinates(
+            shapely.simplify(motions, STRAIGHT_M, preserve_topology=False), return_index=True)
+        corners = np.split(points, np.cumsum(np.bincount(which, minlength=len(bent)))[:-1])
+        for i, motion, its_corners in zip(bent, motions, corners, strict=True):
+            out[i] = _fitted(pieces[i], motion, its_corners)
+    return out
 
 
 def _straight(pieces: list[np.ndarray]) -> np.ndarray:
@@ -434,11 +448,9 @@ def _straight(pieces: list[np.ndarray]) -> np.ndarray:
     return out | (sizes == 2)
 
 
-def _fitted(piece: np.ndarray) -> dict:
-    """A curved motion's NURBS: the fewest-span clamped cubic within the tolerance, else its
-    polyline."""
-    motion = shapely.LineString(piece)
-    corners = np.asarray(motion.simplify(STRAIGHT_M, preserve_topology=False).coords)
+def _fitted(piece: np.ndarray, motion: shapely.LineString, corners: np.ndarray) -> dict:
+    """A curved motion's NURBS (`motion` its line, `corners` that simplified): the
+    fewest-span clamped cubic within the tolerance, else its polyline."""
     if 1 + DEGREE >= len(corners):  # no cubic has fewer control points than its corners
         return _polyline(corners)
     run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(piece, axis=0), axis=1))]
@@ -518,19 +530,23 @@ def corridor_widths(near: Near, bands: Bands, sure: np.ndarray, clear: np.ndarra
     return np.round(whole(lo) * step, 9)
 
 
-def _distinct(track: np.ndarray) -> np.ndarray:
-    """The track without repeated points, nor points inside a straight run (within 1e-12 of
-    its chord, going on the same way): their band is the chord's, with fewer pieces."""
-    if len(track) == 2 and math.dist(*track) > 1e-12:
-        return track
-    track = track[np.r_[True, np.linalg.norm(np.diff(track, axis=0), axis=1) > 1e-12]]
-    if len(track) < 3:
-        return track
-    before, after = track[1:-1] - track[:-2], track[2:] - track[1:-1]
+def _distinct(tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The tracks' points, concatenated, without repeated points nor points inside a
+    straight run (within 1e-12 of its chord, going on the same way): their band is the
+    chord's, with fewer pieces. And how many points each track keeps."""
+    sizes = np.array([len(t) for t in tracks])
+    points = np.concatenate(tracks)
+    owner = np.repeat(np.arange(len(tracks)), sizes)
+    keep = np.r_[True, np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-12]
+    keep[np.cumsum(sizes) - sizes] = True  # each track's first point
+    points, owner = points[keep], owner[keep]
+    before, after = points[1:-1] - points[:-2], points[2:] - points[1:-1]
     cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
-    straight = (np.abs(cross) <= 1e-12 * np.linalg.norm(before, axis=1)
-                * np.linalg.norm(after, axis=1)) & (np.sum(before * after, axis=1) > 0)
-    return track[np.r_[True, ~straight, True]]
+    straight = ((owner[:-2] == owner[1:-1]) & (owner[2:] == owner[1:-1])
+                & (np.abs(cross) <= 1e-12 * np.linalg.norm(before, axis=1)
+                   * np.linalg.norm(after, axis=1)) & (np.sum(before * after, axis=1) > 0))
+    keep = np.r_[True, ~straight, True] if len(points) > 2 else np.ones(len(points), bool)
+    return points[keep], np.bincount(owner[keep], minlength=len(tracks))
 
 
 @dataclass(frozen=True)
@@ -546,13 +562,13 @@ class Bands:
     owner: np.ndarray  # the track of each piece
     segment: np.ndarray  # whether the piece is a segment's rectangle (else a bend's wedge)
     count: int
+    # sure_width per World (both sides share it): the budget's estimate asks first
+    sure: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, tracks: list[np.ndarray]) -> Bands:
         """The bands left of each track's travel direction (`mirrored` gives the right)."""
-        tracks = [_distinct(t) for t in tracks]
-        sizes = np.array([len(t) for t in tracks])
-        points = np.concatenate(tracks)
+        points, sizes = _distinct(tracks)
         steps = np.ones(len(points), dtype=bool)
         steps[np.cumsum(sizes) - 1] = False  # no step from a track's last point
         index = np.flatnonzero(steps)
@@ -632,6 +648,12 @@ class Bands:
         w / cos 22.5 degrees) from the track, and the body only translates, so its clearance
         drops by at most that much from the track's own. -inf where the track itself does not
         keep the clearance."""
+        known = self.sure.get(id(world))
+        if known is None or known[0] is not world:
+            known = self.sure[id(world)] = (world, self._sure_width(world))
+        return known[1]
+
+    def _sure_width(self, world: World) -> np.ndarray:
         if not len(world.radii):
             return np.full(self.count, np.inf)
         rect = self.segment
