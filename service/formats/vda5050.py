@@ -549,6 +549,14 @@ def _distinct(tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return points[keep], np.bincount(owner[keep], minlength=len(tracks))
 
 
+def _kept(memo: dict, world: World, measure) -> np.ndarray:
+    """measure(world), kept in `memo` for this World (held there, so its id stays its own)."""
+    known = memo.get(id(world))
+    if known is None or known[0] is not world:
+        known = memo[id(world)] = (world, measure(world))
+    return known[1]
+
+
 @dataclass(frozen=True)
 class Bands:
     """The bands beside many tracks as convex quadrilaterals `base + width * offset` (P, 4, 2)
@@ -562,8 +570,10 @@ class Bands:
     owner: np.ndarray  # the track of each piece
     segment: np.ndarray  # whether the piece is a segment's rectangle (else a bend's wedge)
     count: int
-    # sure_width per World (both sides share it): the budget's estimate asks first
+    # per World: sure_width (both sides share it: the budget's estimate asks first) and
+    # bounds_limit (this side's, asked by every test)
     sure: dict = field(default_factory=dict, compare=False, repr=False)
+    limits: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, tracks: list[np.ndarray]) -> Bands:
@@ -607,7 +617,7 @@ class Bands:
 
     def mirrored(self) -> Bands:
         """The bands on the other side of the same tracks: every normal turned round."""
-        return replace(self, offset=-self.offset)
+        return replace(self, offset=-self.offset, limits={})
 
     def out_of_reach(self, near: Near, width: np.ndarray) -> np.ndarray:
         """Per track, whether no piece of its band of `width` has a box that meets a C-space
@@ -629,6 +639,9 @@ class Bands:
     def bounds_limit(self, world: World) -> np.ndarray:
         """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
         track itself leaves them)."""
+        return _kept(self.limits, world, self._bounds_limit)
+
+    def _bounds_limit(self, world: World) -> np.ndarray:
         limits = []
         for axis, (low, high) in enumerate(zip(world.bounds_min, world.bounds_max,
                                                strict=True)):
@@ -648,10 +661,7 @@ class Bands:
         w / cos 22.5 degrees) from the track, and the body only translates, so its clearance
         drops by at most that much from the track's own. -inf where the track itself does not
         keep the clearance."""
-        known = self.sure.get(id(world))
-        if known is None or known[0] is not world:
-            known = self.sure[id(world)] = (world, self._sure_width(world))
-        return known[1]
+        return _kept(self.sure, world, self._sure_width)
 
     def _sure_width(self, world: World) -> np.ndarray:
         if not len(world.radii):
