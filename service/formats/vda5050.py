@@ -397,8 +397,10 @@ def arc_length(curve: dict) -> float:
 
 
 def _nurbs(degree: int, knots, points) -> dict:
-    return {"degree": degree, "knotVector": [float(k) for k in knots],
-            "controlPoints": [{"x": float(x), "y": float(y), "weight": 1.0} for x, y in points]}
+    """A NURBS of Python floats (tolist: one conversion, not one per number)."""
+    return {"degree": degree, "knotVector": np.asarray(knots, dtype=float).tolist(),
+            "controlPoints": [{"x": x, "y": y, "weight": 1.0}
+                              for x, y in np.asarray(points, dtype=float).tolist()]}
 
 
 def _polyline(points: np.ndarray) -> dict:
