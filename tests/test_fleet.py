@@ -269,15 +269,21 @@ def test_per_key_concurrency_and_rate_and_ownership(keyed):
     busy = httpx.post(f"{url}/v1/plans", json=FAST, headers=alice)
     assert busy.status_code == 429 and busy.json()["code"] == "TOO_MANY_REQUESTS"
     assert int(busy.headers["retry-after"]) >= 1
+    began = time.monotonic()
     bobs = httpx.post(f"{url}/v1/plans", json=FAST, headers=bob)  # alice does not starve bob
     assert bobs.status_code == 200
+    own = f"{url}/v1/plans/{bobs.json()['id']}"
+    for _ in range(2):  # bob's second and third requests this minute
+        assert httpx.get(own, headers=bob).status_code == 200
+    limited = httpx.get(own, headers=bob)  # his fourth
+    # three a minute: his first comes back 20 s after it was taken, less what has passed
+    # since (measured here, so that a slow machine does not shorten what is asserted)
+    assert limited.status_code == 429
+    assert int(limited.headers["retry-after"]) >= 20 - (time.monotonic() - began)
     thread.join()
     alices = first["response"].json()["id"]
     assert httpx.get(f"{url}/v1/plans/{alices}", headers=alice).status_code == 200
-    for _ in range(2):  # bob's second and third requests this minute
-        assert httpx.get(f"{url}/v1/plans/{alices}", headers=bob).json()["code"] == "NOT_FOUND"
-    limited = httpx.get(f"{url}/v1/plans/{alices}", headers=bob)  # his fourth
-    assert limited.status_code == 429 and int(limited.headers["retry-after"]) >= 10
+    assert httpx.get(own, headers=alice).json()["code"] == "NOT_FOUND"  # not her plan
 
 
 def test_a_non_loopback_bind_without_keys_is_refused(tmp_path):
