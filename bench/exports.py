@@ -1,5 +1,5 @@
 """What an export costs: a plan's VDA 5050 order (World rebuilt from the request, corridors
-bisected, curved edges fitted) and its 50 Hz trajectory, per controller.
+measured, curved edges fitted) and its 50 Hz trajectory, per controller.
 
     .venv/bin/python -m bench.exports
 

@@ -3,7 +3,7 @@ a free heading (and of the MPC following it) costs to write, against the held-he
 order of the same plan, and how the simulated vehicle drives it.
 
 For each goal heading: one plan (no validation) among two obstacles, its orders from the
-exporter (the wall time of one export each: a turning edge's corridor is bisected against
+exporter (the wall time of one export each: a turning edge's corridor is measured against
 the body swept over its headings, more configuration-space pieces than the held body's), the
 nodes, the edges that turn and the largest turn of an edge; then the order handed to a
 Vehicle (bench/vehicle.py `drive`, no broker, no pacing): its simulated time against the

@@ -40,8 +40,9 @@ Choices the spec leaves open (docs/vda5050.md says them for integrators):
   edge's trajectory in which the reference point may be anywhere and the body still keeps the
   clearance from every obstacle and stays in bounds: the band (beside each piece of the
   trajectory the rectangle its normal sweeps, mitred wedges at its bends; one rectangle for a
-  straight edge) is tested exactly (GEOS distance to the configuration-space obstacles):
-  the widest whole CORRIDOR_RESOLUTION_M that keeps it, the next one failing. An edge with
+  straight edge) is measured exactly (service/formats/bands.py: where each band piece first
+  meets a configuration-space obstacle, in closed form): the widest whole
+  CORRIDOR_RESOLUTION_M that keeps it, the next one failing. An edge with
   less than DEVIATION_XY_MIN_M on a side (a taut side, or both when the trajectory itself does
   not keep the clearance) gets no corridor, since no node beside it could have a positive
   deviation within it; its edgeDescription says which side has no room. Left out without a
@@ -57,7 +58,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -67,8 +68,9 @@ from scipy.interpolate import BSpline, make_lsq_spline
 from planners.errors import MecaplanError
 from planners.geometry.footprint import Footprint, Part
 from planners.geometry.polyline import frozen_array
-from planners.geometry.world import CLEAR_TOLERANCE, World
+from planners.geometry.world import World
 from planners.robot.body import Robot
+from service.formats.bands import Bands
 from service.formats.motion import HELD_HEADING_RAD, PATH, Motion, motion_of, wrap_angle
 from service.formats.vda5050_schema import VERSION, check
 
@@ -86,11 +88,6 @@ SAMPLES_PER_SPAN = 32
 END_STEP_M = 1e-7
 DEGREE = 3
 NO_CORRIDOR = "no corridor"  # how an edge's description starts when it has none
-NEAR_GRID_CELLS = 256  # Near's grid over the bounds' longer side
-FEW_PIECES = 64  # in a world of no more C-space pieces, most bands end at the bounds
-ROOM_REACH_M = 0.05  # the most room a clear test proves: asking more meets more pieces
-ROOM_ROUNDING_M = 1e-9  # the room a test proves, less what rounding its distances may cost
-SPREAD = 1 / math.cos(math.pi / 8)  # how far a band piece's points move per metre of width
 GAUSS_POINTS = 16  # per knot span: |C'| of a cubic span is smooth, this is exact to < 1 nm
 _GAUSS = np.polynomial.legendre.leggauss(GAUSS_POINTS)
 
@@ -175,13 +172,13 @@ def order_from_route(route: OrderRoute, *, world: World | None, manufacturer: st
                          "mapId": map_id, "allowedDeviationXY": float(margins[i]),
                          "allowedDeviationTheta": DEVIATION_THETA_RAD},
     } for i, (x, y) in enumerate(points)]
-    edges = []
+    edges, lengths = [], arc_lengths(curves)
     for i, curve in enumerate(curves):
         turns = spans[i][1] - spans[i][0] > HELD_HEADING_RAD
         edge = {
             "edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": True,
             "startNodeId": node_ids[i], "endNodeId": node_ids[i + 1], "actions": [],
-            "length": arc_length(curve), "orientation": wrap_angle(thetas[i + 1]),
+            "length": lengths[i], "orientation": wrap_angle(thetas[i + 1]),
             "orientationType": "GLOBAL", "rotationAllowed": bool(turns), "trajectory": curve,
         }
         if speeds is not None:
@@ -256,9 +253,11 @@ def heading_spans(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:
     it holds its heading there)."""
     if motion.roll is None:
         return [(motion.heading, motion.heading)] * (len(kept) - 1)
-    headings, at = motion.roll.headings, motion.node_at[kept]
-    return [(float(np.min(headings[a:b + 1])), float(np.max(headings[a:b + 1])))
-            for a, b in zip(at[:-1], at[1:], strict=True)]
+    at = motion.node_at[kept]
+    headings, ends = motion.roll.headings[:at[-1]], motion.roll.headings[at[1:]]
+    lows = np.minimum(np.minimum.reduceat(headings, at[:-1]), ends)
+    highs = np.maximum(np.maximum.reduceat(headings, at[:-1]), ends)
+    return list(zip(lows.tolist(), highs.tolist(), strict=True))
 
 
 def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
@@ -352,15 +351,12 @@ def edge_corridors_at(worlds: list[World], route: OrderRoute) -> list[dict]:
 def edge_corridors(world: World, bands: Bands) -> list[dict]:
     """Per edge of `bands`, {"corridor": ...} when both sides have at least DEVIATION_XY_MIN_M
     of room, else {"edgeDescription": ...} saying which side has none (module docstring)."""
-    near = Near.of(world)
-    clear = bands.clear(near, np.zeros(bands.count))  # the tracks themselves, either side's
-    sure = bands.sure_width(world)  # the same on both sides
-    left, right = (corridor_widths(near, side, sure, clear)
-                   for side in (bands, bands.mirrored()))
+    clear = bands.clear_tracks(world)  # the tracks themselves, either side's
+    left, right = (corridor_widths(side.widest(world)) for side in (bands, bands.mirrored()))
     out = []
     for lw, rw in zip(left, right, strict=True):
         if min(lw, rw) >= DEVIATION_XY_MIN_M:
-            out.append({"corridor": {"leftWidth": float(lw), "rightWidth": float(rw),
+            out.append({"corridor": {"leftWidth": lw, "rightWidth": rw,
                                      "corridorRefPoint": "KINEMATICCENTER"}})
             continue
         if not clear[len(out)]:
@@ -373,20 +369,47 @@ def edge_corridors(world: World, bands: Bands) -> list[dict]:
     return out
 
 
+def corridor_widths(widest: np.ndarray) -> list[float]:
+    """Each side's corridor from its band's widest (bands.py Bands.widest): the whole
+    CORRIDOR_RESOLUTION_M in it (within 1e-12 m of a whole step counts as it), 0 where the
+    track itself is not clear."""
+    step = CORRIDOR_RESOLUTION_M
+    whole = np.floor(np.where(widest >= 0.0, widest, 0.0) / step + 1e-9)
+    return np.round(whole * step, 9).tolist()
+
+
 def edge_speeds(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:
     """The fastest body speed and yaw rate of the schedule on each edge: over the steps
     between the edge's two node boundaries."""
-    speeds, rates, at = motion.speeds, np.abs(motion.steps[:, 2]), motion.node_at[kept]
-    return [(float(np.max(speeds[a:b])), float(np.max(rates[a:b])))
-            for a, b in zip(at[:-1], at[1:], strict=True)]
+    at = motion.node_at[kept]
+    speeds, rates = motion.speeds[:at[-1]], np.abs(motion.steps[:at[-1], 2])
+    return list(zip(np.maximum.reduceat(speeds, at[:-1]).tolist(),
+                    np.maximum.reduceat(rates, at[:-1]).tolist(), strict=True))
 
 
-def arc_length(curve: dict) -> float:
-    """The length of a trajectory's own curve: its control polygon when degree 1, else
-    GAUSS_POINTS-point Gauss-Legendre of |C'(u)| over each knot span."""
+def arc_lengths(curves: list[dict]) -> list[float]:
+    """The length of each trajectory's own curve: its control polygon when degree 1 (all
+    such at once), else GAUSS_POINTS-point Gauss-Legendre of |C'(u)| over each knot span."""
+    polygons = [i for i, c in enumerate(curves) if c["degree"] == 1]
+    out = [0.0] * len(curves)
+    if polygons:
+        sizes = np.array([len(curves[i]["controlPoints"]) for i in polygons])
+        control = np.array([[p["x"], p["y"]] for i in polygons
+                            for p in curves[i]["controlPoints"]])
+        steps = np.r_[np.linalg.norm(np.diff(control, axis=0), axis=1), 0.0]
+        last = np.cumsum(sizes) - 1
+        steps[last] = 0.0  # from a polygon's last point to the next one's first
+        lengths = np.add.reduceat(steps, last - sizes + 1)
+        for i, length in zip(polygons, lengths.tolist(), strict=True):
+            out[i] = length
+    for i, curve in enumerate(curves):
+        if curve["degree"] != 1:
+            out[i] = _spline_length(curve)
+    return out
+
+
+def _spline_length(curve: dict) -> float:
     control = np.array([[p["x"], p["y"]] for p in curve["controlPoints"]])
-    if curve["degree"] == 1:
-        return float(np.sum(np.linalg.norm(np.diff(control, axis=0), axis=1)))
     knots = np.asarray(curve["knotVector"])
     speed = BSpline(knots, control, curve["degree"]).derivative()
     x, w = _GAUSS
@@ -405,9 +428,12 @@ def _nurbs(degree: int, knots, points) -> dict:
 
 def _polyline(points: np.ndarray) -> dict:
     """The exact degree-1 NURBS through `points`, knots at their arc length share."""
-    run = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
-    share = run / run[-1]
-    return _nurbs(1, np.r_[0.0, share, 1.0], points)
+    corners = points.tolist()  # few points each, most often: plain floats are quicker
+    run = [0.0]
+    for (x0, y0), (x1, y1) in zip(corners[:-1], corners[1:], strict=True):
+        run.append(run[-1] + math.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2))
+    return {"degree": 1, "knotVector": [0.0, *(r / run[-1] for r in run), 1.0],
+            "controlPoints": [{"x": x, "y": y, "weight": 1.0} for x, y in corners]}
 
 
 def trajectories(pieces: list[np.ndarray]) -> list[dict]:
@@ -493,317 +519,3 @@ def sampled(curve: dict) -> np.ndarray:
     return np.vstack([points[0], points[0] + END_STEP_M * first / np.linalg.norm(first),
                       points[1:-1], points[-1] - END_STEP_M * last / np.linalg.norm(last),
                       points[-1]])
-
-
-def corridor_widths(near: Near, bands: Bands, sure: np.ndarray, clear: np.ndarray
-                    ) -> np.ndarray:
-    """Per edge, the widest of `bands` (one side of every edge's track) that keeps the
-    clearance and the bounds, in whole CORRIDOR_RESOLUTION_M, by bisection on exact band
-    tests (all edges at once); `sure` and `clear` are Bands.sure_width and the tracks' own
-    test, which both sides share. The bracket's low end is always a width proven clear, its
-    high end one proven not to be; once it is narrower than two steps the next whole step
-    is tested itself, so the answer is exact: that step clear, the one above not. Each test's
-    distances prove room on its side of the width tested (Bands.test), so the bracket closes
-    in fewer tests than halving alone. A band out of every piece's reach at the bounds is as
-    wide as they allow, untested; in a world of few pieces, where most bands end at the
-    bounds, the first test is there."""
-    world = near.world
-    step = CORRIDOR_RESOLUTION_M
-    most = bands.bounds_limit(world)  # beyond it a band leaves the bounds
-    hi = np.full(bands.count, math.dist(world.bounds_min, world.bounds_max))
-    hi = np.where(most < hi, most + CLEAR_TOLERANCE, hi)
-    at_bounds = np.minimum(most, hi)
-    lo = np.where(clear, np.clip(sure, 0.0, hi), 0.0)
-    lo = np.where(clear & bands.out_of_reach(near, at_bounds), at_bounds, lo)
-
-    def whole(width: np.ndarray) -> np.ndarray:  # the whole steps in a width
-        return np.floor(width / step + 1e-9)
-
-    todo = clear & ((whole(lo) + 1) * step < hi)  # the next whole step is not known to fail
-    mid = at_bounds if len(world.radii) <= FEW_PIECES else (lo + hi) / 2
-    while np.any(todo):
-        reach = np.where(todo, np.minimum(hi - mid, ROOM_REACH_M), 0.0)
-        ok, room = bands.test(near, mid, todo, reach)
-        lo = np.where(todo & ok, mid + room, lo)
-        hi = np.where(todo & ~ok, np.maximum(mid - room, lo), hi)
-        mark = (whole(lo) + 1) * step
-        todo &= mark < hi
-        mid = np.where(hi - lo < 2 * step, mark, (lo + hi) / 2)
-    return np.round(whole(lo) * step, 9)
-
-
-def _distinct(tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The tracks' points, concatenated, without repeated points nor points inside a
-    straight run (within 1e-12 of its chord, going on the same way): their band is the
-    chord's, with fewer pieces. And how many points each track keeps."""
-    sizes = np.array([len(t) for t in tracks])
-    points = np.concatenate(tracks)
-    owner = np.repeat(np.arange(len(tracks)), sizes)
-    keep = np.r_[True, np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-12]
-    keep[np.cumsum(sizes) - sizes] = True  # each track's first point
-    points, owner = points[keep], owner[keep]
-    before, after = points[1:-1] - points[:-2], points[2:] - points[1:-1]
-    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
-    straight = ((owner[:-2] == owner[1:-1]) & (owner[2:] == owner[1:-1])
-                & (np.abs(cross) <= 1e-12 * np.linalg.norm(before, axis=1)
-                   * np.linalg.norm(after, axis=1)) & (np.sum(before * after, axis=1) > 0))
-    keep = np.r_[True, ~straight, True] if len(points) > 2 else np.ones(len(points), bool)
-    return points[keep], np.bincount(owner[keep], minlength=len(tracks))
-
-
-def _kept(memo: dict, world: World, measure) -> np.ndarray:
-    """measure(world), kept in `memo` for this World (held there, so its id stays its own)."""
-    known = memo.get(id(world))
-    if known is None or known[0] is not world:
-        known = memo[id(world)] = (world, measure(world))
-    return known[1]
-
-
-@dataclass(frozen=True)
-class Bands:
-    """The bands beside many tracks as convex quadrilaterals `base + width * offset` (P, 4, 2)
-    whose union, per track, is its band: beside each segment the rectangle swept by its
-    normal, and at each bend the mitred wedge between the two normals, split so that no
-    piece turns by more than 45 degrees. Only the width changes between tests, so the frames
-    are built once for a whole bisection."""
-
-    base: np.ndarray
-    offset: np.ndarray
-    owner: np.ndarray  # the track of each piece
-    segment: np.ndarray  # whether the piece is a segment's rectangle (else a bend's wedge)
-    count: int
-    # per World: sure_width (both sides share it: the budget's estimate asks first) and
-    # bounds_limit (this side's, asked by every test)
-    sure: dict = field(default_factory=dict, compare=False, repr=False)
-    limits: dict = field(default_factory=dict, compare=False, repr=False)
-
-    @classmethod
-    def of(cls, tracks: list[np.ndarray]) -> Bands:
-        """The bands left of each track's travel direction (`mirrored` gives the right)."""
-        points, sizes = _distinct(tracks)
-        steps = np.ones(len(points), dtype=bool)
-        steps[np.cumsum(sizes) - 1] = False  # no step from a track's last point
-        index = np.flatnonzero(steps)
-        a, b = points[index], points[index + 1]
-        step = b - a
-        normal = np.stack([-step[:, 1], step[:, 0]], axis=1)  # to the left
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        track_of_step = np.repeat(np.arange(len(tracks)), sizes - 1)
-        zero = np.zeros_like(a)
-        base = [np.stack([a, b, b, a], axis=1)]
-        offset = [np.stack([zero, zero, normal, normal], axis=1)]
-        owner, segment = [track_of_step], [np.ones(len(a), dtype=bool)]
-        # bends: consecutive steps of one track
-        bend = np.flatnonzero(track_of_step[1:] == track_of_step[:-1])
-        before, after = normal[bend], normal[bend + 1]
-        corner = b[bend]
-        turn = np.arctan2(before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0],
-                          np.sum(before * after, axis=1))
-        parts = np.maximum(np.ceil(np.abs(turn) / (math.pi / 4)), 1).astype(int)
-        start = np.arctan2(before[:, 1], before[:, 0])
-        for count in np.unique(parts):
-            pick = parts == count
-            c, angle = corner[pick], turn[pick]
-            for k in range(count):
-                lo = start[pick] + angle * k / count
-                hi = start[pick] + angle * (k + 1) / count
-                mid, half = (lo + hi) / 2, np.abs(angle) / count / 2
-                unit = [np.stack([np.cos(t), np.sin(t)], axis=1) for t in (lo, mid, hi)]
-                base.append(np.stack([c, c, c, c], axis=1))
-                offset.append(np.stack([np.zeros_like(c), unit[0],
-                                        (1 / np.cos(half))[:, None] * unit[1], unit[2]], axis=1))
-                owner.append(track_of_step[bend][pick])
-                segment.append(np.zeros(len(c), dtype=bool))
-        return cls(np.concatenate(base), np.concatenate(offset), np.concatenate(owner),
-                   np.concatenate(segment), len(tracks))
-
-    def mirrored(self) -> Bands:
-        """The bands on the other side of the same tracks: every normal turned round."""
-        return replace(self, offset=-self.offset, limits={})
-
-    def out_of_reach(self, near: Near, width: np.ndarray) -> np.ndarray:
-        """Per track, whether no piece of its band of `width` has a box that meets a C-space
-        piece's reach (so the band keeps the clearance, wherever it is in the bounds)."""
-        w = width[self.owner]
-        corners = self.base + w[:, None, None] * self.offset
-        meets = near.meets(corners.min(axis=1), corners.max(axis=1))
-        out = np.ones(self.count, dtype=bool)
-        np.logical_and.at(out, self.owner, ~meets)
-        return out
-
-    def out_of(self, pieces: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """How wide each of the band `pieces` must be to hold its point of `points` (which it
-        holds at its width): a rectangle's offset along its normal, a wedge's scale from its
-        corner (its far sides lie along its two side normals at distance 1)."""
-        along = np.sum((points - self.base[pieces, 0])[:, None, :] * self.offset[pieces], axis=2)
-        return np.where(self.segment[pieces], along[:, 2], np.maximum(along[:, 1], along[:, 3]))
-
-    def bounds_limit(self, world: World) -> np.ndarray:
-        """Per track, the widest band whose pieces' corners stay in the bounds (-inf if the
-        track itself leaves them)."""
-        return _kept(self.limits, world, self._bounds_limit)
-
-    def _bounds_limit(self, world: World) -> np.ndarray:
-        limits = []
-        for axis, (low, high) in enumerate(zip(world.bounds_min, world.bounds_max,
-                                               strict=True)):
-            base, off = self.base[:, :, axis], self.offset[:, :, axis]
-            inside = (base >= low) & (base <= high)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                room = np.where(off > 0, (high - base) / off,
-                                np.where(off < 0, (low - base) / off, np.inf))
-            limits.append(np.where(inside, room, -np.inf).min(axis=1))
-        most = np.full(self.count, np.inf)
-        np.minimum.at(most, self.owner, np.minimum(*limits))
-        return most
-
-    def sure_width(self, world: World) -> np.ndarray:
-        """Per track, a width up to which its band surely keeps the clearance (the bounds are
-        `bounds_limit`'s): no point of a band of width w is farther than w (a bend's mitre:
-        w / cos 22.5 degrees) from the track, and the body only translates, so its clearance
-        drops by at most that much from the track's own. -inf where the track itself does not
-        keep the clearance."""
-        return _kept(self.sure, world, self._sure_width)
-
-    def _sure_width(self, world: World) -> np.ndarray:
-        if not len(world.radii):
-            return np.full(self.count, np.inf)
-        rect = self.segment
-        gaps = world.segments_clearance(self.base[rect, 0], self.base[rect, 1])
-        own = np.full(self.count, np.inf)
-        np.minimum.at(own, self.owner[rect], gaps)
-        bends = np.zeros(self.count, dtype=bool)
-        bends[self.owner[~rect]] = True
-        free = (own - world.clearance) * np.where(bends, math.cos(math.pi / 8), 1.0) - 1e-9
-        return np.where(own >= world.clearance, free, -np.inf)
-
-    def clear(self, near: Near, width: np.ndarray, chosen: np.ndarray | None = None
-              ) -> np.ndarray:
-        """Per track, whether the reference point may be anywhere in its band of `width` with
-        the body keeping the clearance and the reference point in bounds (`test`'s first
-        answer, with no room asked for)."""
-        return self.test(near, width, chosen)[0]
-
-    def test(self, near: Near, width: np.ndarray, chosen: np.ndarray | None = None,
-             reach: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Per track, whether the reference point may be anywhere in its band of `width` with
-        the body keeping the clearance and the reference point in bounds (each piece's exact
-        distance to the C-space pieces of near.world); only the `chosen` tracks are tested
-        (the others are False). A band of no width is the track itself. And per track the
-        room the distances prove (less ROOM_ROUNDING_M), up to `reach` (per track, default 0):
-        for a clear band, how much wider it surely stays clear (in bounds too); for one that
-        is not, how much narrower it surely is not (0 for what the distances do not show, as
-        a corner out of bounds).
-
-        The room holds because a band piece of width w + d lies within d * SPREAD of the
-        piece of width w (a rectangle's far side moves along its normal; a wedge scales from
-        its corner, whose far vertex is 1 / cos 22.5 degrees out at most), so each distance
-        changes by at most that much.
-
-        Every answer is the exact test's: band pieces whose box, grown by the reach, meets no
-        C-space piece's reach (`near.meets`) have no piece within it; a track with a C-space
-        piece's point (Near.anchors) inside one of its band pieces is refused by that point,
-        at distance 0 from its piece (most of the wide tests of a search), and only the tracks
-        left get the full test."""
-        world = near.world
-        chosen = np.ones(self.count, dtype=bool) if chosen is None else chosen
-        reach = np.zeros(self.count) if reach is None else reach
-        w = width[self.owner]
-        take = chosen[self.owner] & (self.segment | (w > 0.0))
-        corners = self.base[take] + w[take, None, None] * self.offset[take]
-        owner, flat = self.owner[take], w[take] == 0.0
-        spread = np.where(self.segment[take], 1.0, SPREAD)
-        clear = chosen.copy()
-        lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-        inside = np.all((corners >= lo) & (corners <= hi), axis=(1, 2))  # convex: corners
-        np.logical_and.at(clear, owner, inside)
-        room = np.where(clear, np.minimum(reach, self.bounds_limit(world) - width), 0.0)
-        if not len(world.radii) or not len(corners):
-            return clear, np.maximum(room - ROOM_ROUNDING_M, 0.0)
-        grow = reach[owner, None] * spread[:, None]
-        keep = clear[owner] & near.meets(corners.min(axis=1) - grow, corners.max(axis=1) + grow)
-        corners, owner, flat, spread = corners[keep], owner[keep], flat[keep], spread[keep]
-        index = np.flatnonzero(take)[keep]  # each shape's band piece
-        shapes = np.empty(len(corners), dtype=object)
-        shapes[~flat] = shapely.polygons(corners[~flat])
-        shapes[flat] = shapely.linestrings(corners[flat][:, :2])
-        limit = world.clearance - CLEAR_TOLERANCE
-        # A C-space piece's point inside a band piece is at distance 0 from that piece: the
-        # band fails by the piece's radius and the clearance. So does every band wider than
-        # where the point lies out in its piece, less that much over the spread.
-        which, piece = near.points.query(shapes, predicate="intersects")
-        hit = -world.radii[piece] < limit
-        which, piece = which[hit], piece[hit]
-        band = index[which]
-        out = self.out_of(band, near.anchors[piece])
-        fails_above = np.full(self.count, np.inf)
-        np.minimum.at(fails_above, owner[which],
-                      out - (limit + world.radii[piece]) / spread[which])
-        refused = np.isfinite(fails_above)
-        clear &= ~refused
-        room[refused] = np.maximum(width[refused] - fails_above[refused], 0.0)
-        rest = clear[owner]
-        shapes, owner, spread, corners = shapes[rest], owner[rest], spread[rest], corners[rest]
-        # the pieces whose box is within the reach of each band piece's box: the distance is
-        # measured anyway, so a box query (no GEOS predicate) is all the tree needs to do
-        grow = (limit + world.max_radius + reach[owner] * spread)[:, None]
-        low, high = corners.min(axis=1) - grow, corners.max(axis=1) + grow
-        which, piece = world.tree.query(shapely.box(low[:, 0], low[:, 1], high[:, 0], high[:, 1]))
-        gaps = shapely.distance(shapes[which], world.cores[piece]) - world.radii[piece]
-        entered, mine = clear.copy(), owner[which]
-        np.logical_and.at(clear, mine, gaps >= limit)
-        proven = (gaps - limit) / spread[which]
-        np.minimum.at(room, mine, proven)  # a clear band: the least any pair proves
-        room[entered & ~clear] = 0.0  # a band refused here: the most any failing pair proves
-        np.maximum.at(room, mine[proven < 0], -proven[proven < 0])
-        return clear, np.maximum(room - ROOM_ROUNDING_M, 0.0)
-
-
-@dataclass(frozen=True)
-class Near:
-    """Where a World's configuration-space pieces are, so that a band test skips what cannot
-    meet them: a grid over the bounds marking the cells that some piece's box, grown by its
-    reach (the clearance plus its radius), touches, as a summed-area table (any marked cell
-    in a box's range, in four lookups); and a tree of one point inside each piece."""
-
-    world: World
-    origin: np.ndarray
-    cell: float
-    table: np.ndarray  # (rows + 1, columns + 1) counts of marked cells
-    points: shapely.STRtree
-    anchors: np.ndarray  # (pieces, 2): the point of each piece in `points`
-
-    @classmethod
-    def of(cls, world: World) -> Near:
-        origin = np.asarray(world.bounds_min, dtype=float)
-        cell = float(np.max(np.asarray(world.bounds_max) - origin)) / NEAR_GRID_CELLS
-        shape = np.ceil((np.asarray(world.bounds_max) - origin) / cell).astype(int) + 1
-        grow = np.maximum(world.clearance - CLEAR_TOLERANCE + world.radii, 0.0) + 1e-9
-        box = shapely.bounds(world.cores).reshape(-1, 4)
-        anchors = shapely.point_on_surface(world.cores)
-        near = cls(world, origin, cell, np.zeros(shape + 1, dtype=np.int64),
-                   shapely.STRtree(anchors), shapely.get_coordinates(anchors))
-        low, high = (near._cells(box[:, :2] - grow[:, None], shape),
-                     near._cells(box[:, 2:] + grow[:, None], shape))
-        marks = np.zeros(shape + 1, dtype=np.int64)
-        for (i, j), sign in (((low[:, 0], low[:, 1]), 1), ((high[:, 0] + 1, low[:, 1]), -1),
-                             ((low[:, 0], high[:, 1] + 1), -1),
-                             ((high[:, 0] + 1, high[:, 1] + 1), 1)):
-            np.add.at(marks, (i, j), sign)
-        covered = marks.cumsum(axis=0).cumsum(axis=1)[:-1, :-1] > 0
-        near.table[1:, 1:] = covered.cumsum(axis=0).cumsum(axis=1)
-        return near
-
-    def _cells(self, points: np.ndarray, shape: np.ndarray) -> np.ndarray:
-        """The grid cell of each point, those outside the bounds in the nearest edge's cells
-        (monotone, so boxes that overlap have cell ranges that do)."""
-        return np.clip(np.floor((points - self.origin) / self.cell), 0, shape - 1).astype(int)
-
-    def meets(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-        """Whether each box (low and high corners) meets a marked cell: if not, no C-space
-        piece is within its reach of anything in the box."""
-        shape = np.array(self.table.shape) - 1
-        a, b = self._cells(low, shape), self._cells(high, shape) + 1
-        t = self.table
-        return (t[b[:, 0], b[:, 1]] - t[a[:, 0], b[:, 1]] - t[b[:, 0], a[:, 1]]
-                + t[a[:, 0], a[:, 1]]) > 0

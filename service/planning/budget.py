@@ -22,7 +22,7 @@ from planners.errors import MecaplanError
 from planners.paths.global_path import DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
-from service.formats.vda5050 import CORRIDOR_RESOLUTION_M
+from service.formats.bands import ALL_PAIRS, GROWTH, START_M, Capsules
 from sim.model import TIMESTEP
 from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
@@ -98,13 +98,12 @@ COMPILE_S_PER_VERTEX = 5e-6
 
 
 # Exports run in a worker under the same budget (service/planning/exports.py). A VDA 5050
-# order's cost is its corridors: each edge's band (service/formats/vda5050.py Bands: a piece per
-# segment of its sampled track and per bend's wedge) bisected on exact tests, each test meeting
-# the obstacle pieces within its width; so it grows with the band pieces, and with the pieces
-# the wide tests reach (`corridor_reach`: the bisection's tested widths, known without a test
-# up to the track's sure width and beyond the bounds, foreseen from each edge's free distance,
-# against the obstacles' density in the bounds; a turning edge's swept body has as many times
-# the pieces as its sweep has steps). A nav_msgs path or trajectory costs its poses.
+# order's cost is its corridors: each edge's band (service/formats/bands.py Bands: a piece per
+# segment of its sampled track and per bend's wedge) measured against the obstacle pieces its
+# widening boxes meet; so it grows with the band pieces, and with the pieces the boxes reach
+# (`corridor_reach`: the search's widths, from twice the track's sure width up to each edge's
+# free distance or the bounds, against the obstacles' density in the bounds; a turning edge's
+# swept body has as many times the pieces as its sweep has steps). A nav_msgs path or trajectory costs its poses.
 # `python -m bench.budget --exports` and bench/turning_export.py's orders (CPU time of
 # run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces and turning orders of
 # optimal and the MPC, 0.01-3.7 s, fitted (order-speed, after the band tests stopped paying for
@@ -240,30 +239,31 @@ def driver(work: Work, durations: dict[str, float] | None, defaults: Work) -> st
 
 
 def corridor_reach(world, bands, ends, sweeps=None) -> float:
-    """The obstacle pieces an order's corridor tests are expected to meet, without a test:
-    per edge (`bands`, service/formats/vda5050.py Bands of the edges' tracks; `ends`, each
-    edge's end node), the widths its bisection tests (above the sure width, within the
-    bounds; those beyond the edge's free distance fail, narrowing it), each reaching the
-    pieces of the bounds' density within that width, clearance and largest radius, times the
-    edge's band pieces, times its `sweeps` (a turning edge is tested against the body swept
-    over its headings: that many times the configuration-space pieces; 1 for a held one)."""
+    """The obstacle pieces an order's corridor search is expected to meet, without a test:
+    per edge (`bands`, service/formats/bands.py Bands of the edges' tracks; `ends`, each
+    edge's end node), the widths Bands.widest searches (from twice the sure width, GROWTH
+    times wider each round, until the edge's free distance or the bounds; the bounds' widest
+    at once when the pairs are few), each reaching the pieces of the bounds' density within
+    that width, clearance and largest radius, times the edge's band pieces, times its
+    `sweeps` (a turning edge is measured against the body swept over its headings: that many
+    times the configuration-space pieces; 1 for a held one)."""
     if not len(world.radii):
         return 0.0
     low, high = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     density = len(world.radii) / float(np.prod(high - low))
-    most = bands.bounds_limit(world)
+    most = np.minimum(bands.bounds_limit(world), math.dist(low, high))
     sure = np.minimum(bands.sure_width(world), most)
     free = np.minimum(world.segments_clearance(ends, ends) - world.clearance, most)
-    lo, hi = np.zeros(bands.count), np.full(bands.count, math.dist(low, high))
+    if len(bands.owner) * len(Capsules.of(world).reach) <= ALL_PAIRS:
+        width = most.copy()
+    else:
+        width = np.minimum(most, np.maximum(sure, 0.0) * 2 + START_M)
     reached = np.zeros(bands.count)
     todo = sure > -np.inf
     while np.any(todo):
-        mid = (lo + hi) / 2
-        tested = todo & (mid > sure) & (mid <= most)
-        reached += tested * (mid + world.clearance + world.max_radius) ** 2
-        passed = mid <= free
-        lo, hi = np.where(todo & passed, mid, lo), np.where(todo & ~passed, mid, hi)
-        todo &= hi - lo > CORRIDOR_RESOLUTION_M / 2
+        reached += todo * (width + world.clearance + world.max_radius) ** 2
+        todo &= (width < free) & (width < most)
+        width = np.minimum(width * GROWTH, most)
     if sweeps is not None:
         reached *= sweeps
     return float(density * np.bincount(bands.owner, minlength=bands.count) @ reached)
