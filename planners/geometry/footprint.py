@@ -143,10 +143,21 @@ def convex_parts(polygon: shapely.Polygon) -> list[shapely.Polygon]:
     return parts
 
 
-def grown(obstacle_core: np.ndarray, obstacle_radius: float, part: Part,
-          heading: float) -> tuple[BaseGeometry, float]:
-    """O + (-A) for a convex obstacle piece O (core points, radius) and a part A of the body
-    turned to `heading`: its core (the hull of all vertex differences) and its radius."""
-    diffs = (np.asarray(obstacle_core, dtype=float)[:, None, :]
-             - part.turned(heading)[None, :, :]).reshape(-1, 2)
-    return core_geometry(diffs), obstacle_radius + part.radius
+def grown(obstacle_cores: list[np.ndarray], obstacle_radii: np.ndarray, parts: tuple[Part, ...],
+          heading: float) -> tuple[np.ndarray, np.ndarray]:
+    """O + (-A) for each convex obstacle piece O (core points, radius) and each part A of the
+    body turned to `heading`, piece by piece and part by part: the cores (the hull of all
+    vertex differences: a point, a segment or a convex polygon, as core_geometry makes them,
+    in one GEOS call) and their radii."""
+    turned = [part.turned(heading) for part in parts]
+    diffs = [(np.asarray(core, dtype=float)[:, None, :] - t[None, :, :]).reshape(-1, 2)
+             for core in obstacle_cores for t in turned]
+    if not diffs:
+        return np.array([], dtype=object), np.zeros(0)
+    sizes = [len(d) for d in diffs]
+    hulls = shapely.convex_hull(shapely.multipoints(np.concatenate(diffs),
+                                                    indices=np.repeat(np.arange(len(diffs)),
+                                                                      sizes)))
+    radii = (np.asarray(obstacle_radii, dtype=float)[:, None]
+             + np.array([part.radius for part in parts])[None, :]).ravel()
+    return hulls, radii

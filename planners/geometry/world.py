@@ -140,14 +140,11 @@ class World:
         object.__setattr__(self, "circles", np.array(circles, dtype=float).reshape(-1, 3))
         object.__setattr__(self, "polygons", tuple(polygons))
         object.__setattr__(self, "pieces", self._convex_pieces())
-        cores, radii = [], []
-        for piece in self.pieces:
-            for part in self.footprint.parts:
-                core, radius = grown(piece.core, piece.radius, part, self.heading)
-                cores.append(core)
-                radii.append(radius)
-        object.__setattr__(self, "cores", np.array(cores, dtype=object))
-        object.__setattr__(self, "radii", np.array(radii, dtype=float))
+        cores, radii = grown([piece.core for piece in self.pieces],
+                             np.array([piece.radius for piece in self.pieces]),
+                             self.footprint.parts, self.heading)
+        object.__setattr__(self, "cores", cores)
+        object.__setattr__(self, "radii", radii)
         self._index()
 
     def _index(self) -> None:
