@@ -103,7 +103,8 @@ COMPILE_S_PER_VERTEX = 5e-6
 # widening boxes meet; so it grows with the band pieces, and with the pieces the boxes reach
 # (`corridor_reach`: the search's widths, from twice the track's sure width up to each edge's
 # free distance or the bounds, against the obstacles' density in the bounds; a turning edge's
-# swept body has as many times the pieces as its sweep has steps). A nav_msgs path or trajectory costs its poses.
+# swept body has as many times the pieces as its sweep has steps). A nav_msgs path or
+# trajectory costs its poses.
 # `python -m bench.budget --exports` and bench/turning_export.py's orders (CPU time of
 # run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces and turning orders of
 # optimal and the MPC, 0.01-3.7 s, fitted (order-speed, after the band tests stopped paying for
