@@ -165,26 +165,27 @@ def order_from_route(route: OrderRoute, *, world: World | None, manufacturer: st
     speeds = None if route.controller == PATH else edge_speeds(motion, kept)
     worlds = None if world is None else edge_worlds(world, spans)
     corridors = None if world is None else edge_corridors_at(worlds, route)
-    margins = node_margins(worlds, points, corridors)
+    margins = node_margins(worlds, points, corridors).tolist()
+    thetas = [wrap_angle(t) for t in thetas.tolist()]  # Python floats: one conversion each
     nodes = [{
         "nodeId": node_ids[i], "sequenceId": 2 * i, "released": True, "actions": [],
-        "nodePosition": {"x": float(x), "y": float(y), "theta": wrap_angle(thetas[i]),
-                         "mapId": map_id, "allowedDeviationXY": float(margins[i]),
+        "nodePosition": {"x": x, "y": y, "theta": thetas[i], "mapId": map_id,
+                         "allowedDeviationXY": margins[i],
                          "allowedDeviationTheta": DEVIATION_THETA_RAD},
-    } for i, (x, y) in enumerate(points)]
+    } for i, (x, y) in enumerate(points.tolist())]
     edges, lengths = [], arc_lengths(curves)
     for i, curve in enumerate(curves):
         turns = spans[i][1] - spans[i][0] > HELD_HEADING_RAD
         edge = {
             "edgeId": f"{order_id}-e{i}", "sequenceId": 2 * i + 1, "released": True,
             "startNodeId": node_ids[i], "endNodeId": node_ids[i + 1], "actions": [],
-            "length": lengths[i], "orientation": wrap_angle(thetas[i + 1]),
+            "length": lengths[i], "orientation": thetas[i + 1],
             "orientationType": "GLOBAL", "rotationAllowed": bool(turns), "trajectory": curve,
         }
         if speeds is not None:
-            edge["maxSpeed"] = float(speeds[i][0])
+            edge["maxSpeed"] = speeds[i][0]
             if turns:
-                edge["maxRotationSpeed"] = float(speeds[i][1])
+                edge["maxRotationSpeed"] = speeds[i][1]
         if corridors is not None:
             edge.update(corridors[i])
         edges.append(edge)
@@ -275,6 +276,15 @@ def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
                          else swept_world(world, lo, hi))
         out.append(memo[key])
     return out
+
+
+def turned_pieces(world: World, spans: list[tuple[float, float]]) -> int:
+    """How many configuration-space pieces the Worlds edge_worlds builds have: a turned one as
+    many as `world`, a swept one sweep_steps times as many (none for `world` itself)."""
+    built = {(lo, hi) for lo, hi in spans
+             if hi - lo > HELD_HEADING_RAD or abs(lo - world.heading) > HELD_HEADING_RAD}
+    return len(world.radii) * sum(sweep_steps(world, lo, hi) if hi - lo > HELD_HEADING_RAD
+                                  else 1 for lo, hi in built)
 
 
 def swept_world(world: World, lo: float, hi: float) -> World:

@@ -105,15 +105,19 @@ COMPILE_S_PER_VERTEX = 5e-6
 # free distance or the bounds, against the obstacles' density in the bounds; a turning edge's
 # swept body has as many times the pieces as its sweep has steps). A nav_msgs path or
 # trajectory costs its poses.
-# `python -m bench.budget --exports` and bench/turning_export.py's orders (CPU time of
-# run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces and turning orders of
-# optimal and the MPC, 0.01-3.7 s, fitted (order-speed, after the band tests stopped paying for
-# the pieces deep inside a wide band: Bands.clear) to 1.8e-4 s a node, 1.3e-4 s a band piece
-# and 3e-7 s a piece reached; trajectories 5e-5 to 1.3e-4 s a pose. The World of the request's
-# own obstacles (WORLD_S_PER_VERTEX; a map's is kept) is counted too.
-ORDER_S_PER_NODE = 1.8e-4
-ORDER_S_PER_BAND_PIECE = 1.3e-4
-ORDER_S_PER_REACHED = 3e-7
+# The World's pieces cost per vertex (their capsules and the tracks' clearances too), and a
+# World the order builds for an edge at another heading or swept over its headings costs per
+# piece it has (`swept`). `python -m bench.budget --exports` and bench/turning_export.py's
+# orders (CPU time of run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces,
+# turning orders of optimal and the MPC and the README example's, 0.012-1.5 s, fitted
+# (corridors in closed form) to 3.4e-4 s a vertex, 7.9e-5 s a node, 7.6e-5 s a band piece,
+# 3.8e-6 s a piece reached and 2e-3 s a piece of a World at another heading, every estimate
+# within 0.70-1.43x; trajectories 5e-5 to 1.3e-4 s a pose.
+ORDER_S_PER_VERTEX = 3.4e-4
+ORDER_S_PER_NODE = 7.9e-5
+ORDER_S_PER_BAND_PIECE = 7.6e-5
+ORDER_S_PER_REACHED = 3.8e-6
+ORDER_S_PER_TURNED_PIECE = 2e-3
 POSE_S = 7e-5
 EXPORT_SETUP_S = 0.01  # the robot, the JSON
 ORDER_SETUP_S = 0.015  # and an order's motion, kept nodes and World
@@ -271,13 +275,15 @@ def corridor_reach(world, bands, ends, sweeps=None) -> float:
 
 
 def export_s(kind: str, poses: int, band_pieces: int = 0, reached: float = 0.0,
-             vertices: int = 0) -> float:
+             vertices: int = 0, turned_pieces: int = 0) -> float:
     """Worker seconds of one export: an order of `poses` nodes whose corridors' bands have
     `band_pieces` and reach `reached` obstacle pieces (corridor_reach), over a World of the
-    request's own `vertices`; or a path or trajectory of `poses` poses."""
+    request's own `vertices`, building Worlds of `turned_pieces` pieces for its edges at other
+    headings (vda5050.turned_pieces); or a path or trajectory of `poses` poses."""
     if kind == "order":
-        return (ORDER_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
-                + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached)
+        return (ORDER_SETUP_S + ORDER_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
+                + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached
+                + ORDER_S_PER_TURNED_PIECE * turned_pieces)
     return EXPORT_SETUP_S + poses * POSE_S
 
 

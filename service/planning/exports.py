@@ -24,7 +24,13 @@ from service.contract.plan_request import PlanRequest
 from service.controllers.registry import REGISTRY
 from service.formats.motion import HELD_HEADING_RAD, PATH
 from service.formats.nav_path import MAX_SAMPLES, nav_msgs_path, trajectory
-from service.formats.vda5050 import OrderRoute, kept_nodes, order_from_route, sweep_steps
+from service.formats.vda5050 import (
+    OrderRoute,
+    kept_nodes,
+    order_from_route,
+    sweep_steps,
+    turned_pieces,
+)
 from service.planning import budget
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
@@ -47,14 +53,16 @@ def order_route(plan: dict, controller: str, robot: Robot, world: World) -> Orde
 def order_s(route: OrderRoute, request: PlanRequest, world: World) -> float:
     """The order's estimate (service/planning/budget.py export_s) from its route's nodes and
     the bands of its edges' tracks, before any corridor is measured; a turning edge's tests
-    meet as many times the pieces as its swept body has steps (vda5050.sweep_steps)."""
+    meet as many times the pieces as its swept body has steps (vda5050.sweep_steps), and the
+    Worlds of the edges at other headings are built (vda5050.turned_pieces)."""
     vertices = sum(1 if o.type == "circle" else 4 if o.type == "rectangle" else len(o.points)
                    for o in request.obstacles)
     sweeps = np.array([sweep_steps(world, lo, hi) if hi - lo > HELD_HEADING_RAD else 1
                        for lo, hi in route.spans])
     ends = route.motion.points[route.kept[1:]]
     return budget.export_s("order", len(route.kept), len(route.bands.owner),
-                           budget.corridor_reach(world, route.bands, ends, sweeps), vertices)
+                           budget.corridor_reach(world, route.bands, ends, sweeps), vertices,
+                           turned_pieces(world, route.spans))
 
 
 def ros_path(plan: dict, request: PlanRequest, controller: str, form: str,
