@@ -65,8 +65,8 @@ class Motion:
         if self.roll is None:
             return self.points[first:last + 1]
         a, b = self.node_at[first], self.node_at[last]
-        return np.vstack([self.points[first], self.roll.positions[a + 1:b],
-                          self.points[last]])
+        return np.concatenate([self.points[first:first + 1], self.roll.positions[a + 1:b],
+                               self.points[last:last + 1]])
 
     @property
     def speeds(self) -> np.ndarray:

@@ -206,9 +206,9 @@ def kept_nodes(points: np.ndarray) -> list[int]:
     the straight line, so no edge's own length is under MIN_EDGE_M, however its trajectory
     rounds the steps it holds), and a short tail into the edge before it; the first and last
     points always stay."""
-    kept = [0]
-    for i in range(1, len(points)):
-        if math.dist(points[i], points[kept[-1]]) >= MIN_EDGE_M:
+    kept, listed = [0], np.asarray(points, dtype=float).tolist()  # plain floats: quicker
+    for i in range(1, len(listed)):
+        if math.dist(listed[i], listed[kept[-1]]) >= MIN_EDGE_M:
             kept.append(i)
     last = len(points) - 1
     if kept[-1] != last:
