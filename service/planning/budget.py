@@ -112,14 +112,15 @@ COMPILE_S_PER_VERTEX = 5e-6
 # turning orders of optimal and the MPC and the README example's, 0.012-1.5 s, fitted
 # (corridors in closed form) to 3.4e-4 s a vertex, 7.9e-5 s a node, 7.6e-5 s a band piece,
 # 3.8e-6 s a piece reached and 2e-3 s a piece of a World at another heading, every estimate
-# within 0.70-1.43x; trajectories 5e-5 to 1.3e-4 s a pose.
+# within 0.70-1.43x; trajectories (JSON by orjson) 0.02-0.44 s for 657-5131 poses, fitted to
+# 3 ms and 5e-5 s a pose (0.54-1.95x).
 ORDER_S_PER_VERTEX = 3.4e-4
 ORDER_S_PER_NODE = 7.9e-5
 ORDER_S_PER_BAND_PIECE = 7.6e-5
 ORDER_S_PER_REACHED = 3.8e-6
 ORDER_S_PER_TURNED_PIECE = 2e-3
-POSE_S = 7e-5
-EXPORT_SETUP_S = 0.01  # the robot, the JSON
+POSE_S = 5e-5
+EXPORT_SETUP_S = 0.003  # the robot, the JSON
 ORDER_SETUP_S = 0.015  # and an order's motion, kept nodes and World
 
 # The request field each generic parameter of Work comes from; each controller names its own
