@@ -291,7 +291,7 @@ class Capsules:
             share = np.clip(np.nan_to_num(_dot(centre - a, along) / _dot(along, along)), 0, 1)
         near = centre - (a + share[:, None] * along)
         return np.where(_dot(near, near) <= radius * radius, 0.0,
-                        first_contact(base, offset, centre, centre, radius))
+                        first_contact(base, offset, centre, centre, radius, discs=True))
 
     def edges_of(self, pieces: np.ndarray, cores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (band piece, capsule) pairs of (band piece, core) pairs: each core's edges."""
@@ -303,19 +303,20 @@ class Capsules:
 
 
 def first_contact(base: np.ndarray, offset: np.ndarray, p: np.ndarray, q: np.ndarray,
-                  reach: np.ndarray) -> np.ndarray:
+                  reach: np.ndarray, discs: bool = False) -> np.ndarray:
     """Per pair, the least width at which the band piece `base + w * offset` (M, 4, 2, as
     Bands holds them) meets the capsule of segment pq and radius `reach` (inf if it never
     does; the piece of no width clear of it): the least of its moving vertices' entries
     along their rays and its far sides' contacts (module docstring). A rectangle moves its
     vertices 2 and 3 and its far side 2-3; a wedge its vertices 1, 2 and 3 and its far sides
-    1-2 and 2-3. In chunks of CHUNK pairs, whose temporaries stay in the cache."""
+    1-2 and 2-3. In chunks of CHUNK pairs, whose temporaries stay in the cache. `discs`: every
+    segment is a point (p = q), whose capsule is one disc."""
     if len(p) > CHUNK:
         return np.concatenate([first_contact(base[i:i + CHUNK], offset[i:i + CHUNK],
                                              p[i:i + CHUNK], q[i:i + CHUNK],
-                                             reach[i:i + CHUNK])
+                                             reach[i:i + CHUNK], discs)
                                for i in range(0, len(p), CHUNK)])
-    capsule = _Capsule(p, q, reach)
+    capsule = _Capsule(p, q, reach, discs)
     best = np.minimum(capsule.entry(base[:, 2], offset[:, 2]),
                       capsule.entry(base[:, 3], offset[:, 3]))
     best = np.minimum(best, capsule.side(base[:, 2], offset[:, 2], base[:, 3], offset[:, 3]))
@@ -336,10 +337,10 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Capsule:
     """Capsules (segment pq, radius D) as coordinate arrays, for first_contact."""
 
-    def __init__(self, p, q, reach, derived=None):
+    def __init__(self, p, q, reach, discs=False, derived=None):
         self.px, self.py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
         self.qx, self.qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
-        self.reach = reach
+        self.reach, self.discs = reach, discs
         if derived is None:
             dx, dy = self.qx - self.px, self.qy - self.py
             length = np.sqrt(dx * dx + dy * dy)
@@ -350,7 +351,7 @@ class _Capsule:
     def at(self, index: np.ndarray) -> _Capsule:
         return _Capsule(np.stack([self.px[index], self.py[index]], axis=1),
                         np.stack([self.qx[index], self.qy[index]], axis=1), self.reach[index],
-                        (self.ux[index], self.uy[index], self.length[index]))
+                        self.discs, (self.ux[index], self.uy[index], self.length[index]))
 
     def entry(self, origin: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """The least w >= 0 at which `origin + w * velocity` is within the radius of the
@@ -360,13 +361,15 @@ class _Capsule:
         square = self.reach * self.reach
         entry = np.full(len(ox), np.inf)
         with np.errstate(divide="ignore", invalid="ignore"):
-            for ex, ey in ((self.px, self.py), (self.qx, self.qy)):
+            for ex, ey in ((self.px, self.py),) + (() if self.discs else ((self.qx, self.qy),)):
                 rx, ry = ox - ex, oy - ey
                 b = vx * rx + vy * ry
                 disc = b * b - a * (rx * rx + ry * ry - square)
                 root = np.sqrt(np.maximum(disc, 0.0))
                 hit = (disc >= 0.0) & (root >= b)
                 entry = np.where(hit, np.minimum(entry, np.maximum((-b - root) / a, 0.0)), entry)
+            if self.discs:
+                return entry
             rx, ry = ox - self.px, oy - self.py
             enter, leave = np.zeros(len(ox)), np.full(len(ox), np.inf)
             for start, rate, low, high in (
