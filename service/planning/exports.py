@@ -12,6 +12,7 @@ pure functions of service/formats/.
 from __future__ import annotations
 
 import datetime as dt
+import gc
 import json
 import math
 
@@ -95,7 +96,22 @@ def run_export(job: dict, map_data: MapData | None = None,
     WORK_TOO_LARGE when its estimate (service/planning/budget.py `export_s`) exceeds the
     worker's budget: a path's before any geometry, an order's before any corridor is
     measured (from its tracks' bands, `order_s`, on the route the order is then written
-    from)."""
+    from).
+
+    The cyclic garbage collector is off meanwhile: an order allocates hundreds of thousands
+    of small objects that reference counting frees, and each collection would walk the
+    worker's whole heap (its kept maps too) for nothing: 0.03-0.45 s of a 1.4 s order,
+    measured with a bench-sized heap."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _export(job, map_data, work_budget_s)
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _export(job: dict, map_data: MapData | None, work_budget_s: float) -> bytes:
     request = PlanRequest.model_validate_json(job["request"])
     plan = orjson.loads(job["plan"])
     form = "order" if job["kind"] == "order" else job["format"]
