@@ -192,16 +192,18 @@ def test_the_estimate_before_the_world_counts_what_the_world_will_hold():
 def test_an_export_over_the_budget_is_refused_naming_the_controller(tmp_path):
     """An order of a long staircase is estimated before any corridor is measured (its nodes,
     as kept, its tracks' bands and the pieces they reach) and refused when that passes the
-    worker's budget; the same plan's
-    order for a controller with few nodes is served."""
+    worker's budget; the same plan's order for a controller with few nodes is served. The
+    plan is made by a service with the default budget and read from the same store by one
+    whose budget the order passes (the order costs less than planning it)."""
     body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 1.6},
             "obstacles": [{"type": "circle", "center": [2.0, 0.8], "radius": 0.1}],
             "decomposition": {"segments": 1000}, "controllers": ["decomposition", "direct"],
             "validate": False}
-    with serve(workers=1, work_budget_s=1.0,
-               fleet_settings=FleetSettings(data_dir=str(tmp_path))) as (url, _):
+    store = FleetSettings(data_dir=str(tmp_path))
+    with serve(workers=1, fleet_settings=store) as (url, _):
         plan = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
         assert plan.status_code == 200, plan.text
+    with serve(workers=1, work_budget_s=0.3, fleet_settings=store) as (url, _):
         order = f"{url}/v1/plans/{plan.json()['id']}/vda5050/order"
         refused = httpx.get(order, params={"controller": "decomposition"}, timeout=120)
         assert refused.status_code == 422, refused.text

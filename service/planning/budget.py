@@ -105,23 +105,22 @@ COMPILE_S_PER_VERTEX = 5e-6
 # free distance or the bounds, against the obstacles' density in the bounds; a turning edge's
 # swept body has as many times the pieces as its sweep has steps). A nav_msgs path or
 # trajectory costs its poses.
-# The World's pieces cost per vertex (their capsules and the tracks' clearances too), and a
+# The World of the request's own obstacles costs WORLD_S_PER_VERTEX (a map's is kept), and a
 # World the order builds for an edge at another heading or swept over its headings costs per
-# piece it has (`swept`). `python -m bench.budget --exports` and bench/turning_export.py's
-# orders (CPU time of run_export, warm): staircases of 81-3112 nodes among 1-1000 pieces,
-# turning orders of optimal and the MPC and the README example's, 0.012-1.5 s, fitted
-# (corridors in closed form) to 3.4e-4 s a vertex, 7.9e-5 s a node, 7.6e-5 s a band piece,
-# 3.8e-6 s a piece reached and 2e-3 s a piece of a World at another heading, every estimate
-# within 0.70-1.43x; trajectories (JSON by orjson) 0.02-0.44 s for 657-5131 poses, fitted to
-# 3 ms and 5e-5 s a pose (0.54-1.95x).
-ORDER_S_PER_VERTEX = 3.4e-4
-ORDER_S_PER_NODE = 7.9e-5
-ORDER_S_PER_BAND_PIECE = 7.6e-5
-ORDER_S_PER_REACHED = 3.8e-6
-ORDER_S_PER_TURNED_PIECE = 2e-3
-POSE_S = 5e-5
+# piece it has (`turned_pieces`). `python -m bench.budget --exports` and
+# bench/turning_export.py's orders (CPU time of run_export, warm, the cyclic collector off as
+# run_export has it): staircases of 81-3112 nodes among 1-1000 pieces, turning orders of
+# optimal and the MPC and the README example's, 0.011-1.02 s, fitted (corridors in closed
+# form) to 6.6e-5 s a node, 3.8e-5 s a band piece, 2.2e-6 s a piece reached and 1e-3 s a
+# piece of a World at another heading, every estimate within 0.85-1.16x; trajectories (JSON
+# by orjson) 0.018-0.16 s for 657-5131 poses, fitted to 3 ms and 2.8e-5 s a pose.
+ORDER_S_PER_NODE = 6.6e-5
+ORDER_S_PER_BAND_PIECE = 3.8e-5
+ORDER_S_PER_REACHED = 2.2e-6
+ORDER_S_PER_TURNED_PIECE = 1e-3
+POSE_S = 2.8e-5
 EXPORT_SETUP_S = 0.003  # the robot, the JSON
-ORDER_SETUP_S = 0.015  # and an order's motion, kept nodes and World
+ORDER_SETUP_S = 0.01  # and an order's motion, kept nodes and World
 
 # The request field each generic parameter of Work comes from; each controller names its own
 # (ControllerPlugin.budget_fields). The distance and the obstacles are the task itself, named
@@ -282,7 +281,7 @@ def export_s(kind: str, poses: int, band_pieces: int = 0, reached: float = 0.0,
     request's own `vertices`, building Worlds of `turned_pieces` pieces for its edges at other
     headings (vda5050.turned_pieces); or a path or trajectory of `poses` poses."""
     if kind == "order":
-        return (ORDER_SETUP_S + ORDER_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
+        return (ORDER_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
                 + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached
                 + ORDER_S_PER_TURNED_PIECE * turned_pieces)
     return EXPORT_SETUP_S + poses * POSE_S
