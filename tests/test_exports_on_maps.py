@@ -13,6 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
+from bench.turning_export import BODY as TURNING
 from service.fleet.settings import FleetSettings
 from tests.support.server import cpu_seconds, serve
 
@@ -101,27 +102,27 @@ def test_an_order_keeps_the_map_version_it_was_planned_on(running):
 
 def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     """Structure, not timing: the orders' geometry costs the worker's CPU, while this process
-    (the API's: uvicorn runs in a thread here) stays nearly idle."""
+    (the API's: uvicorn runs in a thread here) stays nearly idle. The order of a motion that
+    turns: few nodes and bytes, much geometry (its corridors are measured for the body swept
+    over each edge's headings; a long staircase's order, now measured in closed form, costs
+    the worker little more than its bytes cost the API to pass on)."""
     url, app = running
-    long_run = BASE | {"goal": {"x": 4.0, "y": 1.6}, "bounds": {"min": [-1.0, -2.0],
-                                                                 "max": [5.0, 3.0]},
-                       "obstacles": WALLS, "decomposition": {"segments": 200},
-                       "controllers": ["decomposition"]}
-    long_run.pop("robot")  # the body's five parts: more geometry per node, the same bytes
-    made = plan(url, long_run)
+    turning = TURNING | {"goal": TURNING["goal"] | {"theta": 0.9}, "controllers": ["optimal"]}
+    made = plan(url, turning)
     workers = app.state.pool.pids()
     worker_before = sum(cpu_seconds(pid) for pid in workers)
     api_before, began = time.process_time(), time.monotonic()
     bodies = []
     for _ in range(3):  # the bytes only: parsing them is this test's work, not the API's
         answer = httpx.get(f"{url}/v1/plans/{made['id']}/vda5050/order", timeout=120,
-                           params={"controller": "decomposition"},
+                           params={"controller": "optimal"},
                            headers={"accept-encoding": "identity"})
         assert answer.status_code == 200, answer.text
         bodies.append(answer.content)
     worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     api = time.process_time() - api_before
-    assert all(len(json.loads(body)["nodes"]) > 200 for body in bodies)
+    edges = [json.loads(body)["edges"] for body in bodies]
+    assert all(any(e["rotationAllowed"] for e in order) for order in edges)  # it turns
     assert app.state.pool.pids() == workers  # the same workers served them
     assert worker > 0.3, (worker, time.monotonic() - began)
     assert api < worker / 4, (api, worker)
