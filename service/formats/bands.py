@@ -20,9 +20,10 @@ so the contact is the capsule's support point against the side's normal, taken w
 side holds it. The least over those candidates is the contact, exact to rounding. A convex
 core's grown shape has its boundary within the capsules of its edges, so the least contact
 over its edges is the core's; the least over a track's pieces and the cores it meets, and the
-bounds, is the band's width. Cores are met through the World's tree by each piece's box at a
-width that grows until the contact found lies within it (every core a band of that width could
-meet was then asked)."""
+bounds, is the band's width. Cores are met through the World's tree by each track's box (each
+piece keeping the cores its own box meets) at a width that grows until the contact found lies
+within it (every core a band of that width could meet was then asked); a core whose bounding
+disc is met no earlier than the least contact found is skipped."""
 
 from __future__ import annotations
 
@@ -176,22 +177,28 @@ class Bands:
         free = (own - world.clearance) * np.where(bends, math.cos(math.pi / 8), 1.0) - 1e-9
         return np.where(own >= world.clearance, free, -np.inf)
 
+    def search_widths(self, world: World) -> tuple[np.ndarray, np.ndarray]:
+        """Per track, the widest band `widest` may answer (the bounds' limit, and no wider
+        than their diagonal: a track of one point has no pieces) and the width its search
+        meets the cores at first: that one when the (piece, capsule) pairs are few, else
+        twice the sure width and START_M. The budget foresees the search from them
+        (service/planning/budget.py corridor_reach)."""
+        most = np.minimum(self.bounds_limit(world), math.dist(world.bounds_min,
+                                                              world.bounds_max))
+        if len(self.owner) * len(Capsules.of(world).reach) <= ALL_PAIRS:  # few: all at once
+            return most, most.copy()
+        return most, np.minimum(most, np.maximum(self.sure_width(world), 0.0) * 2 + START_M)
+
     def widest(self, world: World) -> np.ndarray:
         """Per track, the widest band that keeps the clearance and the bounds (module
         docstring): a band of width w does iff w <= this; -inf where the track itself does
         not (`clear_tracks`)."""
-        # no band is wider than the bounds' diagonal (a track of one point has no pieces)
-        most = np.minimum(self.bounds_limit(world), math.dist(world.bounds_min,
-                                                              world.bounds_max))
+        most, width = self.search_widths(world)
         clear = self.clear_tracks(world)
         found = np.full(self.count, np.inf)
         capsules = Capsules.of(world)
         if not len(capsules.reach):
             return np.where(clear, most, -np.inf)
-        if len(self.owner) * len(capsules.reach) <= ALL_PAIRS:  # few: all at once
-            width = most.copy()
-        else:
-            width = np.minimum(most, np.maximum(self.sure_width(world), 0.0) * 2 + START_M)
         grow = world.clearance - CLEAR_TOLERANCE + world.max_radius
         order = np.argsort(self.owner, kind="stable")  # the pieces track by track
         todo = clear & (np.bincount(self.owner, minlength=self.count) > 0)
@@ -257,6 +264,15 @@ class Capsules:
 
     @classmethod
     def of(cls, world: World) -> Capsules:
+        """Kept in the World's memo (its pieces and clearance decide them; a map's World
+        serves many orders), so both sides of an order and its budget share them."""
+        key = ("corridor capsules", world.clearance)
+        if key not in world.memo:
+            world.memo[key] = cls._of(world)
+        return world.memo[key]
+
+    @classmethod
+    def _of(cls, world: World) -> Capsules:
         if not len(world.radii):
             empty = np.zeros((0, 2))
             return cls(empty, empty, np.zeros(0), np.zeros(0, int), np.zeros(0, int), empty,

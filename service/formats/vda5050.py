@@ -267,7 +267,7 @@ def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
     the body swept over its heading span (swept_world)."""
     out, memo = [], {}
     for lo, hi in spans:
-        if hi - lo <= HELD_HEADING_RAD and abs(lo - world.heading) <= HELD_HEADING_RAD:
+        if _in_world_itself(world, lo, hi):
             out.append(world)
             continue
         key = (lo, hi)
@@ -278,11 +278,16 @@ def edge_worlds(world: World, spans: list[tuple[float, float]]) -> list[World]:
     return out
 
 
+def _in_world_itself(world: World, lo: float, hi: float) -> bool:
+    """Whether an edge of heading span [lo, hi] holds world.heading (edge_worlds measures it in
+    `world` itself)."""
+    return hi - lo <= HELD_HEADING_RAD and abs(lo - world.heading) <= HELD_HEADING_RAD
+
+
 def turned_pieces(world: World, spans: list[tuple[float, float]]) -> int:
     """How many configuration-space pieces the Worlds edge_worlds builds have: a turned one as
     many as `world`, a swept one sweep_steps times as many (none for `world` itself)."""
-    built = {(lo, hi) for lo, hi in spans
-             if hi - lo > HELD_HEADING_RAD or abs(lo - world.heading) > HELD_HEADING_RAD}
+    built = {(lo, hi) for lo, hi in spans if not _in_world_itself(world, lo, hi)}
     return len(world.radii) * sum(sweep_steps(world, lo, hi) if hi - lo > HELD_HEADING_RAD
                                   else 1 for lo, hi in built)
 

@@ -22,7 +22,7 @@ from planners.errors import MecaplanError
 from planners.paths.global_path import DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TIMED_IN_CPP
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
-from service.formats.bands import ALL_PAIRS, GROWTH, START_M, Capsules
+from service.formats.bands import GROWTH
 from sim.model import TIMESTEP
 from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
@@ -256,13 +256,9 @@ def corridor_reach(world, bands, ends, sweeps=None) -> float:
         return 0.0
     low, high = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
     density = len(world.radii) / float(np.prod(high - low))
-    most = np.minimum(bands.bounds_limit(world), math.dist(low, high))
+    most, width = bands.search_widths(world)
     sure = np.minimum(bands.sure_width(world), most)
     free = np.minimum(world.segments_clearance(ends, ends) - world.clearance, most)
-    if len(bands.owner) * len(Capsules.of(world).reach) <= ALL_PAIRS:
-        width = most.copy()
-    else:
-        width = np.minimum(most, np.maximum(sure, 0.0) * 2 + START_M)
     reached = np.zeros(bands.count)
     todo = sure > -np.inf
     while np.any(todo):
