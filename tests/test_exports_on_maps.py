@@ -110,15 +110,17 @@ def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     turning = TURNING | {"goal": TURNING["goal"] | {"theta": 0.9}, "controllers": ["optimal"]}
     made = plan(url, turning)
     workers = app.state.pool.pids()
+    http = httpx.Client(timeout=120)  # made before: its TLS setup is not the API's work
     worker_before = sum(cpu_seconds(pid) for pid in workers)
     api_before, began = time.process_time(), time.monotonic()
     bodies = []
     for _ in range(3):  # the bytes only: parsing them is this test's work, not the API's
-        answer = httpx.get(f"{url}/v1/plans/{made['id']}/vda5050/order", timeout=120,
-                           params={"controller": "optimal"},
-                           headers={"accept-encoding": "identity"})
+        answer = http.get(f"{url}/v1/plans/{made['id']}/vda5050/order",
+                          params={"controller": "optimal"},
+                          headers={"accept-encoding": "identity"})
         assert answer.status_code == 200, answer.text
         bodies.append(answer.content)
+    http.close()
     worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     api = time.process_time() - api_before
     edges = [json.loads(body)["edges"] for body in bodies]
@@ -140,11 +142,14 @@ def test_a_map_upload_is_converted_in_a_worker_not_in_the_api_process(running):
         polygons.append({"type": "polygon", "points": [
             [float(centre[0] + radius * np.cos(a)), float(centre[1] + radius * np.sin(a))]
             for a in angles]})
-    body = {"format": "obstacles", "obstacles": polygons}
+    body = json.dumps({"format": "obstacles", "obstacles": polygons}).encode()
     workers = app.state.pool.pids()
+    http = httpx.Client(timeout=120)  # made, and the body encoded, before: not the API's work
     worker_before = sum(cpu_seconds(pid) for pid in workers)
     api_before = time.process_time()
-    stored = httpx.put(f"{url}/v1/maps/many-polygons", json=body, timeout=120)
+    stored = http.put(f"{url}/v1/maps/many-polygons", content=body,
+                      headers={"content-type": "application/json"})
+    http.close()
     worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     api = time.process_time() - api_before
     assert stored.status_code == 201, stored.text

@@ -71,10 +71,12 @@ def test_a_plan_on_a_large_stored_map_costs_the_worker_not_the_api(tmp_path):
                                                        "obstacles": circles(3000)}, timeout=120)
         assert stored.status_code == 201, stored.text
         workers = app.state.pool.pids()
-        worker_before = sum(cpu_seconds(pid) for pid in workers)
-        api_before = time.process_time()
-        answer = httpx.post(f"{url}/v1/plans", timeout=120, json=FAST | {
-            "start": {"x": 0.0, "y": 0.0}, "goal": {"x": 3.0, "y": 0.0}, "map": {"id": "big"}})
+        with httpx.Client(timeout=120) as http:  # made before: its TLS setup is not the API's
+            worker_before = sum(cpu_seconds(pid) for pid in workers)
+            api_before = time.process_time()
+            answer = http.post(f"{url}/v1/plans", json=FAST | {
+                "start": {"x": 0.0, "y": 0.0}, "goal": {"x": 3.0, "y": 0.0},
+                "map": {"id": "big"}})
         worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
         api = time.process_time() - api_before
         assert answer.status_code == 200, answer.text
