@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from bench.common import FULL, parser
+from bench.sim_speed import comb_points
 from bench.turning_export import BODY as TURNING
 from bench.turning_export import GOAL_THETAS
 from bench.warehouse import MAP_YAML
@@ -47,23 +48,11 @@ from service.planning.convert import build_robot, build_world
 from service.planning.map_data import map_data
 from sim import model as sim_model
 
-TOOTH_PITCH_M, TOOTH_DEPTH_M, SPINE_M = 4.0 / 249, 0.3, 0.1
-
 
 def comb(x0: float, y0: float, width: float = 4.0, teeth: int = 249, down: bool = True) -> dict:
-    """A comb: a spine `width` long at y0 with `teeth` teeth of TOOTH_DEPTH_M towards -y
-    (`down`) or +y, 4 teeth + 4 = 1000 vertices at the default, 996 triangles in the World."""
-    pitch, s = width / teeth, -1.0 if down else 1.0
-    tip = y0 + s * TOOTH_DEPTH_M
-    points = [(x0, y0 - s * SPINE_M)]
-    for i in range(teeth):
-        a = x0 + i * pitch
-        points += [(a, tip), (a + pitch / 2, tip), (a + pitch / 2, y0), (a + pitch, y0)]
-    points[-1] = (x0 + width, tip)
-    points.append((x0 + width, y0 - s * SPINE_M))
-    if not down:
-        points.reverse()
-    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)] for x, y in points]}
+    """bench/sim_speed.py's comb as a request's polygon, its points to 0.1 mm."""
+    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)]
+                                          for x, y in comb_points(x0, y0, width, teeth, down)]}
 
 
 def comb_corridor(count: int) -> dict:

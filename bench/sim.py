@@ -3,7 +3,8 @@
     .venv/bin/python -m bench.sim [--against REV] [--speed-only]
 
 Prints simulated seconds per wall second for a 10 s schedule, in the open and past obstacles
-(where the body clearance is measured with MuJoCo's distance query); with --against, the same
+(where the body clearance is measured with MuJoCo's distance query) and past a comb of 996
+pieces; with --against, the same
 for the simulator at git revision REV side by side: both run in worker processes taking turns
 run by run (the least CPU and wall time of each), so their ratio holds on a loaded machine.
 Then, for commanded directions 0, 30, 45 and 90 degrees the mean and max error of the achieved

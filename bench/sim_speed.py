@@ -14,7 +14,7 @@ import numpy as np
 
 from planners.control.direct import DirectController
 from planners.geometry.polyline import Polyline
-from planners.geometry.world import Circle, Rectangle, World
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.robot.body import Robot
 from sim.validate import validate
 
@@ -23,9 +23,28 @@ BESIDE = (Rectangle((1.0, 1.1), (2.0, 1.5)), Rectangle((3.0, -0.6), (3.6, 0.4)),
           Circle((4.5, 2.4), 0.3), Circle((2.0, 0.0), 0.0), Rectangle((5.0, 0.6), (5.5, 1.0)),
           Circle((0.5, -0.5), 0.15))
 
+TOOTH_DEPTH_M, SPINE_M = 0.3, 0.1
+
+
+def comb_points(x0: float, y0: float, width: float = 4.0, teeth: int = 249,
+                down: bool = True) -> list[tuple[float, float]]:
+    """A comb: a spine `width` long at y0 with `teeth` teeth of TOOTH_DEPTH_M towards -y
+    (`down`) or +y, 4 teeth + 4 = 1000 vertices at the default, 996 triangles in the World:
+    many pieces in one place, which is what a physics engine's broad phase finds hardest."""
+    pitch, s = width / teeth, -1.0 if down else 1.0
+    tip = y0 + s * TOOTH_DEPTH_M
+    points = [(x0, y0 - s * SPINE_M)]
+    for i in range(teeth):
+        a = x0 + i * pitch
+        points += [(a, tip), (a + pitch / 2, tip), (a + pitch / 2, y0), (a + pitch, y0)]
+    points[-1] = (x0 + width, tip)
+    points.append((x0 + width, y0 - s * SPINE_M))
+    return points if down else points[::-1]
+
 
 SPEED_PATH = ((0.0, 0.0), (6.0, 2.0))
-SPEED_WORLDS = (("open", ()), ("past 6 obstacles", BESIDE))
+SPEED_WORLDS = (("open", ()), ("past 6 obstacles", BESIDE),
+                ("past a comb", (PolygonObstacle(tuple(comb_points(1.0, -0.5))),)))
 
 
 def _speed_cases(robot: Robot):

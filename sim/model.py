@@ -50,6 +50,8 @@ ACTUATOR_TORQUE = 6.0  # N m, the motor's limit
 # wheels while accelerating; at 0.05 travel matches the wheels within 1-2 %.
 WHEEL_ARMATURE = 0.05
 OBSTACLE_HEIGHT = 0.3
+CLUSTER_M = 1.0
+MAX_OBSTACLE_BODIES = 64
 # A radius-0 obstacle still needs a body to be touched: a 5 mm post (sim/clearance.py measures
 # to its axis, so the reported distance is to the point).
 POINT_OBSTACLE_RADIUS = 0.005
@@ -114,25 +116,45 @@ def _wheel_xml(robot: Robot, name: str, sx: int, sy: int, axis_xy) -> str:
 
 
 def _obstacle_xml(world: World) -> tuple[str, str]:
-    """Meshes and geoms for the obstacles, each geom alone in a static body at the origin (so
-    its model pose is still its place). Measured: obstacle geoms in the world body, which also
-    holds the infinite floor, made every roller body a broad-phase candidate against every
-    obstacle, and mj_collision cost 26 us a step on a 20-obstacle world against 12 us in the
-    open; one body each lets the broad phase drop the far ones (13 us, about the open's)."""
+    """Meshes, and static bodies at the origin (so each geom's model pose is still its place)
+    holding the obstacle geoms, one body per square of the plane (`_cells`). Why, measured
+    (bench/sim.py --speed-only): MuJoCo's broad phase pairs bodies and its mid phase prunes the
+    geoms within a pair by their bounding-volume tree. In the world body, with the infinite
+    floor, every roller met every obstacle; one body per obstacle made the broad phase the cost
+    among many pieces (1.4 of 1.8 ms a step among one comb's 996); one body for all of them
+    made each of the robot's 74 bodies meet it (0.84x the speed past 6 obstacles)."""
     half = OBSTACLE_HEIGHT / 2
-    geoms, meshes = [], []
+    geoms, meshes, centres = [], [], []
     for i, (cx, cy, radius) in enumerate(world.circles):
-        geoms.append(f'<body><geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
-                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>'
-                     f'</body>')
+        geoms.append(f'<geom name="obstacle{i}" type="cylinder" pos="{cx} {cy} {half}" '
+                     f'size="{max(radius, POINT_OBSTACLE_RADIUS)} {half}" {OBSTACLE_BITS}/>')
+        centres.append((cx, cy))
     pieces = [p for p in world.pieces if p.polygon is not None]
     for j, piece in enumerate(pieces):
         xy = _prism_base(piece.polygon)
         verts = " ".join(f"{x} {y} {z}" for x, y in xy for z in (0.0, OBSTACLE_HEIGHT))
         meshes.append(f'<mesh name="piece{j}" vertex="{verts}"/>')
-        geoms.append(f'<body><geom name="obstacle{len(world.circles) + j}" type="mesh" '
-                     f'mesh="piece{j}" {OBSTACLE_BITS}/></body>')
-    return "".join(meshes), "".join(geoms)
+        geoms.append(f'<geom name="obstacle{len(world.circles) + j}" type="mesh" '
+                     f'mesh="piece{j}" {OBSTACLE_BITS}/>')
+        centres.append(xy.mean(axis=0))
+    bodies = _cells(np.asarray(centres, dtype=float).reshape(-1, 2))
+    return "".join(meshes), "".join(
+        "<body>" + "".join(geoms[k] for k in members) + "</body>" for members in bodies)
+
+
+def _cells(centres: np.ndarray) -> list[np.ndarray]:
+    """The geoms (by index) grouped by the CLUSTER_M square their centre lies in, the square
+    doubled until there are at most MAX_OBSTACLE_BODIES groups; in the order of their first
+    geom (so obstacles that each have a square of their own keep the order they came in)."""
+    if len(centres) == 0:
+        return []
+    size = CLUSTER_M
+    while True:
+        _, first, group = np.unique(np.floor(centres / size), axis=0, return_index=True,
+                                    return_inverse=True)
+        if len(first) <= MAX_OBSTACLE_BODIES:
+            return [np.flatnonzero(group.ravel() == g) for g in np.argsort(first)]
+        size *= 2
 
 
 def _prism_base(polygon) -> np.ndarray:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import shapely
 
+from bench.sim_speed import comb_points
 from planners import paper
 from planners.control.base import WheelSchedule, rollout
 from planners.control.decomposition import DecompositionController
@@ -17,7 +18,14 @@ from service.planning import render
 from sim import clearance, neighbourhood
 from sim.calibration import Calibration
 from sim.closed_loop import validate_motion
-from sim.model import chassis_height, compiled, obstacle_geoms
+from sim.model import (
+    MAX_OBSTACLE_BODIES,
+    THIN_PIECE_M,
+    chassis_height,
+    compiled,
+    obstacle_geoms,
+    robot_geoms,
+)
 from sim.validate import TOLERANCES, judge, validate
 
 ROBOT = Robot()
@@ -173,6 +181,39 @@ def test_the_payload_keeps_the_v1_keys():
     assert v1 <= payload.keys()
     added = {"failures", "tolerances", "requested_clearance_m", "drive_calibration"}
     assert added <= payload.keys()
+
+
+def test_many_pieces_share_a_few_static_bodies_and_keep_their_places():
+    """Structure: a comb's 996 pieces and 200 posts strewn over 40 m sit in at most
+    MAX_OBSTACLE_BODIES static bodies (one per obstacle made MuJoCo's broad phase the cost),
+    every geom where its piece is; and a run into the comb still collides."""
+    comb = PolygonObstacle(tuple(comb_points(0.5, 0.9)))
+    posts = tuple(Circle(tuple(c), 0.05) for c in
+                  np.random.default_rng(5).uniform((-20.0, 3.0), (20.0, 20.0), (200, 2)))
+    world = World((-21.0, -2.0), (21.0, 21.0), (comb, *posts), ROBOT.outline, 0.05)
+    model = compiled(ROBOT, world)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    ids, _ = obstacle_geoms(model, world)
+    polygons = [piece.polygon for piece in world.pieces if piece.polygon is not None]
+    assert len(ids) == len(world.circles) + len(polygons) > 1000
+    bodies = set(model.geom_bodyid[ids])
+    assert 0 not in bodies and len(bodies) <= MAX_OBSTACLE_BODIES
+    assert not robot_geoms(model)[ids].any()
+    for k, geom in enumerate(ids):  # each geom where its obstacle is
+        place, turn = data.geom_xpos[geom], data.geom_xmat[geom].reshape(3, 3)
+        if k < len(world.circles):
+            np.testing.assert_allclose(place[:2], world.circles[k, :2], atol=1e-12)
+            continue
+        mesh = model.geom_dataid[geom]
+        first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        corners = (model.mesh_vert[first:first + count] @ turn.T + place)[:, :2]
+        bounds = np.array(polygons[k - len(world.circles)].bounds)  # a thin one widened
+        np.testing.assert_allclose(np.r_[corners.min(axis=0), corners.max(axis=0)], bounds,
+                                   atol=THIN_PIECE_M)
+    path = Polyline(np.array([(2.0, -0.5), (2.0, 1.5)]))  # straight through the teeth
+    result = validate(DirectController().schedule(path, ROBOT), world, ROBOT, path)
+    assert result.collisions > 0 and not result.passed
 
 
 def test_the_clearance_broadphase_never_skips_the_nearest_pair():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
+from bench.budget import comb
 from sim.model import THIN_PIECE_M
 
 BASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5}, "clearance": 0.1,
@@ -52,24 +53,10 @@ def test_a_degenerate_polygon_is_422_naming_it(url, points):
     assert "obstacle 1" in answer.json()["detail"]
 
 
-def _comb(x0: float, y0: float, down: bool, teeth: int = 249, width: float = 4.0) -> dict:
-    """A comb of 1000 vertices (996 triangles in the World): a spine and `teeth` 0.3 m teeth
-    pointing away from y0 (down: towards -y)."""
-    pitch, side = width / teeth, -1.0 if down else 1.0
-    tip = y0 + side * 0.3
-    points = [(x0, y0 - side * 0.1)]
-    for i in range(teeth):
-        a = x0 + i * pitch
-        points += [(a, tip), (a + pitch / 2, tip), (a + pitch / 2, y0), (a + pitch, y0)]
-    points[-1] = (x0 + width, tip)
-    points.append((x0 + width, y0 - side * 0.1))
-    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)] for x, y in points]}
-
-
 def test_thousands_of_pieces_near_the_path_are_simulated_not_a_500(url):
     """About 4000 pieces within the simulated neighbourhood once overflowed MuJoCo's default
     arena in its broad phase (a FatalError, so a 500): the arena now grows with the pieces."""
-    combs = [_comb(x, y, down=y < 0) for x in (-2.0, 2.05) for y in (0.45, -0.45)]
+    combs = [comb(x, y, down=y < 0) for x in (-2.0, 2.05) for y in (0.45, -0.45)]
     body = {"start": {"x": -0.2, "y": 0.0}, "goal": {"x": 0.2, "y": 0.0}, "obstacles": combs,
             "clearance": 0.02, "robot": {"footprint": {"type": "circle", "radius": 0.05}},
             "controllers": ["direct"]}
