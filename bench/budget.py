@@ -46,6 +46,7 @@ from service.planning import budget, exports, map_upload, pipeline
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world
 from service.planning.map_data import map_data
+from sim import clearance as sim_clearance
 from sim import model as sim_model
 
 
@@ -148,6 +149,7 @@ def estimates(request: PlanRequest, map_value) -> tuple[float, float | None]:
 def cpu_run(request: PlanRequest, work_budget_s: float, map_value) -> tuple[float, str]:
     """CPU seconds of one pipeline.run and its outcome ("ok" or the error code and field)."""
     sim_model.compiled.cache_clear()
+    sim_clearance.scene_probe.cache_clear()
     began = time.process_time()
     try:
         pipeline.run(request, work_budget_s, map_value)

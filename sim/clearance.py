@@ -34,6 +34,7 @@ that do not overlap the post).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -41,7 +42,9 @@ import mujoco
 import numpy as np
 import shapely
 
-from sim.model import POINT_OBSTACLE_RADIUS, robot_geoms
+from planners.geometry.world import World
+from planners.robot.body import Robot
+from sim.model import POINT_OBSTACLE_RADIUS, compiled, obstacle_geoms, robot_geoms
 
 DIRECTIONS = 32  # fixed bound directions, 11.25 degrees apart: a bound >= cos(5.625) = 99.5 %
 BATCH = 32  # reads bounded together (a read keeps 73 geoms' poses: 7 kB)
@@ -61,26 +64,41 @@ class Probe:
     obstacle_offsets: np.ndarray  # (K,) added to MuJoCo's distance: a point's post radius
 
 
-def _half_planes(model: mujoco.MjModel, g: int, point: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Bound directions and supports of obstacle geom g in the plane (a point's post: the point
-    itself, as the distance reported is to the point)."""
+def _half_planes(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
+                 point_obstacles: np.ndarray) -> list[np.ndarray]:
+    """Per obstacle geom, its bound directions n and supports h(n) in the plane, rows (n, -h):
+    a cylinder's DIRECTIONS fixed ones (a point's post: the point itself, as the distance
+    reported is to the point), a mesh's edge normals and the fixed ones. The meshes' convex
+    hulls in one GEOS call (one call each cost 0.7 s for a comb's 996 pieces here)."""
     fixed = 2 * math.pi * np.arange(DIRECTIONS) / DIRECTIONS
     fixed = np.column_stack([np.cos(fixed), np.sin(fixed)])
-    centre = model.geom_pos[g][:2]
-    if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:  # an upright cylinder
-        radius = 0.0 if point else float(model.geom_size[g][0])
-        return fixed, fixed @ centre + radius
-    mesh = model.geom_dataid[g]
-    first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-    turn = np.zeros(9)
-    mujoco.mju_quat2Mat(turn, model.geom_quat[g])
-    xy = (model.mesh_vert[first:first + count] @ turn.reshape(3, 3).T)[:, :2] + centre
-    ring = shapely.MultiPoint(xy).convex_hull.exterior
-    corners = np.asarray((ring if ring.is_ccw else ring.reverse()).coords)[:-1]
-    edges = np.roll(corners, -1, axis=0) - corners
-    normals = np.vstack([np.column_stack([edges[:, 1], -edges[:, 0]])
-                         / np.linalg.norm(edges, axis=1)[:, None], fixed])
-    return normals, np.max(normals @ corners.T, axis=1)
+    rows: list[np.ndarray | None] = []
+    meshes, corners = [], []
+    for g, point in zip(obstacle_geoms.tolist(), point_obstacles.tolist(), strict=True):
+        centre = model.geom_pos[g][:2]
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:  # an upright cylinder
+            radius = 0.0 if point else float(model.geom_size[g][0])
+            rows.append(np.column_stack([fixed, -(fixed @ centre + radius)]))
+            continue
+        mesh = model.geom_dataid[g]
+        first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        turn = np.zeros(9)
+        mujoco.mju_quat2Mat(turn, model.geom_quat[g])
+        corners.append((model.mesh_vert[first:first + count] @ turn.reshape(3, 3).T)[:, :2]
+                       + centre)
+        meshes.append(len(rows))
+        rows.append(None)
+    if meshes:
+        owners = np.repeat(np.arange(len(corners)), [len(c) for c in corners])
+        hulls = shapely.convex_hull(shapely.multipoints(np.vstack(corners), indices=owners))
+        rings = shapely.get_exterior_ring(shapely.orient_polygons(hulls))  # counter-clockwise
+        for at, ring in zip(meshes, rings, strict=True):
+            ring = shapely.get_coordinates(ring)[:-1]
+            edges = np.roll(ring, -1, axis=0) - ring
+            normals = np.vstack([np.column_stack([edges[:, 1], -edges[:, 0]])
+                                 / np.linalg.norm(edges, axis=1)[:, None], fixed])
+            rows[at] = np.column_stack([normals, -np.max(normals @ ring.T, axis=1)])
+    return rows
 
 
 def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
@@ -89,13 +107,13 @@ def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
     the origin, so their model pose is their place); `point_obstacles` marks the posts that
     stand for radius-0 obstacles."""
     geoms = np.flatnonzero(robot_geoms(model) & (model.geom_contype != 0))
-    planes = [_half_planes(model, int(g), bool(point))
-              for g, point in zip(obstacle_geoms, point_obstacles, strict=True)]
-    size = max([len(n) for n, _ in planes], default=1)
+    planes = _half_planes(model, np.asarray(obstacle_geoms, dtype=int),
+                          np.asarray(point_obstacles, dtype=bool))
+    size = max([len(r) for r in planes], default=1)
     rows = np.zeros((len(planes), size, 3))
-    for k, (n, h) in enumerate(planes):  # padded by repeating the first direction
-        rows[k] = [*n[0], -h[0]]
-        rows[k, :len(n)] = np.column_stack([n, -h])
+    for k, plane in enumerate(planes):  # padded by repeating the first direction
+        rows[k] = plane[0]
+        rows[k, :len(plane)] = plane
     return Probe(
         robot_geoms=geoms,
         robot_bounds=model.geom_rbound[geoms].copy(),
@@ -103,6 +121,32 @@ def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
         planes=rows,
         obstacle_offsets=np.where(point_obstacles, POINT_OBSTACLE_RADIUS, 0.0),
     )
+
+
+@functools.lru_cache(maxsize=8)
+def scene_probe(robot: Robot, world: World) -> Probe:
+    """The probe of `compiled(robot, world)`, kept beside it: a request's validations (one a
+    controller) share one scene, and a disturbance changes friction or mass, never a geom's
+    place or size."""
+    model = compiled(robot, world)
+    return probe(model, *obstacle_geoms(model, world))
+
+
+def _bounds(points: np.ndarray, radii: np.ndarray, planes: np.ndarray,
+            best: float) -> np.ndarray:
+    """(reads x obstacles) lower bounds on the body's distance: each read's disc about its
+    first geom's centre, holding every geom's sphere; inf where the batch's own disc, holding
+    every read's, is bounded off `best` (so a far piece costs one bound a batch, not a read)."""
+    k = len(planes)
+    centres = points[:, 0]  # (R, 3), z = 1
+    spans = (np.linalg.norm(points[:, :, :2] - centres[:, None, :2], axis=2) + radii).max(axis=1)
+    middle = np.append(centres[:, :2].mean(axis=0), 1.0)
+    span = (np.linalg.norm(centres[:, :2] - middle[:2], axis=1) + spans).max()
+    near = np.flatnonzero((planes @ middle).max(axis=1) - span < best)
+    out = np.full((len(points), k), np.inf)
+    if len(near):
+        out[:, near] = np.einsum("rj,nej->rne", centres, planes[near]).max(axis=2) - spans[:, None]
+    return out.ravel()
 
 
 class Tracker:
@@ -120,7 +164,6 @@ class Tracker:
         self._picked = p.robot_geoms - self._run.start
         size = self._run.stop - self._run.start
         self._xpos, self._xmat = np.empty((BATCH, size, 3)), np.empty((BATCH, size, 9))
-        self._columns = p.planes.reshape(-1, 3).T  # (3, K E), obstacle-major
 
     def update(self, data: mujoco.MjData) -> None:
         """Keep this read (the robot geoms' poses in `data`)."""
@@ -149,12 +192,8 @@ class Tracker:
         k, e, _ = p.planes.shape
         points = xpos.copy()  # z becomes the 1 that adds -h(n)
         points[:, :, 2] = 1.0
-        # Each read's disc about its first geom's centre, holding every geom's sphere.
-        radii = (np.linalg.norm(points[:, :, :2] - points[:, :1, :2], axis=2)
-                 + p.robot_bounds).max(axis=1)
-        discs = ((points[:, 0] @ self._columns).reshape(-1, k, e).max(axis=2)
-                 - radii[:, None]).ravel()
         best = self._least
+        discs = _bounds(points, p.robot_bounds, p.planes, best)
         candidates = np.flatnonzero(discs < best)
         if not len(candidates):
             return

@@ -27,7 +27,7 @@ from planners.robot.kinematics import WHEEL_ORDER, forward
 from sim import clearance as body_clearance
 from sim.calibration import Calibration, calibration
 from sim.disturbance import NONE, Disturbance
-from sim.model import TIMESTEP, chassis_height, compiled, obstacle_geoms, robot_geoms
+from sim.model import TIMESTEP, chassis_height, compiled, robot_geoms
 
 # Physics steps between reads of contacts, clearance, stability and energy: at most 10 ms
 # (Tolerances.clearance_m rests on it), 8 ms at sim/model.py's 4 ms step.
@@ -197,11 +197,10 @@ class Run:
                                     for name in WHEEL_ORDER], np.intp)
         self.chassis = model.body("chassis").id
         self.robot_geom = robot_geoms(model)
-        obstacles, points = obstacle_geoms(model, world)
+        probe = body_clearance.scene_probe(robot, world)
         self.obstacle_geom = np.zeros(model.ngeom, dtype=bool)
-        self.obstacle_geom[obstacles] = True
-        self.clearance = body_clearance.Tracker(
-            model, body_clearance.probe(model, obstacles, points))
+        self.obstacle_geom[probe.obstacle_geoms] = True
+        self.clearance = body_clearance.Tracker(model, probe)
         self.drive = calibration(robot) if drive is None else drive
         self.settle_steps = int(round(SETTLE_S / TIMESTEP))
         self.step = 0
