@@ -8,11 +8,15 @@ distance MuJoCo returns is the distance in the plan. `mj_geomDistance` costs abo
 pair; a pair is asked only when a lower bound in the plane says it could beat the least
 distance found so far, and then with that as `distmax`.
 
-The bounds are half-planes: every point x of the plane is at least max_n (n . x - h(n)) from an
-obstacle whose points all have n . o <= h(n), over the obstacle's edge normals (exact beside
-an edge) and DIRECTIONS fixed ones (off a corner or a circle, within 0.5 % of the distance). For
-a robot geom that is its centre's bound less its bounding radius; for the whole body at a read,
-a disc about one geom's centre that holds every geom's bounding sphere.
+The bounds come in two stages. A read against an obstacle: half-planes, every point x of the
+plane being at least max_n (n . x - h(n)) from an obstacle whose points all have n . o <= h(n),
+over the obstacle's edge normals (exact beside an edge) and DIRECTIONS fixed ones (off a corner
+or a circle, within 0.5 % of the distance), taken at the least of a rectangle about the chassis
+holding every geom (a batch's far pieces are first bounded off by one disc holding all its
+reads). A robot geom against an obstacle, for the candidates that pass: the exact distance in
+the plane from a sphere's centre to the obstacle's outline, less its radius, and a box's
+half-plane bound with its exact support. On a comb of 996 pieces beside the path this asked
+MuJoCo 12 pairs in a run where a bounding sphere for the chassis had asked 58 000.
 
 The reads are bounded in batches (Tracker): a read keeps the robot geoms' poses, and every
 BATCH reads (and whenever the least is asked) the kept reads are bounded together and their
@@ -57,28 +61,37 @@ class Probe:
 
     robot_geoms: np.ndarray  # (G,) chassis box and rollers
     robot_bounds: np.ndarray  # (G,) bounding radius about each geom's centre
+    boxes: np.ndarray  # (B,) which of robot_geoms are boxes (the chassis): bounded as boxes
+    box_sizes: np.ndarray  # (B, 3) their half sizes
     obstacle_geoms: np.ndarray  # (K,)
     # (K, E, 3): unit bound directions n (repeated to E) and -h(n), where points o of the
     # obstacle have n . o <= h(n); one matrix product bounds every direction at once.
     planes: np.ndarray
+    # (K, V, 2): each obstacle's convex outline in the plane, counter-clockwise, padded by
+    # repeating its last corner (a cylinder's: its centre, `radii` its radius; a point's: 0).
+    outlines: np.ndarray
+    radii: np.ndarray  # (K,)
+    meshes: np.ndarray  # (K,) bool: the outline is a polygon, not a cylinder's centre
     obstacle_offsets: np.ndarray  # (K,) added to MuJoCo's distance: a point's post radius
 
 
-def _half_planes(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
-                 point_obstacles: np.ndarray) -> list[np.ndarray]:
-    """Per obstacle geom, its bound directions n and supports h(n) in the plane, rows (n, -h):
-    a cylinder's DIRECTIONS fixed ones (a point's post: the point itself, as the distance
-    reported is to the point), a mesh's edge normals and the fixed ones. The meshes' convex
-    hulls in one GEOS call (one call each cost 0.7 s for a comb's 996 pieces here)."""
+def _shapes(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
+            point_obstacles: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Per obstacle geom in the plane: its bound directions n and supports h(n) as rows
+    (n, -h), its outline's corners and a radius. A cylinder: DIRECTIONS fixed directions, its
+    centre and radius (a point's post: the point itself, radius 0, as the distance reported is
+    to the point); a mesh: its edge normals and the fixed ones, its convex hull's corners. The
+    meshes' hulls in one GEOS call (one call each cost 0.7 s for a comb's 996 pieces here)."""
     fixed = 2 * math.pi * np.arange(DIRECTIONS) / DIRECTIONS
     fixed = np.column_stack([np.cos(fixed), np.sin(fixed)])
-    rows: list[np.ndarray | None] = []
+    shapes: list = []
     meshes, corners = [], []
     for g, point in zip(obstacle_geoms.tolist(), point_obstacles.tolist(), strict=True):
         centre = model.geom_pos[g][:2]
         if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:  # an upright cylinder
             radius = 0.0 if point else float(model.geom_size[g][0])
-            rows.append(np.column_stack([fixed, -(fixed @ centre + radius)]))
+            shapes.append((np.column_stack([fixed, -(fixed @ centre + radius)]),
+                           centre[None, :], radius))
             continue
         mesh = model.geom_dataid[g]
         first, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
@@ -86,8 +99,8 @@ def _half_planes(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
         mujoco.mju_quat2Mat(turn, model.geom_quat[g])
         corners.append((model.mesh_vert[first:first + count] @ turn.reshape(3, 3).T)[:, :2]
                        + centre)
-        meshes.append(len(rows))
-        rows.append(None)
+        meshes.append(len(shapes))
+        shapes.append(None)
     if meshes:
         owners = np.repeat(np.arange(len(corners)), [len(c) for c in corners])
         hulls = shapely.convex_hull(shapely.multipoints(np.vstack(corners), indices=owners))
@@ -97,8 +110,9 @@ def _half_planes(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
             edges = np.roll(ring, -1, axis=0) - ring
             normals = np.vstack([np.column_stack([edges[:, 1], -edges[:, 0]])
                                  / np.linalg.norm(edges, axis=1)[:, None], fixed])
-            rows[at] = np.column_stack([normals, -np.max(normals @ ring.T, axis=1)])
-    return rows
+            shapes[at] = (np.column_stack([normals, -np.max(normals @ ring.T, axis=1)]),
+                          ring, 0.0)
+    return shapes
 
 
 def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
@@ -107,18 +121,26 @@ def probe(model: mujoco.MjModel, obstacle_geoms: np.ndarray,
     the origin, so their model pose is their place); `point_obstacles` marks the posts that
     stand for radius-0 obstacles."""
     geoms = np.flatnonzero(robot_geoms(model) & (model.geom_contype != 0))
-    planes = _half_planes(model, np.asarray(obstacle_geoms, dtype=int),
-                          np.asarray(point_obstacles, dtype=bool))
-    size = max([len(r) for r in planes], default=1)
-    rows = np.zeros((len(planes), size, 3))
-    for k, plane in enumerate(planes):  # padded by repeating the first direction
+    shapes = _shapes(model, np.asarray(obstacle_geoms, dtype=int),
+                     np.asarray(point_obstacles, dtype=bool))
+    size = max([len(plane) for plane, _, _ in shapes], default=1)
+    corners = max([len(outline) for _, outline, _ in shapes], default=1)
+    rows, outlines = np.zeros((len(shapes), size, 3)), np.zeros((len(shapes), corners, 2))
+    for k, (plane, outline, _) in enumerate(shapes):  # padded by repeating a row
         rows[k] = plane[0]
         rows[k, :len(plane)] = plane
+        outlines[k] = outline[-1]
+        outlines[k, :len(outline)] = outline
     return Probe(
         robot_geoms=geoms,
         robot_bounds=model.geom_rbound[geoms].copy(),
+        boxes=np.flatnonzero(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_BOX),
+        box_sizes=model.geom_size[geoms[model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_BOX]],
         obstacle_geoms=np.asarray(obstacle_geoms, dtype=int),
         planes=rows,
+        outlines=outlines,
+        radii=np.array([radius for _, _, radius in shapes]),
+        meshes=np.array([len(outline) > 1 for _, outline, _ in shapes], dtype=bool),
         obstacle_offsets=np.where(point_obstacles, POINT_OBSTACLE_RADIUS, 0.0),
     )
 
@@ -132,21 +154,67 @@ def scene_probe(robot: Robot, world: World) -> Probe:
     return probe(model, *obstacle_geoms(model, world))
 
 
-def _bounds(points: np.ndarray, radii: np.ndarray, planes: np.ndarray,
-            best: float) -> np.ndarray:
-    """(reads x obstacles) lower bounds on the body's distance: each read's disc about its
-    first geom's centre, holding every geom's sphere; inf where the batch's own disc, holding
-    every read's, is bounded off `best` (so a far piece costs one bound a batch, not a read)."""
-    k = len(planes)
+def _bounds(points: np.ndarray, turns: np.ndarray, p: Probe, best: float) -> np.ndarray:
+    """(reads x obstacles) lower bounds on the body's distance, inf where the batch's disc
+    (holding every read's body) is bounded off `best`, so a far piece costs one bound a batch,
+    not one a read. A read's: its rectangle about its first geom's centre (the chassis box's),
+    along that geom's axis in the plane, holding every geom (spheres, and boxes by their
+    support); its least n . x - h(n) is n . c - |n . u| a - |n . v| b. A disc's bound would
+    fall short beside a wall or a comb's teeth by the body's half length less its half width."""
+    k = len(p.planes)
     centres = points[:, 0]  # (R, 3), z = 1
-    spans = (np.linalg.norm(points[:, :, :2] - centres[:, None, :2], axis=2) + radii).max(axis=1)
+    offsets = points[:, :, :2] - centres[:, None, :2]
+    spans = (np.linalg.norm(offsets, axis=2) + p.robot_bounds).max(axis=1)
     middle = np.append(centres[:, :2].mean(axis=0), 1.0)
     span = (np.linalg.norm(centres[:, :2] - middle[:2], axis=1) + spans).max()
-    near = np.flatnonzero((planes @ middle).max(axis=1) - span < best)
+    near = np.flatnonzero((p.planes @ middle).max(axis=1) - span < best)
     out = np.full((len(points), k), np.inf)
-    if len(near):
-        out[:, near] = np.einsum("rj,nej->rne", centres, planes[near]).max(axis=2) - spans[:, None]
+    if not len(near):
+        return out.ravel()
+    along = turns[:, 0, [0, 3]] / np.linalg.norm(turns[:, 0, [0, 3]], axis=1)[:, None]
+    across = np.column_stack([-along[:, 1], along[:, 0]])
+    boxes = turns[:, p.boxes].reshape(len(points), len(p.boxes), 3, 3)[:, :, :2, :]
+    reach = []
+    for axis in (along, across):
+        extent = np.broadcast_to(p.robot_bounds, offsets.shape[:2]).copy()
+        extent[:, p.boxes] = np.einsum("rbj,bj->rb", np.abs(np.einsum("ri,rbij->rbj", axis,
+                                                                      boxes)), p.box_sizes)
+        reach.append((np.abs(np.einsum("rgi,ri->rg", offsets, axis)) + extent).max(axis=1))
+    planes = p.planes[near]  # (N, E, 3)
+    bounds = (np.einsum("rj,nej->rne", centres, planes)
+              - reach[0][:, None, None] * np.abs(np.einsum("ri,nei->rne", along, planes[:, :, :2]))
+              - reach[1][:, None, None] * np.abs(np.einsum("ri,nei->rne", across,
+                                                           planes[:, :, :2])))
+    out[:, near] = bounds.max(axis=2)
     return out.ravel()
+
+
+def _outline_distances(centres: np.ndarray, p: Probe, obstacles: np.ndarray) -> np.ndarray:
+    """(C, G): the distance in the plane from each of the C candidates' G geom centres to its
+    obstacle's outline (0 inside a polygon; less the radius for a cylinder), exact: a lower bound
+    on the 3-D distance from the centre to the upright prism or cylinder."""
+    start = p.outlines[obstacles][:, None]  # (C, 1, V, 2)
+    side = np.roll(p.outlines[obstacles], -1, axis=1)[:, None] - start
+    off = centres[:, :, None] - start  # (C, G, V, 2)
+    squared = np.einsum("cgvi,cgvi->cgv", side, side)
+    along = np.clip(np.einsum("cgvi,cgvi->cgv", off, side) / np.where(squared > 0, squared, 1.0),
+                    0.0, 1.0)
+    gaps = np.linalg.norm(off - along[..., None] * side, axis=3).min(axis=2)
+    inside = (side[..., 0] * off[..., 1] - side[..., 1] * off[..., 0] >= 0).all(axis=2)
+    return np.where(inside & p.meshes[obstacles, None], 0.0, gaps) - p.radii[obstacles, None]
+
+
+def _box_bounds(centres: np.ndarray, turns: np.ndarray, sizes: np.ndarray,
+                planes: np.ndarray) -> np.ndarray:
+    """(C, B): lower bounds on the distance from C candidates' B boxes (centres with z = 1,
+    rotation matrices, half sizes) to their obstacle: over its bound directions n, the box's
+    least n . x, n . c less its support sum_j |n . R e_j| s_j (exact for a tilted box), less
+    h(n). A bounding sphere would fall short by the chassis's half diagonal less its half
+    width, and every piece beside the body would be asked of MuJoCo."""
+    turns = turns.reshape(*turns.shape[:2], 3, 3)[:, :, :2, :]  # world x, y rows of R
+    lift = np.einsum("cei,cbi->cbe", planes, centres)
+    along = np.einsum("cei,cbij->cbej", planes[:, :, :2], turns)  # n . R e_j
+    return (lift - np.einsum("cbej,bj->cbe", np.abs(along), sizes)).max(axis=2)
 
 
 class Tracker:
@@ -193,7 +261,7 @@ class Tracker:
         points = xpos.copy()  # z becomes the 1 that adds -h(n)
         points[:, :, 2] = 1.0
         best = self._least
-        discs = _bounds(points, p.robot_bounds, p.planes, best)
+        discs = _bounds(points, xmat, p, best)
         candidates = np.flatnonzero(discs < best)
         if not len(candidates):
             return
@@ -206,8 +274,10 @@ class Tracker:
             if not len(some):  # in order: none after them can be nearer
                 break
             reads, obstacles = np.divmod(some, k)
-            bounds = ((p.planes[obstacles] @ points[reads].transpose(0, 2, 1)).max(axis=1)
-                      - p.robot_bounds).ravel()
+            bounds = _outline_distances(points[reads, :, :2], p, obstacles) - p.robot_bounds
+            bounds[:, p.boxes] = _box_bounds(points[reads][:, p.boxes], xmat[reads][:, p.boxes],
+                                             p.box_sizes, p.planes[obstacles])
+            bounds = bounds.ravel()
             pairs = np.flatnonzero(bounds < best)
             for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):
                 if bound >= best:  # sorted: no later pair can be nearer

@@ -270,6 +270,33 @@ def test_the_clearance_tracker_bounding_reads_in_batches_misses_nothing():
     assert batched.least == pytest.approx(brute, abs=1e-12)
 
 
+def test_the_clearance_tracker_beside_a_comb_misses_nothing():
+    # Driven along a small comb's teeth and turning by them, nearly parallel pairs at nearly
+    # the same distance everywhere: the tracker's rectangle, outline and box bounds rule out
+    # all but a few pairs, and its least is still the least of every pair at every read.
+    comb = PolygonObstacle(tuple(comb_points(-0.4, -0.55, width=0.8, teeth=8, down=True)))
+    world = World((-2.0, -2.0), (2.0, 2.0), (comb, Circle((0.6, 0.5), 0.0)), ROBOT.outline, 0.0)
+    model = compiled(ROBOT, world)
+    data = mujoco.MjData(model)
+    data.qpos[:3] = [-0.3, 0.0, chassis_height(ROBOT)]
+    mujoco.mj_forward(model, data)
+    ids, points = obstacle_geoms(model, world)
+    tracker = clearance.Tracker(model, clearance.probe(model, ids, points))
+    offsets = np.where(points, clearance.POINT_OBSTACLE_RADIUS, 0.0)
+    brute = math.inf
+    for twist in ([0.25, 0.0, 0.0], [0.0, -0.08, 0.6], [-0.2, 0.0, -0.6]):
+        data.ctrl[[model.actuator(n).id for n in WHEEL_ORDER]] = inverse(ROBOT, np.array(twist))
+        for _ in range(60):
+            mujoco.mj_step(model, data, nstep=2)
+            tracker.update(data)
+            brute = min(brute, *(mujoco.mj_geomDistance(model, data, int(g), int(o), math.inf,
+                                                        None) + offset
+                                 for o, offset in zip(ids, offsets, strict=True)
+                                 for g in tracker.p.robot_geoms))
+    assert len(ids) > 30 and 0.0 < brute < 0.3
+    assert tracker.least == pytest.approx(brute, abs=1e-12)
+
+
 def test_on_a_large_world_only_the_obstacles_near_the_path_are_simulated_with_the_same_result():
     # 200 posts 3-10 m off a 1.5 m run, and the box it passes 5 cm from (as above).
     far = tuple(Circle((x, y), 0.05) for x in np.linspace(-4.0, 6.0, 20)
