@@ -1,12 +1,13 @@
 """Speed, direction accuracy and drive calibration of the MuJoCo roller model.
 
-    .venv/bin/python -m bench.sim [--against REV] [--speed-only]
+    .venv/bin/python -m bench.sim [--against REV] [--speed-only | --pieces]
 
-Prints simulated seconds per wall second for a 10 s schedule, in the open and past obstacles
+Prints simulated seconds per wall second for a 10 s schedule, in the open, past obstacles
 (where the body clearance is measured with MuJoCo's distance query) and past a comb of 996
-pieces; with --against, the same
-for the simulator at git revision REV side by side: both run in worker processes taking turns
-run by run (the least CPU and wall time of each), so their ratio holds on a loaded machine.
+pieces; with --against, the same for the simulator at git revision REV side by side: both run
+in worker processes taking turns run by run (the least CPU and wall time of each), so their
+ratio holds on a loaded machine. --pieces prints instead what an obstacle piece costs a physics
+step and the compiler (service/planning/budget.py's constants per piece), also --against REV.
 Then, for commanded directions 0, 30, 45 and 90 degrees the mean and max error of the achieved
 direction over several roller phases (the wheel angle at the start decides which roller touches
 the floor); and the drive calibration with 8 and 10 m straight and diagonal runs of the direct
@@ -147,13 +148,41 @@ def hugging(robot: Robot) -> None:
               f"{1000 * np.max(values):>8.1f}mm  {failed[name] or '-'}")
 
 
+def pieces(against: str | None, rounds: int = 2) -> None:
+    """What an obstacle piece costs a physics step and the compiler (bench/sim_speed.py's
+    `pieces`), each tree in a process of its own, taking turns round by round."""
+    trees, rows = {"this tree": ROOT}, {}
+    with tempfile.TemporaryDirectory() as scratch:
+        if against:
+            trees = {against: unpacked(against, scratch), **trees}
+        for _ in range(rounds):
+            for name, tree in trees.items():
+                out = subprocess.run([sys.executable, "-P", sim_speed.__file__, "pieces"],
+                                     check=True, text=True, stdout=subprocess.PIPE,
+                                     env={**os.environ, "PYTHONPATH": str(tree)}).stdout
+                rows.setdefault(name, []).append(json.loads(out))
+    for name, runs in rows.items():
+        for run in runs:
+            open_us = run["steps"]["0"]
+            print(f"{name:<11}a step {open_us:.0f} us in the open, a piece a step "
+                  + ", ".join(f"{(us - open_us) / int(n):.2f} us ({n} pieces)"
+                              for n, us in run["steps"].items() if n != "0")
+                  + "; compiling " + ", ".join(f"{s:.3f} s ({n} pieces)"
+                                               for n, s in run["compiles"].items()))
+
+
 def main() -> None:
     options = parser(__doc__)
     options.add_argument("--against", help="a git revision to measure the speed against")
     options.add_argument("--speed-only", action="store_true")
+    options.add_argument("--pieces", action="store_true",
+                         help="only what an obstacle piece costs a step and the compiler")
     args = options.parse_args()
     robot = Robot()
     world = World((-3.0, -3.0), (12.0, 12.0))
+    if args.pieces:
+        pieces(args.against)
+        return
     speed(args.against)
     if args.speed_only:
         return

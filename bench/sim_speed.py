@@ -62,8 +62,52 @@ def _timed(schedule, world, robot, path) -> dict:
             "clearance": result.min_clearance_m if math.isfinite(result.min_clearance_m) else None}
 
 
+PIECE_STEP_COMBS, PIECE_COMPILE_COMBS = (0, 1, 2), (1, 3, 6)
+
+
+def comb_corridor(count: int, robot: Robot) -> World:
+    """`count` combs (996 pieces each) in pairs on both sides of a corridor along y = 0."""
+    obstacles = tuple(PolygonObstacle(tuple(comb_points(k // 2 * 4.2, 0.95 if k % 2 == 0
+                                                        else -0.95, down=k % 2 == 0)))
+                      for k in range(count))
+    return World((-3.0, -3.0), (20.0, 3.0), obstacles, robot.outline, 0.1)
+
+
+def pieces() -> dict:
+    """What a piece costs: CPU microseconds a physics step of direct's validated run along the
+    corridor of 0, 1 and 2 combs (sim/neighbourhood.py's World, as a request's), and seconds of
+    compiling the model of 1, 3 and 6 combs; the least of two runs each."""
+    from sim import model, neighbourhood
+    robot, path = Robot(), Polyline(np.array([(-0.8, 0.0), (4.8, 0.0)]))
+    schedule = DirectController().schedule(path, robot)
+    steps, compiles = {}, {}
+    for count in PIECE_STEP_COMBS:
+        world = comb_corridor(count, robot)
+        near = neighbourhood.near(world, path.points)
+        validate(schedule, near, robot, path)  # compile and calibrate
+        runs = []
+        for _ in range(2):
+            began = time.process_time()
+            result = validate(schedule, near, robot, path)
+            runs.append(time.process_time() - began)
+        steps[len(world.pieces)] = min(runs) / (result.sim_time_s / model.TIMESTEP) * 1e6
+    for count in PIECE_COMPILE_COMBS:
+        world, runs = comb_corridor(count, robot), []
+        for _ in range(2):
+            model.compiled.cache_clear()
+            began = time.process_time()
+            model.compiled(robot, world)
+            runs.append(time.process_time() - began)
+        compiles[len(world.pieces)] = min(runs)
+    return {"steps": steps, "compiles": compiles}
+
+
 def main() -> None:
-    """One run of each speed case per line read, answered as a JSON line."""
+    """One run of each speed case per line read, answered as a JSON line; with the argument
+    `pieces`, `pieces()` once."""
+    if sys.argv[1:] == ["pieces"]:
+        print(json.dumps(pieces()))
+        return
     robot = Robot()
     cases = list(_speed_cases(robot))
     for _, schedule, world, path in cases:

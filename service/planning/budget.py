@@ -79,22 +79,29 @@ WORLD_S_PER_VERTEX = 1.5e-4
 # 3.5e-3 round two (bench/budget.py).
 TIGHTEN_S_PER_NEAR_PIECE = 6e-3
 
-# The simulation's cost per piece MuJoCo holds (Work.near_pieces, sim/neighbourhood.py). Every
-# obstacle is a static body with a mesh or cylinder geom, and each physics step passes them all
-# (kinematics, bounding boxes, the broad phase), then the body clearance probe
-# (sim/clearance.py) bounds every piece every chunk: a step took 60 us with no obstacle, 523 us
-# with 996 comb triangles, 1309 us with 1992 (bench/budget.py, CPU time), the probe's update
-# 0.5 us a piece per 2-step chunk; so per step 0.57 us a piece and 1.6e-4 us a piece squared.
-SIM_S_PER_PIECE_STEP = 5.7e-7
-SIM_S_PER_PIECE_SQUARED_STEP = 1.6e-10
+# The simulation's cost per piece MuJoCo holds (Work.near_pieces, sim/neighbourhood.py). The
+# obstacles share static bodies by square metre (sim/model.py), which MuJoCo's broad and mid
+# phases pass, and the body clearance probe (sim/clearance.py) bounds the near ones every chunk.
+# Measured side by side against dbfc6d3 (a body a piece, looser bounds) by `python -m bench.sim
+# --pieces --against dbfc6d3` (direct along one and two combs' corridor, CPU time a step, two
+# rounds): 2.3-3.4 us a piece a step there against 0.72-0.79 here at 996 pieces, 2.5-3.1
+# against 0.52-0.59 at 1992, 0.25x and 0.19x; applied to the old fit's 0.57 us a piece and
+# 1.6e-4 us a piece squared (0.73 and 0.89 us a piece at those counts): 0.18 us, linear now.
+SIM_S_PER_PIECE_STEP = 1.8e-7
 # Once per controller: sim/neighbourhood.py's World of the near pieces (1.6e-4 s a piece, on a
-# world over SIMULATE_ALL_UP_TO) and the probe's half-planes (6.3e-5 s a piece).
-SIM_SETUP_S_PER_PIECE = 6.3e-5
+# world over SIMULATE_ALL_UP_TO).
 NEIGHBOURHOOD_S_PER_PIECE = 1.6e-4
 # Once per request (sim/model.py caches the compiled model): MuJoCo's compiler, 0.079 s for
-# 996 comb triangles and 0.22 s for 1992, growing with the square of the pieces.
-COMPILE_S_PER_PIECE_SQUARED = 6e-8
+# 996 comb triangles and 0.22 s for 1992 when each piece had a body of its own (6e-8 s a piece
+# squared). With bodies by square metre, by the same bench: 1.3x, 0.87x and 0.56x the old time
+# at 996, 2988 and 5976 pieces; those ratios applied to the old fit, and fitted again: 5.4e-5 s
+# a piece and 2.5e-8 s a piece squared.
+COMPILE_S_PER_PIECE = 5.4e-5
+COMPILE_S_PER_PIECE_SQUARED = 2.5e-8
 COMPILE_S_PER_VERTEX = 5e-6
+# Once per request too (sim/clearance.py keeps it by scene): the probe's half-planes and
+# outlines, 6.3e-5 s a piece per controller before their hulls came from one GEOS call (0.34x).
+PROBE_S_PER_PIECE = 2.1e-5
 
 
 # Exports run in a worker under the same budget (service/planning/exports.py). A VDA 5050
@@ -176,19 +183,18 @@ def simulation_s(work: Work, duration: float) -> float:
     """Worker seconds of one controller's MuJoCo run: its steps, each dearer with every piece
     the model holds, and the run's own setup."""
     pieces = simulated_pieces(work)
-    step = 1.0 / SIM_STEPS_PER_S + SIM_S_PER_PIECE_STEP * pieces + (
-        SIM_S_PER_PIECE_SQUARED_STEP * pieces ** 2)
-    setup = SIM_SETUP_S_PER_PIECE * pieces
-    if work.pieces > SIMULATE_ALL_UP_TO:
-        setup += NEIGHBOURHOOD_S_PER_PIECE * pieces
+    step = 1.0 / SIM_STEPS_PER_S + SIM_S_PER_PIECE_STEP * pieces
+    setup = NEIGHBOURHOOD_S_PER_PIECE * pieces if work.pieces > SIMULATE_ALL_UP_TO else 0.0
     return (duration + SIM_EXTRA_S) / TIMESTEP * step + setup
 
 
 def compile_s(work: Work) -> float:
-    """Worker seconds of compiling the MuJoCo model, once per request."""
+    """Worker seconds of compiling the MuJoCo model and its clearance probe, once a request."""
     if not work.validate or not work.controllers:
         return 0.0
-    return (COMPILE_S_PER_PIECE_SQUARED * simulated_pieces(work) ** 2
+    pieces = simulated_pieces(work)
+    return (COMPILE_S_PER_PIECE_SQUARED * pieces ** 2
+            + (COMPILE_S_PER_PIECE + PROBE_S_PER_PIECE) * pieces
             + COMPILE_S_PER_VERTEX * work.near_vertices)
 
 
