@@ -157,10 +157,11 @@ def scene_probe(robot: Robot, world: World) -> Probe:
 def _bounds(points: np.ndarray, turns: np.ndarray, p: Probe, best: float) -> np.ndarray:
     """(reads x obstacles) lower bounds on the body's distance, inf where the batch's disc
     (holding every read's body) is bounded off `best`, so a far piece costs one bound a batch,
-    not one a read. A read's: its rectangle about its first geom's centre (the chassis box's),
-    along that geom's axis in the plane, holding every geom (spheres, and boxes by their
-    support); its least n . x - h(n) is n . c - |n . u| a - |n . v| b. A disc's bound would
-    fall short beside a wall or a comb's teeth by the body's half length less its half width."""
+    not one a read. A read's: its disc about its first geom's centre (the chassis box's)
+    holding every geom's bounding sphere, and where that does not rule the piece out, its
+    rectangle along that geom's axis in the plane, holding every geom (spheres, and boxes by
+    their support), whose least n . x - h(n) is n . c - |n . u| a - |n . v| b: beside a wall or
+    a comb's teeth a disc falls short by the body's half length less its half width."""
     k = len(p.planes)
     centres = points[:, 0]  # (R, 3), z = 1
     offsets = points[:, :, :2] - centres[:, None, :2]
@@ -171,6 +172,12 @@ def _bounds(points: np.ndarray, turns: np.ndarray, p: Probe, best: float) -> np.
     out = np.full((len(points), k), np.inf)
     if not len(near):
         return out.ravel()
+    planes = p.planes[near]  # (N, E, 3)
+    discs = np.einsum("rj,nej->rne", centres, planes).max(axis=2) - spans[:, None]
+    out[:, near] = discs
+    reads, pieces = np.nonzero(discs < best)  # the rectangle only where the disc lets through
+    if not len(reads):
+        return out.ravel()
     along = turns[:, 0, [0, 3]] / np.linalg.norm(turns[:, 0, [0, 3]], axis=1)[:, None]
     across = np.column_stack([-along[:, 1], along[:, 0]])
     boxes = turns[:, p.boxes].reshape(len(points), len(p.boxes), 3, 3)[:, :, :2, :]
@@ -180,28 +187,29 @@ def _bounds(points: np.ndarray, turns: np.ndarray, p: Probe, best: float) -> np.
         extent[:, p.boxes] = np.einsum("rbj,bj->rb", np.abs(np.einsum("ri,rbij->rbj", axis,
                                                                       boxes)), p.box_sizes)
         reach.append((np.abs(np.einsum("rgi,ri->rg", offsets, axis)) + extent).max(axis=1))
-    planes = p.planes[near]  # (N, E, 3)
-    bounds = (np.einsum("rj,nej->rne", centres, planes)
-              - reach[0][:, None, None] * np.abs(np.einsum("ri,nei->rne", along, planes[:, :, :2]))
-              - reach[1][:, None, None] * np.abs(np.einsum("ri,nei->rne", across,
-                                                           planes[:, :, :2])))
-    out[:, near] = bounds.max(axis=2)
+    chosen = planes[pieces]  # (M, E, 3)
+    rectangles = (np.einsum("mj,mej->me", centres[reads], chosen)
+                  - reach[0][reads, None] * np.abs(np.einsum("mi,mei->me", along[reads],
+                                                             chosen[:, :, :2]))
+                  - reach[1][reads, None] * np.abs(np.einsum("mi,mei->me", across[reads],
+                                                             chosen[:, :, :2]))).max(axis=1)
+    out[reads, near[pieces]] = np.maximum(discs[reads, pieces], rectangles)
     return out.ravel()
 
 
 def _outline_distances(centres: np.ndarray, p: Probe, obstacles: np.ndarray) -> np.ndarray:
-    """(C, G): the distance in the plane from each of the C candidates' G geom centres to its
-    obstacle's outline (0 inside a polygon; less the radius for a cylinder), exact: a lower bound
-    on the 3-D distance from the centre to the upright prism or cylinder."""
-    start = p.outlines[obstacles][:, None]  # (C, 1, V, 2)
-    side = np.roll(p.outlines[obstacles], -1, axis=1)[:, None] - start
-    off = centres[:, :, None] - start  # (C, G, V, 2)
-    squared = np.einsum("cgvi,cgvi->cgv", side, side)
-    along = np.clip(np.einsum("cgvi,cgvi->cgv", off, side) / np.where(squared > 0, squared, 1.0),
+    """(M,): the distance in the plane from each of M geom centres to its obstacle's outline
+    (0 inside a polygon; less the radius for a cylinder), exact: a lower bound on the 3-D
+    distance from the centre to the upright prism or cylinder."""
+    start = p.outlines[obstacles]  # (M, V, 2)
+    side = np.roll(start, -1, axis=1) - start
+    off = centres[:, None] - start
+    squared = np.einsum("mvi,mvi->mv", side, side)
+    along = np.clip(np.einsum("mvi,mvi->mv", off, side) / np.where(squared > 0, squared, 1.0),
                     0.0, 1.0)
-    gaps = np.linalg.norm(off - along[..., None] * side, axis=3).min(axis=2)
-    inside = (side[..., 0] * off[..., 1] - side[..., 1] * off[..., 0] >= 0).all(axis=2)
-    return np.where(inside & p.meshes[obstacles, None], 0.0, gaps) - p.radii[obstacles, None]
+    gaps = np.linalg.norm(off - along[..., None] * side, axis=2).min(axis=1)
+    inside = (side[..., 0] * off[..., 1] - side[..., 1] * off[..., 0] >= 0).all(axis=1)
+    return np.where(inside & p.meshes[obstacles], 0.0, gaps) - p.radii[obstacles]
 
 
 def _box_bounds(centres: np.ndarray, turns: np.ndarray, sizes: np.ndarray,
@@ -274,9 +282,18 @@ class Tracker:
             if not len(some):  # in order: none after them can be nearer
                 break
             reads, obstacles = np.divmod(some, k)
-            bounds = _outline_distances(points[reads, :, :2], p, obstacles) - p.robot_bounds
-            bounds[:, p.boxes] = _box_bounds(points[reads][:, p.boxes], xmat[reads][:, p.boxes],
-                                             p.box_sizes, p.planes[obstacles])
+            # Half-planes at each geom's sphere first; where they let a pair through, a
+            # sphere's exact outline distance and a box's support bound.
+            bounds = ((p.planes[obstacles] @ points[reads].transpose(0, 2, 1)).max(axis=1)
+                      - p.robot_bounds)
+            bounds[:, p.boxes] = np.maximum(bounds[:, p.boxes], _box_bounds(
+                points[reads][:, p.boxes], xmat[reads][:, p.boxes], p.box_sizes,
+                p.planes[obstacles]))
+            near, geom = np.nonzero(bounds < best)
+            sphere = ~np.isin(geom, p.boxes)
+            near, geom = near[sphere], geom[sphere]
+            bounds[near, geom] = np.maximum(bounds[near, geom], _outline_distances(
+                points[reads[near], geom, :2], p, obstacles[near]) - p.robot_bounds[geom])
             bounds = bounds.ravel()
             pairs = np.flatnonzero(bounds < best)
             for bound, at in sorted(zip(bounds[pairs].tolist(), pairs.tolist(), strict=True)):

@@ -37,8 +37,8 @@ ARENA_BYTES_PER_PAIR = 4.0  # the broad phase asked 1.85 B per pair of geoms at 
 SOLVER = "PGS"
 # Left as they are, measured: the solver's tolerance (1e-6 instead of 1e-8) and an iteration
 # cap of 4-10 saved nothing measurable (within 2 %: the solve stops after a few iterations
-# anyway); noslip (2 iterations) cost 0.6 % for nothing the validation needs; MuJoCo's
-# mid-phase is moot once each obstacle has its own body.
+# anyway); noslip (2 iterations) cost 0.6 % for nothing the validation needs. MuJoCo's mid
+# phase prunes the pieces within an obstacle body (see _obstacle_xml).
 CHASSIS_MASS = 20.0
 HUB_STIFFNESS = 2000.0  # N/m, per hub
 HUB_DAMPING = 60.0
@@ -187,7 +187,7 @@ def obstacle_geoms(model: mujoco.MjModel, world: World) -> tuple[np.ndarray, np.
 
 def robot_geoms(model: mujoco.MjModel) -> np.ndarray:
     """Which geoms are the robot's (ngeom booleans): those of the chassis's body tree. Not
-    `geom_bodyid != 0`: each obstacle has a body of its own too."""
+    `geom_bodyid != 0`: the obstacles have bodies of their own too."""
     return model.body_rootid[model.geom_bodyid] == model.body("chassis").id
 
 
