@@ -16,8 +16,9 @@ holding every geom (a batch's far pieces are first bounded off by one disc holdi
 reads; the rectangle is taken only where a disc about the chassis does not rule the piece out).
 A robot geom against an obstacle, for the candidates that pass: the half-planes at its centre
 less its bounding radius, and where that lets the pair through, the exact distance in the plane
-from a sphere's centre to the obstacle's outline, less its radius; a box by its exact support. On a comb of 996 pieces beside the path this asked
-MuJoCo 12 pairs in a run where a bounding sphere for the chassis had asked 58 000.
+from a sphere's centre to the obstacle's outline, less its radius; a box by its exact support.
+On a comb of 996 pieces beside the path this asked MuJoCo 12 pairs in a run where a bounding
+sphere for the chassis had asked 58 000.
 
 The reads are bounded in batches (Tracker): a read keeps the robot geoms' poses, and every
 BATCH reads (and whenever the least is asked) the kept reads are bounded together and their
