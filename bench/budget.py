@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from bench.common import FULL, parser
-from bench.sim_speed import comb_points
+from bench.sim_speed import comb_points, corridor_combs
 from bench.turning_export import BODY as TURNING
 from bench.turning_export import GOAL_THETAS
 from bench.warehouse import MAP_YAML
@@ -51,16 +51,19 @@ from sim import model as sim_model
 
 
 def comb(x0: float, y0: float, width: float = 4.0, teeth: int = 249, down: bool = True) -> dict:
-    """bench/sim_speed.py's comb as a request's polygon, its points to 0.1 mm."""
-    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)]
-                                          for x, y in comb_points(x0, y0, width, teeth, down)]}
+    """bench/sim_speed.py's comb as a request's polygon."""
+    return polygon(comb_points(x0, y0, width, teeth, down))
+
+
+def polygon(points) -> dict:
+    """A request's polygon, its points to 0.1 mm."""
+    return {"type": "polygon", "points": [[round(x, 4), round(y, 4)] for x, y in points]}
 
 
 def comb_corridor(count: int) -> dict:
     """`count` combs in pairs on both sides of a straight 0.7 m wide corridor along y = 0,
     teeth towards it: the path exists and runs past every tooth."""
-    obstacles = [comb((k // 2) * 4.2, 0.95 if k % 2 == 0 else -0.95, down=k % 2 == 0)
-                 for k in range(count)]
+    obstacles = [polygon(points) for points in corridor_combs(count)]
     return {"start": {"x": -0.8, "y": 0.0},
             "goal": {"x": ((count + 1) // 2) * 4.2 + 0.6, "y": 0.0}, "obstacles": obstacles}
 

@@ -65,11 +65,16 @@ def _timed(schedule, world, robot, path) -> dict:
 PIECE_STEP_COMBS, PIECE_COMPILE_COMBS = (0, 1, 2), (1, 3, 6)
 
 
+def corridor_combs(count: int) -> list[list[tuple[float, float]]]:
+    """`count` combs in pairs on both sides of a straight corridor along y = 0 (its teeth tips
+    0.65 m off the line), teeth towards it, 4.2 m apart along it."""
+    return [comb_points(k // 2 * 4.2, 0.95 if k % 2 == 0 else -0.95, down=k % 2 == 0)
+            for k in range(count)]
+
+
 def comb_corridor(count: int, robot: Robot) -> World:
-    """`count` combs (996 pieces each) in pairs on both sides of a corridor along y = 0."""
-    obstacles = tuple(PolygonObstacle(tuple(comb_points(k // 2 * 4.2, 0.95 if k % 2 == 0
-                                                        else -0.95, down=k % 2 == 0)))
-                      for k in range(count))
+    """The World of `corridor_combs` (996 pieces a comb) for `robot`, clearance 0.1 m."""
+    obstacles = tuple(PolygonObstacle(tuple(points)) for points in corridor_combs(count))
     return World((-3.0, -3.0), (20.0, 3.0), obstacles, robot.outline, 0.1)
 
 
