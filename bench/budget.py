@@ -17,7 +17,10 @@ a budget ("unbounded"), against which its estimate is compared. Then --sweep gen
 requests and --schema requests that schemathesis draws from openapi/openapi.json's PlanRequest
 (fixed seed): each one's CPU time against the budget (none may pass 1.5 x; the worst ratio is
 printed) and its estimate; --repeat 0 skips the calibration. --exports and --maps print the
-estimates of exports and map conversions against the CPU time of the worker's job. Timings
+estimates of exports and map conversions against the CPU time of the worker's job. Each table
+ends with the scales its ratios imply for this machine (MECAPLAN_WORK_SCALE and, for the plans,
+MECAPLAN_SIM_SCALE, fitted by least squares: service/planning/budget.py); run again with them
+set to see the ratios a deployment here would check. Timings
 come from this bench, never from tests (tests/test_budget.py asserts the behaviour).
 """
 
@@ -135,7 +138,7 @@ def estimates(request: PlanRequest, map_value) -> tuple[float, float | None]:
     (None when planning fails)."""
     robot = build_robot(request)
     world = build_world(request, robot, map_value)
-    work = pipeline.work_of(request, robot, world)
+    work = pipeline.planning_work(request, robot, world, map_value)
     before = budget.total_s(work)
     try:
         out = pipeline.run(request, math.inf, map_value)
@@ -162,11 +165,43 @@ def cpu_run(request: PlanRequest, work_budget_s: float, map_value) -> tuple[floa
     return time.process_time() - began, outcome
 
 
+def spread(ratios) -> str:
+    """Estimate / CPU ratios in brief: median, range, how many within 2x."""
+    within = sum(0.5 <= r <= 2.0 for r in ratios)
+    return (f"median {statistics.median(ratios):.2f}, {min(ratios):.2f}-{max(ratios):.2f}, "
+            f"within 2x {within} of {len(ratios)}")
+
+
+def scale_summary(ratios: list[float]) -> None:
+    """The work scale that geometry's estimate / CPU ratios imply: the median's inverse, times
+    the scale they were made with."""
+    if ratios:
+        print(f"\n  estimate / CPU at work scale {budget.WORK_SCALE:g}: {spread(ratios)}; this "
+              f"machine's: MECAPLAN_WORK_SCALE={budget.WORK_SCALE / statistics.median(ratios):.2f}",
+              flush=True)
+
+
+def scales_fit(rows: list[tuple[float, float, float]]) -> None:
+    """The two scales that best fit rows of (fitted geometry seconds, fitted MuJoCo seconds,
+    CPU seconds) by least squares of the relative error, and the ratios at both scales."""
+    if len(rows) < 2:
+        return
+    parts = np.array([(geometry / cpu, simulation / cpu) for geometry, simulation, cpu in rows])
+    now = parts @ [budget.WORK_SCALE, budget.SIM_SCALE]
+    (work, sim), *_ = np.linalg.lstsq(parts, np.ones(len(rows)), rcond=None)
+    work, sim = max(work, 1e-3), max(sim, 1e-3)
+    print(f"\n  estimate / CPU at work scale {budget.WORK_SCALE:g}, sim scale "
+          f"{budget.SIM_SCALE:g}: {spread(now)}\n  this machine's scales (least squares): "
+          f"MECAPLAN_WORK_SCALE={work:.2f} MECAPLAN_SIM_SCALE={sim:.2f}, at which estimate / "
+          f"CPU: {spread(parts @ [work, sim])}", flush=True)
+
+
 def calibration(repeat: int, only: str | None) -> None:
-    print(f"budget {DEFAULT_WORK_BUDGET_S:g} s; CPU s, median of {repeat}\n")
+    print(f"budget {DEFAULT_WORK_BUDGET_S:g} s, work scale {budget.WORK_SCALE:g}, sim scale "
+          f"{budget.SIM_SCALE:g}; CPU s, median of {repeat}\n")
     print(f"{'case':30} {'pieces':>6} {'near':>6} {'est. before':>11} {'est. after':>10} "
           f"{'served CPU':>10} {'unbounded':>9} {'ratio':>6}  outcome")
-    warehouse_map = None
+    warehouse_map, rows = None, []
     for name, body, on_map, feasible in cases():
         if only and only not in name:
             continue
@@ -178,7 +213,7 @@ def calibration(repeat: int, only: str | None) -> None:
         request = PlanRequest.model_validate(body)
         robot = build_robot(request)
         world = build_world(request, robot, value)
-        work = pipeline.work_of(request, robot, world)
+        work = pipeline.planning_work(request, robot, world, value)
         runs = [cpu_run(request, DEFAULT_WORK_BUDGET_S, value) for _ in range(repeat)]
         served = statistics.median(r[0] for r in runs)
         outcome = runs[-1][1]
@@ -189,10 +224,13 @@ def calibration(repeat: int, only: str | None) -> None:
         before, after = estimates(request, value) if feasible else (budget.total_s(work), None)
         measured = served if outcome == "ok" else unbounded
         ratio = "" if measured is None else f"{before / measured:6.2f}"
+        if measured is not None:
+            rows.append((*budget.parts(work), measured))
         print(f"{name:30} {work.pieces:6d} {work.near_pieces:6d} {before:11.2f} "
               f"{'' if after is None else f'{after:10.2f}':>10} {served:10.2f} "
               f"{'' if unbounded is None else f'{unbounded:9.2f}':>9} {ratio:>6}  {outcome}",
               flush=True)
+    scales_fit(rows)
 
 
 def generated(rng: random.Random) -> dict:
@@ -272,7 +310,7 @@ def sweep(bodies: list[dict], title: str) -> None:
         outcomes[code] = outcomes.get(code, 0) + 1
         if outcome == "ok":
             robot = build_robot(request)
-            work = pipeline.work_of(request, robot, build_world(request, robot))
+            work = pipeline.planning_work(request, robot, build_world(request, robot), None)
             ratios.append((budget.total_s(work) / max(cpu, 1e-3), k))
         worst.append((cpu, k, outcome))
     worst.sort(reverse=True)
@@ -321,22 +359,26 @@ def exports_calibration(repeat: int) -> None:
     it, whose edges turn, and `direct`, held)."""
     print(f"\nexports: estimate against CPU s, median of {repeat}\n")
     print(f"{'export':<11}{'pieces':>7}{'poses':>7}{'estimate':>10}{'CPU':>8}{'ratio':>7}")
+    ratios = []
     for pieces in (1, 300, 1000):
         for segments in (20, 200, 1000):
             request, plan = staircase(segments, pieces)
             for form in ("order", "trajectory"):
-                export_row(request, plan, "decomposition", form, form, repeat)
+                ratios.append(export_row(request, plan, "decomposition", form, form, repeat))
     for theta in GOAL_THETAS:
         request = PlanRequest.model_validate(TURNING | {"goal": TURNING["goal"] | {
             "theta": theta}})
         plan = pipeline.run(request, math.inf)
         for controller in TURNING["controllers"]:
-            export_row(request, plan, controller, "order", f"{controller} {theta:g}", repeat)
+            ratios.append(export_row(request, plan, controller, "order",
+                                     f"{controller} {theta:g}", repeat))
+    scale_summary(ratios)
 
 
 def export_row(request: PlanRequest, plan: dict, controller: str, form: str, name: str,
-               repeat: int) -> None:
-    """One line: the export's estimate, its median CPU time over `repeat` and their ratio."""
+               repeat: int) -> float:
+    """One line: the export's estimate, its median CPU time over `repeat` and their ratio
+    (returned)."""
     kind = "order" if form == "order" else "path"
     job = {"kind": kind, "request": request.model_dump_json(by_alias=True),
            "plan": json.dumps(plan), "controller": controller, "manufacturer": "bench",
@@ -358,6 +400,7 @@ def export_row(request: PlanRequest, plan: dict, controller: str, form: str, nam
     cpu = statistics.median(times)
     print(f"{name:<11}{len(request.obstacles):>7}{poses:>7}{estimate:>10.3f}{cpu:>8.3f}"
           f"{estimate / cpu:>7.2f}", flush=True)
+    return estimate / cpu
 
 
 def ros_upload(grid: np.ndarray, png: bool = False) -> dict:
@@ -427,6 +470,7 @@ def maps_calibration(repeat: int) -> None:
     the worker's whole job (map_upload.read_upload: strict JSON, validation, conversion)."""
     print(f"\nmap conversions: estimate against CPU s, median of {repeat}\n")
     print(f"{'upload':32}{'kB':>7}{'estimate':>10}{'CPU':>8}{'ratio':>7}  outcome")
+    ratios = []
     for name, body in map_cases():
         raw = json.dumps(body).encode()
         upload = map_upload.UPLOAD.validate_json(raw)
@@ -452,6 +496,8 @@ def maps_calibration(repeat: int) -> None:
         cpu = statistics.median(times)
         print(f"{name:32}{len(raw) / 1e3:7.0f}{estimate:10.3f}{cpu:8.3f}{estimate / cpu:7.2f}"
               f"  {outcome}", flush=True)
+        ratios.append(estimate / cpu)
+    scale_summary(ratios)
 
 
 def main() -> None:

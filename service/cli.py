@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from service.fleet import settings as fleet_cli
 
@@ -48,6 +49,14 @@ def main(argv: list[str] | None = None) -> None:
     serve.add_argument("--work-budget", type=float, default=15.0,
                        help="seconds of work one request may need (passed to the pipeline, "
                             "which refuses more with 422 WORK_TOO_LARGE)")
+    serve.add_argument("--work-scale", default=None,
+                       help="this machine's CPU seconds per second of the budget's fitted "
+                            "machine for planning, schedules, exports and map conversions "
+                            "(python -m bench.budget prints it; default: $MECAPLAN_WORK_SCALE, "
+                            "else 1)")
+    serve.add_argument("--sim-scale", default=None,
+                       help="the same for MuJoCo's steps and compiling (default: "
+                            "$MECAPLAN_SIM_SCALE, else 1)")
     serve.add_argument("--work-cpu-limit", type=float, default=None,
                        help="seconds of worker CPU time one request may use (default: no "
                             "limit but --deadline); beyond: 422 WORK_TOO_LARGE, the worker "
@@ -93,6 +102,16 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(refused)
         if args.work_cpu_limit is not None and not args.work_cpu_limit > 0:
             parser.error("--work-cpu-limit must be a positive number of seconds")
+        from service.planning import budget
+
+        for name, given in zip(budget.SCALES, (args.work_scale, args.sim_scale), strict=True):
+            text = os.environ.get(name) if given is None else given
+            try:
+                budget.scale_from(name, text)
+            except ValueError as error:
+                parser.error(str(error))
+            if text is not None:  # the workers, spawned later, read it from their environment
+                os.environ[name] = text
         serve(ServerSettings(host=args.host, port=args.port, read_timeout_s=args.read_timeout,
                              max_connections=args.max_connections,
                              grace_period_s=args.grace_period),

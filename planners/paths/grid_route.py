@@ -58,6 +58,12 @@ def cell_size(world: World) -> float:
     return max(MIN_CELL_M, math.sqrt(float(extent[0] * extent[1]) / MAX_CELLS))
 
 
+def cell_count(world: World) -> int:
+    """How many cells the grid of this World's bounds has (at most about MAX_CELLS)."""
+    extent = np.subtract(world.bounds_max, world.bounds_min)
+    return int(np.prod(np.ceil(extent / cell_size(world))))
+
+
 def _filled(world: World, cell: float) -> np.ndarray:
     """Cells that may touch a grown piece (memoised per clearance, bounds and cell)."""
     key = ("fill", world.clearance, world.bounds_min, world.bounds_max, cell)

@@ -62,6 +62,9 @@ class Work:
     # map), 0 the worker keeps the map's planning graph, else the configuration-space pieces
     # this request builds it over.
     map_graph: int | None = None
+    # The cells of auto's grid route (planners/paths/grid_route.py) over the World's bounds: 0
+    # where auto takes the tangent graph, or before the World exists.
+    grid_cells: int = 0
 
     def of(self, controller: str) -> Any:
         """The controller's own options, as its plugin resolved them (None: it has none)."""

@@ -8,12 +8,19 @@ or served whatever the load. Past the budget the request fails with WORK_TOO_LAR
 field whose change would cut the estimate most.
 
 Constants were measured on this project's machine kind (2 cores) and are stated where defined;
-they aim at "no schema-valid request occupies an idle worker for more than the budget".
+they aim at "no schema-valid request occupies an idle worker for more than the budget". They are
+CPU seconds of the machine they were fitted on. A deployment on a slower or faster machine sets
+its own CPU seconds per fitted second, which `python -m bench.budget` measures: MECAPLAN_SIM_SCALE
+(`mecaplan serve --sim-scale`) for MuJoCo's steps and compiling, MECAPLAN_WORK_SCALE
+(`--work-scale`) for the rest (planning, schedules, exports, map conversions), apart because they
+do not slow down together (session 32: MuJoCo 5.5x its fit, the geometry 2x). The scales are
+read once per process, so an estimate stays a function of the request alone.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -27,6 +34,22 @@ from sim.model import TIMESTEP
 from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
 DEFAULT_WORK_BUDGET_S = 15.0
+# The environment variable of each scale, and its `mecaplan serve` option.
+SCALES = {"MECAPLAN_WORK_SCALE": "--work-scale", "MECAPLAN_SIM_SCALE": "--sim-scale"}
+
+
+def scale_from(name: str, text: str | None) -> float:
+    """A machine's CPU seconds per fitted second, from the text of variable `name` (unset: 1)."""
+    try:
+        value = 1.0 if text is None else float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} ({SCALES[name]}) must be a positive number, not {text!r}")
+    return value
+
+
+WORK_SCALE, SIM_SCALE = (scale_from(name, os.environ.get(name)) for name in SCALES)
 SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
 # MuJoCo steps (sim/model.py's TIMESTEP) per second of wall time: bench/sim.py gave 18000 at
 # 2 ms steps (36x real time) on an idle machine, 16000-17000 at 4 ms (64-69x, CPU time); 6500-8700
@@ -60,6 +83,12 @@ AUTO_S, AUTO_S_PER_PIECE, AUTO_S_PER_SEARCH = 0.25, 3.2e-3, 1e-2
 # today's map has 2919 pieces and a worker keeps its World and grid: a 7 m plan on it took 0.75 s,
 # a 109 m one 1.1 s, tightening included (bench/budget.py).
 AUTO_GRID_S_PER_PIECE = 3e-4
+# And per cell of that grid (Work.grid_cells, about 400 000 on a large world whatever its
+# pieces): rasterising, the moves' sparse graph and the Dijkstra searches of its routes took
+# 1.3 s and 0.7-0.9 s of CPU for 400 689 cells among 10 circles (60 m x 60 m), in a phase whose
+# exports ran 1.8x their fit (session 32, docs/benchmarks.md): 3e-6 s a cell in the fit's
+# seconds. A map's grid is kept by the worker, yet counted on every request, like its pieces.
+AUTO_GRID_S_PER_CELL = 3e-6
 # On a stored map whose planning graph a worker keeps (service/planning/pipeline.py map_graph),
 # a plan searches it: 0.15-0.2 s of CPU across bench/warehouse.py's map (2293 pieces, a disc),
 # 0.21-0.24 s with 6 boxes added and 0.33-0.36 s with 30 (their tangents and the tangents they
@@ -152,7 +181,8 @@ def planning_s(work: Work) -> float:
         return world + TIMED_IN_CPP[work.algorithm]
     iterations = DEFAULT_ITERATIONS[work.algorithm] if work.iterations is None else work.iterations
     if work.algorithm == "auto" and work.pieces > GRID_ABOVE_PIECES:
-        return world + AUTO_GRID_S_PER_PIECE * work.pieces
+        return world + AUTO_GRID_S_PER_PIECE * work.pieces + AUTO_GRID_S_PER_CELL * (
+            work.grid_cells)
     if work.algorithm == "auto":  # the graph and its searches, and the RRT-Connect fallback
         rrtconnect = PLANNER_S_PER_ITERATION["rrtconnect"]
         return world + AUTO_S + AUTO_S_PER_PIECE * work.pieces + iterations * (
@@ -163,16 +193,15 @@ def planning_s(work: Work) -> float:
     return world + iterations * (a + b * work.pieces) * growth
 
 
-def controller_s(work: Work, controller: str, duration: float | None = None) -> float:
-    """Worker seconds for one controller: build its schedule, and simulate it if asked."""
+def controller_s(work: Work, controller: str, duration: float | None = None
+                 ) -> tuple[float, float]:
+    """Fitted seconds for one controller: (building its schedule, simulating it if asked)."""
     plugin, own = REGISTRY.get(controller), work.of(controller)
     if duration is None:
         duration = plugin.least_duration(work, own)
-    seconds = plugin.intervals(work, own, duration) * INTERVAL_S
-    seconds += plugin.compute_s(work, own, duration, REGISTRY)
-    if work.validate:
-        seconds += simulation_s(work, duration)
-    return seconds
+    schedule = (plugin.intervals(work, own, duration) * INTERVAL_S
+                + plugin.compute_s(work, own, duration, REGISTRY))
+    return schedule, simulation_s(work, duration) if work.validate else 0.0
 
 
 def simulated_pieces(work: Work) -> int:
@@ -198,11 +227,19 @@ def compile_s(work: Work) -> float:
             + COMPILE_S_PER_VERTEX * work.near_vertices)
 
 
-def total_s(work: Work, durations: dict[str, float] | None = None) -> float:
-    """The whole request's estimate; `durations` holds the schedules already built."""
+def parts(work: Work, durations: dict[str, float] | None = None) -> tuple[float, float]:
+    """The whole request's fitted seconds: (planning and schedules, MuJoCo's); `durations`
+    holds the schedules already built."""
     durations = durations or {}
-    return planning_s(work) + compile_s(work) + sum(
-        controller_s(work, c, durations.get(c)) for c in work.controllers)
+    each = [controller_s(work, c, durations.get(c)) for c in work.controllers]
+    return (planning_s(work) + sum(schedule for schedule, _ in each),
+            compile_s(work) + sum(simulation for _, simulation in each))
+
+
+def total_s(work: Work, durations: dict[str, float] | None = None) -> float:
+    """The whole request's estimate, each part at this machine's scale."""
+    schedules, simulation = parts(work, durations)
+    return WORK_SCALE * schedules + SIM_SCALE * simulation
 
 
 def check(work: Work, budget_s: float, stage: str, defaults: Work,
@@ -283,10 +320,11 @@ def export_s(kind: str, poses: int, band_pieces: int = 0, reached: float = 0.0,
     request's own `vertices`, building Worlds of `turned_pieces` pieces for its edges at other
     headings (vda5050.turned_pieces); or a path or trajectory of `poses` poses."""
     if kind == "order":
-        return (ORDER_SETUP_S + WORLD_S_PER_VERTEX * vertices + ORDER_S_PER_NODE * poses
-                + ORDER_S_PER_BAND_PIECE * band_pieces + ORDER_S_PER_REACHED * reached
-                + ORDER_S_PER_TURNED_PIECE * turned_pieces)
-    return EXPORT_SETUP_S + poses * POSE_S
+        return WORK_SCALE * (ORDER_SETUP_S + WORLD_S_PER_VERTEX * vertices
+                             + ORDER_S_PER_NODE * poses + ORDER_S_PER_BAND_PIECE * band_pieces
+                             + ORDER_S_PER_REACHED * reached
+                             + ORDER_S_PER_TURNED_PIECE * turned_pieces)
+    return WORK_SCALE * (EXPORT_SETUP_S + poses * POSE_S)
 
 
 def check_export(seconds: float, poses: int, kind: str, budget_s: float, field: str) -> None:
@@ -321,9 +359,10 @@ def conversion_s(size: int, pixels: int = 0, corners: int = 0, obstacles: int = 
     """Worker seconds of one map upload of `size` bytes: a grid of `pixels` whose outline has
     `corners`, or `obstacles` whose polygons have `vertices` (`concave` of them in concave
     polygons)."""
-    return (CONVERT_SETUP_S + CONVERT_S_PER_BYTE * size + CONVERT_S_PER_PIXEL * pixels
-            + CONVERT_S_PER_CORNER * corners + CONVERT_S_PER_OBSTACLE * obstacles
-            + CONVERT_S_PER_VERTEX * vertices + CONVERT_S_PER_CONCAVE_VERTEX * concave)
+    return WORK_SCALE * (CONVERT_SETUP_S + CONVERT_S_PER_BYTE * size
+                         + CONVERT_S_PER_PIXEL * pixels + CONVERT_S_PER_CORNER * corners
+                         + CONVERT_S_PER_OBSTACLE * obstacles + CONVERT_S_PER_VERTEX * vertices
+                         + CONVERT_S_PER_CONCAVE_VERTEX * concave)
 
 
 def check_conversion(seconds: float, budget_s: float, field: str) -> None:

@@ -23,6 +23,8 @@ from planners.control.direct import least_time
 from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
 from planners.geometry.world import World
+from planners.paths import grid_route
+from planners.paths.global_path import GRID_ABOVE_PIECES
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
 from planners.paths.tangent_graph import prepare, prepared
@@ -108,7 +110,9 @@ def work_of(request: PlanRequest, robot: Robot, world: World | None = None) -> W
     else:
         straight = request.planner.algorithm == "auto" and world.with_clearance(
             request.clearance + request.execution_margin).segment_clear(start, goal)
+        grid = request.planner.algorithm == "auto" and len(world.pieces) > GRID_ABOVE_PIECES
         counts = {"pieces": len(world.pieces), "search": not straight,
+                  "grid_cells": grid_route.cell_count(world) if grid else 0,
                   **simulated(world, [start, goal])}
     return Work(
         distance=distance, legs=1, vertices=int(vertices.sum()),
@@ -157,6 +161,16 @@ def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> int | No
     return 0 if prepared(world) else len(world.cores)
 
 
+def planning_work(request: PlanRequest, robot: Robot, world: World,
+                  map_data: MapData | None) -> Work:
+    """The Work checked on the World before planning: work_of's, with the stored map's
+    planning graph when auto will search on it (map_graph)."""
+    work = work_of(request, robot, world)
+    if map_data is not None and work.search and request.planner.algorithm == "auto":
+        work = replace(work, map_graph=map_graph(map_data, robot, request))
+    return work
+
+
 def run(request: PlanRequest, work_budget_s: float = DEFAULT_WORK_BUDGET_S,
         map_data: MapData | None = None) -> dict:
     """The whole pipeline for one validated request, on the map it names (resolved by the
@@ -182,13 +196,10 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
         early = work_of(request, robot)
         budget.check(early, work_budget_s, "before planning", default_work(early))
     world = build_world(request, robot, map_data)
-    work = work_of(request, robot, world)
-    on_graph = map_data is not None and work.search and request.planner.algorithm == "auto"
-    if on_graph:
-        work = replace(work, map_graph=map_graph(map_data, robot, request))
+    work = planning_work(request, robot, world, map_data)
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
-    if on_graph and work.map_graph is not None:
+    if work.map_graph is not None:
         prepare(map_world(map_data, robot.outline, request.start.theta).with_clearance(
             request.clearance + request.execution_margin))
     start = (request.start.x, request.start.y)
@@ -261,7 +272,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
 
 def warm_up() -> None:
     """Import and build the expensive parts once (the simulator's drive calibration too), so a
-    worker's first request is not slow."""
+    worker's first request is not slow; unbounded, whatever the machine's scales."""
     request = PlanRequest.model_validate(
         {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 0.3, "y": 0.1}, "validate": True})
-    run(request)
+    run(request, math.inf)
