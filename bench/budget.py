@@ -182,8 +182,9 @@ def scale_summary(ratios: list[float]) -> None:
 
 
 def scales_fit(rows: list[tuple[float, float, float]]) -> None:
-    """The two scales that best fit rows of (fitted geometry seconds, fitted MuJoCo seconds,
-    CPU seconds) by least squares of the relative error, and the ratios at both scales."""
+    """The two scales that best fit rows of (fitted seconds of all but the robot's MuJoCo steps,
+    those steps' fitted seconds, CPU seconds) by least squares of the relative error, and the
+    ratios at both scales."""
     if len(rows) < 2:
         return
     parts = np.array([(geometry / cpu, simulation / cpu) for geometry, simulation, cpu in rows])

@@ -51,11 +51,11 @@ def main(argv: list[str] | None = None) -> None:
                             "which refuses more with 422 WORK_TOO_LARGE)")
     serve.add_argument("--work-scale", default=None,
                        help="this machine's CPU seconds per second of the budget's fitted "
-                            "machine for planning, schedules, exports and map conversions "
+                            "machine for all but the robot's MuJoCo steps "
                             "(python -m bench.budget prints it; default: $MECAPLAN_WORK_SCALE, "
                             "else 1)")
     serve.add_argument("--sim-scale", default=None,
-                       help="the same for MuJoCo's steps and compiling (default: "
+                       help="the same for the robot's own MuJoCo steps (default: "
                             "$MECAPLAN_SIM_SCALE, else 1)")
     serve.add_argument("--work-cpu-limit", type=float, default=None,
                        help="seconds of worker CPU time one request may use (default: no "

@@ -138,9 +138,9 @@ def test_the_estimate_grows_with_the_pieces_and_vertices_the_simulation_holds():
 
 def test_the_schedules_cost_more_with_more_simulated_pieces():
     _, work = estimate(comb_corridor(1))
-    assert budget.simulation_s(replace(work, near_pieces=2000), 5.0) > budget.simulation_s(
-        replace(work, near_pieces=1000), 5.0) > budget.simulation_s(
-        replace(work, near_pieces=0), 5.0)
+    assert budget.simulation_s(replace(work, near_pieces=2000), 5.0)[0] > budget.simulation_s(
+        replace(work, near_pieces=1000), 5.0)[0] > budget.simulation_s(
+        replace(work, near_pieces=0), 5.0)[0]
     assert budget.compile_s(replace(work, near_vertices=4 * work.near_vertices)) > \
         budget.compile_s(work)
 

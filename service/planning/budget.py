@@ -11,10 +11,11 @@ Constants were measured on this project's machine kind (2 cores) and are stated 
 they aim at "no schema-valid request occupies an idle worker for more than the budget". They are
 CPU seconds of the machine they were fitted on. A deployment on a slower or faster machine sets
 its own CPU seconds per fitted second, which `python -m bench.budget` measures: MECAPLAN_SIM_SCALE
-(`mecaplan serve --sim-scale`) for MuJoCo's steps and compiling, MECAPLAN_WORK_SCALE
-(`--work-scale`) for the rest (planning, schedules, exports, map conversions), apart because they
-do not slow down together (session 32: MuJoCo 5.5x its fit, the geometry 2x). The scales are
-read once per process, so an estimate stays a function of the request alone.
+(`mecaplan serve --sim-scale`) for the robot's own MuJoCo steps (its rollers' contacts and the
+validation's bookkeeping each step), MECAPLAN_WORK_SCALE (`--work-scale`) for the rest (planning,
+schedules, the obstacle pieces' share of the simulation, exports, map conversions), apart because
+they do not slow down together (session 32: the robot's steps 5.4x their fit, the rest 1.5-1.7x).
+The scales are read once per process, so an estimate stays a function of the request alone.
 """
 
 from __future__ import annotations
@@ -195,26 +196,30 @@ def planning_s(work: Work) -> float:
 
 def controller_s(work: Work, controller: str, duration: float | None = None
                  ) -> tuple[float, float]:
-    """Fitted seconds for one controller: (building its schedule, simulating it if asked)."""
+    """Fitted seconds for one controller: (building its schedule and, if asked, the obstacle
+    pieces' share of simulating it; the robot's own MuJoCo steps)."""
     plugin, own = REGISTRY.get(controller), work.of(controller)
     if duration is None:
         duration = plugin.least_duration(work, own)
     schedule = (plugin.intervals(work, own, duration) * INTERVAL_S
                 + plugin.compute_s(work, own, duration, REGISTRY))
-    return schedule, simulation_s(work, duration) if work.validate else 0.0
+    if not work.validate:
+        return schedule, 0.0
+    pieces, steps = simulation_s(work, duration)
+    return schedule + pieces, steps
 
 
 def simulated_pieces(work: Work) -> int:
     return work.pieces if work.near_pieces is None else work.near_pieces
 
 
-def simulation_s(work: Work, duration: float) -> float:
-    """Worker seconds of one controller's MuJoCo run: its steps, each dearer with every piece
-    the model holds, and the run's own setup."""
+def simulation_s(work: Work, duration: float) -> tuple[float, float]:
+    """Fitted seconds of one controller's MuJoCo run: (the pieces' share: each step dearer with
+    every piece the model holds, and the run's setup among them; the robot's own steps)."""
     pieces = simulated_pieces(work)
-    step = 1.0 / SIM_STEPS_PER_S + SIM_S_PER_PIECE_STEP * pieces
+    steps = (duration + SIM_EXTRA_S) / TIMESTEP
     setup = NEIGHBOURHOOD_S_PER_PIECE * pieces if work.pieces > SIMULATE_ALL_UP_TO else 0.0
-    return (duration + SIM_EXTRA_S) / TIMESTEP * step + setup
+    return steps * SIM_S_PER_PIECE_STEP * pieces + setup, steps / SIM_STEPS_PER_S
 
 
 def compile_s(work: Work) -> float:
@@ -228,18 +233,18 @@ def compile_s(work: Work) -> float:
 
 
 def parts(work: Work, durations: dict[str, float] | None = None) -> tuple[float, float]:
-    """The whole request's fitted seconds: (planning and schedules, MuJoCo's); `durations`
-    holds the schedules already built."""
+    """The whole request's fitted seconds: (everything but the robot's MuJoCo steps, those
+    steps); `durations` holds the schedules already built."""
     durations = durations or {}
     each = [controller_s(work, c, durations.get(c)) for c in work.controllers]
-    return (planning_s(work) + sum(schedule for schedule, _ in each),
-            compile_s(work) + sum(simulation for _, simulation in each))
+    return (planning_s(work) + compile_s(work) + sum(rest for rest, _ in each),
+            sum(steps for _, steps in each))
 
 
 def total_s(work: Work, durations: dict[str, float] | None = None) -> float:
     """The whole request's estimate, each part at this machine's scale."""
-    schedules, simulation = parts(work, durations)
-    return WORK_SCALE * schedules + SIM_SCALE * simulation
+    rest, steps = parts(work, durations)
+    return WORK_SCALE * rest + SIM_SCALE * steps
 
 
 def check(work: Work, budget_s: float, stage: str, defaults: Work,
@@ -344,14 +349,16 @@ def check_export(seconds: float, poses: int, kind: str, budget_s: float, field: 
 # World's pieces). Fitted to `python -m bench.budget --maps` (CPU time of the worker's job,
 # warm): ROS grids of 0.25-4 Mpx with 84-151 000 corners, 300-10 000 hexagons apart and
 # overlapping, 5000 rectangles, 20 combs of 1000 vertices, 2000 GeoJSON polygons: 0.03-3.6 s,
-# every estimate within 0.75-1.9x.
-CONVERT_S_PER_BYTE = 8e-8
-CONVERT_S_PER_PIXEL = 1.3e-7
-CONVERT_S_PER_CORNER = 2e-5
-CONVERT_S_PER_OBSTACLE = 5e-5
-CONVERT_S_PER_VERTEX = 1.6e-5
-CONVERT_S_PER_CONCAVE_VERTEX = 2.3e-5
-CONVERT_SETUP_S = 0.005
+# every estimate within 0.75-1.9x. That fit was made in a faster phase of the machine than the
+# others': in one session (32) the conversions implied a work scale of 3.13, the plans 1.54 and
+# the exports 1.53, so its constants are doubled here, into the same fitted seconds.
+CONVERT_S_PER_BYTE = 1.6e-7
+CONVERT_S_PER_PIXEL = 2.6e-7
+CONVERT_S_PER_CORNER = 4e-5
+CONVERT_S_PER_OBSTACLE = 1e-4
+CONVERT_S_PER_VERTEX = 3.2e-5
+CONVERT_S_PER_CONCAVE_VERTEX = 4.6e-5
+CONVERT_SETUP_S = 0.01
 
 
 def conversion_s(size: int, pixels: int = 0, corners: int = 0, obstacles: int = 0,
