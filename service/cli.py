@@ -102,12 +102,12 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(refused)
         if args.work_cpu_limit is not None and not args.work_cpu_limit > 0:
             parser.error("--work-cpu-limit must be a positive number of seconds")
-        from service.planning import budget
+        from service.planning.scales import SCALES, scale_from
 
-        for name, given in zip(budget.SCALES, (args.work_scale, args.sim_scale), strict=True):
+        for name, given in zip(SCALES, (args.work_scale, args.sim_scale), strict=True):
             text = os.environ.get(name) if given is None else given
             try:
-                budget.scale_from(name, text)
+                scale_from(name, text)
             except ValueError as error:
                 parser.error(str(error))
             if text is not None:  # the workers, spawned later, read it from their environment

@@ -3,6 +3,7 @@ much slower, and every estimate its workers check grows by it."""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import httpx
 from service.contract.plan_request import PLAN_EXAMPLE, PlanRequest
 from service.planning import budget, pipeline
 from service.planning.convert import build_robot
+from service.planning.scales import SCALES
 from tests.support.server import serve
 
 MECAPLAN = str(Path(sys.executable).parent / "mecaplan")
@@ -24,7 +26,7 @@ def test_the_workers_multiply_every_estimate_by_the_machines_scales(monkeypatch)
     at_one = budget.total_s(pipeline.work_of(request, build_robot(request)))
     assert at_one < budget.DEFAULT_WORK_BUDGET_S
     scale = 2 * budget.DEFAULT_WORK_BUDGET_S / at_one
-    for name in budget.SCALES:
+    for name in SCALES:
         monkeypatch.setenv(name, f"{scale:.6g}")
     with serve(workers=1) as (url, _):
         answer = httpx.post(f"{url}/v1/plans", json=PLAN_EXAMPLE, timeout=60)
@@ -42,3 +44,8 @@ def test_a_scale_that_is_not_a_positive_number_is_refused_at_start():
                                  text=True, timeout=60)
         assert refused.returncode == 2
         assert option in refused.stderr and "positive number" in refused.stderr
+    # The same from the environment, named by its variable: a usage error, not a traceback.
+    refused = subprocess.run([MECAPLAN, "serve"], capture_output=True, text=True, timeout=60,
+                             env={**os.environ, "MECAPLAN_SIM_SCALE": "-1"})
+    assert refused.returncode == 2
+    assert "MECAPLAN_SIM_SCALE" in refused.stderr and "Traceback" not in refused.stderr

@@ -31,25 +31,11 @@ from planners.paths.global_path import DEFAULT_ITERATIONS, GRID_ABOVE_PIECES, TI
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
 from service.formats.bands import GROWTH
+from service.planning.scales import SCALES, scale_from
 from sim.model import TIMESTEP
 from sim.neighbourhood import SIMULATE_ALL_UP_TO
 
 DEFAULT_WORK_BUDGET_S = 15.0
-# The environment variable of each scale, and its `mecaplan serve` option.
-SCALES = {"MECAPLAN_WORK_SCALE": "--work-scale", "MECAPLAN_SIM_SCALE": "--sim-scale"}
-
-
-def scale_from(name: str, text: str | None) -> float:
-    """A machine's CPU seconds per fitted second, from the text of variable `name` (unset: 1)."""
-    try:
-        value = 1.0 if text is None else float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} ({SCALES[name]}) must be a positive number, not {text!r}")
-    return value
-
-
 WORK_SCALE, SIM_SCALE = (scale_from(name, os.environ.get(name)) for name in SCALES)
 SIM_EXTRA_S = 0.8  # settle before and stop after a schedule (sim/validate.py)
 # MuJoCo steps (sim/model.py's TIMESTEP) per second of wall time: bench/sim.py gave 18000 at
