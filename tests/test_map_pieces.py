@@ -10,8 +10,11 @@ import shapely
 
 from bench.warehouse import MAP_YAML, warehouse
 from bench.warehouse import pgm as warehouse_pgm
-from planners.geometry.world import PolygonObstacle, Rectangle, World
+from planners.geometry.footprint import POINT
+from planners.geometry.obstacles import merge
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from service.formats import ros_map
+from service.planning.map_upload import world_pieces
 
 RESOLUTION = 0.1
 
@@ -139,3 +142,26 @@ def test_a_map_past_the_cheap_bound_is_refused_before_the_cover(monkeypatch):
     with pytest.raises(ros_map.MecaplanError) as error:
         ros_map.obstacles_from_grid(grid_of(mask))
     assert (error.value.code, error.value.field) == ("MAP_TOO_COMPLEX", "image")
+
+
+def test_an_uploads_pieces_are_counted_as_the_world_cuts_them():
+    """The map limit's count (map_upload.world_pieces, without a World) against the World's own
+    pieces, on merged uploads of overlapping convex and concave polygons, boxes and circles."""
+
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        given = []
+        for centre in rng.uniform(0.0, 20.0, (150, 2)):
+            count = int(rng.integers(3, 9))
+            angles = (np.arange(count) + rng.uniform(0.0, 0.8, count)) * 2 * np.pi / count
+            radius = rng.uniform(0.2, 1.0, count)  # a simple star: often concave
+            given.append(PolygonObstacle(tuple(
+                (float(centre[0] + r * np.cos(a)), float(centre[1] + r * np.sin(a)))
+                for a, r in zip(angles, radius, strict=True))))
+        for x, y in rng.uniform(0.0, 20.0, (40, 2)):
+            given.append(Rectangle((float(x), float(y)), (float(x) + 0.7, float(y) + 0.3)))
+            given.append(Circle((float(y), float(x)), 0.25))
+        merged = merge(tuple(given)).obstacles
+        assert any(not isinstance(o, Circle | Rectangle) and len(o.points) > 8 for o in merged)
+        world = World((-2.0, -2.0), (23.0, 23.0), merged, POINT)
+        assert world_pieces(merged) == len(world.pieces)

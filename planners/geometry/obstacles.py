@@ -56,7 +56,7 @@ def _uncovered(circles: list[Circle]) -> list[int]:
 def _polygons(shapes: list[Obstacle], first: dict[Obstacle, int]) -> list[tuple[Obstacle, int]]:
     if not shapes:
         return []
-    geometries = [_geometry(o) for o in shapes]
+    geometries = _geometries(shapes)
     good = [g is not None for g in geometries]
     indexed = np.array([g if g is not None else Polygon() for g in geometries], dtype=object)
     a, b = shapely.STRtree(indexed).query(indexed, predicate="intersects")
@@ -75,6 +75,32 @@ def _polygons(shapes: list[Obstacle], first: dict[Obstacle, int]) -> list[tuple[
             out += [(PolygonObstacle(tuple(tuple(p) for p in part.exterior.coords[:-1])), origin)
                     for part in parts]
     return out
+
+
+def _geometries(shapes: list[Obstacle]) -> list[Polygon | None]:
+    """_geometry of each shape, built in bulk (GEOS makes all the polygons in one call, as many
+    as a map's 50 000 took seconds one by one); shape by shape if the bulk call refuses one."""
+    polygons = [k for k, o in enumerate(shapes) if not isinstance(o, Rectangle)]
+    try:
+        rings = [np.asarray(shapes[k].points, dtype=float).reshape(-1, 2) for k in polygons]
+        counts = [len(ring) for ring in rings]
+        made = shapely.polygons(shapely.linearrings(
+            np.concatenate(rings), indices=np.repeat(np.arange(len(rings)), counts))) \
+            if rings else np.array([], dtype=object)
+    except (ValueError, TypeError, shapely.errors.GEOSException):
+        return [_geometry(o) for o in shapes]
+    out: list[Polygon | None] = [None] * len(shapes)
+    for k, shape in zip(polygons, made, strict=True):
+        out[k] = shape
+    for k, obstacle in enumerate(shapes):
+        if isinstance(obstacle, Rectangle):
+            out[k] = _geometry(obstacle)
+    keep = np.array([g is not None for g in out])
+    ok = np.zeros(len(out), dtype=bool)
+    if np.any(keep):
+        kept = np.array([g for g in out if g is not None], dtype=object)
+        ok[keep] = shapely.is_valid(kept) & (shapely.area(kept) > AREA_EPS)
+    return [g if good else None for g, good in zip(out, ok, strict=True)]
 
 
 def _geometry(obstacle: Obstacle) -> Polygon | None:

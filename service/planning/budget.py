@@ -337,13 +337,14 @@ def check_export(seconds: float, poses: int, kind: str, budget_s: float, field: 
 # overlapping, 5000 rectangles, 20 combs of 1000 vertices, 2000 GeoJSON polygons: 0.03-3.6 s,
 # every estimate within 0.75-1.9x. That fit was made in a faster phase of the machine than the
 # others': in one session (32) the conversions implied a work scale of 3.13, the plans 1.54 and
-# the exports 1.53, so its constants are doubled here, into the same fitted seconds.
+# the exports 1.53, so its constants are doubled here, into the same fitted seconds; but a
+# concave vertex's 3e-5 (not 4.6e-5): 20 combs then took half their estimate at that scale.
 CONVERT_S_PER_BYTE = 1.6e-7
 CONVERT_S_PER_PIXEL = 2.6e-7
 CONVERT_S_PER_CORNER = 4e-5
 CONVERT_S_PER_OBSTACLE = 1e-4
 CONVERT_S_PER_VERTEX = 3.2e-5
-CONVERT_S_PER_CONCAVE_VERTEX = 4.6e-5
+CONVERT_S_PER_CONCAVE_VERTEX = 3e-5
 CONVERT_SETUP_S = 0.01
 
 

@@ -25,6 +25,7 @@ from pydantic import TypeAdapter, ValidationError
 from planners.errors import MecaplanError
 from planners.geometry.footprint import POINT
 from planners.geometry.obstacles import merge
+from planners.geometry.rings import convex_rings
 from planners.geometry.world import Circle, Rectangle, World, bounding_box
 from service.contract import strictjson
 from service.contract.maps import (
@@ -96,21 +97,31 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn, work_budget_s: flo
         budget.check_conversion(obstacles_s(given, size), work_budget_s, upload.format)
         merged = merge(given)
         obstacles = merged.obstacles
+        pieces = world_pieces(obstacles)
+        if pieces > MAX_MAP_OBSTACLES:
+            raise MecaplanError(f"the map makes {pieces} obstacle pieces, over the limit of "
+                                f"{MAX_MAP_OBSTACLES}", upload.format, code="MAP_TOO_COMPLEX")
         lo, hi = bounding_box([], obstacles, 0.0)
-        try:  # the World names a malformed obstacle; its pieces are what the limit counts
-            pieces = len(World(lo, (hi[0] + 1.0, hi[1] + 1.0), obstacles, POINT).pieces)
+        try:  # the World names a malformed obstacle
+            World(lo, (hi[0] + 1.0, hi[1] + 1.0), obstacles, POINT)
         except MecaplanError as error:
             index = merged.origins[int(error.field.split(".")[1])]
             where = f"obstacles.{index}" if isinstance(upload, ObstaclesMapIn) else "geojson"
             raise MecaplanError(error.detail, where, code="INVALID_MAP") from error
-        if pieces > MAX_MAP_OBSTACLES:
-            raise MecaplanError(f"the map makes {pieces} obstacle pieces, over the limit of "
-                                f"{MAX_MAP_OBSTACLES}", upload.format, code="MAP_TOO_COMPLEX")
         summary = {"bounds": None}
     lo, hi = bounding_box([], obstacles, 0.0) if obstacles else (None, None)
     summary |= {"obstacles": len(obstacles),
                 "extent": None if lo is None else [list(lo), list(hi)]}
     return obstacles, summary
+
+
+def world_pieces(obstacles: tuple) -> int:
+    """The convex pieces a World cuts merged obstacles into (planners/geometry/world.py: one
+    for a circle, a rectangle or a convex polygon, else the n - 2 constrained Delaunay
+    triangles of a polygon without holes), counted without building it: the limit's count."""
+    counts, convex = convex_rings([o.points for o in obstacles
+                                   if not isinstance(o, Circle | Rectangle)])
+    return len(obstacles) - len(counts) + int(np.where(convex, 1, counts - 2).sum())
 
 
 def grid_s(grid: ros_map.OccupancyMap, unknown_is_occupied: bool, size: int = 0) -> float:
@@ -123,14 +134,8 @@ def grid_s(grid: ros_map.OccupancyMap, unknown_is_occupied: bool, size: int = 0)
 def obstacles_s(obstacles: tuple, size: int = 0) -> float:
     """The estimate of merging the obstacles and decomposing them into the World's pieces:
     their count, their polygons' vertices and those of concave polygons (triangulated)."""
-    vertices = concave = 0
-    for o in obstacles:
-        if isinstance(o, Circle | Rectangle):
-            continue
-        xy = np.asarray(o.points, dtype=float)
-        edges = np.roll(xy, -1, axis=0) - xy
-        turns = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
-        vertices += len(xy)
-        concave += 0 if np.all(turns >= 0) or np.all(turns <= 0) else len(xy)
+    counts, convex = convex_rings([o.points for o in obstacles
+                                   if not isinstance(o, Circle | Rectangle)])
+    vertices, concave = int(counts.sum()), int(counts[~convex].sum())
     return budget.conversion_s(size, obstacles=len(obstacles), vertices=vertices,
                                concave=concave)

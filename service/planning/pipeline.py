@@ -22,6 +22,7 @@ from planners.control.base import Goal
 from planners.control.direct import least_time
 from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
+from planners.geometry.rings import convex_rings
 from planners.geometry.world import World
 from planners.paths import grid_route
 from planners.paths.global_path import GRID_ABOVE_PIECES
@@ -56,19 +57,14 @@ def _inline_pieces(request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
     """Per inline obstacle, the convex pieces the World cuts it into (planners/geometry/world.py:
     one for a circle, a rectangle or a convex polygon, else its n - 2 constrained Delaunay
     triangles; merging overlaps can only lower it) and its vertices, read off the request."""
-    pieces, vertices = [], []
-    for o in request.obstacles:
-        if o.type != "polygon":
-            pieces.append(1)
-            vertices.append(1 if o.type == "circle" else 4)
-            continue
-        xy = np.asarray(o.points, dtype=float)
-        edges = np.roll(xy, -1, axis=0) - xy
-        turns = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
-        convex = bool(np.all(turns >= 0) or np.all(turns <= 0))
-        pieces.append(1 if convex else max(len(xy) - 2, 1))
-        vertices.append(len(xy))
-    return np.array(pieces, dtype=int), np.array(vertices, dtype=int)
+    where = np.array([k for k, o in enumerate(request.obstacles) if o.type == "polygon"],
+                     dtype=int)
+    counts, convex = convex_rings([request.obstacles[k].points for k in where])
+    pieces = np.ones(len(request.obstacles), dtype=int)
+    vertices = np.array([1 if o.type == "circle" else 4 for o in request.obstacles], dtype=int)
+    pieces[where] = np.where(convex, 1, np.maximum(counts - 2, 1))
+    vertices[where] = counts
+    return pieces, vertices
 
 
 def _near_inline(request: PlanRequest, robot: Robot, pieces: np.ndarray,
