@@ -34,6 +34,7 @@ the straight tangents, where the path would have to run along the bound.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from dataclasses import dataclass
@@ -199,23 +200,38 @@ def _clear(world: World, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """World.segments_clear's exact test (no core closer than its radius plus the clearance,
     less CLEAR_TOLERANCE) with the candidates from a tree of each grown piece's own box, so a
     segment meets only the pieces whose box it crosses (memoised per clearance)."""
-    key = ("grown boxes", world.clearance)
-    if key not in world.memo:
-        box = shapely.bounds(world.cores).reshape(-1, 4)
-        grow = world.radii + world.clearance
-        world.memo[key] = shapely.STRtree(shapely.box(box[:, 0] - grow, box[:, 1] - grow,
-                                                      box[:, 2] + grow, box[:, 3] + grow))
     clear = np.ones(len(a), dtype=bool)
     if not len(world.radii) or not len(a):
         return clear
     lines = shapely.linestrings(np.stack([a, b], axis=1))
     same = np.all(a == b, axis=1)
     lines[same] = shapely.points(a[same])
-    which, piece = world.memo[key].query(lines, predicate="intersects")
+    found = [(which, piece + first) for tree, first in _grown_boxes(world)
+             for which, piece in [tree.query(lines, predicate="intersects")]]
+    which = np.concatenate([w for w, _ in found])
+    piece = np.concatenate([p for _, p in found])
     limit = world.clearance - CLEAR_TOLERANCE
     reach = np.maximum(np.nextafter(limit + world.radii[piece], -np.inf), 0.0)
     clear[which[shapely.dwithin(lines[which], world.cores[piece], reach)]] = False
     return clear
+
+
+def _grown_boxes(world: World) -> list[tuple[shapely.STRtree, int]]:
+    """Trees of the grown pieces' own boxes, each with the index of its first piece (memoised
+    per clearance): a World extending a base (a stored map's, cached per worker) keeps the
+    base's trees and adds one of its own pieces, so a request's few obstacles do not box the
+    map's thousands again."""
+    key = ("grown boxes", world.clearance)
+    if key not in world.memo:
+        base, first = world.base, 0
+        trees = []
+        if base is not None:
+            trees, first = _grown_boxes(base.with_clearance(world.clearance)), len(base.radii)
+        box = shapely.bounds(world.cores[first:]).reshape(-1, 4)
+        grow = world.radii[first:] + world.clearance
+        world.memo[key] = trees + [(shapely.STRtree(shapely.box(
+            box[:, 0] - grow, box[:, 1] - grow, box[:, 2] + grow, box[:, 3] + grow)), first)]
+    return world.memo[key]
 
 
 def _exposed(world: World, circles: Circles) -> Circles:
@@ -509,6 +525,21 @@ class Static:
         self.lists = (self.circle.tolist(), self.next_on_arc.tolist(), self.arc_length.tolist(),
                       self.length.tolist(), self.point[:, 0].tolist(), self.point[:, 1].tolist())
 
+    @functools.cached_property
+    def tangent_tree(self) -> shapely.STRtree:
+        """The tangents as segments in a tree, built when the graph is first extended: a
+        stored map's later requests find the tangents their few added pieces may block by
+        those pieces' boxes, instead of making every tangent a segment again."""
+        return shapely.STRtree(shapely.linestrings(np.stack([self.tangents.pa,
+                                                             self.tangents.pb], axis=1)))
+
+    @functools.cached_property
+    def circle_tree(self) -> shapely.STRtree:
+        """The circles' boxes in a tree, built when the graph is first extended (the added
+        pieces' boxes find the circles whose screened arcs they may block)."""
+        centre, radius = self.circles.centre, self.circles.radius[:, None]
+        return shapely.STRtree(shapely.box(*(centre - radius).T, *(centre + radius).T))
+
     def _chain(self) -> tuple[np.ndarray, np.ndarray]:
         """next_on_arc[u]: the node after u on its circle in its sense (-1 past the cone; a
         full circle, a point core, wraps), and the arc's length."""
@@ -609,11 +640,11 @@ def _extended(world: World, base: Static) -> Static:
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
     boxes = shapely.STRtree(shapely.box(*box.T))
     if len(t.a):
-        lines = shapely.linestrings(np.stack([t.pa, t.pb], axis=1))
-        which, piece = boxes.query(lines, predicate="intersects")
+        piece, which = base.tangent_tree.query(shapely.box(*box.T), predicate="intersects")
         reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
                                         + world.radii[own + piece], -np.inf), 0.0)
-        keep[which[shapely.dwithin(lines[which], cores[piece], reach)]] = False
+        lines = base.tangent_tree.geometries[which]
+        keep[which[shapely.dwithin(lines, cores[piece], reach)]] = False
     old, m = len(base.circles.radius), len(added.radius)
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
@@ -645,10 +676,7 @@ def _inherit_arcs(static: Static, base: Static, keep: np.ndarray, boxes) -> None
     node, after, ok = node[live], after[live], ok[live]
     u, v = 4 * index[node >> 2] + (node & 3), 4 * index[after >> 2] + (after & 3)
     circle = base.circle[node]
-    centre, radius = base.circles.centre[circle], base.circles.radius[circle]
-    near = np.zeros(len(circle), dtype=bool)
-    near[boxes.query(shapely.box(*(centre - radius[:, None]).T, *(centre + radius[:, None]).T),
-                     predicate="intersects")[0]] = True
+    near = np.isin(circle, base.circle_tree.query(boxes.geometries, predicate="intersects")[1])
     carry = (static.next_on_arc[u] == v) & (~ok | ~near)
     static.checked.update(zip(u[carry].tolist(), ok[carry].tolist(), strict=True))
 
