@@ -24,3 +24,9 @@ def convex_rings(rings: list) -> tuple[np.ndarray, np.ndarray]:
     left = np.bincount(owner, turns >= 0, minlength=len(counts))
     right = np.bincount(owner, turns <= 0, minlength=len(counts))
     return counts, (left == counts) | (right == counts)
+
+
+def pieces(counts: np.ndarray, convex: np.ndarray) -> np.ndarray:
+    """Per ring, the convex pieces a World cuts it into (planners/geometry/world.py): one if it
+    is convex, else the n - 2 constrained Delaunay triangles of a polygon without holes."""
+    return np.where(convex, 1, np.maximum(counts - 2, 1))

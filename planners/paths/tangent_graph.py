@@ -640,7 +640,7 @@ def _extended(world: World, base: Static) -> Static:
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
     boxes = shapely.STRtree(shapely.box(*box.T))
     if len(t.a):
-        piece, which = base.tangent_tree.query(shapely.box(*box.T), predicate="intersects")
+        piece, which = base.tangent_tree.query(boxes.geometries, predicate="intersects")
         reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
                                         + world.radii[own + piece], -np.inf), 0.0)
         lines = base.tangent_tree.geometries[which]

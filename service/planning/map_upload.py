@@ -19,13 +19,12 @@ import binascii
 import json
 import math
 
-import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from planners.errors import MecaplanError
+from planners.geometry import rings
 from planners.geometry.footprint import POINT
 from planners.geometry.obstacles import merge
-from planners.geometry.rings import convex_rings
 from planners.geometry.world import Circle, Rectangle, World, bounding_box
 from service.contract import strictjson
 from service.contract.maps import (
@@ -119,9 +118,14 @@ def world_pieces(obstacles: tuple) -> int:
     """The convex pieces a World cuts merged obstacles into (planners/geometry/world.py: one
     for a circle, a rectangle or a convex polygon, else the n - 2 constrained Delaunay
     triangles of a polygon without holes), counted without building it: the limit's count."""
-    counts, convex = convex_rings([o.points for o in obstacles
-                                   if not isinstance(o, Circle | Rectangle)])
-    return len(obstacles) - len(counts) + int(np.where(convex, 1, counts - 2).sum())
+    counts, convex = _polygon_rings(obstacles)
+    return len(obstacles) - len(counts) + int(rings.pieces(counts, convex).sum())
+
+
+def _polygon_rings(obstacles: tuple):
+    """rings.convex_rings of the obstacles that are polygons (vertices, convex per polygon)."""
+    return rings.convex_rings([o.points for o in obstacles
+                               if not isinstance(o, Circle | Rectangle)])
 
 
 def grid_s(grid: ros_map.OccupancyMap, unknown_is_occupied: bool, size: int = 0) -> float:
@@ -134,8 +138,7 @@ def grid_s(grid: ros_map.OccupancyMap, unknown_is_occupied: bool, size: int = 0)
 def obstacles_s(obstacles: tuple, size: int = 0) -> float:
     """The estimate of merging the obstacles and decomposing them into the World's pieces:
     their count, their polygons' vertices and those of concave polygons (triangulated)."""
-    counts, convex = convex_rings([o.points for o in obstacles
-                                   if not isinstance(o, Circle | Rectangle)])
+    counts, convex = _polygon_rings(obstacles)
     vertices, concave = int(counts.sum()), int(counts[~convex].sum())
     return budget.conversion_s(size, obstacles=len(obstacles), vertices=vertices,
                                concave=concave)

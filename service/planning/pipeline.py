@@ -22,7 +22,7 @@ from planners.control.base import Goal
 from planners.control.direct import least_time
 from planners.control.metrics import measure, time_bounds
 from planners.errors import MecaplanError
-from planners.geometry.rings import convex_rings
+from planners.geometry import rings
 from planners.geometry.world import World
 from planners.paths import grid_route
 from planners.paths.global_path import GRID_ABOVE_PIECES
@@ -59,10 +59,10 @@ def _inline_pieces(request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
     triangles; merging overlaps can only lower it) and its vertices, read off the request."""
     where = np.array([k for k, o in enumerate(request.obstacles) if o.type == "polygon"],
                      dtype=int)
-    counts, convex = convex_rings([request.obstacles[k].points for k in where])
+    counts, convex = rings.convex_rings([request.obstacles[k].points for k in where])
     pieces = np.ones(len(request.obstacles), dtype=int)
     vertices = np.array([1 if o.type == "circle" else 4 for o in request.obstacles], dtype=int)
-    pieces[where] = np.where(convex, 1, np.maximum(counts - 2, 1))
+    pieces[where] = rings.pieces(counts, convex)
     vertices[where] = counts
     return pieces, vertices
 
