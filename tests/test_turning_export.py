@@ -35,6 +35,7 @@ BODY = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 2.0, "y": 1.5, "theta": GOA
         "optimal": {"heading": "free"}, "mpc": {"reference": "optimal"},
         "planner": {"algorithm": "rrtconnect", "seed": 3}}
 MAX_TURN = math.radians(15.0)
+HEADING_LINEAR = math.radians(0.5)  # off a turn in proportion to arc length, at most
 SAMPLE_M = 5e-4  # the independent integration: no point of the body moves more per sample
 HEADING_STEP = math.radians(0.2)  # the independent sweep's headings
 QUAD_SEGS = 16  # the outline's arcs as chords, this many a quarter circle
@@ -131,6 +132,23 @@ def test_no_edge_turns_more_than_15_degrees(turning, controller):
     for a, b, node in zip(at[:-1], at[1:], order["nodes"][1:], strict=True):
         assert abs(wrapped(track[b, 2] - node["nodePosition"]["theta"])) <= SAMPLE_TURN
         assert np.ptp(track[a:b + 1, 2]) <= MAX_TURN + 2 * SAMPLE_TURN
+
+
+@pytest.mark.parametrize("controller", TURNING)
+def test_along_each_edge_the_heading_turns_in_proportion_to_arc_length(turning, controller):
+    """What a vehicle that knows only the nodes' thetas does on an edge (docs/vda5050.md) is
+    what the motion does, to half a degree: an edge over a bend and the straight after it,
+    where optimal turns in the bend only, would turn the vehicle along the whole straight."""
+    plan, robot, _, orders, _ = turning
+    track = poses(plan, controller, robot)
+    at = node_samples(orders[controller], track)
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(track[:, :2], axis=0).T))]
+    for a, b in zip(at[:-1], at[1:], strict=True):
+        if s[b] - s[a] <= 0.0:
+            continue
+        share = (s[a:b + 1] - s[a]) / (s[b] - s[a])
+        linear = track[a, 2] + share * (track[b, 2] - track[a, 2])
+        assert np.max(np.abs(track[a:b + 1, 2] - linear)) <= HEADING_LINEAR + 2 * SAMPLE_TURN
 
 
 def corridor_points(curve: dict, left: float, right: float) -> np.ndarray:

@@ -15,11 +15,13 @@ import math
 import numpy as np
 import pytest
 
+from bench.vehicle import drive
 from service.contract.plan_request import PlanRequest
 from service.formats.vda5050 import order_from_plan
 from service.formats.vda5050_mqtt import Headers
 from service.planning import convert, pipeline
 from service.vehicle import orders
+from service.vehicle.drive import PERIOD_S
 from service.vehicle.orders import Rejected
 from tests.support.geometry import wrapped
 from tests.test_vehicle import (  # noqa: F401 (master and vehicles are fixtures)
@@ -69,6 +71,22 @@ def test_a_turning_order_is_driven(master, vehicles, tmp_path, turning_order):  
     assert np.min(shown) >= -math.radians(1.0) and np.max(shown) <= GOAL_THETA + math.radians(1)
     assert np.any((shown > 0.2) & (shown < GOAL_THETA - 0.2))
     assert_all_valid(master)
+
+
+def test_a_turn_onto_the_goal_heading_is_finished_without_standing_to_correct_it():
+    """The order that ends turning by 8 degrees in its last 4 cm: the vehicle lands on the
+    goal heading as its reference ends. With the MPC's default heading weight it overshot by
+    0.47 degrees and stood 0.2 s correcting it (service/vehicle/drive.py SETTINGS)."""
+    body = BODY | {"goal": BODY["goal"] | {"theta": -0.6}}
+    request = PlanRequest.model_validate(body)
+    robot = convert.build_robot(request)
+    order = order_from_plan(pipeline.run(request), "optimal", robot=robot,
+                            world=convert.build_world(request, robot), order_id="turn")
+    took, reference, state = drive(order, request)
+    assert state["errors"] == [] and state["nodeStates"] == []
+    goal = order["nodes"][-1]["nodePosition"]
+    assert abs(wrapped(state["agvPosition"]["theta"] - goal["theta"])) <= math.radians(1.0)
+    assert took <= reference + 3 * PERIOD_S
 
 
 def accepted(order: dict, pose=(0.0, 0.0, 0.0)) -> orders.Current:

@@ -16,7 +16,9 @@ orientationType GLOBAL (the spec's default, TANGENTIAL, would turn the vehicle t
 edge); rotationAllowed is false on an edge that holds its heading, else true with the
 schedule's fastest yaw rate on it as maxRotationSpeed. A motion that turns (optimal with a
 free heading, the MPC following it) gets a node added at the step where an edge would turn
-more than MAX_EDGE_TURN_RAD (the range of its headings), so no edge turns more.
+more than MAX_EDGE_TURN_RAD (the range of its headings), or where its heading would leave the
+heading turned in proportion to its arc length (what a vehicle that knows only the end nodes'
+thetas does) by more than HEADING_LINEAR_RAD, so no edge does either.
 
 Choices the spec leaves open (docs/vda5050.md says them for integrators):
 - Steps shorter than MIN_EDGE_M (in a straight line from the last node) are merged into the
@@ -78,6 +80,7 @@ DEVIATION_XY_MIN_M = 1e-3  # the corridors' resolution: a smaller margin cannot 
 DEVIATION_XY_MAX_M = 0.05  # larger would blur the staircase's 1-5 cm steps
 DEVIATION_THETA_RAD = math.radians(1.0)  # the validation's heading tolerance
 MAX_EDGE_TURN_RAD = math.radians(15.0)  # no edge turns more (nodes are added)
+HEADING_LINEAR_RAD = math.radians(0.5)  # nor leaves its heading in proportion to arc length
 SWEEP_BULGE_M = 1e-4  # the swept body's cover is this much too large at most (swept_world)
 CORRIDOR_RESOLUTION_M = 1e-3
 MIN_EDGE_M = 1e-3  # a shorter step is merged into the next edge
@@ -220,19 +223,23 @@ def kept_nodes(points: np.ndarray) -> list[int]:
 
 def turn_nodes(motion: Motion, kept: list[int]) -> tuple[Motion, list[int]]:
     """The motion with a node added wherever an edge would otherwise turn more than
-    MAX_EDGE_TURN_RAD (the range of its headings, greedily from its start), and the indices of
-    the nodes kept: the kept points and the added ones (a step boundary of the motion each)."""
+    MAX_EDGE_TURN_RAD (the range of its headings) or leave the heading a vehicle takes on it
+    (in proportion to arc length between its end nodes) by more than HEADING_LINEAR_RAD,
+    greedily from its start, and the indices of the nodes kept: the kept points and the added
+    ones (a step boundary of the motion each)."""
     if motion.roll is None:
         return motion, kept
     headings, at = motion.roll.headings, motion.node_at
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(motion.roll.positions, axis=0), axis=1))]
     added = []
     for a, b in zip(at[kept[:-1]], at[kept[1:]], strict=True):
-        start, lo, hi = a, headings[a], headings[a]
-        for j in range(a + 1, b + 1):
-            lo, hi = min(lo, headings[j]), max(hi, headings[j])
-            if hi - lo > MAX_EDGE_TURN_RAD and j - 1 > start:  # the edge ends a step before
+        if np.ptp(headings[a:b + 1]) <= HELD_HEADING_RAD:
+            continue
+        start = a
+        for j in range(a + 2, b + 1):
+            if not _one_edge(headings[start:j + 1], s[start:j + 1]):  # it ends a step before
                 added.append(j - 1)
-                start, lo, hi = j - 1, min(headings[j - 1:j + 1]), max(headings[j - 1:j + 1])
+                start = j - 1
     if not added:
         return motion, kept
     node = np.zeros(len(at) + len(added), dtype=bool)
@@ -247,6 +254,20 @@ def turn_nodes(motion: Motion, kept: list[int]) -> tuple[Motion, list[int]]:
     boundary.setflags(write=False)
     return (replace(motion, points=frozen_array(point), node_at=boundary),
             np.flatnonzero(node).tolist())
+
+
+def _one_edge(headings: np.ndarray, s: np.ndarray) -> bool:
+    """Whether the motion's steps with these headings at these arc lengths can be one edge:
+    turning at most MAX_EDGE_TURN_RAD, and within HEADING_LINEAR_RAD of the heading turned in
+    proportion to arc length from the first to the last (a turn on the spot, of no length,
+    is only bounded by the range)."""
+    if np.ptp(headings) > MAX_EDGE_TURN_RAD:
+        return False
+    length = s[-1] - s[0]
+    if length <= 0.0:
+        return True
+    linear = headings[0] + (headings[-1] - headings[0]) * (s - s[0]) / length
+    return bool(np.max(np.abs(headings - linear)) <= HEADING_LINEAR_RAD)
 
 
 def heading_spans(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:

@@ -35,8 +35,12 @@ ARENA_M = 1000.0  # the floor around the start and the obstacles; the body has n
 # (4.32 s, 4.03 s, 3.84 s for a 3.75 s reference). 5000 left the final stop's overshoot at
 # 1.6-2.0 mm, at the 2 mm goal tolerance, so an order often took four more periods to settle
 # (bench/vehicle.py: gap 1.108x its schedule at 5000, 1.074x at 20000; 40000 gains nothing
-# more). The planner's closed-loop validation keeps the default.
-SETTINGS = MpcSettings(position_weight=20000.0)
+# more). The heading likewise: at the default 1000 per rad^2 (a corner of the body moved by
+# k theta weighed at a third of a position error), a turning `optimal` order overshot its
+# goal heading by 0.47 degrees, past the tolerance, and stood 0.20 s correcting it; at 10000
+# 0.06 s (bench/turning_export.py), the held orders' times unchanged (bench/vehicle.py, five
+# seeds). The planner's closed-loop validation keeps the defaults.
+SETTINGS = MpcSettings(position_weight=20000.0, heading_weight=10000.0)
 PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
 PERIOD_S = PERIOD_STEPS * TIMESTEP
 GOAL_M = CLOSED_LOOP["goal_tolerance"]  # the closed loop's goal tolerance, at the corners too
