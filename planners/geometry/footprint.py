@@ -146,18 +146,25 @@ def convex_parts(polygon: shapely.Polygon) -> list[shapely.Polygon]:
 def grown(obstacle_cores: list[np.ndarray], obstacle_radii: np.ndarray, parts: tuple[Part, ...],
           heading: float) -> tuple[np.ndarray, np.ndarray]:
     """O + (-A) for each convex obstacle piece O (core points, radius) and each part A of the
-    body turned to `heading`, piece by piece and part by part: the cores (the hull of all
-    vertex differences: a point, a segment or a convex polygon, as core_geometry makes them,
-    in one GEOS call) and their radii."""
-    turned = [part.turned(heading) for part in parts]
-    diffs = [(np.asarray(core, dtype=float)[:, None, :] - t[None, :, :]).reshape(-1, 2)
-             for core in obstacle_cores for t in turned]
-    if not diffs:
+    body turned to `heading`, piece by piece and part by part (piece-major): the cores (the
+    hull of all vertex differences: a point, a segment or a convex polygon, as core_geometry
+    makes them) and their radii. The differences of all cores with as many vertices and one
+    part are one array, hulled in one GEOS call as lines through them (the same hulls as of
+    their points, without making a point of each: a map's thousands of pieces took 5x as
+    long)."""
+    if not len(obstacle_cores):
         return np.array([], dtype=object), np.zeros(0)
-    sizes = [len(d) for d in diffs]
-    hulls = shapely.convex_hull(shapely.multipoints(np.concatenate(diffs),
-                                                    indices=np.repeat(np.arange(len(diffs)),
-                                                                      sizes)))
+    turned = [part.turned(heading) for part in parts]
+    sizes = np.array([len(core) for core in obstacle_cores])
+    hulls = np.empty(len(obstacle_cores) * len(turned), dtype=object)
+    for size in np.unique(sizes):
+        which = np.flatnonzero(sizes == size)
+        cores = np.stack([np.asarray(obstacle_cores[i], dtype=float) for i in which])
+        for j, part in enumerate(turned):
+            diffs = (cores[:, :, None, :] - part[None, None, :, :]).reshape(len(which), -1, 2)
+            through = shapely.points(diffs[:, 0]) if diffs.shape[1] == 1 else \
+                shapely.linestrings(diffs)
+            hulls[which * len(turned) + j] = shapely.convex_hull(through)
     radii = (np.asarray(obstacle_radii, dtype=float)[:, None]
              + np.array([part.radius for part in parts])[None, :]).ravel()
     return hulls, radii

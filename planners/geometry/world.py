@@ -19,6 +19,7 @@ from shapely.geometry import LineString, Point, Polygon
 
 from planners.errors import InvalidParameter
 from planners.geometry.footprint import POINT, Footprint, grown
+from planners.geometry.rings import convex_rings
 
 CLEAR_TOLERANCE = 1e-9  # metres; a move at exactly the clearance counts as clear
 TREE_ABOVE_PIECES = 48  # measured: below this a Python bounding-circle pass beats a tree query
@@ -71,6 +72,22 @@ def _polygon_of(obstacle: Obstacle, index: int) -> Polygon:
     return shapely.orient_polygons(polygon)
 
 
+def _boxes(obstacles: tuple[Obstacle, ...]) -> dict[int, Polygon]:
+    """The rectangles' polygons by index, made in one GEOS call (a map's thousands: one at a
+    time they took a third of its World's build); empty when any rectangle is malformed, so
+    _polygon_of meets it in order and names it."""
+    at = [i for i, o in enumerate(obstacles) if isinstance(o, Rectangle)]
+    try:
+        lo = np.array([obstacles[i].min for i in at], dtype=float).reshape(len(at), 2)
+        hi = np.array([obstacles[i].max for i in at], dtype=float).reshape(len(at), 2)
+    except (TypeError, ValueError):
+        return {}
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        return {}
+    return dict(zip(at, shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]).tolist(),
+                    strict=True))
+
+
 @dataclass(frozen=True)
 class ConvexPiece:
     """A convex part of an obstacle: a disc (centre, radius) or a convex polygon."""
@@ -84,6 +101,22 @@ class ConvexPiece:
         if self.polygon is None:
             return self.center[None, :]
         return np.asarray(self.polygon.exterior.coords[:-1], dtype=float)
+
+
+def _rings(polygons: np.ndarray) -> list[np.ndarray]:
+    """Each polygon's vertices (the closing one left out; a World's polygons have no holes),
+    read in one GEOS call."""
+    coords, owner = shapely.get_coordinates(polygons, return_index=True)
+    if not len(coords):
+        return []
+    return [ring[:-1] for ring in np.split(coords, np.flatnonzero(np.diff(owner)) + 1)]
+
+
+def _cores(pieces: tuple[ConvexPiece, ...]) -> list[np.ndarray]:
+    """Each piece's `core`, the polygons' read at once."""
+    rings = iter(_rings(np.asarray([p.polygon for p in pieces if p.polygon is not None],
+                                   dtype=object)))
+    return [p.center[None, :] if p.polygon is None else next(rings) for p in pieces]
 
 
 @dataclass(frozen=True)
@@ -125,8 +158,11 @@ class World:
             if not math.isfinite(value) or (name == "clearance" and value < 0):
                 raise InvalidParameter(f"{name} must be finite and >= 0", name)
         circles, polygons = [], []
+        boxes = _boxes(self.obstacles)
         for index, obstacle in enumerate(self.obstacles):
-            if isinstance(obstacle, Circle):
+            if index in boxes:
+                polygons.append(boxes[index])
+            elif isinstance(obstacle, Circle):
                 center = _finite(obstacle.center, index, "center")
                 radius = float(obstacle.radius)
                 if center.shape != (2,) or not math.isfinite(radius) or radius < 0:
@@ -140,7 +176,7 @@ class World:
         object.__setattr__(self, "circles", np.array(circles, dtype=float).reshape(-1, 3))
         object.__setattr__(self, "polygons", tuple(polygons))
         object.__setattr__(self, "pieces", self._convex_pieces())
-        cores, radii = grown([piece.core for piece in self.pieces],
+        cores, radii = grown(_cores(self.pieces),
                              np.array([piece.radius for piece in self.pieces]),
                              self.footprint.parts, self.heading)
         object.__setattr__(self, "cores", cores)
@@ -338,8 +374,14 @@ class World:
     def _convex_pieces(self) -> tuple[ConvexPiece, ...]:
         """The obstacles as convex parts (a polygon by constrained Delaunay triangles)."""
         pieces = [ConvexPiece(center=c[:2].copy(), radius=float(c[2])) for c in self.circles]
-        for polygon in self.polygons:
-            if abs(polygon.convex_hull.area - polygon.area) <= 1e-12 * max(polygon.area, 1.0):
+        polygons = np.asarray(self.polygons, dtype=object)
+        convex = convex_rings(_rings(polygons))[1]  # surely convex: every turn one way
+        doubt = np.flatnonzero(~convex)  # else convex when its hull adds no area
+        area = shapely.area(polygons[doubt])
+        convex[doubt] = np.abs(shapely.area(shapely.convex_hull(polygons[doubt])) - area) \
+            <= 1e-12 * np.maximum(area, 1.0)
+        for polygon, whole in zip(self.polygons, convex.tolist(), strict=True):
+            if whole:
                 pieces.append(ConvexPiece(polygon=polygon))
             else:
                 triangles = shapely.constrained_delaunay_triangles(polygon).geoms
