@@ -363,8 +363,9 @@ def main() -> None:
         graph = lower_bound_graph(world)
         print(f"lower-bound visibility graph: {len(graph[0])} corners, {len(graph[1])} edges, "
               f"{time.perf_counter() - began:.1f} s")
-    with tempfile.TemporaryDirectory() as data, serve(
-            workers=1, queue_size=4, fleet_settings=FleetSettings(data_dir=data)) as (url, _):
+    data = tempfile.TemporaryDirectory()
+    with serve(workers=1, queue_size=4, fleet_settings=FleetSettings(data_dir=data.name)) as (
+            url, _):
         upload = {"format": "ros", "yaml": MAP_YAML,
                   "image_base64": base64.b64encode(image).decode()}
         began = time.perf_counter()
@@ -374,6 +375,7 @@ def main() -> None:
         print(f"upload PUT /v1/maps/warehouse (base64, JSON, conversion, database): "
               f"{upload_s:.3f} s -> version {put.json()['version']}")
         totals, planning, planning_first, ratios, margins = [], [], [], [], []
+        first_request = math.nan
         over, paths = [], []
         for k, (a, b) in enumerate(pairs):
             body = {"start": {"x": float(a[0]), "y": float(a[1])},
@@ -397,6 +399,7 @@ def main() -> None:
             ratio = math.nan if graph is None else path["length"] / lower_bound(graph, a, b)
             optimum = path["optimum_length_m"]
             (totals if k else [None]).append(total)
+            first_request = total if k == 0 else first_request
             (planning if k else planning_first).append(path["planning_time_s"])
             ratios.append(ratio)
             margins.append(margin)
@@ -411,8 +414,20 @@ def main() -> None:
                 validated(url, body, k)
         added = [with_added(url, body, points, k) for k, (body, points)
                  in enumerate(paths[1:1 + args.added], 1)]
+    # The service again on the same data directory: its worker is fresh, the graph's file is
+    # there (service/planning/graph_files.py), the map's World is built again.
+    with serve(workers=1, queue_size=4, fleet_settings=FleetSettings(data_dir=data.name)) as (
+            url, _):
+        began = time.perf_counter()
+        answer = httpx.post(f"{url}/v1/plans", json=paths[0][0], timeout=120)
+        reread = time.perf_counter() - began
+        assert answer.status_code == 200, answer.text
+    data.cleanup()
     first = planning_first[0] if planning_first else math.nan
-    print(f"first plan on the fresh worker: planning {first:.3f} s (builds the map's World)")
+    print(f"first plan on the fresh worker: request {first_request:.3f} s, planning "
+          f"{first:.3f} s (it builds the map's World and graph, and writes the graph)")
+    print(f"first plan on a fresh worker once the graph is written: request {reread:.3f} s "
+          "(it builds the map's World and reads the graph)")
     print(f"warm, after the first: request median {statistics.median(totals):.3f} s, max "
           f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
     print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")

@@ -9,6 +9,7 @@ reach what they share through `app.state` (pool, metrics, fleet).
 from __future__ import annotations
 
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -36,7 +37,8 @@ def create_app(workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
                work_budget_s: float = 15.0, fleet_settings: FleetSettings | None = None,
                work_cpu_limit_s: float | None = None) -> FastAPI:
     settings = fleet_settings or FleetSettings()
-    pool = WorkerPool(workers, queue_size, deadline_s, work_budget_s, work_cpu_limit_s)
+    pool = WorkerPool(workers, queue_size, deadline_s, work_budget_s, work_cpu_limit_s,
+                      graph_dir=str(Path(settings.data_dir) / "graphs"))
     metrics = Metrics(busy=lambda: pool.busy, queued=lambda: pool.queued)
     pool.on_restart = lambda reason: metrics.restarts.labels(reason).inc()
 

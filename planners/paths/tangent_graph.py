@@ -628,6 +628,48 @@ def prepared(world: World) -> bool:
         world.bounds_min, world.bounds_max) and prepared(base.with_clearance(world.clearance)))
 
 
+def kept(world: World) -> dict[str, np.ndarray]:
+    """What prepare built for `world` (a World of its own, no base), as plain arrays (the
+    geometries as WKB), for a file that other processes restore instead of building it: the
+    circles, the tangents with what the exact test learnt of them, the union drawn inside and
+    its erosion, the raster and the free parts."""
+    prepare(world)
+    static, (union, eroded) = static_graph(world), _inner(world)[0]
+    lo, grid = _raster(world)
+    arrays = {f"circles.{f}": getattr(static.circles, f) for f in Circles.__dataclass_fields__}
+    arrays |= {f"tangents.{f}": getattr(static.tangents, f)
+               for f in Tangents.__dataclass_fields__}
+    arrays["state"] = np.frombuffer(bytes(static.state), dtype=np.uint8)
+    arrays["raster.lo"], arrays["raster.grid"] = np.asarray(lo), grid
+    for name, geometries in (("inner", [union, eroded]), ("free", _free_parts(world))):
+        blobs = shapely.to_wkb(np.asarray(geometries, dtype=object))
+        arrays[f"{name}.wkb"] = np.frombuffer(b"".join(blobs), dtype=np.uint8)
+        arrays[f"{name}.ends"] = np.cumsum([len(b) for b in blobs])
+    return arrays
+
+
+def restore(world: World, arrays) -> None:
+    """prepare(world) from kept(...)'s arrays of the same world: its memo filled with them once
+    all are read (arrays that cannot be read raise, leaving the memo as it was)."""
+    def geometries(name: str) -> np.ndarray:
+        blob, ends = arrays[f"{name}.wkb"].tobytes(), arrays[f"{name}.ends"].tolist()
+        found = shapely.from_wkb([blob[a:b] for a, b in zip([0, *ends[:-1]], ends,
+                                                             strict=True)])
+        shapely.prepare(found)
+        return found
+
+    circles = Circles(*(arrays[f"circles.{f}"] for f in Circles.__dataclass_fields__))
+    tangents = Tangents(*(arrays[f"tangents.{f}"] for f in Tangents.__dataclass_fields__))
+    union, eroded = geometries("inner")
+    static = Static(world, circles, tangents, bytearray(arrays["state"].tobytes()))
+    raster, parts = (arrays["raster.lo"], arrays["raster.grid"]), geometries("free")
+    bounds = (tuple(world.bounds_min), tuple(world.bounds_max))  # all read: now the memo
+    world.memo[("inner", world.clearance)] = [(union, eroded)]
+    world.memo[("raster", world.clearance)] = raster
+    world.memo[("free parts", world.clearance, *bounds)] = parts
+    world.memo[("tangent graph", world.clearance, *bounds)] = static
+
+
 def _extended(world: World, base: Static) -> Static:
     """The base's graph with the added pieces: the base's tangents the World's exact test
     finds within an added piece's reach dropped (the rest keep what the searches learnt),

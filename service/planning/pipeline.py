@@ -28,12 +28,12 @@ from planners.paths import grid_route
 from planners.paths.global_path import GRID_ABOVE_PIECES
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
-from planners.paths.tangent_graph import prepare, prepared
+from planners.paths.tangent_graph import prepared
 from planners.robot.body import Robot
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
-from service.planning import budget, render, validation
+from service.planning import budget, graph_files, render, validation
 from service.planning.budget import DEFAULT_WORK_BUDGET_S
 from service.planning.convert import build_robot, build_world, map_world, obstacles_of
 from service.planning.map_data import MapData
@@ -144,17 +144,19 @@ MAP_GRAPH_MAX_CORES = 12_000
 
 def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> int | None:
     """The exact planning graph of a stored map (planners/paths/tangent_graph.py), built on a
-    worker's first search on it and cached with the map's World: key (map version uid,
+    worker's first search on it, or read from the file another worker wrote
+    (service/planning/graph_files.py), and cached with the map's World: key (map version uid,
     footprint, heading; a round body any heading) in convert.map_world's cache (MAP_WORLDS
     entries), then (clearance + execution margin, bounds) in that World's memo. auto then
     plans on it, a request's own obstacles extending it, instead of the grid route. What the
     work estimate needs (Work.map_graph): None when the map keeps the grid route, 0 when this
-    worker keeps the graph, else the configuration-space pieces its build grows over."""
+    worker keeps the graph or its file holds it, else the configuration-space pieces its
+    build grows over."""
     world = map_world(map_data, robot.outline, request.start.theta).with_clearance(
         request.clearance + request.execution_margin)
     if len(world.cores) > MAP_GRAPH_MAX_CORES:
         return None
-    return 0 if prepared(world) else len(world.cores)
+    return 0 if prepared(world) or graph_files.stored(world) else len(world.cores)
 
 
 def planning_work(request: PlanRequest, robot: Robot, world: World,
@@ -196,8 +198,8 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
     if work.map_graph is not None:
-        prepare(map_world(map_data, robot.outline, request.start.theta).with_clearance(
-            request.clearance + request.execution_margin))
+        graph_files.prepare(map_world(map_data, robot.outline, request.start.theta)
+                            .with_clearance(request.clearance + request.execution_margin))
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
     # The path and the staircase keep the execution margin too, except on the stretches that

@@ -119,8 +119,10 @@ class Health:
 
 
 def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = None,
-           busy=None, workers: int = 1, cpu_limit_s: float | None = None) -> None:
-    """Worker main loop: warm up, then answer one job at a time until the pipe closes. A job
+           busy=None, workers: int = 1, cpu_limit_s: float | None = None,
+           graph_dir: str | None = None) -> None:
+    """Worker main loop: warm up, then answer one job at a time until the pipe closes; stored
+    maps' planning graphs are shared with the other workers in `graph_dir`. A job
     that uses more than `cpu_limit_s` of this process's CPU time (the estimate let it in, the
     machine is slower than the budget's, or the estimate is wrong) is stopped: WORK_TOO_LARGE,
     and the worker exits, since the job may have left its caches half-written; the pool
@@ -128,7 +130,7 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     signal.signal(signal.SIGPROF, _over_cpu)
     from service.contract.plan_request import PlanRequest
-    from service.planning import exports, map_upload, pipeline, validation
+    from service.planning import exports, graph_files, map_upload, pipeline, validation
     from service.planning.map_data import load
 
     def answer(kind: str, job, stored) -> tuple[str, object]:
@@ -143,6 +145,7 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
     armed = cpu_limit_s if cpu_limit_s is not None and math.isfinite(cpu_limit_s) else 0.0
     # (0 disarms the timer: no limit)
     pipeline.warm_up()
+    graph_files.use(graph_dir)
     validation.attach(helper, busy, workers)
     conn.send(("ready", os.getpid()))
     while True:
@@ -202,7 +205,7 @@ def _environment(values: dict[str, str]):
 
 class Worker:
     def __init__(self, context, work_budget_s: float, busy=None, workers: int = 1,
-                 cpu_limit_s: float | None = None):
+                 cpu_limit_s: float | None = None, graph_dir: str | None = None):
         """A worker process; with `busy` (the pool's shared count of busy workers) and
         `workers` > 1, its validation helper too."""
         self._context = context
@@ -212,7 +215,7 @@ class Worker:
             ends = context.Pipe()
             self.helper = context.Process(target=_help, args=(ends[1],), daemon=True)
         self.process = context.Process(target=_serve, args=(
-            child, work_budget_s, ends[0], busy, workers, cpu_limit_s), daemon=True)
+            child, work_budget_s, ends[0], busy, workers, cpu_limit_s, graph_dir), daemon=True)
         with _environment(SINGLE_THREADED):
             self.process.start()
             if self.helper is not None:
@@ -269,11 +272,13 @@ class Worker:
 
 class WorkerPool:
     def __init__(self, workers: int = 2, queue_size: int = 8, deadline_s: float = 60.0,
-                 work_budget_s: float = 15.0, cpu_limit_s: float | None = None):
+                 work_budget_s: float = 15.0, cpu_limit_s: float | None = None,
+                 graph_dir: str | None = None):
         """`cpu_limit_s`: the worker CPU time a job may use (default: no limit, the deadline
-        alone); beyond it the job is WORK_TOO_LARGE and its worker replaced."""
+        alone); beyond it the job is WORK_TOO_LARGE and its worker replaced. `graph_dir`: where
+        the workers share stored maps' planning graphs (service/planning/graph_files.py)."""
         self.size, self.queue_size, self.deadline_s = workers, queue_size, deadline_s
-        self.work_budget_s, self.cpu_limit_s = work_budget_s, cpu_limit_s
+        self.work_budget_s, self.cpu_limit_s, self.graph_dir = work_budget_s, cpu_limit_s, graph_dir
         self.on_restart: Callable[[str], None] = lambda reason: None
         self._context = multiprocessing.get_context("spawn")
         self._idle: asyncio.Queue[Worker] | None = None
@@ -305,7 +310,7 @@ class WorkerPool:
 
     def _worker(self) -> Worker:
         return Worker(self._context, self.work_budget_s, self.busy_shared, self.size,
-                      self.cpu_limit_s)
+                      self.cpu_limit_s, self.graph_dir)
 
     def _spawn(self, coroutine) -> None:
         task = asyncio.ensure_future(coroutine)
