@@ -25,8 +25,9 @@ overlapping rectangles (ros_map.cover, the conversion now), and the cells' outli
 with holes along the grid lines, split as the World splits a concave polygon (constrained
 Delaunay triangles): pieces, World build, first plan and warm plans of each.
 
---build N builds the map's planning graph (tangent_graph.prepare: what a worker builds before its
-first plan there) N times in process, each on a fresh World, and prints its CPU time.
+--build N builds the map's World and its planning graph (tangent_graph.prepare: what a worker
+builds before its first plan there, unless it reads the graph's file) N times in process, and
+prints their CPU times.
 """
 
 from __future__ import annotations
@@ -316,14 +317,15 @@ def graph_builds(obstacles, footprint: Footprint, count: int) -> None:
     """The map graph's build CPU (tangent_graph.prepare) on fresh Worlds, as pipeline.map_graph
     builds it."""
     for _ in range(count):
+        began = time.process_time()
         world = World((0.0, 0.0), (WIDTH_M, HEIGHT_M), obstacles, footprint, 0.0)
         world = world.with_clearance(CLEARANCE + MARGIN)
-        began = time.process_time()
+        world_s, began = time.process_time() - began, time.process_time()
         tangent_graph.prepare(world)
         static = tangent_graph.static_graph(world)
-        print(f"map graph: {len(world.cores)} configuration-space pieces, "
-              f"{len(static.circles.radius)} exposed circles, {len(static.tangents.a)} tangents, "
-              f"built in {time.process_time() - began:.3f} s CPU")
+        print(f"map World: {len(world.cores)} configuration-space pieces in {world_s:.3f} s CPU; "
+              f"graph: {len(static.circles.radius)} exposed circles, {len(static.tangents.a)} "
+              f"tangents, built in {time.process_time() - began:.3f} s CPU")
 
 
 def main() -> None:
