@@ -152,11 +152,17 @@ def map_graph(map_data: MapData, robot: Robot, request: PlanRequest) -> int | No
     work estimate needs (Work.map_graph): None when the map keeps the grid route, 0 when this
     worker keeps the graph or its file holds it, else the configuration-space pieces its
     build grows over."""
-    world = map_world(map_data, robot.outline, request.start.theta).with_clearance(
-        request.clearance + request.execution_margin)
+    world = graph_world(map_data, robot, request)
     if len(world.cores) > MAP_GRAPH_MAX_CORES:
         return None
     return 0 if prepared(world) or graph_files.stored(world) else len(world.cores)
+
+
+def graph_world(map_data: MapData, robot: Robot, request: PlanRequest) -> World:
+    """The stored map's World whose planning graph a request on the map searches: the map's
+    obstacles and bounds, the request's body and heading, its clearance and margin."""
+    return map_world(map_data, robot.outline, request.start.theta).with_clearance(
+        request.clearance + request.execution_margin)
 
 
 def prepare_map(map_data: MapData, work_budget_s: float = DEFAULT_WORK_BUDGET_S) -> bool:
@@ -166,8 +172,7 @@ def prepare_map(map_data: MapData, work_budget_s: float = DEFAULT_WORK_BUDGET_S)
     MAP_GRAPH_MAX_CORES) nor over the work budget. Whether it was built."""
     default = PlanRequest.model_validate({"start": {"x": 0.0, "y": 0.0},
                                           "goal": {"x": 1.0, "y": 0.0}})
-    world = map_world(map_data, build_robot(default).outline, default.start.theta) \
-        .with_clearance(default.clearance + default.execution_margin)
+    world = graph_world(map_data, build_robot(default), default)
     cores = len(world.cores)
     if cores > MAP_GRAPH_MAX_CORES or prepared(world) or graph_files.stored(world) \
             or budget.graph_s(cores) > work_budget_s:
@@ -215,8 +220,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
     if work.map_graph is not None:
-        graph_files.prepare(map_world(map_data, robot.outline, request.start.theta)
-                            .with_clearance(request.clearance + request.execution_margin))
+        graph_files.prepare(graph_world(map_data, robot, request))
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
     # The path and the staircase keep the execution margin too, except on the stretches that

@@ -139,8 +139,8 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             return "ok", exports.run_export(job, map_data, work_budget_s)
         if kind == "map":
             return "ok", map_upload.read_upload(Path(job).read_bytes(), work_budget_s)
-        if kind == "prepare":
-            return "ok", pipeline.prepare_map(map_data, work_budget_s)  # nobody reads it
+        if kind == "prepare":  # nobody waits for it: within the CPU limit too, by its estimate
+            return "ok", pipeline.prepare_map(map_data, min(work_budget_s, armed or math.inf))
         request = PlanRequest.model_validate_json(job)
         return "ok", pipeline.run(request, work_budget_s, map_data)
 
