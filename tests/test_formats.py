@@ -176,8 +176,10 @@ def test_curved_trajectory_is_within_its_tolerance_of_the_motion(planned, world_
 
 @pytest.mark.parametrize("world_name", WORLDS)
 @pytest.mark.parametrize("controller", ["decomposition", "direct"])
-def test_max_speed_is_the_schedules_fastest_body_speed_on_the_edge(planned, world_name,
-                                                                   controller):
+def test_max_speed_is_the_schedules_fastest_body_speed_on_the_edge_and_beside_it(
+        planned, world_name, controller):
+    """Over the moving steps on the edge and the step beside each of its nodes (a body passes
+    a node at a speed between its two steps')."""
     plan, robot, world = planned[world_name]
     order = order_from_plan(plan, controller, robot=robot,
                             nodes_at_waypoints=nodes_at_waypoints(controller),
@@ -188,10 +190,12 @@ def test_max_speed_is_the_schedules_fastest_body_speed_on_the_edge(planned, worl
     for edge in order["edges"]:
         a, b = (np.array([p["x"], p["y"]]) for p in edge["trajectory"]["controlPoints"])
         line = shapely.LineString([a, b])
-        on_edge = [s for s, p, q in zip(speeds, positions[:-1], positions[1:], strict=True)
+        on_edge = [k for k, (s, p, q) in enumerate(zip(speeds, positions[:-1], positions[1:],
+                                                        strict=True))
                    if s > 0 and line.distance(shapely.Point(p)) < 1e-6
                    and line.distance(shapely.Point(q)) < 1e-6]
-        assert edge["maxSpeed"] == pytest.approx(max(on_edge), rel=1e-9)
+        beside = [k for k in (on_edge[0] - 1, on_edge[-1] + 1) if 0 <= k < len(speeds)]
+        assert edge["maxSpeed"] == pytest.approx(max(speeds[on_edge + beside]), rel=1e-9)
         assert edge["maxSpeed"] <= robot.max_speed * (1 + 1e-9)
 
 

@@ -53,7 +53,10 @@ Choices the spec leaves open (docs/vda5050.md says them for integrators):
 - headerId: an export is not sent on a topic, so there is nothing to count; it is the
   orderUpdateId unless the caller gives one (the updates of one order rise with it).
 - maxSpeed is the fastest body speed the schedule reaches on the edge (wheel speeds through
-  kinematics.forward); left out for the bare path, which has no schedule.
+  kinematics.forward), and maxRotationSpeed its fastest yaw rate there, over the steps on
+  the edge and the one beside each of its nodes (edge_speeds: a step holds its ramp's middle
+  speed, so a body passes a node between its two steps' speeds); left out for the bare
+  path, which has no schedule.
 """
 
 from __future__ import annotations
@@ -416,11 +419,19 @@ def corridor_widths(widest: np.ndarray) -> list[float]:
 
 def edge_speeds(motion: Motion, kept: list[int]) -> list[tuple[float, float]]:
     """The fastest body speed and yaw rate of the schedule on each edge: over the steps
-    between the edge's two node boundaries."""
+    between the edge's two node boundaries and the step beside each of them. A schedule's
+    step holds the speed a ramp has at its middle (optimal's, the staircase's and direct's
+    ramps), so a body passes a node at a speed between its two steps': the turning optimal's
+    first step, turning from rest, holds 0.033 m/s where the body leaves it at 0.066 m/s."""
     at = motion.node_at[kept]
     speeds, rates = motion.speeds[:at[-1]], np.abs(motion.steps[:at[-1], 2])
-    return list(zip(np.maximum.reduceat(speeds, at[:-1]).tolist(),
-                    np.maximum.reduceat(rates, at[:-1]).tolist(), strict=True))
+    fastest = []
+    for values in (speeds, rates):
+        beside = np.maximum(np.r_[values[1:], 0.0], np.r_[0.0, values[:-1]])
+        own = np.maximum.reduceat(values, at[:-1])
+        ends = np.maximum(beside[at[:-1]], beside[at[1:] - 1])  # the steps beyond the nodes
+        fastest.append(np.maximum(own, ends).tolist())
+    return list(zip(*fastest, strict=True))
 
 
 def arc_lengths(curves: list[dict]) -> list[float]:
