@@ -635,7 +635,11 @@ def test_readme_answers_are_identical(tmp_path):
     Issue 20 made each corridor side exact to the millimetre (the widest whole millimetre
     that keeps the clearance, the next one failing; the bisection had stopped up to 1.5 mm
     short): 41 values changed, every one a corridor width or an allowedDeviationXY (capped by
-    the corridors beside its node), every one 1 mm wider; nothing else.
+    the corridors beside its node), every one 1 mm wider; nothing else. Issue 23 (item 5, the
+    vehicle within 10 % of a turning schedule) made an edge's maxSpeed and maxRotationSpeed
+    count the step beside each of its nodes (a step holds its ramp's middle speed): three
+    values changed, the maxSpeed of optimal's order edges 1-3, each higher (0.6927 -> 0.7037,
+    0.7386 -> 0.7508, 0.7761 -> 0.7890 m/s); nothing else.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))
