@@ -13,11 +13,7 @@ free points far apart: planning time (first request, which builds the map's cach
 the rest), exact clearance (the body against the grid's own occupied cells), and, for a disc
 footprint, length against a lower bound on the optimum (a visibility graph on the
 configuration-space obstacles drawn *inside* their true outline, so no path is shorter).
-After the upload the service builds the map's planning graph for the default robot,
-clearance and margin in the background (service/planning/graph_files.py); the bench waits for
-its file, then plans. The first plan (on the worker that built the graph), the warm plans
-after it, and the first plan on a fresh worker (the service started again on the same data
-directory: it builds the map's World and reads the graph) are reported apart.
+The first plan on the fresh worker and the warm plans after it are reported apart.
 
 --compare-pieces plans the same pairs in process (planners' `plan`, a fresh World each) on three
 exact conversions of the same cells: the row runs (the conversion before issue 21), the cover of
@@ -37,7 +33,6 @@ import math
 import statistics
 import tempfile
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
@@ -381,12 +376,6 @@ def main() -> None:
         assert put.status_code == 201, put.text
         print(f"upload PUT /v1/maps/warehouse (base64, JSON, conversion, database): "
               f"{upload_s:.3f} s -> version {put.json()['version']}")
-        graphs = Path(data.name) / "graphs"  # the graph the upload has built in the background
-        while not list(graphs.glob("*.npz")):
-            time.sleep(0.05)
-        print(f"its planning graph for the default robot, clearance and margin, built in the "
-              f"background and written: {time.perf_counter() - began - upload_s:.3f} s after "
-              "the upload's answer")
         totals, planning, planning_first, ratios, margins = [], [], [], [], []
         first_request = math.nan
         over, paths = [], []
@@ -422,7 +411,7 @@ def main() -> None:
                   f"request {total:.3f} s, planning {path['planning_time_s']:.3f} s, "
                   f"clearance margin {margin * 1000:+.2f} mm, length / lower bound {ratio:.4f}, "
                   f"/ geodesic {over[-1]:.5f}, {path['planner']}"
-                  + ("  (first: the worker that built the graph)" if k == 0 else ""))
+                  + ("  (first: builds the map's World and graph)" if k == 0 else ""))
             if k < args.validated:
                 validated(url, body, k)
         added = [with_added(url, body, points, k) for k, (body, points)
@@ -437,10 +426,10 @@ def main() -> None:
         assert answer.status_code == 200, answer.text
     data.cleanup()
     first = planning_first[0] if planning_first else math.nan
-    print(f"first plan, on the worker that built the graph: request {first_request:.3f} s, "
-          f"planning {first:.3f} s")
-    print(f"first plan on a fresh worker: request {reread:.3f} s (it builds the map's World "
-          "and reads the graph)")
+    print(f"first plan on the fresh worker: request {first_request:.3f} s, planning "
+          f"{first:.3f} s (it builds the map's World and graph, and writes the graph)")
+    print(f"first plan on a fresh worker once the graph is written: request {reread:.3f} s "
+          "(it builds the map's World and reads the graph)")
     print(f"warm, after the first: request median {statistics.median(totals):.3f} s, max "
           f"{max(totals):.3f} s; planning median {statistics.median(planning):.3f} s")
     print(f"least clearance margin {min(margins) * 1000:+.3f} mm over {len(margins)} plans")

@@ -2,9 +2,9 @@
 
 In process: a graph read from its file is the graph built (every array, and the same plans);
 its name follows what it is made of; a file that cannot be read is built and written again;
-only MAX_FILES are kept. Over HTTP, through a real uvicorn: an upload has the graph built and
-written in the background, and the first plan, and a fresh service on the same data directory
-(fresh workers), read it instead of building it, to the same answer.
+only MAX_FILES are kept. Over HTTP, through a real uvicorn: the first plan on a stored map
+writes the graph, and a fresh service on the same data directory (fresh workers) reads it
+instead of building it, to the same answer.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from planners.paths.global_path import plan
 from planners.robot.body import Robot
 from service.fleet.settings import FleetSettings
 from service.planning import graph_files
-from tests.support.server import serve, wait_until
+from tests.support.server import serve
 
 BODY = Robot().outline
 RACKS = tuple(Rectangle((1.0 + 1.5 * i, 0.8 + 1.4 * j), (1.9 + 1.5 * i, 1.5 + 1.4 * j))
@@ -90,26 +90,25 @@ def test_only_the_most_recently_used_files_are_kept(directory, monkeypatch):
     assert names == {graph_files.digest(w) for w in worlds[1:]}
 
 
-def test_an_upload_builds_the_graph_and_fresh_workers_read_it(tmp_path):
-    """After an upload a worker builds the graph a default plan on the map uses, in the
-    background, and writes it; the first plan reads it, and so does a service started again on
-    the same data directory (its workers fresh): the file stays the one written first (a build
-    would have put a new file in its place)."""
+def test_fresh_workers_read_the_graph_the_first_plan_on_a_map_wrote(tmp_path):
+    """The map's graph is written by the worker that built it, and a service started again on
+    the same data directory (its workers fresh) plans on it without building it: the file is
+    the same one (a build would have written a new file in its place)."""
     settings = FleetSettings(data_dir=str(tmp_path))
     obstacles = [{"type": "rectangle", "min": list(r.min), "max": list(r.max)}
                  for r in RACKS[:-1]]
-    body = {"start": {"x": 0.3, "y": 0.3}, "goal": {"x": 9.5, "y": 6.2}, "map": {"id": "racks"},
+    body = {"start": {"x": 0.3, "y": 0.3}, "goal": {"x": 9.5, "y": 6.2}, "clearance": 0.1,
+            "bounds": {"min": [0.0, 0.0], "max": [10.5, 7.0]}, "map": {"id": "racks"},
             "validate": False, "controllers": ["direct"]}
     graphs = tmp_path / "graphs"
     with serve(workers=1, queue_size=4, fleet_settings=settings) as (url, _):
         stored = httpx.put(f"{url}/v1/maps/racks", json={"format": "obstacles",
                                                          "obstacles": obstacles}, timeout=30)
         assert stored.status_code == 201, stored.text
-        wait_until(lambda: len(list(graphs.glob("*.npz"))) == 1, bound_s=120)
-        (written,) = graphs.glob("*.npz")
-        inode = written.stat().st_ino
         first = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
         assert first.status_code == 200, first.text
+    (written,) = graphs.glob("*.npz")
+    inode = written.stat().st_ino
     with serve(workers=1, queue_size=4, fleet_settings=settings) as (url, _):
         again = httpx.post(f"{url}/v1/plans", json=body, timeout=120)
         assert again.status_code == 200, again.text

@@ -19,7 +19,7 @@ from sqlalchemy import create_engine, select
 
 from planners.errors import MecaplanError
 from service.contract.plan_request import MapRef
-from service.fleet.store import MapVersion, Store
+from service.fleet.store import Store
 from service.fleet.store import maps as maps_table
 from service.planning.map_data import StoredMap
 
@@ -72,10 +72,6 @@ async def resolve(store: Store, owner: str, ref: MapRef | None) -> StoredMap | N
     MAP_NOT_FOUND naming map.id or map.version otherwise."""
     if ref is None:
         return None
-    return stored_map(store, await _head(store, owner, ref))
-
-
-def stored_map(store: Store, head: MapVersion) -> StoredMap:
-    """A stored version as a worker reads it (its obstacles fetched there, by its uid)."""
+    head = await _head(store, owner, ref)
     url = store.engine.url.render_as_string(hide_password=False)
     return StoredMap(head.map_id, head.version, head.uid, head.summary, StoreReader(url))

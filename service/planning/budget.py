@@ -359,12 +359,6 @@ def conversion_s(size: int, pixels: int = 0, corners: int = 0, obstacles: int = 
                          + CONVERT_S_PER_CONCAVE_VERTEX * concave)
 
 
-def graph_s(cores: int) -> float:
-    """A stored map's planning graph built by itself (pipeline.prepare_map), over `cores`
-    configuration-space pieces: seconds of work."""
-    return WORK_SCALE * MAP_GRAPH_S_PER_CORE * cores
-
-
 def check_conversion(seconds: float, budget_s: float, field: str) -> None:
     """Raise WORK_TOO_LARGE naming `field` if a conversion's estimate exceeds the budget."""
     if seconds > budget_s:

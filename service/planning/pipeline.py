@@ -165,22 +165,6 @@ def graph_world(map_data: MapData, robot: Robot, request: PlanRequest) -> World:
         request.clearance + request.execution_margin)
 
 
-def prepare_map(map_data: MapData, work_budget_s: float = DEFAULT_WORK_BUDGET_S) -> bool:
-    """The planning graph a plan request on the map with the default robot, heading,
-    clearance and margin plans on, built, kept and written (graph_files) unless this worker
-    keeps it or its file is there; not where such a plan would not build it (a map beyond
-    MAP_GRAPH_MAX_CORES) nor over the work budget. Whether it was built."""
-    default = PlanRequest.model_validate({"start": {"x": 0.0, "y": 0.0},
-                                          "goal": {"x": 1.0, "y": 0.0}})
-    world = graph_world(map_data, build_robot(default), default)
-    cores = len(world.cores)
-    if cores > MAP_GRAPH_MAX_CORES or prepared(world) or graph_files.stored(world) \
-            or budget.graph_s(cores) > work_budget_s:
-        return False
-    graph_files.prepare(world)
-    return True
-
-
 def planning_work(request: PlanRequest, robot: Robot, world: World,
                   map_data: MapData | None) -> Work:
     """The Work checked on the World before planning: work_of's, with the stored map's

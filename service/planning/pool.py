@@ -36,7 +36,7 @@ import signal
 import threading
 import traceback
 from collections.abc import Callable
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -139,8 +139,6 @@ def _serve(conn: Connection, work_budget_s: float, helper: Connection | None = N
             return "ok", exports.run_export(job, map_data, work_budget_s)
         if kind == "map":
             return "ok", map_upload.read_upload(Path(job).read_bytes(), work_budget_s)
-        if kind == "prepare":  # nobody waits for it: within the CPU limit too, by its estimate
-            return "ok", pipeline.prepare_map(map_data, min(work_budget_s, armed or math.inf))
         request = PlanRequest.model_validate_json(job)
         return "ok", pipeline.run(request, work_budget_s, map_data)
 
@@ -408,19 +406,6 @@ class WorkerPool:
         validated and converted in a worker (service/planning/map_upload.py): (format,
         obstacles JSON text, summary), or DomainFailure; raises as `run`."""
         return await self._submit(("map", str(upload), None), deadline_s)
-
-    def prepare_map(self, stored) -> None:
-        """In the background, when nothing waits for a worker: the planning graph that plan
-        requests with the default robot, clearance and margin use on the stored map version
-        `stored` (pipeline.prepare_map), built by a worker and written for every other
-        (service/planning/graph_files.py), so that the first plan there reads it. Nobody waits
-        for it; skipped while requests queue, and a failure only leaves the graph unbuilt."""
-        if self.accepting and self.queued == 0:
-            self._spawn(self._prepare(stored))
-
-    async def _prepare(self, stored) -> None:
-        with suppress(Overloaded, Timeout, WorkerCrashed):
-            await self._submit(("prepare", None, stored), None)
 
     async def _submit(self, message: tuple, deadline_s: float | None):
         if not self.accepting:

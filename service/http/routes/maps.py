@@ -17,7 +17,6 @@ from fastapi.responses import JSONResponse, Response
 from service.contract.answers import MapVersionInfo, MapVersionObstacles, MapVersions
 from service.contract.maps import MAX_MAP_OBSTACLES, MapUpload
 from service.contract.plan_request import MAP_ID_PATTERN
-from service.fleet.maps import stored_map
 from service.fleet.store import MapVersion
 from service.formats import ros_map
 from service.http.deps import StrictJsonRoute, WorkerBodyRoute, owner
@@ -69,10 +68,8 @@ async def put_map(map_id: MapIdPath, http: Request, upload: Annotated[MapUpload,
     if isinstance(converted, DomainFailure):
         return problem(converted.code, converted.detail, converted.problem_errors())
     form, obstacles, summary = converted
-    store = http.app.state.fleet.store
-    stored = await asyncio.to_thread(store.put_map, owner(http), map_id, form, summary,
-                                     obstacles)
-    pool.prepare_map(stored_map(store, stored))  # its planning graph, built in the background
+    stored = await asyncio.to_thread(http.app.state.fleet.store.put_map, owner(http), map_id,
+                                     form, summary, obstacles)
     return JSONResponse(_version(stored), status_code=201,
                         headers={"Location": f"/v1/maps/{map_id}/versions/{stored.version}"})
 
