@@ -170,6 +170,23 @@ def test_obstacles_in_the_request_lie_on_top_of_the_map(url):
     assert path.length > 5.0 + 1e-3  # it bends around the added circle
 
 
+def test_a_plan_on_a_map_kilometres_across_is_answered(url):
+    """The map's planning graph once sized a raster by the map's bounds at 0.1 m cells: a
+    20 km map (the contract fuzz run found one) asked for 298 GiB and the plan was a 500."""
+    far = 9_998.0  # coordinates are bounded by 10 km; the map spans 20 km each way
+    put = httpx.put(f"{url}/v1/maps/wide", timeout=30, json={"format": "obstacles",
+        "obstacles": [{"type": "rectangle", "min": [2.0, -1.0], "max": [2.4, 1.0]},
+                      {"type": "rectangle", "min": [far, far], "max": [far + 1.0, far + 1.0]},
+                      {"type": "rectangle", "min": [-far - 1.0, -far - 1.0], "max": [-far, -far]}]})
+    assert put.status_code == 201, put.text
+    body = FAST | {"start": {"x": 0.5, "y": 0.0}, "goal": {"x": 4.0, "y": 0.0},
+                   "map": {"id": "wide"}}
+    plan = httpx.post(f"{url}/v1/plans", json=body, timeout=60)
+    assert plan.status_code == 200, plan.text
+    path = shapely.LineString(plan.json()["path"]["waypoints"])
+    assert path.distance(shapely.box(2.0, -1.0, 2.4, 1.0)) - 0.15 >= 0.1 - 1e-9
+
+
 def test_geojson_polygons_with_holes_are_stored_exactly(url):
     ring = [[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]]
     hole = [[1, 1], [1, 3], [3, 3], [3, 1], [1, 1]]

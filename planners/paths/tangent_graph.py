@@ -58,14 +58,17 @@ INSIDE_M, INNER_QUAD = 1e-6, 8  # the union drawn inside the true outline (_inne
 CONE_TOLERANCE = 1e-9  # (a sine) a tangent along an offset edge lies on both cones' borders
 CONE_SCREEN = 1e-6  # (radians) the screen before the cone test is this much wider
 # A request's own tangents (from its start, to its goal, of its added pieces) are first screened
-# on a raster of cells wholly inside the union (_raster), cells of RASTER_CELL_M, when there are
-# at least RASTER_FROM of them: sampled by halving until the samples are RASTER_STOP_M apart.
+# on a raster of cells wholly inside the union (_raster), cells of RASTER_CELL_M (larger on
+# worlds whose bounds would need more than RASTER_MAX_CELLS: a 2 km square at 0.1 m took 68 s and
+# 6.5 GB, a 20 km one asked for 298 GiB), when there are at least RASTER_FROM of them: sampled
+# by halving until the samples are RASTER_STOP_M apart.
 # The static graph's only for STATIC_LEVELS rounds (15 samples), and only from STATIC_RASTER
 # circles: on the 300-rack world most of its tangents are clear, and the full sampling made its
 # build 3x slower (a clear segment costs twice its length over RASTER_STOP_M samples); on
 # bench/warehouse.py's map (4397 circles) 4 rounds leave 19 000 of 437 000 tangents to the
 # exact screens (the disc's build 3.7 s -> 2.3 s of CPU).
 RASTER_CELL_M, RASTER_STOP_M, RASTER_FROM, RASTER_BATCH = 0.1, 0.4, 2_000, 4_000_000
+RASTER_MAX_CELLS = 2_000_000
 RASTER_LEVELS, STATIC_LEVELS, STATIC_RASTER = 64, 4, 1_000
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
@@ -368,31 +371,33 @@ def _joined(parts: list[Tangents]) -> Tangents:
                       for f in Tangents.__dataclass_fields__))
 
 
-def _raster(world: World) -> tuple[np.ndarray, np.ndarray]:
-    """The cells (RASTER_CELL_M, from the lower bound) wholly inside the union drawn inside the
-    pieces: their centre lies in that union eroded by half a cell's diagonal (and 1 mm for the
-    chords of the erosion's arcs). Only evidence of blocking: a point in such a cell is
-    blocked. A World with added obstacles uses its base's (memoised per clearance)."""
+def _raster(world: World) -> tuple[np.ndarray, float, np.ndarray]:
+    """The lower bound, the cell and the cells (from the lower bound) wholly inside the union
+    drawn inside the pieces: their centre lies in that union eroded by half a cell's diagonal
+    (and 1 mm for the chords of the erosion's arcs). Only evidence of blocking: a point in such
+    a cell is blocked. The cell is RASTER_CELL_M, or larger so that there are at most about
+    RASTER_MAX_CELLS. A World with added obstacles uses its base's (memoised per clearance)."""
     key = ("raster", world.clearance)
     if key not in world.memo:
         if world.base is not None:
             world.memo[key] = _raster(world.base.with_clearance(world.clearance))
         else:
             lo, hi = np.asarray(world.bounds_min), np.asarray(world.bounds_max)
-            shape = np.ceil((hi - lo) / RASTER_CELL_M).astype(int) + 1
-            eroded = _inner(world)[0][0].buffer(-(RASTER_CELL_M * math.sqrt(0.5) + 1e-3),
+            cell = max(RASTER_CELL_M, math.sqrt(float(np.prod(hi - lo)) / RASTER_MAX_CELLS))
+            shape = np.ceil((hi - lo) / cell).astype(int) + 1
+            eroded = _inner(world)[0][0].buffer(-(cell * math.sqrt(0.5) + 1e-3),
                                                 quad_segs=INNER_QUAD)
-            x = lo[0] + (np.arange(shape[0]) + 0.5) * RASTER_CELL_M
-            y = lo[1] + (np.arange(shape[1]) + 0.5) * RASTER_CELL_M
+            x = lo[0] + (np.arange(shape[0]) + 0.5) * cell
+            y = lo[1] + (np.arange(shape[1]) + 0.5) * cell
             grid = shapely.contains_xy(eroded, *np.meshgrid(x, y, indexing="ij"))
-            world.memo[key] = (lo, grid)
+            world.memo[key] = (lo, cell, grid)
     return world.memo[key]
 
 
 def _in_full_cell(world: World, points: np.ndarray) -> np.ndarray:
     """Whether each point (..., 2) lies in a full cell of the raster (so it is blocked)."""
-    lo, grid = _raster(world)
-    cell = np.floor((points - lo) / RASTER_CELL_M).astype(int)
+    lo, size, grid = _raster(world)
+    cell = np.floor((points - lo) / size).astype(int)
     inside = np.all((cell >= 0) & (cell < grid.shape), axis=-1)
     hit = np.zeros(inside.shape, dtype=bool)
     hit[inside] = grid[cell[inside][:, 0], cell[inside][:, 1]]
@@ -635,12 +640,13 @@ def kept(world: World) -> dict[str, np.ndarray]:
     its erosion, the raster and the free parts."""
     prepare(world)
     static, (union, eroded) = static_graph(world), _inner(world)[0]
-    lo, grid = _raster(world)
+    lo, cell, grid = _raster(world)
     arrays = {f"circles.{f}": getattr(static.circles, f) for f in Circles.__dataclass_fields__}
     arrays |= {f"tangents.{f}": getattr(static.tangents, f)
                for f in Tangents.__dataclass_fields__}
     arrays["state"] = np.frombuffer(bytes(static.state), dtype=np.uint8)
     arrays["raster.lo"], arrays["raster.grid"] = np.asarray(lo), grid
+    arrays["raster.cell"] = np.asarray(cell)
     for name, geometries in (("inner", [union, eroded]), ("free", _free_parts(world))):
         blobs = shapely.to_wkb(np.asarray(geometries, dtype=object))
         arrays[f"{name}.wkb"] = np.frombuffer(b"".join(blobs), dtype=np.uint8)
@@ -662,7 +668,8 @@ def restore(world: World, arrays) -> None:
     tangents = Tangents(*(arrays[f"tangents.{f}"] for f in Tangents.__dataclass_fields__))
     union, eroded = geometries("inner")
     static = Static(world, circles, tangents, bytearray(arrays["state"].tobytes()))
-    raster, parts = (arrays["raster.lo"], arrays["raster.grid"]), geometries("free")
+    raster = (arrays["raster.lo"], float(arrays["raster.cell"]), arrays["raster.grid"])
+    parts = geometries("free")
     bounds = (tuple(world.bounds_min), tuple(world.bounds_max))  # all read: now the memo
     world.memo[("inner", world.clearance)] = [(union, eroded)]
     world.memo[("raster", world.clearance)] = raster
