@@ -23,7 +23,9 @@ RACKS = tuple(Rectangle((2 + c * 3.9, 3 + r * 3.9), (5 + c * 3.9, 4.2 + r * 3.9)
               for r in range(4) for c in range(6))
 ADDED = (Rectangle((6.0, 5.0), (6.8, 6.0)), Rectangle((13.0, 9.0), (14.0, 9.6)),
          Rectangle((9.5, 13.5), (10.2, 14.4)))
-PAIRS = (((0.5, 0.5), (25.0, 17.0)), ((1.0, 16.0), (24.0, 2.0)), ((12.0, 0.6), (12.5, 17.4)))
+# the last round the end of a rack: its path is over FIRST_LIMIT times the straight line
+PAIRS = (((0.5, 0.5), (25.0, 17.0)), ((1.0, 16.0), (24.0, 2.0)), ((12.0, 0.6), (12.5, 17.4)),
+         ((3.5, 2.5), (3.5, 4.7)))
 WALLS = ((10.0, 5.0, 13.0, 5.4), (10.0, 6.8, 13.0, 7.2), (10.0, 5.0, 10.4, 7.2),
          (12.6, 5.0, 13.0, 7.2))  # a box round (11.7, 6.1), between two rows of racks
 
@@ -46,13 +48,18 @@ def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(
     assert np.array_equal(extended.circles.centre[:count], cached.circles.centre)
     assert len(extended.circles.radius) > count
     assert tangent_graph.static_graph(base) is cached
+    detour = []
     for start, goal in PAIRS:
         on_map = plan(joined, start, goal)
         afresh = plan(fresh, start, goal)
+        detour.append(afresh.optimum_length / np.hypot(*np.subtract(goal, start)))
         assert on_map.planner == afresh.planner == "auto:tangent"
         assert on_map.optimum_length == pytest.approx(afresh.optimum_length, rel=0, abs=1e-9)
         assert on_map.min_clearance >= joined.clearance - 1e-9
         assert on_map.optimum_length <= on_map.length
+    # a query takes the added tangents of paths up to FIRST_LIMIT times the straight line
+    # first: one pair's path is longer, so its graph took more
+    assert max(detour) > tangent_graph.FIRST_LIMIT
 
 
 @pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])

@@ -21,6 +21,14 @@ points. So the graph is built in bulk:
 Start and goal in different parts of the bounds minus the union drawn inside are refused
 before any of this (`apart`): that region holds the whole free space.
 
+A stored map's graph is built once and kept; a request's own pieces do not rebuild it. Its
+tangents they block are marked blocked, their circles are appended, and each query adds only
+the tangents between an added circle and another that a path no longer than a limit may use
+(start to one circle, the tangent, the other to the goal, each leg at least the distance of
+the centres less the radii): FIRST_LIMIT times the straight line first; when its path is
+longer, the query is made again up to that path's length (with no path, with every tangent),
+so the answer is the one a graph built afresh gives.
+
 A* with the straight-line heuristic searches it. The geodesic's length is the optimum; the
 returned polyline circumscribes each arc with the fewest tangent segments whose extra length
 keeps the whole path within ARC_TARGET of it, so it stays outside every circle it wraps and
@@ -34,6 +42,7 @@ the straight tangents, where the path would have to run along the bound.
 
 from __future__ import annotations
 
+import copy
 import functools
 import heapq
 import math
@@ -71,6 +80,9 @@ RASTER_CELL_M, RASTER_STOP_M, RASTER_FROM, RASTER_BATCH = 0.1, 0.4, 2_000, 4_000
 RASTER_MAX_CELLS = 2_000_000
 RASTER_LEVELS, STATIC_LEVELS, STATIC_RASTER = 64, 4, 1_000
 PAIR_CHUNK = 200_000  # circle pairs per numpy pass (bounds the memory of the tangent step)
+# A query on a graph with added pieces first takes their tangents a path up to FIRST_LIMIT times
+# the straight line may use (_added_pairs), then more if its path is longer
+FIRST_LIMIT, LIMIT_TOLERANCE = 1.15, 1e-9
 MAX_REFINE = 8  # an arc's segments are doubled up to this factor, then the arc is refused
 TWO_PI = 2 * math.pi
 
@@ -527,6 +539,7 @@ class Static:
         # per tangent: 0 untested, 1 clear, 2 blocked (the World's exact test)
         self.state = bytearray(len(self.length)) if state is None else state
         self.checked: dict[int, bool] = {}  # arcs (by their first node) screened
+        self.added_from = len(circles.radius)  # circles from here on have no tangents (grown)
         self.lists = (self.circle.tolist(), self.next_on_arc.tolist(), self.arc_length.tolist(),
                       self.length.tolist(), self.point[:, 0].tolist(), self.point[:, 1].tolist())
 
@@ -574,6 +587,32 @@ class Static:
                              self.angle[nodes], self.sense[nodes] * self.arc_length[nodes]
                              / self.circles.radius[c])
             self.checked.update(zip(nodes.tolist(), ok.tolist(), strict=True))
+
+    @classmethod
+    def grown(cls, base: Static, world: World, circles: Circles, blocked: np.ndarray,
+              near: np.ndarray) -> Static:
+        """The base's graph in `world` (the base's World with pieces added, whose exposed
+        circles follow the base's in `circles`, without tangents of their own: each query
+        adds those it needs, Graph): the base's tangents, nodes and chains as they are, those
+        in `blocked` marked blocked, what the searches learnt kept but for the clear arcs on
+        the circles `near` the added pieces. Shared with the base, not built again: on the
+        warehouse map indexing its 30 847 tangents again took 0.09 s a plan."""
+        static = copy.copy(base)
+        for cached in ("tangent_tree", "circle_tree"):
+            static.__dict__.pop(cached, None)
+        static.world, static.circles = world, circles
+        static.full = circles.cone_span >= TWO_PI - 1e-12
+        static.on_circle = base.on_circle + [np.zeros(0, dtype=int)] * (
+            len(circles.radius) - len(base.circles.radius))
+        state = np.frombuffer(bytes(base.state), dtype=np.uint8).copy()
+        state[blocked] = 2
+        static.state = bytearray(state.tobytes())
+        node = np.fromiter(base.checked.keys(), dtype=int, count=len(base.checked))
+        ok = np.fromiter(base.checked.values(), dtype=bool, count=len(base.checked))
+        carry = ~ok | ~np.isin(base.circle[node], near)
+        static.checked = dict(zip(node[carry].tolist(), ok[carry].tolist(), strict=True))
+        static.added_from = len(base.circles.radius)
+        return static
 
 
 def _arcs_clear(world: World, centre, radius: float, angle: np.ndarray,
@@ -678,14 +717,14 @@ def restore(world: World, arrays) -> None:
 
 
 def _extended(world: World, base: Static) -> Static:
-    """The base's graph with the added pieces: the base's tangents the World's exact test
-    finds within an added piece's reach dropped (the rest keep what the searches learnt),
-    and the tangents of the added pieces' exposed circles with every circle screened."""
+    """The base's graph with the added pieces (Static.grown): the base's tangents the World's
+    exact test finds within an added piece's reach marked blocked (the rest keep what the
+    searches learnt), the added pieces' exposed circles appended."""
     own = len(base.world.radii)
     cores, grow = world.cores[own:], world.radii[own:] + world.clearance
     added = _exposed(world, _vertex_circles(cores, grow))
     t = base.tangents
-    keep = np.ones(len(t.a), dtype=bool)
+    blocked = np.zeros(len(t.a), dtype=bool)
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
     boxes = shapely.STRtree(shapely.box(*box.T))
     if len(t.a):
@@ -693,60 +732,59 @@ def _extended(world: World, base: Static) -> Static:
         reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
                                         + world.radii[own + piece], -np.inf), 0.0)
         lines = base.tangent_tree.geometries[which]
-        keep[which[shapely.dwithin(lines, cores[piece], reach)]] = False
-    old, m = len(base.circles.radius), len(added.radius)
+        blocked[which[shapely.dwithin(lines, cores[piece], reach)]] = True
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
-    new = old + np.arange(m)
-    i = np.concatenate([np.repeat(new, old), *(np.full(m - 1 - k, old + k) for k in range(m))])
-    j = np.concatenate([np.tile(np.arange(old), m), *(old + np.arange(k + 1, m)
-                                                     for k in range(m))])
-    point = np.zeros(old + m, dtype=bool)
-    fresh = _pair_tangents(world, circles, i.astype(int), j.astype(int), point)
-    tangents = _joined([Tangents(*(getattr(t, f)[keep] for f in Tangents.__dataclass_fields__)),
-                        fresh])
-    state = bytearray(np.frombuffer(bytes(base.state), dtype=np.uint8)[keep].tobytes())
-    static = Static(world, circles, tangents, state + bytearray(len(fresh.a)))
-    _inherit_arcs(static, base, keep, boxes)
-    return static
+    near = base.circle_tree.query(boxes.geometries, predicate="intersects")[1]
+    return Static.grown(base, world, circles, blocked, near)
 
 
-def _inherit_arcs(static: Static, base: Static, keep: np.ndarray, boxes) -> None:
-    """The base's screened arcs that the extended graph keeps unchanged (both ends kept, no
-    new node between them): a blocked one stays blocked (the union only grew), a clear one
-    stays clear when its circle's box meets no added piece's grown box (`boxes`)."""
-    if not base.checked:
-        return
-    index = np.cumsum(keep) - 1
-    node = np.fromiter(base.checked.keys(), dtype=int, count=len(base.checked))
-    ok = np.fromiter(base.checked.values(), dtype=bool, count=len(base.checked))
-    after = base.next_on_arc[node]
-    live = keep[node >> 2] & keep[after >> 2]
-    node, after, ok = node[live], after[live], ok[live]
-    u, v = 4 * index[node >> 2] + (node & 3), 4 * index[after >> 2] + (after & 3)
-    circle = base.circle[node]
-    near = np.isin(circle, base.circle_tree.query(boxes.geometries, predicate="intersects")[1])
-    carry = (static.next_on_arc[u] == v) & (~ok | ~near)
-    static.checked.update(zip(u[carry].tolist(), ok[carry].tolist(), strict=True))
+def _added_pairs(static: Static, start: np.ndarray, goal: np.ndarray,
+                 limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i, j) of circles, i an added one (static.added_from on) and j before it,
+    that a path from start to goal no longer than `limit` may join by a tangent: start to one
+    circle, the tangent, the other circle to the goal, each leg at least its centres' distance
+    less the radii."""
+    c, r, first = static.circles.centre, static.circles.radius, static.added_from
+    n = len(r)
+    if not math.isfinite(limit) or n == first:
+        i, j = np.nonzero(np.arange(n)[None, :] < np.arange(first, n)[:, None])
+        return i + first, j
+    from_start = np.hypot(*(c - start).T) - r
+    to_goal = np.hypot(*(c - goal).T) - r
+    # either order passes near circle j: no less than via j alone, less the added circles' sides
+    j = np.flatnonzero(from_start + to_goal - 2 * r[first:].max()
+                       <= limit * (1 + 2 * LIMIT_TOLERANCE))
+    ci, ri, cj, rj = c[first:, None, :], r[first:, None], c[j], r[j]
+    between = np.hypot(ci[..., 0] - cj[:, 0], ci[..., 1] - cj[:, 1]) - ri - rj
+    least = between + np.minimum(from_start[first:, None] + to_goal[j],
+                                 from_start[j] + to_goal[first:, None])
+    pair = (least <= limit * (1 + 2 * LIMIT_TOLERANCE)) & (j < np.arange(first, n)[:, None])
+    i, k = np.nonzero(pair)
+    return i + first, j[k]
 
 
 class Graph:
     """One query on a Static graph: the tangents from the start and to the goal (circles n and
-    n + 1) added, their nodes placed between the static nodes of their circles (an arc from
-    the static node before them: `extra`), the rest shared with the Static graph."""
+    n + 1) added, and those of the added pieces' circles (Static.grown) that a path no longer
+    than `limit` may use (_added_pairs: the graph is exact for paths up to `limit`), their
+    nodes placed between the static nodes of their circles (an arc from the static node
+    before them: `extra`), the rest shared with the Static graph."""
 
-    def __init__(self, static: Static, start: np.ndarray, goal: np.ndarray):
+    def __init__(self, static: Static, start: np.ndarray, goal: np.ndarray,
+                 limit: float = math.inf):
         world, s = static.world, static.circles
         n = len(s.radius)
-        self.static, self.world = static, world
+        self.static, self.world, self.limit = static, world, limit
         self.circles = Circles(np.vstack([s.centre, start, goal]),
                                np.concatenate([s.radius, [0.0, 0.0]]),
                                np.concatenate([s.cone_start, [0.0, 0.0]]),
                                np.concatenate([s.cone_span, [TWO_PI, TWO_PI]]))
         ends = np.arange(n)
         point = np.concatenate([np.zeros(n, dtype=bool), [True, True]])
-        query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends]),
-                               np.concatenate([ends, np.full(n, n + 1)]), point)
+        i, j = _added_pairs(static, start, goal, limit)
+        query = _pair_tangents(world, self.circles, np.concatenate([np.full(n, n), ends, i]),
+                               np.concatenate([ends, np.full(n, n + 1), j]), point)
         base = static.size // 4
         self.tangents = _joined([static.tangents, query])
         self.length = np.concatenate([static.length, np.linalg.norm(query.pb - query.pa, axis=1)])
@@ -757,9 +795,12 @@ class Graph:
         self.angle = np.concatenate([static.angle, angle])
         self.point = np.vstack([static.point, point_])
         self.size = len(self.circle)
-        # the query's nodes on circles: arrivals from the start, departures to the goal
+        # the query's nodes on circles: arrivals from the start, departures to the goal, both
+        # ends of the added pieces' tangents in both senses
         rows = 4 * np.arange(len(query.a))
-        nodes = base * 4 + np.concatenate([rows[query.a == n] + 2, rows[query.b == n + 1]])
+        pair = rows[(query.a < n) & (query.b < n)]
+        nodes = base * 4 + np.concatenate([rows[query.a == n] + 2, rows[query.b == n + 1],
+                                           *(pair + k for k in range(4))])
         after, arc, self.extra = self._place(nodes)
         self.start_tangents = base + np.flatnonzero(query.a == n)
         self.goal_circle = n + 1
@@ -780,6 +821,8 @@ class Graph:
         static, base = self.static, self.static.size
         after, arc = [-1] * (self.size - base), [0.0] * (self.size - base)
         extra: dict[int, list] = {}
+        none = np.zeros(0, dtype=int)
+        self.query_arcs = (none, none, none, np.zeros(0))
         if not len(nodes):
             return after, arc, extra
         circle, v = self.circle[nodes], self.v[nodes]
@@ -815,11 +858,29 @@ class Graph:
         for p, u, length in zip(pred[lead].tolist(), nodes[lead].tolist(), to[lead].tolist(),
                                 strict=True):
             extra.setdefault(p, []).append((u, length))
+        chained = nxt >= 0
+        first = np.concatenate([nodes[chained], pred[lead]])
+        order = np.argsort(self.circle[first], kind="stable")
+        self.query_arcs = (self.circle[first][order], first[order],
+                           np.concatenate([nxt[chained], nodes[lead]])[order],
+                           np.concatenate([lengths[chained], to[lead]])[order])
         return after, arc, extra
+
+    def _check_query_arcs(self, c: int) -> None:
+        """Screen at once every arc through query nodes on circle c (as Static.check_circle)."""
+        circle, first, then, length = self.query_arcs
+        lo, hi = np.searchsorted(circle, [c, c + 1])
+        u, w = first[lo:hi], then[lo:hi]
+        radius = float(self.circles.radius[c])
+        ok = _arcs_clear(self.world, self.circles.centre[c], radius, self.angle[u],
+                         self.sense[u] * length[lo:hi] / radius)
+        self.checked.update(zip(zip(u.tolist(), w.tolist(), strict=True), ok.tolist(),
+                                strict=True))
 
     def arc_clear(self, u: int, v: int) -> bool:
         """The arc from node u to node v (on one circle, in u's sense) screened: a static arc
-        from the Static graph's record, one through query nodes sampled here."""
+        from the Static graph's record, one through query nodes with the others of its circle
+        (_check_query_arcs)."""
         if u in self.blocked:
             return False
         static = self.static
@@ -828,12 +889,7 @@ class Graph:
                 static.check_circle(int(static.circle[u]))
             return static.checked[u]
         if (u, v) not in self.checked:
-            c = int(self.circle[u])
-            radius = float(self.circles.radius[c])
-            sweep = self.sense[u] * _circle_list(radius, self.v[u], self.v[v],
-                                                 bool(static.full[c])) / radius
-            self.checked[(u, v)] = bool(_arcs_clear(self.world, self.circles.centre[c], radius,
-                                                    self.angle[u:u + 1], np.array([sweep]))[0])
+            self._check_query_arcs(int(self.circle[u]))
         return self.checked[(u, v)]
 
     def search(self, goal: np.ndarray) -> tuple[list[int], float] | None:
@@ -944,14 +1000,21 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     if apart(world, start, goal):
         return None
-    graph = Graph(static_graph(world), start, goal)
+    static = static_graph(world)
+    graph = Graph(static, start, goal, math.inf if static.added_from == len(
+        static.circles.radius) else FIRST_LIMIT * float(np.hypot(*(goal - start))))
     refine: dict[tuple[int, int], int] = {}
     for _ in range(max(1, searches)):
         if check is not None:
             check()
-        found = graph.search(goal)
-        while found is not None and not graph.confirm(found[0]):
-            found = graph.search(goal)  # each round drops a tangent the exact test refused
+        found = _confirmed(graph, goal)
+        while math.isfinite(graph.limit) and (found is None
+                                              or found[1] > graph.limit * (1 + LIMIT_TOLERANCE)):
+            # a path longer than the limit (or none) may use an added tangent left out: the
+            # graph again up to its length (no path: with every added tangent)
+            graph = Graph(static, start, goal, math.inf if found is None else found[1])
+            refine = {}
+            found = _confirmed(graph, goal)
         if found is None:
             return None
         nodes, length = found
@@ -975,6 +1038,15 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
             else:
                 refine[run] = refine.get(run, 1) * 2
     raise Unmended(f"no clear polyline round the geodesic in {searches} searches")
+
+
+def _confirmed(graph: Graph, goal: np.ndarray) -> tuple[list[int], float] | None:
+    """The graph's shortest path whose tangents the exact test passes (each round drops one it
+    refused), or None."""
+    found = graph.search(goal)
+    while found is not None and not graph.confirm(found[0]):
+        found = graph.search(goal)
+    return found
 
 
 def _blocked_arcs(world: World, points: np.ndarray, counts: np.ndarray) -> set[int]:
