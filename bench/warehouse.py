@@ -438,9 +438,12 @@ def main() -> None:
         print(f"length / the returned geodesic (optimum_length_m): median "
               f"{statistics.median(good):.5f}, max {max(good):.5f} over {len(good)} plans")
     if added:
+        paired = [a / p for a, p in zip(added, planning, strict=False)]  # the same pairs
         print(f"with boxes added inline: planning median {statistics.median(added):.3f} s "
               f"against {statistics.median(planning):.3f} s map-only (warm), "
-              f"{statistics.median(added) / statistics.median(planning):.2f}x")
+              f"{statistics.median(added) / statistics.median(planning):.2f}x; pair by pair "
+              f"(each against its own map-only plan) median {statistics.median(paired):.2f}x, "
+              f"max {max(paired):.2f}x")
     if graph is not None:
         good = [r for r in ratios if math.isfinite(r)]
         print(f"length / lower bound on the optimum: median {statistics.median(good):.4f}, "
