@@ -19,7 +19,9 @@ points. So the graph is built in bulk:
   then checked exactly, and an arc it cannot clear is removed and the search repeated).
 
 Start and goal in different parts of the bounds minus the union drawn inside are refused
-before any of this (`apart`): that region holds the whole free space.
+before any of this (`apart`): that region holds the whole free space. (On a World extending a
+stored map's, by the map's parts first; its own, cut by the added pieces, only once a search
+found nothing: cutting the warehouse's free part was 9 ms a plan.)
 
 A stored map's graph is built once and kept; a request's own pieces do not rebuild it. Its
 tangents they block are marked blocked, their circles are appended, and each query adds only
@@ -188,6 +190,17 @@ def apart(world: World, start, goal) -> bool:
     return bool(len(inside[0]) and len(inside[1]) and not set(inside[0]) & set(inside[1]))
 
 
+def _extends(world: World) -> World | None:
+    """The base World (at this world's clearance) whose graph, raster and free parts this one
+    extends: a World with obstacles added to a base of the same bounds (a stored map's,
+    cached per worker); None for any other."""
+    base = world.base
+    if base is None or (base.bounds_min, base.bounds_max) != (world.bounds_min,
+                                                              world.bounds_max):
+        return None
+    return base.with_clearance(world.clearance)
+
+
 def _free_parts(world: World) -> np.ndarray:
     """The parts of the bounds minus the union drawn inside the pieces, prepared, memoised per
     clearance and bounds; a World with obstacles added to a base of the same bounds cuts only
@@ -196,10 +209,9 @@ def _free_parts(world: World) -> np.ndarray:
     start and goal are free; the cut was 9 ms a plan on the warehouse map)."""
     key = ("free parts", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
-        base = world.base
-        if base is not None and (base.bounds_min, base.bounds_max) == (world.bounds_min,
-                                                                        world.bounds_max):
-            parts = _free_parts(base.with_clearance(world.clearance))
+        base = _extends(world)
+        if base is not None:
+            parts = _free_parts(base)
             blobs = shapely.get_parts(_inner(world)[-1][0])
             which, blob = shapely.STRtree(blobs).query(parts, predicate="intersects")
             # a blob with no hole properly inside a part cannot split it
@@ -648,11 +660,9 @@ def static_graph(world: World) -> Static:
     its base's graph (_extended), any other is built afresh."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
-        base = world.base
-        if base is not None and (base.bounds_min, base.bounds_max) == (world.bounds_min,
-                                                                        world.bounds_max):
-            world.memo[key] = _extended(world, static_graph(base.with_clearance(
-                world.clearance)))
+        base = _extends(world)
+        if base is not None:
+            world.memo[key] = _extended(world, static_graph(base))
         else:
             circles = _exposed(world, _vertex_circles(world.cores,
                                                       world.radii + world.clearance))
@@ -675,9 +685,8 @@ def prepare(world: World) -> None:
 def prepared(world: World) -> bool:
     """Whether the world's Static graph is built, or its base's (so extending it is cheap)."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
-    base = world.base
-    return key in world.memo or (base is not None and (base.bounds_min, base.bounds_max) == (
-        world.bounds_min, world.bounds_max) and prepared(base.with_clearance(world.clearance)))
+    base = _extends(world)
+    return key in world.memo or (base is not None and prepared(base))
 
 
 def kept(world: World) -> dict[str, np.ndarray]:
@@ -1006,7 +1015,8 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
     proof that they lie in different components); Unmended if no clear polyline was found
     within `searches` searches (each after mending the last polyline)."""
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-    if apart(world, start, goal):
+    base = _extends(world)
+    if apart(world if base is None else base, start, goal):
         return None
     static = static_graph(world)
     graph = Graph(static, start, goal, math.inf if static.added_from == len(
@@ -1019,7 +1029,10 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
         while math.isfinite(graph.limit) and (found is None
                                               or found[1] > graph.limit * (1 + LIMIT_TOLERANCE)):
             # a path longer than the limit (or none) may use an added tangent left out: the
-            # graph again up to its length (no path: with every added tangent)
+            # graph again up to its length (no path: with every added tangent, unless the
+            # added pieces cut start and goal apart, which only now is worth proving)
+            if found is None and base is not None and apart(world, start, goal):
+                return None
             graph = Graph(static, start, goal, math.inf if found is None else found[1])
             refine = {}
             found = _confirmed(graph, goal)
