@@ -204,22 +204,15 @@ def _extends(world: World) -> World | None:
 def _free_parts(world: World) -> np.ndarray:
     """The parts of the bounds minus the union drawn inside the pieces, prepared, memoised per
     clearance and bounds; a World with obstacles added to a base of the same bounds cuts only
-    its base's parts that its own pieces touch, and not by a piece that lies properly inside
-    one without a hole (it cannot split it: the part is kept whole, apart's answer the same as
-    start and goal are free; the cut was 9 ms a plan on the warehouse map)."""
+    its base's parts that its own pieces touch (9 ms on a warehouse map: geodesic asks for
+    them only once a search found nothing)."""
     key = ("free parts", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
         base = _extends(world)
         if base is not None:
             parts = _free_parts(base)
-            blobs = shapely.get_parts(_inner(world)[-1][0])
-            which, blob = shapely.STRtree(blobs).query(parts, predicate="intersects")
-            # a blob with no hole properly inside a part cannot split it
-            whole = (shapely.get_num_interior_rings(blobs[blob]) == 0) & shapely.contains_properly(
-                parts[which], blobs[blob])
-            touched = np.zeros(len(parts), dtype=bool)
-            touched[which[~whole]] = True
-            own = shapely.union_all(blobs[blob[~whole]])
+            own = _inner(world)[-1][0]
+            touched = shapely.intersects(parts, own)
             parts = np.concatenate([parts[~touched], shapely.get_parts(
                 shapely.difference(parts[touched], own))])
         else:
