@@ -45,7 +45,6 @@ the straight tangents, where the path would have to run along the bound.
 from __future__ import annotations
 
 import copy
-import functools
 import heapq
 import math
 from dataclasses import dataclass
@@ -556,21 +555,6 @@ class Static:
         self.lists = (self.circle.tolist(), self.next_on_arc.tolist(), self.arc_length.tolist(),
                       self.length.tolist(), self.point[:, 0].tolist(), self.point[:, 1].tolist())
 
-    @functools.cached_property
-    def tangent_tree(self) -> shapely.STRtree:
-        """The tangents as segments in a tree, built when the graph is first extended: a
-        stored map's later requests find the tangents their few added pieces may block by
-        those pieces' boxes, instead of making every tangent a segment again."""
-        return shapely.STRtree(shapely.linestrings(np.stack([self.tangents.pa,
-                                                             self.tangents.pb], axis=1)))
-
-    @functools.cached_property
-    def circle_tree(self) -> shapely.STRtree:
-        """The circles' boxes in a tree, built when the graph is first extended (the added
-        pieces' boxes find the circles whose screened arcs they may block)."""
-        centre, radius = self.circles.centre, self.circles.radius[:, None]
-        return shapely.STRtree(shapely.box(*(centre - radius).T, *(centre + radius).T))
-
     def _chain(self) -> tuple[np.ndarray, np.ndarray]:
         """next_on_arc[u]: the node after u on its circle in its sense (-1 past the cone; a
         full circle, a point core, wraps), and the arc's length."""
@@ -611,8 +595,6 @@ class Static:
         the circles `near` the added pieces. Shared with the base, not built again: on the
         warehouse map indexing its 30 847 tangents again took 0.09 s a plan."""
         static = copy.copy(base)
-        for cached in ("tangent_tree", "circle_tree"):
-            static.__dict__.pop(cached, None)
         static.world, static.circles = world, circles
         static.full = circles.cone_span >= TWO_PI - 1e-12
         static.on_circle = base.on_circle + [np.zeros(0, dtype=int)] * (
@@ -736,17 +718,34 @@ def _extended(world: World, base: Static) -> Static:
     t = base.tangents
     blocked = np.zeros(len(t.a), dtype=bool)
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
-    boxes = shapely.STRtree(shapely.box(*box.T))
-    if len(t.a):
-        piece, which = base.tangent_tree.query(boxes.geometries, predicate="intersects")
+    piece, which = _overlapping(box, np.minimum(t.pa, t.pb), np.maximum(t.pa, t.pb))
+    if len(which):
         reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
                                         + world.radii[own + piece], -np.inf), 0.0)
-        lines = base.tangent_tree.geometries[which]
+        lines = shapely.linestrings(np.stack([t.pa[which], t.pb[which]], axis=1))
         blocked[which[shapely.dwithin(lines, cores[piece], reach)]] = True
     circles = Circles(*(np.concatenate([getattr(base.circles, f), getattr(added, f)])
                         for f in Circles.__dataclass_fields__))
-    near = base.circle_tree.query(boxes.geometries, predicate="intersects")[1]
+    centre, radius = base.circles.centre, base.circles.radius[:, None]
+    near = np.unique(_overlapping(box, centre - radius, centre + radius)[1])
     return Static.grown(base, world, circles, blocked, near)
+
+
+def _overlapping(boxes: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray]:
+    """(box, item) for every (M, 4) box (x0, y0, x1, y1) and item box (lo, hi: (N, 2)) that
+    overlap, a few boxes at a time (chunk box-item tests): a request's few pieces against a
+    map graph's tangents or circles, with no tree of them to build and keep."""
+    found = [np.zeros((2, 0), dtype=int)]
+    step = max(1, chunk // max(len(lo), 1))
+    for first in range(0, len(boxes), step):
+        b = boxes[first:first + step, None, :]
+        meet = ((lo[None, :, 0] <= b[..., 2]) & (hi[None, :, 0] >= b[..., 0])
+                & (lo[None, :, 1] <= b[..., 3]) & (hi[None, :, 1] >= b[..., 1]))
+        k, i = np.nonzero(meet)
+        found.append(np.stack([k + first, i]))
+    box, item = np.concatenate(found, axis=1)
+    return box, item
 
 
 def _added_pairs(static: Static, start: np.ndarray, goal: np.ndarray,
