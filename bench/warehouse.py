@@ -1,7 +1,7 @@
 """Planning on a warehouse-size ROS map: upload and conversion, then plans across the map.
 
     .venv/bin/python -m bench.warehouse [--plans 20] [--footprint body|disc] [--validated N]
-        [--added N]
+        [--added N] [--repeat 3]
     .venv/bin/python -m bench.warehouse --compare-pieces [--plans 8] [--footprint body|disc]
     .venv/bin/python -m bench.warehouse --build 2 [--footprint body|disc]
 
@@ -231,10 +231,12 @@ def body_clearance(points: np.ndarray, footprint: Footprint, heading: float,
 ADDED_BOX_M = 0.5
 
 
-def with_added(url: str, body: dict, points: np.ndarray, k: int) -> float:
+def with_added(url: str, body: dict, points: np.ndarray, k: int,
+               repeat: int) -> tuple[float, float]:
     """The same request with three boxes added inline across its map-only path (at a
     quarter, half and three quarters of its length, where the start and goal stay free):
-    the map's cached graph extended by them. Its planning time."""
+    the map's cached graph extended by them. The map-only request and this one `repeat` times
+    each, taking turns (the machine's phases fall on both alike); their median planning times."""
     line = shapely.LineString(points)
     boxes = [shapely.box(*(np.array(line.interpolate(f, normalized=True).coords[0])
                            - ADDED_BOX_M / 2), *(np.array(line.interpolate(
@@ -242,12 +244,16 @@ def with_added(url: str, body: dict, points: np.ndarray, k: int) -> float:
              for f in (0.25, 0.5, 0.75)]
     obstacles = [{"type": "rectangle", "min": list(b.bounds[:2]), "max": list(b.bounds[2:])}
                  for b in boxes]
-    answer = httpx.post(f"{url}/v1/plans", json={**body, "obstacles": obstacles}, timeout=120)
-    assert answer.status_code == 200, answer.text
+    alone, added = [], []
+    for _ in range(repeat):
+        for request, times in ((body, alone), ({**body, "obstacles": obstacles}, added)):
+            answer = httpx.post(f"{url}/v1/plans", json=request, timeout=120)
+            assert answer.status_code == 200, answer.text
+            times.append(answer.json()["path"]["planning_time_s"])
     path = answer.json()["path"]
-    print(f"  added {k}: {path['length']:.2f} m, planning {path['planning_time_s']:.3f} s, "
-          f"{path['planner']}")
-    return path["planning_time_s"]
+    print(f"  added {k}: {path['length']:.2f} m, planning median {statistics.median(added):.3f} s"
+          f" against {statistics.median(alone):.3f} s map-only, {path['planner']}")
+    return statistics.median(alone), statistics.median(added)
 
 
 def validated(url: str, body: dict, k: int) -> None:
@@ -338,6 +344,8 @@ def main() -> None:
     options.add_argument("--added", type=int, default=0,
                          help="then this many of the pairs again, each with boxes added inline "
                               "across its map-only path (the cached map graph extended)")
+    options.add_argument("--repeat", type=int, default=3,
+                         help="each added plan and its map-only plan this many times, in turns")
     args = options.parse_args()
     grid = warehouse(args.seed)
     image = pgm(grid)
@@ -414,7 +422,7 @@ def main() -> None:
                   + ("  (first: builds the map's World and graph)" if k == 0 else ""))
             if k < args.validated:
                 validated(url, body, k)
-        added = [with_added(url, body, points, k) for k, (body, points)
+        added = [with_added(url, body, points, k, args.repeat) for k, (body, points)
                  in enumerate(paths[1:1 + args.added], 1)]
     # The service again on the same data directory: its worker is fresh, the graph's file is
     # there (service/planning/graph_files.py), the map's World is built again.
@@ -438,12 +446,12 @@ def main() -> None:
         print(f"length / the returned geodesic (optimum_length_m): median "
               f"{statistics.median(good):.5f}, max {max(good):.5f} over {len(good)} plans")
     if added:
-        paired = [a / p for a, p in zip(added, planning, strict=False)]  # the same pairs
-        print(f"with boxes added inline: planning median {statistics.median(added):.3f} s "
-              f"against {statistics.median(planning):.3f} s map-only (warm), "
-              f"{statistics.median(added) / statistics.median(planning):.2f}x; pair by pair "
-              f"(each against its own map-only plan) median {statistics.median(paired):.2f}x, "
-              f"max {max(paired):.2f}x")
+        alone, extended = zip(*added, strict=True)
+        paired = [a / p for p, a in added]
+        print(f"with boxes added inline ({args.repeat} times each, in turns with the map-only "
+              f"plan): planning median {statistics.median(extended):.3f} s against "
+              f"{statistics.median(alone):.3f} s map-only; pair by pair median "
+              f"{statistics.median(paired):.2f}x, max {max(paired):.2f}x")
     if graph is not None:
         good = [r for r in ratios if math.isfinite(r)]
         print(f"length / lower bound on the optimum: median {statistics.median(good):.4f}, "

@@ -602,10 +602,10 @@ class Static:
         state = np.frombuffer(bytes(base.state), dtype=np.uint8).copy()
         state[blocked] = 2
         static.state = bytearray(state.tobytes())
-        node = np.fromiter(base.checked.keys(), dtype=int, count=len(base.checked))
-        ok = np.fromiter(base.checked.values(), dtype=bool, count=len(base.checked))
-        carry = ~ok | ~np.isin(base.circle[node], near)
-        static.checked = dict(zip(node[carry].tolist(), ok[carry].tolist(), strict=True))
+        static.checked = dict(base.checked)
+        for u in np.concatenate([base.on_circle[c] for c in near.tolist()] + [[]]).tolist():
+            if static.checked.get(u):
+                del static.checked[u]
         static.added_from = len(base.circles.radius)
         return static
 
