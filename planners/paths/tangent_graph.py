@@ -719,6 +719,8 @@ def _extended(world: World, base: Static) -> Static:
     blocked = np.zeros(len(t.a), dtype=bool)
     box = shapely.bounds(cores).reshape(-1, 4) + np.stack([-grow, -grow, grow, grow], axis=1)
     piece, which = _overlapping(box, np.minimum(t.pa, t.pb), np.maximum(t.pa, t.pb))
+    meet = _crossing(t.pa[which], t.pb[which], box[piece])
+    piece, which = piece[meet], which[meet]
     if len(which):
         reach = np.maximum(np.nextafter(world.clearance - CLEAR_TOLERANCE
                                         + world.radii[own + piece], -np.inf), 0.0)
@@ -731,21 +733,32 @@ def _extended(world: World, base: Static) -> Static:
     return Static.grown(base, world, circles, blocked, near)
 
 
-def _overlapping(boxes: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                 chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray]:
+def _overlapping(boxes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
     """(box, item) for every (M, 4) box (x0, y0, x1, y1) and item box (lo, hi: (N, 2)) that
-    overlap, a few boxes at a time (chunk box-item tests): a request's few pieces against a
-    map graph's tangents or circles, with no tree of them to build and keep."""
-    found = [np.zeros((2, 0), dtype=int)]
-    step = max(1, chunk // max(len(lo), 1))
-    for first in range(0, len(boxes), step):
-        b = boxes[first:first + step, None, :]
-        meet = ((lo[None, :, 0] <= b[..., 2]) & (hi[None, :, 0] >= b[..., 0])
-                & (lo[None, :, 1] <= b[..., 3]) & (hi[None, :, 1] >= b[..., 1]))
-        k, i = np.nonzero(meet)
-        found.append(np.stack([k + first, i]))
-    box, item = np.concatenate(found, axis=1)
-    return box, item
+    overlap, a box at a time over the items' columns: a request's few pieces against a map
+    graph's tangents or circles, with no tree of them to build and keep."""
+    x0, y0 = np.ascontiguousarray(lo[:, 0]), np.ascontiguousarray(lo[:, 1])
+    x1, y1 = np.ascontiguousarray(hi[:, 0]), np.ascontiguousarray(hi[:, 1])
+    box, item = [np.zeros(0, dtype=int)], [np.zeros(0, dtype=int)]
+    for k, (bx0, by0, bx1, by1) in enumerate(boxes.tolist()):
+        meet = x0 <= bx1
+        meet &= x1 >= bx0
+        meet &= y0 <= by1
+        meet &= y1 >= by0
+        item.append(np.flatnonzero(meet))
+        box.append(np.full(len(item[-1]), k))
+    return np.concatenate(box), np.concatenate(item)
+
+
+def _crossing(a: np.ndarray, b: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Whether each segment a-b whose box overlaps its box (x0, y0, x1, y1) meets it: the
+    segment's line does not leave the box's four corners on one side (the other axes of
+    separation are the boxes' own, tested by _overlapping)."""
+    d = b - a
+    centre, half = (boxes[:, :2] + boxes[:, 2:]) / 2, (boxes[:, 2:] - boxes[:, :2]) / 2
+    side = d[:, 0] * (centre[:, 1] - a[:, 1]) - d[:, 1] * (centre[:, 0] - a[:, 0])
+    return np.abs(side) <= np.abs(d[:, 0]) * half[:, 1] + np.abs(d[:, 1]) * half[:, 0]
 
 
 def _added_pairs(static: Static, start: np.ndarray, goal: np.ndarray,
