@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from planners.errors import PlanningError
-from planners.geometry.world import Rectangle, World
+from planners.geometry.world import PolygonObstacle, Rectangle, World
 from planners.paths import tangent_graph
 from planners.paths.global_path import plan
 from planners.robot.body import Robot
@@ -60,6 +60,24 @@ def test_added_obstacles_extend_the_cached_graph_to_a_fresh_builds_answer(
     # a query takes the added tangents of paths up to FIRST_LIMIT times the straight line
     # first: one pair's path is longer, so its graph took more
     assert max(detour) > tangent_graph.FIRST_LIMIT
+
+
+@pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])
+def test_the_map_tangents_marked_blocked_are_those_the_added_pieces_break_exactly(footprint):
+    # the boxes' screens (box overlap, the segment's own axis) keep every tangent the exact
+    # test refuses: a turned triangle and a long thin wall among the added pieces
+    added = ADDED + (PolygonObstacle(((15.0, 2.0), (18.5, 5.5), (14.0, 6.5))),
+                     Rectangle((1.0, 8.3), (25.0, 8.4)))
+    base = World(*BOUNDS, RACKS, footprint, 0.1)
+    cached = tangent_graph.static_graph(base)
+    before = np.frombuffer(bytes(cached.state), dtype=np.uint8).copy()
+    extended = tangent_graph.static_graph(base.with_obstacles(added))
+    after = np.frombuffer(bytes(extended.state), dtype=np.uint8)
+    t = cached.tangents
+    broken = ~World(*BOUNDS, added, footprint, 0.1).segments_clear(t.pa, t.pb)
+    assert broken.sum() > 100
+    assert np.array_equal((after == 2) & (before != 2), broken & (before != 2))
+    assert np.array_equal(after[before == 2], before[before == 2])
 
 
 @pytest.mark.parametrize("footprint", [0.3, Robot().outline], ids=["disc", "body"])
