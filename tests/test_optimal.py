@@ -10,7 +10,13 @@ from bench.worlds import random_world
 from planners.control import base as schedule
 from planners.control.direct import DirectController
 from planners.control.metrics import measure
-from planners.control.optimal import EXACT_IPOPT, OptimalController, _leg_rows, corridor
+from planners.control.optimal import (
+    EXACT_IPOPT,
+    RETRY_GUESS,
+    OptimalController,
+    _leg_rows,
+    corridor,
+)
 from planners.geometry.footprint import Footprint
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, Rectangle, World
@@ -166,3 +172,20 @@ def test_a_taut_path_keeps_its_optimum_though_ipopt_relaxes_its_bounds():
     assert stats.duration_s < stats.direct_duration_s
     clearance = measure(sched, ROBOT, path, world).min_clearance_m
     assert clearance >= world.clearance - 1e-9
+
+
+def test_a_held_solve_no_solver_finishes_from_direct_is_solved_from_a_slower_direct():
+    """Bench suite world 5015 on the path the planner gave it: IPOPT from direct's motion at
+    0.8 of the limits stopped at its iteration cap (the optimum fell back to direct, 8 % slower);
+    from 0.7 it converges."""
+    world = random_world(np.random.default_rng(5015), ROBOT.outline)
+    path = Polyline(np.array([[0.7935367841424813, 0.9123695075648068],
+                              [7.069783933229112, 4.334621191958278],
+                              [7.452529534737459, 4.580965081301436],
+                              [7.742732056903634, 5.607412551881721],
+                              [8.702843597655288, 8.953947796269]]))
+    sched, stats = OptimalController(solver="ipopt").run(path, ROBOT, 0.0, world)
+    assert not stats.fallback, stats.reason
+    assert stats.warm_start == RETRY_GUESS
+    assert stats.duration_s < stats.direct_duration_s
+    assert measure(sched, ROBOT, path, world).min_clearance_m >= world.clearance - 1e-9

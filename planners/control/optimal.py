@@ -111,6 +111,9 @@ LONG_INTERVALS = 40  # held, an NLP of this many intervals is solved by IPOPT fi
 LONG_CHAIN = ("ipopt", "fatrop")
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
 # far fewer IPOPT iterations (and more solves that converge) than the guess at the limits
+RETRY_SHARE, RETRY_GUESS = 0.7, "direct-0.7"  # a held solve no solver finished is tried once
+# more from direct's motion at this share: suite seed 5011's path, 0.1 mm from one IPOPT solves
+# in 109 iterations, took 609 from 0.8 and 87 from 0.7 (docs/benchmarks.md, session 35)
 IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 # IPOPT relaxes every bound by 1e-8 by default, so a held motion along a taut path (its corners
 # on rows no margin may raise, _shrunk) can come back up to ~1e-8 m inside the clearance: such a
@@ -490,17 +493,18 @@ def _counts(leg_times: np.ndarray, free: bool) -> tuple[int, ...]:
         t / step / ROW_QUANTUM))) for t in leg_times)
 
 
-def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
-    """Direct's motion in the NLP's terms: per leg a ramp up, a cruise and a ramp down at the
-    diamond limits, each cut into equal intervals of constant acceleration, so the guess meets
-    the dynamics exactly. Returns node positions and velocities, interval accelerations and
-    durations (world frame)."""
+def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
+                   share: float = GUESS_SHARE):
+    """Direct's motion in the NLP's terms: per leg a ramp up, a cruise and a ramp down at
+    `share` of the diamond limits, each cut into equal intervals of constant acceleration, so
+    the guess meets the dynamics exactly. Returns node positions and velocities, interval
+    accelerations and durations (world frame)."""
     back = kinematics.rotation(-heading)
     p, v, a, h = [path.points[0]], [np.zeros(2)], [], []
     for (start, end), count in zip(path.legs, counts, strict=True):
         length = float(np.linalg.norm(end - start))
         unit = (end - start) / length
-        v_max, a_max = (GUESS_SHARE * limit for limit in diamond_limits(robot, back @ unit))
+        v_max, a_max = (share * limit for limit in diamond_limits(robot, back @ unit))
         v_peak = min(v_max, math.sqrt(length * a_max))
         ramp, cruise = v_peak / a_max, (length - v_peak * v_peak / a_max) / v_peak
         ramps = count // 4 if cruise > H_MIN * count else count // 2
@@ -516,9 +520,11 @@ def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[i
     return np.array(p), np.array(v), np.array(a), np.array(h)
 
 
-def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
-    """Direct's motion as the held NLP's variables, in stage order."""
-    p, v, a, h = _direct_stages(path, robot, heading, counts)
+def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
+                share: float = GUESS_SHARE):
+    """Direct's motion (at `share` of the limits) as the held NLP's variables, in stage
+    order."""
+    p, v, a, h = _direct_stages(path, robot, heading, counts, share)
     return _stacked(np.column_stack([p, v]), np.column_stack([a, h]))
 
 
@@ -698,7 +704,13 @@ class OptimalController:
         guess = _held_guess(Polyline(lanes.points), robot, heading, counts)
         held = self._solve(False, lanes, robot, heading, world, heading, guess,
                            DirectController.name, direct.duration)
-        attempts, used, why = [held], held, None
+        attempts = [held]
+        if held.solution is None and held.reason is not None:  # no solver finished
+            held = self._solve(False, lanes, robot, heading, world, heading, _held_guess(
+                Polyline(lanes.points), robot, heading, counts, RETRY_SHARE), RETRY_GUESS,
+                direct.duration)
+            attempts.append(held)
+        used, why = held, None
         final_free = self.heading_mode == "free" and self.final_heading == "free"
         if self.heading_mode == "free":
             change = 0.0 if self.goal_heading is None or final_free else math.remainder(

@@ -70,8 +70,9 @@ class OptimalStats(Body):
         "heading free but the held optimum returned: why (the turning solve failed, or was "
         "not faster); null otherwise", default=None)
     warm_start: str | None = described(
-        "what the returned motion was solved from: direct (held), held or legs (turning: the "
-        "held optimum with the heading held, or lined up with each leg)", default=None)
+        "what the returned motion was solved from: direct (held; direct-0.7 when no solver "
+        "finished from direct and a slower direct was tried), held or legs (turning: the held "
+        "optimum with the heading held, or lined up with each leg)", default=None)
 
 
 class OptimalPlugin(ControllerPlugin):
