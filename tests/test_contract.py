@@ -639,7 +639,16 @@ def test_readme_answers_are_identical(tmp_path):
     vehicle within 10 % of a turning schedule) made an edge's maxSpeed and maxRotationSpeed
     count the step beside each of its nodes (a step holds its ramp's middle speed): three
     values changed, the maxSpeed of optimal's order edges 1-3, each higher (0.6927 -> 0.7037,
-    0.7386 -> 0.7508, 0.7761 -> 0.7890 m/s); nothing else.
+    0.7386 -> 0.7508, 0.7761 -> 0.7890 m/s); nothing else. Session 35 found the file was
+    one machine's arithmetic, not the contract's: the same code, pinned requirements and
+    request gave 3771 other numbers on an AVX2 machine (the held optimum's solve 43 iterations
+    instead of 45, its duration 5e-8 s longer, its wheel speeds within 1.1e-3 rad/s and its
+    waypoints within 9e-5 m, the MPC's numbers within 1.3e-13; every key, string and flag the
+    same, and the other controllers but a validation's final error in its last bit). The
+    processes now start with the same numpy and OpenBLAS kernels on every x86-64 CPU with AVX2
+    (service/planning/arithmetic.py, also set for this suite by tests/__init__.py), and the
+    file was made again by readme_answers() with them; checked to differ from the old one only
+    in those numbers.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -42,15 +42,9 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 
 from planners.errors import MecaplanError
+from service.planning.arithmetic import child_environment
 
 REAP_INTERVAL_S = 0.5
-# Numerical libraries read these once, at load: one thread each, so a worker is one core and
-# the same request does the same arithmetic under any load.
-SINGLE_THREADED = {name: "1" for name in (
-    "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")}
-
-
 class Overloaded(Exception):
     pass
 
@@ -216,7 +210,7 @@ class Worker:
             self.helper = context.Process(target=_help, args=(ends[1],), daemon=True)
         self.process = context.Process(target=_serve, args=(
             child, work_budget_s, ends[0], busy, workers, cpu_limit_s, graph_dir), daemon=True)
-        with _environment(SINGLE_THREADED):
+        with _environment(child_environment()):
             self.process.start()
             if self.helper is not None:
                 self.helper.start()
@@ -232,7 +226,7 @@ class Worker:
         self.helper.join(timeout=0)
         ours, theirs = self._context.Pipe()
         self.helper = self._context.Process(target=_help, args=(theirs,), daemon=True)
-        with _environment(SINGLE_THREADED):
+        with _environment(child_environment()):
             self.helper.start()
         theirs.close()
         self.conn.send(("helper", ours, None))  # pickled as a duplicate of its descriptor

@@ -23,17 +23,17 @@ import numpy as np
 from distributed import Client, LocalCluster, as_completed
 from distributed.scheduler import KilledWorker
 
-from service.planning.pool import SINGLE_THREADED
+from service.planning.arithmetic import child_environment
 from service.study.disturbances import NONE, Disturbance
 from service.study.suites import World
 
 RESULTS = "results.jsonl"
 TRAJECTORIES = "trajectories"
 ALLOWED_FAILURES = 1  # a worker death is retried once: a native crash is rarely a coincidence
-# Dask's own settings for a study: one retry, and BLAS/OpenMP at one thread per worker process
-# (as service/planning/pool.py), so a worker is one core and the arithmetic is the same under load.
+# Dask's own settings for a study: one retry, and each worker process started as the pool starts
+# its workers (service/planning/arithmetic.py: one thread each, the same kernels on any CPU).
 DASK_CONFIG = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-               "distributed.nanny.pre-spawn-environ": SINGLE_THREADED}
+               "distributed.nanny.pre-spawn-environ": child_environment()}
 
 
 @dataclass(frozen=True)
