@@ -189,3 +189,32 @@ def test_a_held_solve_no_solver_finishes_from_direct_is_solved_from_a_slower_dir
     assert stats.warm_start == RETRY_GUESS
     assert stats.duration_s < stats.direct_duration_s
     assert measure(sched, ROBOT, path, world).min_clearance_m >= world.clearance - 1e-9
+
+
+def test_every_corridor_region_keeps_the_clearance_where_the_path_is_far_from_the_origin():
+    """Bench suite world 1024 on the path the planner gave it: a half-plane was drawn as a
+    square too small for a region 10 m out on the diagonal (its size bounded the corners'
+    coordinates, not their distances), so the cut lost the leg's region and dropped the row of
+    the piece the leg touches; the optimum came 2 cm inside the clearance there and fell back
+    to direct, 23 % slower."""
+    world = random_world(np.random.default_rng(1024), ROBOT.outline)
+    path = Polyline(np.array([
+        [0.7583835697810272, 1.0058762927776996], [3.219279772068516, 3.000774231513591],
+        [4.088151961186747, 3.156351249530183], [5.49814463084757, 3.9141194440219276],
+        [7.839596233752731, 6.270710785533636], [7.896147622477644, 6.40786255102023],
+        [7.896147622477644, 6.854765140899558], [7.743759034285472, 7.232314779126269],
+        [7.743759034285472, 7.569631901394141], [7.846871204137933, 8.058390151805714],
+        [7.869920814794569, 8.095601528494276], [9.055033905598671, 9.033656825867421]]))
+    lanes = corridor(world, path)
+    along, across = np.meshgrid(np.linspace(-0.5, 0.5, 41), np.linspace(-0.5, 0.5, 401))
+    for j, width in enumerate(lanes.widths):
+        a, b = lanes.points[j], lanes.points[j + 1]
+        unit = (b - a) / np.linalg.norm(b - a)
+        t = along.ravel() * (1.0 + np.linalg.norm(b - a)) + 0.5 * np.linalg.norm(b - a)
+        points = a + t[:, None] * unit + across.ravel()[:, None] * np.array([-unit[1], unit[0]])
+        inside = np.all(points @ lanes.normals[j, :width].T >= lanes.offsets[j, :width], axis=1)
+        assert inside.any(), j
+        gaps = world.segments_clearance(points[inside], points[inside])
+        assert gaps.min() >= world.clearance - 1e-9, (j, points[inside][np.argmin(gaps)])
+    stats = OptimalController().run(path, ROBOT, 0.0, world)[1]
+    assert not stats.fallback, stats.reason

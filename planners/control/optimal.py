@@ -251,7 +251,7 @@ def _leg_rows(world: World | None, a: np.ndarray, b: np.ndarray):
 
 def _cut(region, planes, corners: np.ndarray):
     """The polygon `region` cut by the half-planes n . p >= off."""
-    span = 4.0 * BOX_M + float(np.max(np.abs(corners)))
+    span = 4.0 * BOX_M + float(np.max(np.linalg.norm(corners, axis=1)))
     for n, off in planes:
         foot, along = n * off, np.array([-n[1], n[0]]) * span
         half = shapely.Polygon([foot - along, foot + along, foot + along + n * 2 * span,
