@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import shapely
 
+from bench.optimal import aisle_case
 from bench.worlds import random_world
 from planners.control import base as schedule
 from planners.control.direct import DirectController
@@ -175,15 +176,16 @@ def test_a_taut_path_keeps_its_optimum_though_ipopt_relaxes_its_bounds():
 
 
 def test_a_held_solve_no_solver_finishes_from_direct_is_solved_from_a_slower_direct():
-    """Bench suite world 5015 on the path the planner gave it: IPOPT from direct's motion at
-    0.8 of the limits stopped at its iteration cap (the optimum fell back to direct, 8 % slower);
-    from 0.7 it converges."""
-    world = random_world(np.random.default_rng(5015), ROBOT.outline)
-    path = Polyline(np.array([[0.7935367841424813, 0.9123695075648068],
-                              [7.069783933229112, 4.334621191958278],
-                              [7.452529534737459, 4.580965081301436],
-                              [7.742732056903634, 5.607412551881721],
-                              [8.702843597655288, 8.953947796269]]))
+    """bench/optimal.py's aisle world 8 on the path the planner gave it: IPOPT from direct's
+    motion at 0.8 of the limits stopped at its iteration cap (the optimum fell back to direct,
+    18 % slower); from 0.7 it converges."""
+    world, _, _ = aisle_case(8, ROBOT)
+    path = Polyline(np.array([
+        [2.7392516732146177, 1.5142904971022595], [3.1878971398388725, 1.225],
+        [4.677635669378718, 1.225], [4.741123372229782, 1.2679834136385473],
+        [5.831966903504399, 3.9951172114924582], [5.856178214446555, 4.024784285522527],
+        [7.247271750898637, 4.940837776129947], [7.275710035150748, 4.984455014384323],
+        [7.677984264894453, 7.36946311366883]]))
     sched, stats = OptimalController(solver="ipopt").run(path, ROBOT, 0.0, world)
     assert not stats.fallback, stats.reason
     assert stats.warm_start == RETRY_GUESS
@@ -218,3 +220,16 @@ def test_every_corridor_region_keeps_the_clearance_where_the_path_is_far_from_th
         assert gaps.min() >= world.clearance - 1e-9, (j, points[inside][np.argmin(gaps)])
     stats = OptimalController().run(path, ROBOT, 0.0, world)[1]
     assert not stats.fallback, stats.reason
+
+
+def test_legs_of_a_warehouse_aisle_are_driven_at_their_optimum():
+    """Two 20 m legs round a block: with four intervals per leg of at most H_MAX_HELD each,
+    no leg of more than about 15 s could be driven (Infeasible_Problem_Detected, then direct);
+    intervals now follow the leg's time."""
+    path = Polyline(np.array([[1.0, 1.0], [21.0, 1.0], [21.0, 21.0]]))
+    world = World((0.0, 0.0), (25.0, 25.0), (Rectangle((3.0, 3.0), (19.0, 19.0)),),
+                  ROBOT.outline, 0.1)
+    sched, stats = OptimalController().run(path, ROBOT, 0.0, world)
+    assert not stats.fallback, stats.reason
+    assert stats.duration_s < stats.direct_duration_s
+    assert measure(sched, ROBOT, path, world).min_clearance_m >= world.clearance - 1e-9

@@ -85,6 +85,7 @@ FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at f
 # 1.0 cost up to 2 % more)
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
+HELD_LEG_S = 12.5  # held: INTERVALS_PER_LEG intervals per this much of direct's leg time
 H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 1.0  # turning, the sagitta bound keeps each
 # interval's turn h |w| within 0.3 rad for the default body, where _sinc is exact to 1e-9
 ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share solvers
@@ -487,10 +488,17 @@ def _counts(leg_times: np.ndarray, free: bool) -> tuple[int, ...]:
     FREE_INTERVAL_S of direct's time (shorter on short paths, for FREE_INTERVALS_MIN in all),
     rounded to share solvers."""
     if not free:
-        return (INTERVALS_PER_LEG,) * len(leg_times)
+        return tuple(_held_count(t) for t in leg_times)
     step = min(FREE_INTERVAL_S, float(np.sum(leg_times)) / FREE_INTERVALS_MIN)
     return tuple(int(max(INTERVALS_PER_LEG, ROW_QUANTUM * math.ceil(
         t / step / ROW_QUANTUM))) for t in leg_times)
+
+
+def _held_count(leg_time: float) -> int:
+    """INTERVALS_PER_LEG per HELD_LEG_S of direct's time on the leg (or part of it): with four
+    intervals of at most H_MAX_HELD, no leg of more than about 15 s could be driven (a straight
+    10.9 m warehouse leg was Infeasible_Problem_Detected, every straight leg of 15 m)."""
+    return INTERVALS_PER_LEG * max(1, math.ceil(leg_time / HELD_LEG_S - 1e-9))
 
 
 def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
