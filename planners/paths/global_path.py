@@ -102,10 +102,13 @@ def check_endpoints(world: World, start, goal) -> None:
                                 f"{world.bounds_min} - {world.bounds_max}", name,
                                 f"{name.upper()}_OUTSIDE_BOUNDS")
         if not world.segment_clear(point, point):
+            gap = float(world.segments_clearance(point, point)[0])
+            where = ("overlaps an obstacle" if gap <= 0.0 else
+                     f"is {gap:.3f} m from an obstacle, closer than the clearance "
+                     f"({world.clearance:g} m)")
             raise PlanningError(
                 f"{name} ({point[0]:g}, {point[1]:g}): the robot's {world.footprint.kind} "
-                f"footprint there is closer than the clearance ({world.clearance:g} m) to an "
-                "obstacle", name, f"{name.upper()}_OCCUPIED")
+                f"footprint there {where}", name, f"{name.upper()}_OCCUPIED")
 
 
 class Deadline:
