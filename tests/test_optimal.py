@@ -233,3 +233,14 @@ def test_legs_of_a_warehouse_aisle_are_driven_at_their_optimum():
     assert not stats.fallback, stats.reason
     assert stats.duration_s < stats.direct_duration_s
     assert measure(sched, ROBOT, path, world).min_clearance_m >= world.clearance - 1e-9
+
+
+def test_free_heading_warm_starts_from_a_held_optimum_with_more_intervals_on_a_long_leg():
+    """An 11 m leg takes more than HELD_LEG_S with direct, so the held optimum has eight
+    intervals there: the turning warm starts resample it by its own counts (they assumed four a
+    region, and the zip of regions raised)."""
+    path = Polyline(np.array([[1.0, 1.0], [12.0, 1.0], [12.0, 4.0]]))
+    sched, stats = OptimalController(heading_mode="free").run(path, ROBOT, 0.0, None)
+    assert not stats.fallback, stats.reason
+    assert stats.heading == "free", stats.heading_reason
+    assert stats.duration_s < stats.direct_duration_s

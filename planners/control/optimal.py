@@ -113,8 +113,8 @@ LONG_CHAIN = ("ipopt", "fatrop")
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
 # far fewer IPOPT iterations (and more solves that converge) than the guess at the limits
 RETRY_SHARE, RETRY_GUESS = 0.7, "direct-0.7"  # a held solve no solver finished is tried once
-# more from direct's motion at this share: suite seed 5011's path, 0.1 mm from one IPOPT solves
-# in 109 iterations, took 609 from 0.8 and 87 from 0.7 (docs/benchmarks.md, session 35)
+# more from direct's motion at this share: bench/optimal.py's aisle worlds 5 and 8 stopped at
+# IPOPT's cap from 0.8 and converge from 0.7 (docs/benchmarks.md, session 35)
 IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 # IPOPT relaxes every bound by 1e-8 by default, so a held motion along a taut path (its corners
 # on rows no margin may raise, _shrunk) can come back up to ~1e-8 m inside the clearance: such a
@@ -550,18 +550,18 @@ def _held_stages(solution: np.ndarray):
     return p, v, stages[:, 4:6], stages[:, 6]
 
 
-def _turning_guesses(base, path: Polyline, heading: float, goal_heading: float | None,
-                     counts: tuple[int, ...]) -> dict[str, np.ndarray]:
+def _turning_guesses(base, held_counts: tuple[int, ...], path: Polyline, heading: float,
+                     goal_heading: float | None, counts: tuple[int, ...]) -> dict[str, np.ndarray]:
     """The turning NLP's warm starts: the held motion `base` (node positions, velocities,
-    interval accelerations and durations, INTERVALS_PER_LEG intervals per region) resampled at
-    each region's own intervals, with the heading held ("held", turning to the goal heading at
-    a steady rate when it differs) and with the heading that lines a body axis up with each leg
-    at the leg's middle ("legs": the body is fastest along its axes; at 45 degrees its x axis,
-    the default body's longer, so narrower across the leg). goal_heading None: free,
-    the guess ends where it is headed."""
+    interval accelerations and durations, `held_counts` intervals per region) resampled at
+    each region's own intervals (`counts`), with the heading held ("held", turning to the goal
+    heading at a steady rate when it differs) and with the heading that lines a body axis up
+    with each leg at the leg's middle ("legs": the body is fastest along its axes; at 45
+    degrees its x axis, the default body's longer, so narrower across the leg). goal_heading
+    None: free, the guess ends where it is headed."""
     p, v, a, h = base
     node_t = np.concatenate([[0.0], np.cumsum(h)])
-    edges = node_t[::INTERVALS_PER_LEG]
+    edges = node_t[np.concatenate([[0], np.cumsum(held_counts)])]
     times = np.concatenate([[0.0]] + [np.linspace(t0, t1, c + 1)[1:] for t0, t1, c in zip(
         edges[:-1], edges[1:], counts, strict=True)])
     k = np.clip(np.searchsorted(node_t, times, side="right") - 1, 0, len(h) - 1)
@@ -730,7 +730,7 @@ class OptimalController:
             free_counts = _counts(_leg_times(Polyline(turning.points), robot, heading), True)
             base = (_held_stages(held.solution) if held.solution is not None
                     else _direct_stages(Polyline(lanes.points), robot, heading, counts))
-            guesses = _turning_guesses(base, Polyline(turning.points), heading,
+            guesses = _turning_guesses(base, counts, Polyline(turning.points), heading,
                                        None if final_free else goal_heading, free_counts)
             frees = []
             for name in TURNING_GUESSES:  # the next only when the one before could not be used
