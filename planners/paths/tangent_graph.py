@@ -599,13 +599,13 @@ class Static:
         static.full = circles.cone_span >= TWO_PI - 1e-12
         static.on_circle = base.on_circle + [np.zeros(0, dtype=int)] * (
             len(circles.radius) - len(base.circles.radius))
-        state = np.frombuffer(bytes(base.state), dtype=np.uint8).copy()
-        state[blocked] = 2
-        static.state = bytearray(state.tobytes())
+        static.state = bytearray(base.state)
+        np.frombuffer(static.state, dtype=np.uint8)[blocked] = 2
         static.checked = dict(base.checked)
-        for u in np.concatenate([base.on_circle[c] for c in near.tolist()] + [[]]).tolist():
-            if static.checked.get(u):
-                del static.checked[u]
+        for c in near.tolist():
+            for u in base.on_circle[c].tolist():
+                if static.checked.get(u):
+                    del static.checked[u]
         static.added_from = len(base.circles.radius)
         return static
 

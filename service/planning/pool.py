@@ -45,6 +45,8 @@ from planners.errors import MecaplanError
 from service.planning.arithmetic import child_environment
 
 REAP_INTERVAL_S = 0.5
+
+
 class Overloaded(Exception):
     pass
 
