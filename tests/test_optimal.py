@@ -125,6 +125,20 @@ def test_fallback_is_flagged_and_is_direct_when_the_solver_cannot_finish():
     assert stats.duration_s == direct.duration
 
 
+
+@pytest.mark.parametrize("end", [(3.0, 0.0), (2.0, 2.0), (1.0, -3.0), (0.3, 0.0), (15.0, 0.0)])
+def test_a_straight_leg_is_driven_at_the_least_time_and_is_not_called_a_fallback(end):
+    """On one leg nothing beats the rest-to-rest profile over the robot-frame L1 distance, so
+    the optimum is that profile: the shrunk limits of the NLP only approach it, and that is no
+    failure to report."""
+    leg = Polyline(np.array([[0.0, 0.0], end]))
+    sched, stats = OptimalController().run(leg, ROBOT, 0.0)
+    bound = rest_to_rest_time(float(np.sum(np.abs(leg.points[-1]))), ROBOT.max_speed,
+                              ROBOT.wheel_radius * ROBOT.max_wheel_accel)
+    assert not stats.fallback and stats.reason is None
+    assert sched.duration == pytest.approx(bound, rel=1e-9)
+    assert np.allclose(schedule.rollout(sched, ROBOT).positions[-1], leg.points[-1], atol=1e-9)
+
 def test_on_open_floor_a_monotone_corner_takes_the_least_time_any_motion_can():
     """With the heading held no motion covers the L1 distance |d|_1 faster than a rest-to-rest
     profile at r w_max and r alpha (the wheel diamond's limits along the sign direction);

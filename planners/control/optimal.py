@@ -100,7 +100,8 @@ SMOOTH = 1e-2  # |x| as sqrt(x^2 + SMOOTH^2) in the sagitta: above it, and well 
 TIE_WEIGHT = 1e-4  # s per rad^2 of final turn, when the final heading is free
 GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
 LIMIT_MARGIN = 1e-5  # wheel limits likewise (1e-7 let IPOPT overshoot the speed cap once)
-SAME_TIME = 1e-6  # relative: an optimum this close to direct's time is direct's (solver tol)
+SAME_TIME = 1e-6  # relative: an optimum this close to direct's time is direct's (solver tol),
+# beyond the 1 / (1 - LIMIT_MARGIN) its shrunk limits cost
 SAME_TIME_S = 1e-4  # two motions this close in duration are equally fast (the tie-break cost)
 FINAL_HEADINGS = ("goal", "free")
 SOLVER_CHAINS = {"ipopt": ("ipopt",), "fatrop": ("fatrop",), "auto": ("fatrop", "ipopt")}
@@ -754,7 +755,8 @@ class OptimalController:
                     why += "; the held optimum keeps the start heading, not the goal heading"
         motion, clearance, reason = used.motion, used.clearance, used.reason
         fallback = reason is not None
-        if fallback:
+        if fallback or (used is held and motion.duration >= direct.duration):  # or direct's
+            # motion is the held optimum (a straight leg), which the shrunk limits only approach
             motion, moves = direct, rollout(direct, robot).positions
             clearance = None if world is None else float(np.min(world.segments_clearance(
                 moves[:-1], moves[1:])))
@@ -854,7 +856,7 @@ class OptimalController:
             return f"ends {miss:.2e} m from the goal", None
         if np.max(np.abs(motion.speeds)) > robot.max_wheel_speed * (1 + 1e-9):
             return "exceeds the wheel speed limit", None
-        if not free and motion.duration > direct_s * (1 + SAME_TIME):
+        if not free and motion.duration > direct_s * (1 + SAME_TIME) / (1 - LIMIT_MARGIN):
             return f"slower than direct ({motion.duration:.3f} s > {direct_s:.3f} s)", None
         if world is None:
             return None, None
