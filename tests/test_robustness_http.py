@@ -74,6 +74,15 @@ def test_a_compressed_body_is_415_not_read_as_json(url, path):
     assert_problem(reply, 415, "UNSUPPORTED_MEDIA_TYPE", "Content-Encoding")
 
 
+@pytest.mark.parametrize("media", ["application/x-www-form-urlencoded", "text/plain"])
+def test_a_json_body_sent_as_another_media_type_is_415_naming_the_content_type(url, media):
+    """curl -d sends a form: the body is read as JSON only when it says it is JSON."""
+    body = json.dumps({"start": {"x": 0, "y": 0}, "goal": {"x": 1, "y": 0}})
+    reply = httpx.post(f"{url}/v1/plans", content=body, headers={"content-type": media})
+    assert_problem(reply, 415, "UNSUPPORTED_MEDIA_TYPE", "Content-Type")
+    assert media in reply.json()["detail"]
+
+
 @pytest.mark.parametrize("change,field", [
     ({"start": {"x": "0", "y": 0}}, "start.x"),
     ({"validate": 0}, "validate"),

@@ -32,7 +32,7 @@ TITLES = {
     # callbacks, API keys
     "UNAUTHORIZED": "A valid API key is needed",
     "TOO_MANY_REQUESTS": "Over the API key's quota",
-    "UNSUPPORTED_MEDIA_TYPE": "The request body's encoding is not accepted",
+    "UNSUPPORTED_MEDIA_TYPE": "The request body's media type or encoding is not accepted",
     "IDEMPOTENCY_KEY_REUSED": "The Idempotency-Key was used with another body",
     "IDEMPOTENCY_KEY_IN_USE": "A request with this Idempotency-Key is still being served",
     "CALLBACK_NOT_ALLOWED": "The callback URL is not on the allowlist",

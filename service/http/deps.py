@@ -35,8 +35,15 @@ def owner(http: Request) -> str:
     return getattr(http.state, "key_id", "")
 
 
-def encoding_problem(request: Request) -> Response | None:
-    """415 for a compressed body: it is not read as if it were JSON."""
+def media_problem(request: Request) -> Response | None:
+    """415 for a body that is not sent as JSON (another Content-Type: curl -d sends a form) or
+    is compressed: it is not read as if it were JSON. A body without a Content-Type is JSON."""
+    media = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+    if media != "application/json" and not media.endswith("+json"):
+        detail = (f"Content-Type {media!r} is not accepted: send the body as JSON with "
+                  "Content-Type: application/json")
+        return problem("UNSUPPORTED_MEDIA_TYPE", detail,
+                       [{"field": "Content-Type", "message": detail}])
     encoding = request.headers.get("content-encoding", "identity").strip().lower()
     if encoding == "identity":
         return None
@@ -56,7 +63,7 @@ class StrictJsonRoute(APIRoute):
             return handler
 
         async def checked(request: Request) -> Response:
-            refused = encoding_problem(request)
+            refused = media_problem(request)
             if refused is not None:
                 return refused
             error = strictjson.check(await request.body())
@@ -132,7 +139,7 @@ class WorkerBodyRoute(APIRoute):
                             for p in self.dependant.path_params)
 
         async def handle(request: Request) -> Response:
-            refused = encoding_problem(request)
+            refused = media_problem(request)
             if refused is not None:
                 return refused
             value = request.path_params[name]

@@ -38,7 +38,8 @@ from service.planning.pool import (
 router = APIRouter(route_class=StrictJsonRoute)
 
 PLAN_RESPONSES = PLAN_200 | ANY_ROUTE | declared(*AUTH_ERRORS, *IDEMPOTENCY_ERRORS,
-    (415, "UNSUPPORTED_MEDIA_TYPE: a Content-Encoding on the body (send it uncompressed)"),
+    (415, "UNSUPPORTED_MEDIA_TYPE: a Content-Type other than JSON, or a Content-Encoding on the "
+          "body (send it as application/json, uncompressed)"),
     (422, "INVALID_REQUEST (with the offending fields; also malformed JSON, invalid UTF-8, "
           "nesting deeper than 32, a repeated key), or a request the domain refuses: "
           + ", ".join(DOMAIN_CODES)),
