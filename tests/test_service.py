@@ -124,6 +124,9 @@ BASE = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 1.5, "y": -0.5}} | PLAN_ONL
     ({"planner": {"algorithm": "astar"}}, "INVALID_REQUEST", "planner.algorithm"),
     ({"colour": "red"}, "INVALID_REQUEST", "colour"),
     ({"robot": {"wheel_radius": -1}}, "INVALID_REQUEST", "robot.wheel_radius"),
+    # each value in range, but 1 m wheels on a 10 cm base overlap (MuJoCo: "tipped over")
+    ({"robot": {"wheel_radius": 1.0, "half_length": 0.05, "half_width": 0.05}},
+     "INVALID_REQUEST", "robot.wheel_radius"),
 ])
 def test_requests_that_cannot_be_served_get_a_problem(url, change, code, field):
     reply = post(url, BASE | change)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from planners.errors import require_finite_positive
+from planners.errors import InvalidParameter, require_finite_positive
 from planners.geometry.footprint import Footprint, Part
 
 # The wheel geometry sim/model.py builds (it imports these): sphere rollers on a ring.
@@ -53,6 +53,13 @@ class Robot:
         for name in ("wheel_radius", "half_length", "half_width", "max_wheel_speed",
                      "max_wheel_accel"):
             object.__setattr__(self, name, require_finite_positive(getattr(self, name), name))
+        reach = roller_ring(self) + roller_radius(self)  # a wheel's rollers along x
+        if reach >= self.half_length or roller_radius(self) >= self.half_width:
+            raise InvalidParameter(
+                f"wheel_radius {self.wheel_radius} m is too large for the base: each wheel's "
+                f"rollers reach {reach:.4g} m fore and aft and {roller_radius(self):.4g} m to "
+                f"the side of its axle, so the wheels at half_length {self.half_length} m and "
+                f"half_width {self.half_width} m would overlap", "wheel_radius")
 
     @property
     def outline(self) -> Footprint:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 
-from planners.errors import MecaplanError
+from planners.errors import InvalidParameter, MecaplanError
 from planners.geometry.footprint import Footprint
 from planners.geometry.obstacles import merge
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World, bounding_box
@@ -40,8 +40,11 @@ def robot_of(spec: RobotIn) -> Robot:
         footprint = Footprint.circle(spec.footprint.radius)
     elif spec.footprint is not None and spec.footprint.type == "polygon":
         footprint = Footprint.polygon(spec.footprint.points, spec.footprint.source or "request")
-    return Robot(**spec.model_dump(exclude={"footprint", "footprint_radius"}),
-                 footprint=footprint)
+    try:
+        return Robot(**spec.model_dump(exclude={"footprint", "footprint_radius"}),
+                     footprint=footprint)
+    except InvalidParameter as error:  # values each in range that make no base together
+        raise InvalidParameter(error.detail, f"robot.{error.field}") from error
 
 
 def obstacles_of(items: list[Obstacle]) -> tuple[PlanarObstacle, ...]:
