@@ -193,7 +193,8 @@ class MetricsBase(Body):
                                   "(direct's)")
     time_bound_ratio: TimeBoundRatio | None = _f(
         "duration over the robot's physical lower bounds, held heading and turning (each null "
-        "when start and goal coincide); absent from plans stored before it existed",
+        "where its bound is zero, which only a start at the goal gives, and a plan request "
+        "refuses that); absent from plans stored before it existed",
         default=None)
     compute_time_s: float = _f("s of wall time the controller took")
 
