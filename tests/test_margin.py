@@ -80,3 +80,26 @@ def test_an_end_closer_than_the_clearance_is_occupied_naming_the_clearance(url, 
     assert [e["field"] for e in problem["errors"]] == [end]
     assert f"({CLEARANCE:g} m)" in problem["detail"]
     assert f"{CLEARANCE + MARGIN:g}" not in problem["detail"]
+
+
+def test_a_passage_only_the_margin_closes_is_refused_naming_the_margin(url):
+    """A 0.57 m gap between two walls: the disc (0.1 m) keeps C = 0.1 m through it but not
+    C + 0.1 m, so the plan is disconnected only because of the margin, and says so."""
+    walls = [{"type": "rectangle", "min": [1.5, 0.285], "max": [2.5, 2.0]},
+             {"type": "rectangle", "min": [1.5, -2.0], "max": [2.5, -0.285]}]
+    body = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 0.0},
+            "bounds": {"min": [-1.0, -2.0], "max": [5.0, 2.0]}, "obstacles": walls,
+            "robot": {"footprint": {"type": "circle", "radius": 0.1}}, "clearance": CLEARANCE,
+            "controllers": ["direct"], "validate": False}
+    refused = httpx.post(f"{url}/v1/plans", json=body | {"execution_margin": 0.1}, timeout=120)
+    assert refused.status_code == 422, refused.text
+    problem = refused.json()
+    assert problem["code"] == "NO_VALID_PATH" and problem["reason"] == "disconnected"
+    assert [e["field"] for e in problem["errors"]] == ["execution_margin"]
+    served = httpx.post(f"{url}/v1/plans", json=body | {"execution_margin": 0.0}, timeout=120)
+    assert served.status_code == 200, served.text
+    walled = body | {"obstacles": [*walls, {"type": "rectangle", "min": [1.5, -0.3],
+                                            "max": [2.5, 0.3]}]}
+    closed = httpx.post(f"{url}/v1/plans", json=walled | {"execution_margin": 0.1}, timeout=120)
+    assert closed.status_code == 422 and closed.json()["reason"] == "disconnected"
+    assert [e["field"] for e in closed.json()["errors"]] == ["goal"]  # the margin is not why

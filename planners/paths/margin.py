@@ -84,7 +84,7 @@ def plan_keeping_margin(world: World, margin: float, start, goal, algorithm: str
            (("start", start), ("goal", goal))}
     short = [name for name in own if own[name] < full.clearance - 1e-9]
     if not short or margin == 0.0:
-        return MarginPath(plan(full, start, goal, **options), ())
+        return MarginPath(_planned(world, full, start, goal, options), ())
     ends = {"start": start, "goal": goal}
     escapes = {name: _escape(world, ends[name], ends["goal" if name == "start" else "start"],
                              own[name], margin) for name in short}
@@ -92,7 +92,7 @@ def plan_keeping_margin(world: World, margin: float, start, goal, algorithm: str
         return _straight(world, start, goal, own, short, margin)
     inner_start = escapes.get("start", start)
     inner_goal = escapes.get("goal", goal)
-    inner = plan(full, inner_start, inner_goal, **options)
+    inner = _planned(world, full, inner_start, inner_goal, options)
     points = inner.polyline.points
     if "start" in escapes:
         points = np.vstack([start, points])
@@ -105,6 +105,26 @@ def plan_keeping_margin(world: World, margin: float, start, goal, algorithm: str
         for name in ("start", "goal") if name in escapes)
     return MarginPath(PlannedPath(polyline, world.polyline_clearance(points), inner.planner,
                                   inner.planning_time_s), relaxed)
+
+
+def _planned(world: World, full: World, start, goal, options: dict) -> PlannedPath:
+    """plan() with C + m (`full`). Start and goal proven apart there but joined with C alone
+    are refused naming execution_margin: the margin closed the passage, and lowering it is what
+    helps."""
+    try:
+        return plan(full, start, goal, **options)
+    except PlanningError as error:
+        if error.reason != "disconnected" or full.clearance == world.clearance:
+            raise
+        try:
+            plan(world, start, goal, **options)
+        except PlanningError:
+            raise error from None
+        raise PlanningError(
+            f"{error.detail}; with the clearance of {world.clearance:g} m alone they are "
+            f"joined: the execution margin of {full.clearance - world.clearance:g} m on top of "
+            "it closes the passage (a smaller execution_margin plans through it)",
+            "execution_margin", "NO_VALID_PATH", reason="disconnected") from error
 
 
 def _straight(world: World, start, goal, own: dict, short: list, margin: float) -> MarginPath:
