@@ -141,3 +141,17 @@ def test_a_feedback_policy_is_built_from_a_motion_alone():
     assert tracked.mode == "closed_loop" and tracked.passed, tracked.failures
     assert tracked.final_position_error_m < 0.005
     assert tracked.applied is not None and tracked.applied.duration >= motion.schedule.duration
+
+
+def test_a_reference_over_a_minute_long_is_tracked_to_its_goal():
+    """The MPC stops by the clock it is given, not by counting its calls: MuJoCo holds each
+    50 ms command for 12 steps of 4 ms, so 1900 calls (its old cap for a 92 s reference)
+    ended 0.8 s before the reference did, the robot at speed and 0.23 m short."""
+    fast = Robot(max_wheel_speed=8.0)
+    leg = Polyline(np.array([(0.0, 0.0), (35.0, 0.0)]))
+    floor = World((-1.0, -2.0), (36.0, 2.0))
+    motion = MpcController().motion(leg, fast, floor)
+    assert motion.schedule.duration > 72.0
+    closed = closed_loop(motion.feedback(), motion.schedule, floor, fast, leg)
+    assert closed.final_position_error_m < 0.005, closed.failures
+    assert closed.passed, closed.failures

@@ -273,14 +273,16 @@ class Tracker:
         self.m = wheel_map(robot)
         self.period_s = settings.dt
         self.goal_tolerance, self.rest_speed = goal_tolerance, rest_speed
-        self.steps_max = int(math.ceil(ref.duration / settings.dt)) + settle_steps
+        # Stopped by the clock it is given (the simulator's, which may hold a command for other
+        # than dt: 12 steps of 4 ms), the reference's time plus settle_steps periods to settle.
+        self.stop_s = ref.duration + settle_steps * settings.dt
         self.guess = np.zeros(DIMS * settings.horizon)
         self.last_end = None  # (world vx, vy, wz) the last step ended on, as commanded
         self.times, self.iters = [], []
         self.failures = self.speed_active = self.accel_active = self.any_active = 0
 
     def done(self, t: float, pose: np.ndarray, body_velocity: np.ndarray) -> bool:
-        if len(self.times) >= self.steps_max:
+        if t >= self.stop_s - 1e-9:
             return True
         # The heading within the angle that moves the wheels' corners by the tolerance.
         turned = abs(math.remainder(float(pose[2]) - self.ref.goal_heading, 2 * math.pi))
