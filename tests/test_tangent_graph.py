@@ -108,6 +108,16 @@ def test_a_search_that_runs_out_says_budget():
     with pytest.raises(PlanningError) as info:
         plan(world, (1.0, 1.0), (7.0, 5.0), "rrtconnect", iterations=200)
     assert info.value.code == "NO_VALID_PATH" and info.value.reason == "budget"
+    assert "within 200 iterations" in info.value.detail
+
+
+def test_prm_star_runs_out_of_time_not_of_iterations_and_says_so():
+    """PRM* runs on OMPL's own timer and counts no iterations (its default budget is 0)."""
+    world = World(*BOUNDS, WALLED, 0.1, 0.05)
+    with pytest.raises(PlanningError) as info:
+        plan(world, (1.0, 1.0), (7.0, 5.0), "prmstar")
+    assert info.value.reason == "budget"
+    assert "iterations" not in info.value.detail and "timer" in info.value.detail
 
 
 def test_the_problem_says_disconnected_over_http(url):

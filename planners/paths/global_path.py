@@ -215,8 +215,10 @@ def plan(world: World, start, goal, algorithm: str = "auto",
         points = ompl_path(world, start, goal, algorithm, budget, seed, deadline)
         used = algorithm
     if points is None:
-        raise PlanningError(f"no exact path found within {budget} iterations", "goal",
-                            "NO_VALID_PATH", reason="budget")
+        spent = (f"{TIMED_IN_CPP[algorithm]:g} s of OMPL's own timer"  # it counts nothing
+                 if algorithm in TIMED_IN_CPP else f"{budget} iterations")
+        raise PlanningError(f"no exact path found within {spent}", "goal", "NO_VALID_PATH",
+                            reason="budget")
     points = _drop_repeats(points)
     clearance = world.polyline_clearance(points)
     if clearance < world.clearance - 1e-6:  # the motion validator is exact; this is a guard
