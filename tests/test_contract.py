@@ -648,7 +648,8 @@ def test_readme_answers_are_identical(tmp_path):
     processes now start with the same numpy and OpenBLAS kernels on every x86-64 CPU with AVX2
     (service/planning/arithmetic.py, also set for this suite by tests/__init__.py), and the
     file was made again by readme_answers() with them; checked to differ from the old one only
-    in those numbers.
+    in those numbers. Session 36 added footprint.covers_body (true for the README example):
+    made again by readme_answers(), the only difference that key, in its three answers.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -11,6 +11,7 @@ import httpx
 import pytest
 
 from planners import paper
+from planners.robot.body import Robot, body_outline
 from service.app import create_app
 from tests.support.server import serve, wait_until
 
@@ -38,6 +39,7 @@ def test_case_study_with_all_three_controllers_validated(url):
     body = reply.json()
     path = body["path"]
     assert body["footprint"]["type"] == "body"  # the real chassis with its wheels, by default
+    assert body["footprint"]["covers_body"] is True
     assert path["min_clearance"] >= 0.25 - 1e-6
     assert path["waypoints"][0] == [0.0, 0.0] and path["waypoints"][-1] == [1.5, -0.5]
     assert path["vertex_count"] == len(path["waypoints"])
@@ -79,6 +81,18 @@ def test_the_papers_straight_line_and_staircase_break_the_clearance(url):
     assert not staircase["validation"]["passed"]
     assert "clearance" in {f["criterion"] for f in staircase["validation"]["failures"]}
     assert body["controllers"]["direct"]["metrics"]["keeps_clearance"]
+    # the point planned for does not hold the body MuJoCo drives, and the answer says so
+    assert body["footprint"]["covers_body"] is False
+
+
+@pytest.mark.parametrize("extra_m,covers", [(-0.01, False), (0.001, True)])
+def test_the_answer_says_whether_a_disc_footprint_holds_the_body(url, extra_m, covers):
+    """The default body reaches Footprint.reach from its centre (a wheel's outer corner): a
+    disc just short of it leaves that corner out, one just over holds it all."""
+    reach = body_outline(Robot()).reach
+    body = post(url, CASE | {"robot": {"footprint": {"type": "circle", "radius": reach + extra_m}},
+                             "controllers": ["direct"], "validate": False}).json()
+    assert body["footprint"]["covers_body"] is covers
 
 
 @pytest.mark.parametrize("name", list(paper.TABLE3_DESTINATIONS))

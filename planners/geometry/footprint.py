@@ -23,6 +23,9 @@ from shapely.geometry.base import BaseGeometry
 
 from planners.errors import InvalidParameter
 
+# covers(): arcs as chords of 64 per quarter circle lie within 3e-5 m of a 0.35 m disc's arc
+COVER_QUAD_SEGS, COVER_TOLERANCE_M = 64, 1e-4
+
 
 @dataclass(frozen=True)
 class Part:
@@ -97,6 +100,12 @@ class Footprint:
                   if p.radius > 0 else core_geometry(p.turned(heading) + (x, y))
                   for p in self.parts]
         return shapely.union_all(shapes)
+
+    def covers(self, other: Footprint, tolerance: float = COVER_TOLERANCE_M) -> bool:
+        """Whether this outline holds `other` (both in the robot frame), to within `tolerance`
+        (their arcs are drawn as chords)."""
+        return bool(self.shape(quad_segs=COVER_QUAD_SEGS).buffer(tolerance).covers(
+            other.shape(quad_segs=COVER_QUAD_SEGS)))
 
 
 POINT = Footprint.circle(0.0)

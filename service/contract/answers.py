@@ -82,6 +82,10 @@ class PlanFootprint(Body):
                             "its agvGeometry.envelopes2d set and why that set (absent in "
                             "plans stored before issue 23)", default=None)
     reach_m: float = _f("m: the farthest point of the outline from the robot's centre")
+    covers_body: bool | None = _f(
+        "whether the outline holds the chassis and wheels (to 0.1 mm) that the MuJoCo "
+        "validation drives: when false, validation may fail on clearance however well the plan "
+        "keeps it (absent in plans stored before it existed)", default=None)
     outline: list[Point] = _f("robot frame, m: the union as one polygon, arcs as chords "
                               "(for drawing); empty for a point robot")
     parts: list[FootprintPart]

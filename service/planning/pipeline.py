@@ -29,7 +29,7 @@ from planners.paths.global_path import GRID_ABOVE_PIECES
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
 from planners.paths.tangent_graph import prepared
-from planners.robot.body import Robot
+from planners.robot.body import Robot, body_outline
 from service.contract.plan_request import PlanRequest
 from service.controllers.base import Work
 from service.controllers.registry import REGISTRY
@@ -256,7 +256,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     return {
         "id": str(uuid.uuid4()),
         **({} if map_data is None else {"map": map_data.ref}),
-        "footprint": render.footprint(world.footprint),
+        "footprint": render.footprint(world.footprint, body_outline(robot)),
         "path": {
             "waypoints": polyline.points.tolist(),
             "vertex_count": len(polyline.points),

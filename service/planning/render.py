@@ -67,13 +67,14 @@ def schedule_arrays(schedule: dict) -> dict:
 OUTLINE_QUAD_SEGS = 8
 
 
-def footprint(outline: Footprint) -> dict:
-    """The outline planned for: its parts, and their union as one ring for drawing."""
+def footprint(outline: Footprint, body: Footprint) -> dict:
+    """The outline planned for: its parts, their union as one ring for drawing, and whether it
+    covers `body`, the chassis and wheels the simulator drives."""
     shape = outline.shape(quad_segs=OUTLINE_QUAD_SEGS)
     ring = [] if shape.geom_type != "Polygon" else np.asarray(
         shape.exterior.coords[:-1]).round(6).tolist()
     return {"type": outline.kind, "source": outline.source, "reach_m": outline.reach,
-            "outline": ring,
+            "covers_body": outline is body or outline.covers(body), "outline": ring,
             "parts": [{"core": [list(c) for c in p.core], "radius": p.radius}
                       for p in outline.parts]}
 
