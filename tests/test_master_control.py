@@ -335,6 +335,44 @@ def test_a_rejection_carries_the_vehicles_errors(live):
         assert dispatch(live, "picky").status_code == 202  # the vehicle is free again
 
 
+def test_a_fatal_error_naming_the_order_fails_the_dispatch_and_frees_the_vehicle(live):
+    """A vehicle that took the order and then stops with a FATAL error naming it (the
+    simulated vehicle's nodeDeviationError) will not go on: the dispatch is failed, carries
+    the error, and no longer holds the vehicle busy."""
+    with vehicle(live, "stumbled") as fake:
+        dispatched, first = accepted(live, fake, "stumbled")
+        error = {"errorType": "nodeDeviationError", "errorLevel": "FATAL",
+                 "errorDescription": "passed node n1 0.2 m off",
+                 "errorReferences": [{"referenceKey": "orderId",
+                                      "referenceValue": dispatched["id"]},
+                                     {"referenceKey": "nodeId",
+                                      "referenceValue": first["nodes"][1]["nodeId"]}]}
+        fake.at(first, 0, errors=[error])
+        failed = until(lambda: (s := status(live, "stumbled", dispatched["id"]))["status"]
+                       == "failed" and s, "failed")
+        assert failed["errors"] == [error]
+        again = dispatch(live, "stumbled")
+        assert again.status_code == 202, again.text
+
+
+def test_the_errors_naming_a_running_order_are_carried_and_a_fatal_one_fails_it():
+    warning = {"errorType": "lowBattery", "errorLevel": "WARNING", "errorReferences": [
+        {"referenceKey": "orderId", "referenceValue": "o"}]}
+    fatal = {"errorType": "corridorError", "errorLevel": "FATAL", "errorReferences": [
+        {"referenceKey": "orderId", "referenceValue": "o"},
+        {"referenceKey": "edgeId", "referenceValue": "o-e0"}]}
+    unnamed = {"errorType": "corridorError", "errorLevel": "FATAL"}
+    running = {"orderId": "o", "orderUpdateId": 0, "lastNodeId": "o-n0",
+               "lastNodeSequenceId": 0}  # the base (2 nodes) still one ahead: no update
+    taken = _stored("accepted")
+    assert rules.advance(taken, running | {"errors": [warning, unnamed]}, 1.0, 1,
+                         5.0).values == {"errors": [warning]}
+    assert rules.advance(_stored("accepted", errors=[warning]), running | {"errors": []}, 1.0,
+                         1, 5.0).values == {"errors": []}  # gone from the state: gone here
+    assert rules.advance(taken, running | {"errors": [warning, fatal]}, 1.0, 1,
+                         5.0).values == {"status": "failed", "errors": [warning, fatal]}
+
+
 @pytest.mark.parametrize("case", ["start", "robot", "map", "busy"])
 def test_a_plan_the_vehicle_cannot_drive_is_refused(live, case):
     factsheet = None

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from service.contract.plan_request import Position
 from service.controllers.registry import REGISTRY
 
-DispatchStatus = Literal["sent", "accepted", "rejected", "finished", "cancelled"]
+DispatchStatus = Literal["sent", "accepted", "rejected", "failed", "finished", "cancelled"]
 InstantActionType = Literal["cancelOrder", "startPause", "stopPause", "initPosition",
                             "stateRequest", "factsheetRequest"]
 Controller = Literal[tuple(REGISTRY.names())]
@@ -64,7 +64,8 @@ def _one_of(body: BaseModel, first: str, second: str):
 
 class Dispatch(BaseModel):
     """One order sent to one vehicle, its status driven by the vehicle's state: sent (not yet
-    in its state), accepted, rejected (with the vehicle's errors), finished, cancelled."""
+    in its state), accepted, rejected (with the vehicle's errors), failed (the vehicle
+    reported a FATAL error naming it: it will not go on), finished, cancelled."""
 
     id: str = Field(description="the orderId")
     manufacturer: str
@@ -75,7 +76,9 @@ class Dispatch(BaseModel):
     order_update_id: int
     released_nodes: int = Field(description="nodes released so far (the base)")
     nodes: int = Field(description="nodes of the whole order")
-    errors: list[dict[str, Any]] = Field(description="the vehicle's errors that rejected it")
+    errors: list[dict[str, Any]] = Field(description=(
+        "the vehicle's errors about it: those that rejected it, or, once it is accepted, those "
+        "its state names the orderId in (a FATAL one failed it)"))
     created: datetime
     updated: datetime
     replaces: str | None = Field(None, description=(

@@ -4,11 +4,12 @@ Pure functions over the VDA 5050 documents (no broker, no store), so each rule i
 its own: whether a plan may go to a vehicle at all (`refusal`), which part of the whole order
 an update sends (`update_message`: the base released, the rest as horizon, an update stitched
 at the previous base's last node), and what the vehicle's last state says of the dispatch
-(`advance`: accepted, rejected with its errors, finished, cancelled, the base to extend, or the
-update to send again), whether a replan must change the base (`base_change` before planning,
-from the new goal; `base_difference` after, from the new whole order against the base the
-vehicle holds: then cancelOrder and a new order from the vehicle's position), and the whole
-order of a replan that keeps the base (`replanned`).
+(`advance`: accepted with the errors that name it, rejected with its errors, failed on a FATAL
+one, finished, cancelled, the base to extend, or the update to send again), whether a replan
+must change the base (`base_change` before planning, from the new goal; `base_difference`
+after, from the new whole order against the base the vehicle holds: then cancelOrder and a new
+order from the vehicle's position), and the whole order of a replan that keeps the base
+(`replanned`).
 """
 
 from __future__ import annotations
@@ -131,17 +132,21 @@ def advance(dispatch: Dispatch, state: dict | None, now: float, ahead: int,
         return Advance({"status": "rejected", "errors": errors})
     if not acknowledged:
         return _resend(dispatch, now, resend_s)
+    reported = referring(state, dispatch.id)
+    if any(error.get("errorLevel") == "FATAL" for error in reported):
+        return Advance({"status": "failed", "errors": reported})
+    noted = {} if reported == dispatch.errors else {"errors": reported}
     nodes = dispatch.order["nodes"]
     if (dispatch.released == len(nodes) and state.get("lastNodeId") == nodes[-1]["nodeId"]
             and not state.get("nodeStates") and not state.get("edgeStates")):
-        return Advance({"status": "finished"})
+        return Advance({"status": "finished"} | noted)
     at = _node_index(nodes, state)
     wanted = min(len(nodes), at + 1 + ahead)
     if wanted > dispatch.released and not cancelling(dispatch, state):  # the base grows
         return Advance({"status": "accepted", "order_update_id": dispatch.order_update_id + 1,
                         "base_from": dispatch.released - 1, "released": wanted,
-                        "sent_at": now}, publish=True)
-    return Advance({"status": "accepted"} if dispatch.status != "accepted" else {})
+                        "sent_at": now} | noted, publish=True)
+    return Advance(({"status": "accepted"} if dispatch.status != "accepted" else {}) | noted)
 
 
 def cancelled(state: dict, action_id: str, ours: bool) -> bool:
@@ -186,11 +191,23 @@ def rejections(state: dict, order_id: str, ours: bool) -> list[dict]:
     for error in state.get("errors", []):
         if error.get("errorType") not in REJECTIONS:
             continue
-        named = {r.get("referenceKey"): r.get("referenceValue")
-                 for r in error.get("errorReferences", [])}.get("orderId")
+        named = _named_order(error)
         if named == order_id or (named is None and not ours):
             found.append(error)
     return found
+
+
+def referring(state: dict, order_id: str) -> list[dict]:
+    """The state's errors whose errorReferences name the orderId, of any type and level: what
+    the vehicle says of the order it has taken (a FATAL one, such as the simulated vehicle's
+    nodeDeviationError or corridorError, means it will not go on with it: failed)."""
+    return [error for error in state.get("errors", []) if _named_order(error) == order_id]
+
+
+def _named_order(error: dict) -> str | None:
+    """The orderId an error's errorReferences name, None when they name none."""
+    return {r.get("referenceKey"): r.get("referenceValue")
+            for r in error.get("errorReferences", [])}.get("orderId")
 
 
 def base_change(dispatch: Dispatch, state: dict | None, goal: dict) -> str | None:

@@ -154,7 +154,7 @@ dispatches = Table(
     Column("order_update_id", Integer, nullable=False),
     Column("base_from", Integer, nullable=False),  # the update's first node (its stitch)
     Column("released", Integer, nullable=False),  # nodes released so far (the base)
-    Column("errors", Text, nullable=False),  # JSON: the vehicle's errors on a rejection
+    Column("errors", Text, nullable=False),  # JSON: the vehicle's errors naming the order
     Column("cancel_action", String(64)),  # the cancelOrder's actionId, once sent
     Column("sent_at", Float),  # the current update's last publication
     Column("replaces", String(36)),  # the dispatch a base-changing replan cancelled for this
