@@ -449,6 +449,25 @@ def test_instant_actions_are_published_and_cancel_order_ends_the_dispatch(live):
               "cancelled")
 
 
+@pytest.mark.parametrize(("parameters", "field"), [
+    ('{"x": "abc", "y": 1e400}', "parameters.y"), ('{"x": NaN}', "parameters.x"),
+    ('{"theta": -1e999}', "parameters.theta"), ('{"x": Infinity}', "parameters.x")])
+def test_an_instant_action_with_a_number_json_cannot_carry_is_refused(live, parameters,
+                                                                      field):
+    """1e400, -1e999 and NaN would go out as Infinity and NaN tokens: not JSON."""
+    with vehicle(live, "unsent") as fake:
+        answer = httpx.post(f"{live[0]}/v1/vehicles/acme/unsent/instant-actions",
+                            content='{"action_type": "initPosition", "parameters": '
+                                    f'{parameters}}}',
+                            headers={"content-type": "application/json"})
+        assert answer.status_code == 422, answer.text
+        assert answer.headers["content-type"] == "application/problem+json"
+        assert (answer.json()["code"], [e["field"] for e in answer.json()["errors"]]) == (
+            "INVALID_REQUEST", [field])
+        time.sleep(2 * RESEND_S)
+        assert [a["actions"][0]["actionType"] for a in fake.actions()] == ["stateRequest"]
+
+
 def test_a_goal_is_planned_from_where_the_vehicle_is(live):
     with vehicle(live, "goer") as fake:
         fake.state(x=0.2, y=0.1)

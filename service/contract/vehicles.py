@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from service.contract.plan_request import Position
 from service.controllers.registry import REGISTRY
@@ -109,11 +110,24 @@ class VehicleList(BaseModel):
     vehicles: list[Vehicle]
 
 
+def _finite(value: str | float | bool) -> str | float | bool:
+    """A parameter value that JSON can carry: a number out of float range (1e400) or NaN
+    would be published as an `Infinity` or `NaN` token, which is not JSON and no vehicle can
+    read, so it is refused here, at the parameter's own field."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+# Checked after the union, so that the error is the parameter's, not one per member type.
+ActionParameter = Annotated[str | float | bool, AfterValidator(_finite)]
+
+
 class InstantActionRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     action_type: InstantActionType
-    parameters: Annotated[dict[str, str | float | bool], Field(max_length=16, description=(
+    parameters: Annotated[dict[str, ActionParameter], Field(max_length=16, description=(
         "its actionParameters, as key: value (initPosition: x, y, theta, mapId, "
         "lastNodeId)"))] = {}
 
