@@ -248,6 +248,30 @@ def test_master_control_hears_each_vehicle_and_lists_it(live):
     assert httpx.get(f"{live[0]}/v1/vehicles/acme/never").status_code == 404
 
 
+def test_an_instant_action_to_a_vehicle_never_heard_from_is_404_and_not_sent(live):
+    """As GET and orders are: a misspelt serial number is not sent a message no one reads."""
+    mark = []
+    listener = Broker.from_url(f"mqtt://{live[1].state.fleet.master.broker.host}:"
+                               f"{live[1].state.fleet.master.broker.port}").client("listener")
+    listener.on_message = lambda _c, _u, message: mark.append(message.topic)
+    listener.on_connect = lambda client, *_: client.subscribe(
+        topic(INTERFACE, "acme", "unheard", "instantActions"))
+    listener.connect("127.0.0.1", live[1].state.fleet.master.broker.port)
+    listener.loop_start()
+    try:
+        until(listener.is_connected, "the listener")
+        time.sleep(0.5)  # subscribed
+        answer = httpx.post(f"{live[0]}/v1/vehicles/acme/unheard/instant-actions",
+                            json={"action_type": "stateRequest"})
+        assert (answer.status_code, answer.json()["code"]) == (404, "NOT_FOUND"), answer.text
+        assert "nothing heard from acme/unheard" in answer.json()["detail"]
+        time.sleep(1.0)
+        assert mark == []
+    finally:
+        listener.disconnect()
+        listener.loop_stop()
+
+
 def test_a_stored_plan_goes_out_as_a_base_and_a_horizon_extended_by_stitched_updates(live):
     with vehicle(live, "driver") as fake:
         fake.state()

@@ -89,6 +89,12 @@ def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool =
     return fleet.master, fleet.master.vehicle(manufacturer, serial_number)
 
 
+def _unheard(manufacturer: str, serial_number: str) -> Response:
+    """404 for a vehicle of this key that has published nothing this replica heard: it may
+    not exist (a misspelt serial number), so nothing is sent to it either."""
+    return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
+
+
 def _vehicle(heard: Heard) -> Vehicle:
     reports = heard.reports
     return Vehicle(manufacturer=heard.manufacturer, serial_number=heard.serial_number,
@@ -138,7 +144,7 @@ async def get_vehicle(manufacturer: Name, serial_number: Name, http: Request):
     if isinstance(found, Response):
         return found
     if found[1] is None:
-        return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
+        return _unheard(manufacturer, serial_number)
     return _vehicle(found[1])
 
 
@@ -423,11 +429,14 @@ async def _change_base(http: Request, master: MasterControl, stored: Stored,
 async def send_instant_action(manufacturer: Name, serial_number: Name,
                               body: InstantActionRequest, http: Request):
     """Publishes one instant action (cancelOrder, startPause, stopPause, initPosition,
-    stateRequest, factsheetRequest). A cancelOrder cancels the vehicle's running dispatch
-    once its state reports the action finished."""
+    stateRequest, factsheetRequest) to a vehicle master control has heard from (404 as for
+    GET otherwise). A cancelOrder cancels the vehicle's running dispatch once its state
+    reports the action finished."""
     found = _heard(http, manufacturer, serial_number)
     if isinstance(found, Response):
         return found
+    if found[1] is None:
+        return _unheard(manufacturer, serial_number)
     try:
         message = await asyncio.to_thread(found[0].instant_action, manufacturer,
                                           serial_number, body.action_type, body.parameters)
