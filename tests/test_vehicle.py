@@ -164,6 +164,32 @@ def test_a_frozen_vehicle_is_connectionbroken_after_its_keep_alive(master, vehic
     assert_all_valid(master)
 
 
+def test_the_will_after_a_reconnect_counts_on_from_the_connections_before_it(broker, master,
+                                                                            vehicles):
+    """The will is set again before every connect: after a broker restart, the
+    CONNECTIONBROKEN of a vehicle frozen past its keep-alive has a headerId above every
+    ONLINE it published and the reconnect's time, not headerId 0 and the start's time."""
+    process = vehicles("vw", "--keep-alive", "2")
+    online(master, "vw")
+    broker.stop()
+    broker.start()
+    mark = master.mark()
+    again = master.wait(lambda m: m.serial == "vw" and m.name == "connection"
+                        and m.body["connectionState"] == "ONLINE", timeout=60, after=mark)
+    process.send_signal(signal.SIGSTOP)
+    try:
+        broken = master.wait(lambda m: m.serial == "vw" and m.name == "connection"
+                             and m.body["connectionState"] == "CONNECTIONBROKEN", timeout=30,
+                             after=mark)
+    finally:
+        process.send_signal(signal.SIGCONT)
+    before = [m.body["headerId"] for m in master.messages
+              if m.serial == "vw" and m.name == "connection" and m is not broken]
+    assert broken.body["headerId"] > max(before), (broken.body, before)
+    assert broken.body["timestamp"] >= again.body["timestamp"]
+    assert_all_valid(master)
+
+
 # --- orders ------------------------------------------------------------------------------
 
 def test_a_straight_order_is_accepted_driven_and_finished_at_its_goal(master, vehicles):

@@ -4,10 +4,10 @@ Everything the vehicle does happens on one thread, the simulation loop: MQTT's n
 only queues what arrives, so orders, actions, the body and the published state never race.
 Each loop is one control period of simulated time, paced to the wall clock `speed` times
 faster. What it publishes (VDA 5050 2.1, section 6): `connection` ONLINE (QoS 1, retained)
-on every connect, with a last will of CONNECTIONBROKEN set before connecting, and OFFLINE at
-a clean stop; its factsheet retained; `state` on every node reached, order or action change,
-at least every STATE_IDLE_S and every STATE_DRIVING_S while driving; `visualization` every
-VISUALIZATION_S.
+on every connect, with a last will of CONNECTIONBROKEN set again before each connect (its
+headerId and timestamp that connection's), and OFFLINE at a clean stop; its factsheet
+retained; `state` on every node reached, order or action change, at least every
+STATE_IDLE_S and every STATE_DRIVING_S while driving; `visualization` every VISUALIZATION_S.
 """
 
 from __future__ import annotations
@@ -81,8 +81,8 @@ class Vehicle:
         self.actions: list[dict] = []  # instant actions' states
         self.cancelling: dict | None = None
         self.client = broker.client(f"mecaplan-vehicle-{identity.serial_number}")
-        self.client.will_set(self._topic("connection"), self._connection("CONNECTIONBROKEN"),
-                             qos=QOS["connection"], retain=True)
+        self.online: str | None = None  # the ONLINE stamped with this connection's will
+        self.client.on_pre_connect = self._before_connect
         self.client.on_connect = self._on_connect
         self.client.on_message = lambda _c, _u, message: self.inbox.put(
             (message.topic.rsplit("/", 1)[-1], message.payload))
@@ -97,13 +97,24 @@ class Vehicle:
     def _connection(self, state: str) -> str:
         return json.dumps(self.headers.stamp("connection", {"connectionState": state}))
 
+    def _before_connect(self, client, _userdata) -> None:
+        """Before each connect and reconnect (paho's on_pre_connect; the will goes in the
+        CONNECT packet, so it is fixed then): the ONLINE this connection will publish, then a
+        will of CONNECTIONBROKEN with the next headerId and the time now. A will set once, at
+        start, would carry headerId 0 and the start's timestamp after any reconnect: behind
+        the ONLINEs before it. ONLINE is stamped first, so the will, published after it if at
+        all, counts on from it."""
+        self.online = self._connection("ONLINE")
+        client.will_set(self._topic("connection"), self._connection("CONNECTIONBROKEN"),
+                        qos=QOS["connection"], retain=True)
+
     def _on_connect(self, client, _userdata, _flags, reason, _properties) -> None:
         if reason.is_failure:
             return
         client.subscribe([(self._topic(name), QOS[name]) for name in ("order",
                                                                          "instantActions")])
-        client.publish(self._topic("connection"), self._connection("ONLINE"),
-                       qos=QOS["connection"], retain=True)
+        client.publish(self._topic("connection"), self.online, qos=QOS["connection"],
+                       retain=True)
         self.inbox.put(("connected", b""))
 
     def publish(self, name: str, body: dict, retain: bool = False) -> None:
