@@ -16,6 +16,7 @@ def test_topics_follow_the_standard_layout_and_round_trip():
     assert vm.parse_topic("uagv", "uagv/v1/acme/S1/state") is None
     assert dict(vm.vehicle_topics("uagv"))["uagv/v2/+/+/connection"] == 1
     assert not vm.valid_level("a/b") and not vm.valid_level("a+") and not vm.valid_level("#")
+    assert not vm.valid_level("a b") and not vm.valid_level("a\tb")  # as the API's names
     assert vm.valid_level("acme-1")
 
 

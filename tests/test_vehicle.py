@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -20,7 +23,7 @@ from service.contract.plan_request import PlanRequest
 from service.formats.vda5050 import order_from_plan
 from service.planning import convert, pipeline
 from sim.validate import TOLERANCES
-from tests.support.vehicle import Master, start_vehicle, stop
+from tests.support.vehicle import ROOT, Master, start_vehicle, stop
 
 FAST = ("--speed", "20")
 
@@ -139,6 +142,22 @@ def test_connection_sequence_factsheet_and_a_clean_stop(broker, master, vehicles
     headers = [m.body["headerId"] for m in master.messages if m.name == "visualization"]
     assert headers == sorted(headers) and len(set(headers)) == len(headers)
     assert_all_valid(master)
+
+
+@pytest.mark.parametrize(("option", "name"), [("--serial-number", "a b"),
+                                            ("--manufacturer", "acme\t1")])
+def test_a_name_the_api_cannot_address_is_refused_at_the_command_line(option, name):
+    """The API's names hold no whitespace (^[^/+#\\s]+$): a vehicle named so could never be
+    sent an order. The command refuses it in one line, before it connects anywhere."""
+    names = {"--manufacturer": "acme", "--serial-number": "1"} | {option: name}
+    run = subprocess.run(
+        [sys.executable, "-m", "service.cli", "vehicle", "--mqtt", "mqtt://127.0.0.1:1",
+         *(part for pair in names.items() for part in pair)],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+        text=True, timeout=60)
+    assert run.returncode != 0
+    assert run.stderr.strip().count("\n") == 0 and "Traceback" not in run.stderr
+    assert option in run.stderr and "whitespace" in run.stderr
 
 
 def test_a_killed_vehicle_is_connectionbroken_by_its_will(master, vehicles):

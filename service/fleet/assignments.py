@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.formats.vda5050_mqtt import valid_level
+from service.formats.vda5050_mqtt import LEVEL_RULE, valid_level
 
 
 @dataclass(frozen=True)
@@ -36,17 +36,16 @@ def load(path: str | Path | None, keyed: bool) -> Assignments:
             continue
         if len(fields) != 3 or not all(valid_level(f) for f in fields[1:]):
             raise ValueError(f"{path}:{number}: expected key_id manufacturer serial_number "
-                             "(names without '/', '+' or '#')")
+                             f"(names without {LEVEL_RULE})")
         pairs.add(tuple(fields))
     return Assignments(frozenset(pairs))
 
 
 def assign(path: str | Path, key_id: str, manufacturer: str, serial_number: str) -> None:
     """Appends one assignment to the file."""
-    if not all(f and " " not in f and valid_level(f) for f in (key_id, manufacturer,
-                                                              serial_number)):
-        raise ValueError("a key id, manufacturer and serial number are names without spaces, "
-                         "'/', '+' or '#'")
+    if not all(valid_level(f) for f in (key_id, manufacturer, serial_number)):
+        raise ValueError(f"a key id, manufacturer and serial number are names without "
+                         f"{LEVEL_RULE}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as file:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from service.fleet import assignments
 from service.fleet import keys as key_file
-from service.formats.vda5050_mqtt import Broker, valid_level
+from service.formats.vda5050_mqtt import LEVEL_RULE, Broker, valid_level
 
 KEYS_ENV = "MECAPLAN_API_KEYS_FILE"
 SECRET_ENV = "MECAPLAN_WEBHOOK_SECRET"
@@ -102,7 +102,7 @@ def refusal(host: str, settings: FleetSettings, insecure: bool) -> str | None:
                 f"${SECRET_ENV}")
     if settings.mqtt is not None:
         if not valid_level(settings.mqtt.interface):
-            return "--interface-name may not hold '/', '+' or '#'"
+            return f"--interface-name may not hold {LEVEL_RULE}"
         try:
             Broker.from_url(settings.mqtt.url, settings.mqtt.password_file)
         except (ValueError, OSError) as error:

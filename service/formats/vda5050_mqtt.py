@@ -29,8 +29,12 @@ FROM_MASTER = ("order", "instantActions")
 FROM_VEHICLE = ("state", "connection", "visualization", "factsheet")
 DEFAULT_INTERFACE = "uagv"
 MAJOR = "v" + VERSION.split(".")[0]
-# A topic level may not hold MQTT's separators or wildcards.
-_LEVEL = re.compile(r"^[^/+#]+$")
+# A topic level may not hold MQTT's separators or wildcards, nor whitespace: the API's path
+# names take none (the one pattern, LEVEL_PATTERN) and the assignment file splits on it, so a
+# vehicle named with a space could never be commanded.
+LEVEL_PATTERN = r"^[^/+#\s]+$"
+LEVEL_RULE = "'/', '+', '#' or whitespace"
+_LEVEL = re.compile(LEVEL_PATTERN)
 
 
 def valid_level(name: str) -> bool:

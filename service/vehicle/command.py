@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from planners.errors import MecaplanError
 from service.contract.plan_request import RobotIn
-from service.formats.vda5050_mqtt import DEFAULT_INTERFACE, Broker, valid_level
+from service.formats.vda5050_mqtt import DEFAULT_INTERFACE, LEVEL_RULE, Broker, valid_level
 
 HELP = ("run one simulated mecanum AGV (MuJoCo) that speaks VDA 5050 2.1 over MQTT: it takes "
         "orders and instant actions, drives the released base and publishes its state, "
@@ -61,7 +61,7 @@ def main(args: argparse.Namespace) -> None:
                         ("--serial-number", args.serial_number),
                         ("--interface-name", args.interface_name)):
         if not valid_level(value):
-            sys.exit(f"mecaplan vehicle: {name} may not contain '/', '+' or '#'")
+            sys.exit(f"mecaplan vehicle: {name} may not contain {LEVEL_RULE}, got {value!r}")
     if not args.speed > 0:
         sys.exit("mecaplan vehicle: --speed must be positive")
     try:

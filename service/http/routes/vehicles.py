@@ -43,13 +43,14 @@ from service.fleet.master import BrokerUnavailable, MasterControl
 from service.fleet.master import Vehicle as Heard
 from service.fleet.store import ACTIVE
 from service.fleet.store import Dispatch as Stored
+from service.formats.vda5050_mqtt import LEVEL_PATTERN
 from service.http.deps import StrictJsonRoute, owner
 from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
 from service.http.routes.exports import render
 from service.http.routes.plans import compute
 
 router = APIRouter(route_class=StrictJsonRoute)
-Name = Annotated[str, Path(min_length=1, max_length=100, pattern=r"^[^/+#\s]+$", description=(
+Name = Annotated[str, Path(min_length=1, max_length=100, pattern=LEVEL_PATTERN, description=(
     "a topic level: no '/', '+', '#' or spaces"))]
 VEHICLE_ERRORS = ((404, "NOT_FOUND: no such vehicle for this API key (not assigned, not "
                         "heard of, or the service runs without --mqtt)"),
