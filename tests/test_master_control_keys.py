@@ -4,9 +4,12 @@ and the `--mqtt` options of `mecaplan serve`."""
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import httpx
-import pytest
 
 from service.cli import main
 from service.fleet import settings as fleet_cli
@@ -14,6 +17,8 @@ from service.fleet.assignments import load
 from service.fleet.settings import FleetSettings, MqttSettings
 from tests.support.server import serve
 from tests.test_master_control import FakeVehicle, until
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _args(*argv: str) -> FleetSettings:
@@ -34,6 +39,21 @@ def test_without_mqtt_nothing_of_master_control_is_set_and_bad_options_are_refus
         "127.0.0.1", _args("--mqtt", "mqtt://x", "--interface-name", "a/b"), False)
 
 
+def test_assign_vehicle_refuses_a_name_the_file_cannot_hold_in_one_line(tmp_path):
+    """A name with '/', '+', '#' or whitespace is a one-line error and exit status 1 (it was a
+    ValueError's traceback), and nothing is written."""
+    vehicles = tmp_path / "vehicles"
+    for name in ("a/b", "a+b", "a b"):
+        run = subprocess.run([sys.executable, "-m", "service.cli", "keys", "assign-vehicle",
+                              "alice", "acme", name, "--file", str(vehicles)], cwd=ROOT,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+                             text=True, timeout=60)
+        assert run.returncode == 1 and "Traceback" not in run.stderr, run.stderr
+        assert run.stderr.startswith("mecaplan keys assign-vehicle: ")
+        assert run.stderr.strip().count("\n") == 0
+    assert not vehicles.exists()
+
+
 def test_a_key_has_only_the_vehicles_assigned_to_it(broker, tmp_path, capsys):
     keys, vehicles = tmp_path / "keys", tmp_path / "vehicles"
     tokens = {}
@@ -41,8 +61,6 @@ def test_a_key_has_only_the_vehicles_assigned_to_it(broker, tmp_path, capsys):
         main(["keys", "add", name, "--file", str(keys)])
         tokens[name] = {"Authorization": f"Bearer {capsys.readouterr().out.strip()}"}
     main(["keys", "assign-vehicle", "alice", "acme", "mine", "--file", str(vehicles)])
-    with pytest.raises(ValueError):
-        main(["keys", "assign-vehicle", "alice", "acme", "a+b", "--file", str(vehicles)])
     assert load(vehicles, keyed=True).allows("alice", "acme", "mine")
     assert not load(vehicles, keyed=True).allows("bob", "acme", "mine")
     assert load(None, keyed=False).allows("", "acme", "any")  # no keys: the one user's

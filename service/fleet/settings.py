@@ -8,6 +8,7 @@ import argparse
 import ipaddress
 import os
 import socket
+import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,7 +140,12 @@ def add_keys_command(sub) -> None:
 
 
 def keys_main(args: argparse.Namespace) -> None:
+    """`mecaplan keys add` and `assign-vehicle`; a name the assignment file cannot hold is a
+    one-line error and exit status 1, not a traceback."""
     if args.keys_command == "assign-vehicle":
-        assignments.assign(args.file, args.name, args.manufacturer, args.serial_number)
+        try:
+            assignments.assign(args.file, args.name, args.manufacturer, args.serial_number)
+        except ValueError as error:
+            sys.exit(f"mecaplan keys assign-vehicle: {error}")
         return
     print(key_file.add_key(args.file, args.name, args.concurrency, args.rate_per_min))
