@@ -160,6 +160,25 @@ def test_a_name_the_api_cannot_address_is_refused_at_the_command_line(option, na
     assert option in run.stderr and "whitespace" in run.stderr
 
 
+def test_the_vehicle_docs_name_only_routes_the_service_has():
+    """docs/vehicle.md once sent map files to `POST /v1/maps`, which is 405: every
+    `METHOD /v1/...` the vehicle documents name is a method of a path of the app (parameter
+    names aside: the docs write {m}, {s}, {id})."""
+    import re
+
+    from service.app import create_app
+
+    def shape(path: str) -> str:
+        return re.sub(r"\{[^}]*\}", "{}", path)
+
+    routes = {(method.upper(), shape(path))
+              for path, item in create_app().openapi()["paths"].items() for method in item}
+    named = {(method, shape(path)) for doc in ("vehicle.md", "vda5050-live.md")
+             for method, path in re.findall(r"`(GET|PUT|POST|DELETE|PATCH) (/v1/[^`\s]*)`",
+                                            (ROOT / "docs" / doc).read_text())}
+    assert named and named <= routes, sorted(named - routes)
+
+
 def test_a_killed_vehicle_is_connectionbroken_by_its_will(master, vehicles):
     process = vehicles("v2", "--keep-alive", "2")
     online(master, "v2")
