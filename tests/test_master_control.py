@@ -307,6 +307,11 @@ def test_a_replan_changes_only_the_horizon(live):
                             f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
         assert answer.status_code == 202, answer.text
         assert (answer.json()["order_update_id"], answer.json()["replan"]) == (1, "horizon")
+        replanned = answer.json()["plan_id"]
+        assert replanned != dispatched["plan_id"]  # the plan from the base's last node
+        later = status(live, "replanned", dispatched["id"])
+        assert (later["plan_id"], later["order_update_id"]) == (replanned, 1)
+        assert httpx.get(f"{live[0]}/v1/plans/{replanned}").status_code == 200
         update = until(lambda: [o for o in fake.orders() if o["orderUpdateId"] == 1],
                        "the replanned update")[0]
         known = merged(first, update)  # stitched at the base's last node, the base as sent

@@ -71,7 +71,9 @@ class Dispatch(BaseModel):
     id: str = Field(description="the orderId")
     manufacturer: str
     serial_number: str
-    plan_id: str
+    plan_id: str = Field(description=(
+        "the stored plan whose order it carries: after a replan of its horizon, the replan's "
+        "(planned from the base's last node, or the plan_id given)"))
     controller: str
     status: DispatchStatus
     order_update_id: int

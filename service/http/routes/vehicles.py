@@ -331,11 +331,12 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
                                  heard.reports.get("factsheet"), stored, texts, body)
     if isinstance(candidate, Response):
         return candidate
+    new_plan, candidate = candidate
     reason = rules.base_difference(stored, state, candidate)
     if reason is not None:
         return await _change_base(http, master, stored, texts, goal, reason)
     if not await asyncio.to_thread(
-            fleet.store.update_dispatch, stored, order=candidate,
+            fleet.store.update_dispatch, stored, order=candidate, plan_id=new_plan,
             order_update_id=stored.order_update_id + 1, base_from=stored.released - 1,
             sent_at=None):
         return problem("VEHICLE_BUSY", f"order {dispatch_id} changed meanwhile (its base grew "
@@ -348,10 +349,13 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
 
 
 async def _candidate(http: Request, state: dict, factsheet: dict | None, stored: Stored,
-                     texts: tuple[str, str], body: ReplanRequest) -> dict | Response:
-    """The replan's new whole order under the dispatch's orderId: for a goal, the base as
-    sent and a horizon planned from its last node (dispatch.py replanned); for a plan, that
-    plan's order (checked against the vehicle as a new order's plan is); or the problem."""
+                     texts: tuple[str, str], body: ReplanRequest
+                     ) -> tuple[str, dict] | Response:
+    """The replan's plan and new whole order under the dispatch's orderId: for a goal, the
+    base as sent and a horizon planned from its last node (dispatch.py replanned); for a plan,
+    that plan's order (checked against the vehicle as a new order's plan is); or the problem.
+    The plan becomes the dispatch's plan_id, so that a later GET (and a later replan, which
+    plans with its request) shows the replan, not the order first sent."""
     if body.plan_id is None:
         stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
         plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
@@ -370,7 +374,7 @@ async def _candidate(http: Request, state: dict, factsheet: dict | None, stored:
     if isinstance(rendered, Response):
         return rendered
     order = json.loads(rendered)
-    return rules.replanned(stored, order) if body.plan_id is None else order
+    return plan_id, rules.replanned(stored, order) if body.plan_id is None else order
 
 
 async def _replan(http: Request, texts: tuple[str, str], start: Pose, goal: Position
