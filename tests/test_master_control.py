@@ -248,6 +248,30 @@ def test_master_control_hears_each_vehicle_and_lists_it(live):
     assert httpx.get(f"{live[0]}/v1/vehicles/acme/never").status_code == 404
 
 
+def test_an_instant_action_to_a_vehicle_never_heard_from_is_404_and_not_sent(live):
+    """As GET and orders are: a misspelt serial number is not sent a message no one reads."""
+    mark = []
+    listener = Broker.from_url(f"mqtt://{live[1].state.fleet.master.broker.host}:"
+                               f"{live[1].state.fleet.master.broker.port}").client("listener")
+    listener.on_message = lambda _c, _u, message: mark.append(message.topic)
+    listener.on_connect = lambda client, *_: client.subscribe(
+        topic(INTERFACE, "acme", "unheard", "instantActions"))
+    listener.connect("127.0.0.1", live[1].state.fleet.master.broker.port)
+    listener.loop_start()
+    try:
+        until(listener.is_connected, "the listener")
+        time.sleep(0.5)  # subscribed
+        answer = httpx.post(f"{live[0]}/v1/vehicles/acme/unheard/instant-actions",
+                            json={"action_type": "stateRequest"})
+        assert (answer.status_code, answer.json()["code"]) == (404, "NOT_FOUND"), answer.text
+        assert "nothing heard from acme/unheard" in answer.json()["detail"]
+        time.sleep(1.0)
+        assert mark == []
+    finally:
+        listener.disconnect()
+        listener.loop_stop()
+
+
 def test_a_stored_plan_goes_out_as_a_base_and_a_horizon_extended_by_stitched_updates(live):
     with vehicle(live, "driver") as fake:
         fake.state()
@@ -283,6 +307,11 @@ def test_a_replan_changes_only_the_horizon(live):
                             f"{dispatched['id']}/replan", json={"goal": goal}, timeout=120)
         assert answer.status_code == 202, answer.text
         assert (answer.json()["order_update_id"], answer.json()["replan"]) == (1, "horizon")
+        replanned = answer.json()["plan_id"]
+        assert replanned != dispatched["plan_id"]  # the plan from the base's last node
+        later = status(live, "replanned", dispatched["id"])
+        assert (later["plan_id"], later["order_update_id"]) == (replanned, 1)
+        assert httpx.get(f"{live[0]}/v1/plans/{replanned}").status_code == 200
         update = until(lambda: [o for o in fake.orders() if o["orderUpdateId"] == 1],
                        "the replanned update")[0]
         known = merged(first, update)  # stitched at the base's last node, the base as sent
@@ -333,6 +362,44 @@ def test_a_rejection_carries_the_vehicles_errors(live):
                          == "rejected" and s, "rejected")
         assert rejected["errors"] == [error]
         assert dispatch(live, "picky").status_code == 202  # the vehicle is free again
+
+
+def test_a_fatal_error_naming_the_order_fails_the_dispatch_and_frees_the_vehicle(live):
+    """A vehicle that took the order and then stops with a FATAL error naming it (the
+    simulated vehicle's nodeDeviationError) will not go on: the dispatch is failed, carries
+    the error, and no longer holds the vehicle busy."""
+    with vehicle(live, "stumbled") as fake:
+        dispatched, first = accepted(live, fake, "stumbled")
+        error = {"errorType": "nodeDeviationError", "errorLevel": "FATAL",
+                 "errorDescription": "passed node n1 0.2 m off",
+                 "errorReferences": [{"referenceKey": "orderId",
+                                      "referenceValue": dispatched["id"]},
+                                     {"referenceKey": "nodeId",
+                                      "referenceValue": first["nodes"][1]["nodeId"]}]}
+        fake.at(first, 0, errors=[error])
+        failed = until(lambda: (s := status(live, "stumbled", dispatched["id"]))["status"]
+                       == "failed" and s, "failed")
+        assert failed["errors"] == [error]
+        again = dispatch(live, "stumbled")
+        assert again.status_code == 202, again.text
+
+
+def test_the_errors_naming_a_running_order_are_carried_and_a_fatal_one_fails_it():
+    warning = {"errorType": "lowBattery", "errorLevel": "WARNING", "errorReferences": [
+        {"referenceKey": "orderId", "referenceValue": "o"}]}
+    fatal = {"errorType": "corridorError", "errorLevel": "FATAL", "errorReferences": [
+        {"referenceKey": "orderId", "referenceValue": "o"},
+        {"referenceKey": "edgeId", "referenceValue": "o-e0"}]}
+    unnamed = {"errorType": "corridorError", "errorLevel": "FATAL"}
+    running = {"orderId": "o", "orderUpdateId": 0, "lastNodeId": "o-n0",
+               "lastNodeSequenceId": 0}  # the base (2 nodes) still one ahead: no update
+    taken = _stored("accepted")
+    assert rules.advance(taken, running | {"errors": [warning, unnamed]}, 1.0, 1,
+                         5.0).values == {"errors": [warning]}
+    assert rules.advance(_stored("accepted", errors=[warning]), running | {"errors": []}, 1.0,
+                         1, 5.0).values == {"errors": []}  # gone from the state: gone here
+    assert rules.advance(taken, running | {"errors": [warning, fatal]}, 1.0, 1,
+                         5.0).values == {"status": "failed", "errors": [warning, fatal]}
 
 
 @pytest.mark.parametrize("case", ["start", "robot", "map", "busy"])
@@ -409,6 +476,25 @@ def test_instant_actions_are_published_and_cancel_order_ends_the_dispatch(live):
                                    "actionStatus": "FINISHED"}])
         until(lambda: status(live, "acted", dispatched["id"])["status"] == "cancelled",
               "cancelled")
+
+
+@pytest.mark.parametrize(("parameters", "field"), [
+    ('{"x": "abc", "y": 1e400}', "parameters.y"), ('{"x": NaN}', "parameters.x"),
+    ('{"theta": -1e999}', "parameters.theta"), ('{"x": Infinity}', "parameters.x")])
+def test_an_instant_action_with_a_number_json_cannot_carry_is_refused(live, parameters,
+                                                                      field):
+    """1e400, -1e999 and NaN would go out as Infinity and NaN tokens: not JSON."""
+    with vehicle(live, "unsent") as fake:
+        answer = httpx.post(f"{live[0]}/v1/vehicles/acme/unsent/instant-actions",
+                            content='{"action_type": "initPosition", "parameters": '
+                                    f'{parameters}}}',
+                            headers={"content-type": "application/json"})
+        assert answer.status_code == 422, answer.text
+        assert answer.headers["content-type"] == "application/problem+json"
+        assert (answer.json()["code"], [e["field"] for e in answer.json()["errors"]]) == (
+            "INVALID_REQUEST", [field])
+        time.sleep(2 * RESEND_S)
+        assert [a["actions"][0]["actionType"] for a in fake.actions()] == ["stateRequest"]
 
 
 def test_a_goal_is_planned_from_where_the_vehicle_is(live):

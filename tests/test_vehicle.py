@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -20,7 +23,7 @@ from service.contract.plan_request import PlanRequest
 from service.formats.vda5050 import order_from_plan
 from service.planning import convert, pipeline
 from sim.validate import TOLERANCES
-from tests.support.vehicle import Master, start_vehicle, stop
+from tests.support.vehicle import ROOT, Master, start_vehicle, stop
 
 FAST = ("--speed", "20")
 
@@ -141,6 +144,41 @@ def test_connection_sequence_factsheet_and_a_clean_stop(broker, master, vehicles
     assert_all_valid(master)
 
 
+@pytest.mark.parametrize(("option", "name"), [("--serial-number", "a b"),
+                                            ("--manufacturer", "acme\t1")])
+def test_a_name_the_api_cannot_address_is_refused_at_the_command_line(option, name):
+    """The API's names hold no whitespace (^[^/+#\\s]+$): a vehicle named so could never be
+    sent an order. The command refuses it in one line, before it connects anywhere."""
+    names = {"--manufacturer": "acme", "--serial-number": "1"} | {option: name}
+    run = subprocess.run(
+        [sys.executable, "-m", "service.cli", "vehicle", "--mqtt", "mqtt://127.0.0.1:1",
+         *(part for pair in names.items() for part in pair)],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+        text=True, timeout=60)
+    assert run.returncode != 0
+    assert run.stderr.strip().count("\n") == 0 and "Traceback" not in run.stderr
+    assert option in run.stderr and "whitespace" in run.stderr
+
+
+def test_the_vehicle_docs_name_only_routes_the_service_has():
+    """docs/vehicle.md once sent map files to `POST /v1/maps`, which is 405: every
+    `METHOD /v1/...` the vehicle documents name is a method of a path of the app (parameter
+    names aside: the docs write {m}, {s}, {id})."""
+    import re
+
+    from service.app import create_app
+
+    def shape(path: str) -> str:
+        return re.sub(r"\{[^}]*\}", "{}", path)
+
+    routes = {(method.upper(), shape(path))
+              for path, item in create_app().openapi()["paths"].items() for method in item}
+    named = {(method, shape(path)) for doc in ("vehicle.md", "vda5050-live.md")
+             for method, path in re.findall(r"`(GET|PUT|POST|DELETE|PATCH) (/v1/[^`\s]*)`",
+                                            (ROOT / "docs" / doc).read_text())}
+    assert named and named <= routes, sorted(named - routes)
+
+
 def test_a_killed_vehicle_is_connectionbroken_by_its_will(master, vehicles):
     process = vehicles("v2", "--keep-alive", "2")
     online(master, "v2")
@@ -161,6 +199,32 @@ def test_a_frozen_vehicle_is_connectionbroken_after_its_keep_alive(master, vehic
                     and m.body["connectionState"] == "CONNECTIONBROKEN", timeout=30)
     finally:
         process.send_signal(signal.SIGCONT)
+    assert_all_valid(master)
+
+
+def test_the_will_after_a_reconnect_counts_on_from_the_connections_before_it(broker, master,
+                                                                            vehicles):
+    """The will is set again before every connect: after a broker restart, the
+    CONNECTIONBROKEN of a vehicle frozen past its keep-alive has a headerId above every
+    ONLINE it published and the reconnect's time, not headerId 0 and the start's time."""
+    process = vehicles("vw", "--keep-alive", "2")
+    online(master, "vw")
+    broker.stop()
+    broker.start()
+    mark = master.mark()
+    again = master.wait(lambda m: m.serial == "vw" and m.name == "connection"
+                        and m.body["connectionState"] == "ONLINE", timeout=60, after=mark)
+    process.send_signal(signal.SIGSTOP)
+    try:
+        broken = master.wait(lambda m: m.serial == "vw" and m.name == "connection"
+                             and m.body["connectionState"] == "CONNECTIONBROKEN", timeout=30,
+                             after=mark)
+    finally:
+        process.send_signal(signal.SIGCONT)
+    before = [m.body["headerId"] for m in master.messages
+              if m.serial == "vw" and m.name == "connection" and m is not broken]
+    assert broken.body["headerId"] > max(before), (broken.body, before)
+    assert broken.body["timestamp"] >= again.body["timestamp"]
     assert_all_valid(master)
 
 

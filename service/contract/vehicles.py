@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from service.contract.plan_request import Position
 from service.controllers.registry import REGISTRY
 
-DispatchStatus = Literal["sent", "accepted", "rejected", "finished", "cancelled"]
+DispatchStatus = Literal["sent", "accepted", "rejected", "failed", "finished", "cancelled"]
 InstantActionType = Literal["cancelOrder", "startPause", "stopPause", "initPosition",
                             "stateRequest", "factsheetRequest"]
 Controller = Literal[tuple(REGISTRY.names())]
@@ -64,18 +65,23 @@ def _one_of(body: BaseModel, first: str, second: str):
 
 class Dispatch(BaseModel):
     """One order sent to one vehicle, its status driven by the vehicle's state: sent (not yet
-    in its state), accepted, rejected (with the vehicle's errors), finished, cancelled."""
+    in its state), accepted, rejected (with the vehicle's errors), failed (the vehicle
+    reported a FATAL error naming it: it will not go on), finished, cancelled."""
 
     id: str = Field(description="the orderId")
     manufacturer: str
     serial_number: str
-    plan_id: str
+    plan_id: str = Field(description=(
+        "the stored plan whose order it carries: after a replan of its horizon, the replan's "
+        "(planned from the base's last node, or the plan_id given)"))
     controller: str
     status: DispatchStatus
     order_update_id: int
     released_nodes: int = Field(description="nodes released so far (the base)")
     nodes: int = Field(description="nodes of the whole order")
-    errors: list[dict[str, Any]] = Field(description="the vehicle's errors that rejected it")
+    errors: list[dict[str, Any]] = Field(description=(
+        "the vehicle's errors about it: those that rejected it, or, once it is accepted, those "
+        "its state names the orderId in (a FATAL one failed it)"))
     created: datetime
     updated: datetime
     replaces: str | None = Field(None, description=(
@@ -106,11 +112,24 @@ class VehicleList(BaseModel):
     vehicles: list[Vehicle]
 
 
+def _finite(value: str | float | bool) -> str | float | bool:
+    """A parameter value that JSON can carry: a number out of float range (1e400) or NaN
+    would be published as an `Infinity` or `NaN` token, which is not JSON and no vehicle can
+    read, so it is refused here, at the parameter's own field."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+# Checked after the union, so that the error is the parameter's, not one per member type.
+ActionParameter = Annotated[str | float | bool, AfterValidator(_finite)]
+
+
 class InstantActionRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     action_type: InstantActionType
-    parameters: Annotated[dict[str, str | float | bool], Field(max_length=16, description=(
+    parameters: Annotated[dict[str, ActionParameter], Field(max_length=16, description=(
         "its actionParameters, as key: value (initPosition: x, y, theta, mapId, "
         "lastNodeId)"))] = {}
 

@@ -8,13 +8,14 @@ import argparse
 import ipaddress
 import os
 import socket
+import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from service.fleet import assignments
 from service.fleet import keys as key_file
-from service.formats.vda5050_mqtt import Broker, valid_level
+from service.formats.vda5050_mqtt import LEVEL_RULE, Broker, valid_level
 
 KEYS_ENV = "MECAPLAN_API_KEYS_FILE"
 SECRET_ENV = "MECAPLAN_WEBHOOK_SECRET"
@@ -102,7 +103,7 @@ def refusal(host: str, settings: FleetSettings, insecure: bool) -> str | None:
                 f"${SECRET_ENV}")
     if settings.mqtt is not None:
         if not valid_level(settings.mqtt.interface):
-            return "--interface-name may not hold '/', '+' or '#'"
+            return f"--interface-name may not hold {LEVEL_RULE}"
         try:
             Broker.from_url(settings.mqtt.url, settings.mqtt.password_file)
         except (ValueError, OSError) as error:
@@ -139,7 +140,12 @@ def add_keys_command(sub) -> None:
 
 
 def keys_main(args: argparse.Namespace) -> None:
+    """`mecaplan keys add` and `assign-vehicle`; a name the assignment file cannot hold is a
+    one-line error and exit status 1, not a traceback."""
     if args.keys_command == "assign-vehicle":
-        assignments.assign(args.file, args.name, args.manufacturer, args.serial_number)
+        try:
+            assignments.assign(args.file, args.name, args.manufacturer, args.serial_number)
+        except ValueError as error:
+            sys.exit(f"mecaplan keys assign-vehicle: {error}")
         return
     print(key_file.add_key(args.file, args.name, args.concurrency, args.rate_per_min))

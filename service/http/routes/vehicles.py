@@ -43,13 +43,14 @@ from service.fleet.master import BrokerUnavailable, MasterControl
 from service.fleet.master import Vehicle as Heard
 from service.fleet.store import ACTIVE
 from service.fleet.store import Dispatch as Stored
+from service.formats.vda5050_mqtt import LEVEL_PATTERN
 from service.http.deps import StrictJsonRoute, owner
 from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
 from service.http.routes.exports import render
 from service.http.routes.plans import compute
 
 router = APIRouter(route_class=StrictJsonRoute)
-Name = Annotated[str, Path(min_length=1, max_length=100, pattern=r"^[^/+#\s]+$", description=(
+Name = Annotated[str, Path(min_length=1, max_length=100, pattern=LEVEL_PATTERN, description=(
     "a topic level: no '/', '+', '#' or spaces"))]
 VEHICLE_ERRORS = ((404, "NOT_FOUND: no such vehicle for this API key (not assigned, not "
                         "heard of, or the service runs without --mqtt)"),
@@ -87,6 +88,12 @@ def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool =
     if sending and not fleet.master.connected:
         return _broker_away()
     return fleet.master, fleet.master.vehicle(manufacturer, serial_number)
+
+
+def _unheard(manufacturer: str, serial_number: str) -> Response:
+    """404 for a vehicle of this key that has published nothing this replica heard: it may
+    not exist (a misspelt serial number), so nothing is sent to it either."""
+    return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
 
 
 def _vehicle(heard: Heard) -> Vehicle:
@@ -138,7 +145,7 @@ async def get_vehicle(manufacturer: Name, serial_number: Name, http: Request):
     if isinstance(found, Response):
         return found
     if found[1] is None:
-        return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
+        return _unheard(manufacturer, serial_number)
     return _vehicle(found[1])
 
 
@@ -324,11 +331,12 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
                                  heard.reports.get("factsheet"), stored, texts, body)
     if isinstance(candidate, Response):
         return candidate
+    new_plan, candidate = candidate
     reason = rules.base_difference(stored, state, candidate)
     if reason is not None:
         return await _change_base(http, master, stored, texts, goal, reason)
     if not await asyncio.to_thread(
-            fleet.store.update_dispatch, stored, order=candidate,
+            fleet.store.update_dispatch, stored, order=candidate, plan_id=new_plan,
             order_update_id=stored.order_update_id + 1, base_from=stored.released - 1,
             sent_at=None):
         return problem("VEHICLE_BUSY", f"order {dispatch_id} changed meanwhile (its base grew "
@@ -341,10 +349,13 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
 
 
 async def _candidate(http: Request, state: dict, factsheet: dict | None, stored: Stored,
-                     texts: tuple[str, str], body: ReplanRequest) -> dict | Response:
-    """The replan's new whole order under the dispatch's orderId: for a goal, the base as
-    sent and a horizon planned from its last node (dispatch.py replanned); for a plan, that
-    plan's order (checked against the vehicle as a new order's plan is); or the problem."""
+                     texts: tuple[str, str], body: ReplanRequest
+                     ) -> tuple[str, dict] | Response:
+    """The replan's plan and new whole order under the dispatch's orderId: for a goal, the
+    base as sent and a horizon planned from its last node (dispatch.py replanned); for a plan,
+    that plan's order (checked against the vehicle as a new order's plan is); or the problem.
+    The plan becomes the dispatch's plan_id, so that a later GET (and a later replan, which
+    plans with its request) shows the replan, not the order first sent."""
     if body.plan_id is None:
         stitch = stored.order["nodes"][stored.released - 1]["nodePosition"]
         plan_id = await _replan(http, texts, Pose(x=stitch["x"], y=stitch["y"],
@@ -363,7 +374,7 @@ async def _candidate(http: Request, state: dict, factsheet: dict | None, stored:
     if isinstance(rendered, Response):
         return rendered
     order = json.loads(rendered)
-    return rules.replanned(stored, order) if body.plan_id is None else order
+    return plan_id, rules.replanned(stored, order) if body.plan_id is None else order
 
 
 async def _replan(http: Request, texts: tuple[str, str], start: Pose, goal: Position
@@ -423,11 +434,14 @@ async def _change_base(http: Request, master: MasterControl, stored: Stored,
 async def send_instant_action(manufacturer: Name, serial_number: Name,
                               body: InstantActionRequest, http: Request):
     """Publishes one instant action (cancelOrder, startPause, stopPause, initPosition,
-    stateRequest, factsheetRequest). A cancelOrder cancels the vehicle's running dispatch
-    once its state reports the action finished."""
+    stateRequest, factsheetRequest) to a vehicle master control has heard from (404 as for
+    GET otherwise). A cancelOrder cancels the vehicle's running dispatch once its state
+    reports the action finished."""
     found = _heard(http, manufacturer, serial_number)
     if isinstance(found, Response):
         return found
+    if found[1] is None:
+        return _unheard(manufacturer, serial_number)
     try:
         message = await asyncio.to_thread(found[0].instant_action, manufacturer,
                                           serial_number, body.action_type, body.parameters)
