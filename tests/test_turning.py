@@ -15,7 +15,8 @@ from planners.control.metrics import TURN_SAMPLE_M, measure
 from planners.control.mpc import MpcController
 from planners.control.optimal import OptimalController
 from planners.geometry.polyline import Polyline
-from planners.geometry.world import PolygonObstacle, World
+from planners.geometry.world import Circle, PolygonObstacle, World
+from planners.paths.global_path import plan
 from planners.robot import kinematics
 from planners.robot.body import Robot
 from sim.calibration import GAIN_RANGE, calibration
@@ -150,6 +151,19 @@ def test_a_turn_of_more_than_45_degrees_passes_in_mujoco_open_and_closed_loop():
         assert run.passed, run.failures
         assert run.yaw_drift_rad <= math.radians(1.0)
     assert runs[2].mode == "closed_loop"
+
+
+def test_a_turn_round_an_obstacle_ramps_its_wheels_and_passes_open_loop():
+    """The README's case study turning to 1 rad round its obstacle (57 degrees): held at one
+    constant twist per interval, the wheels stepped by up to alpha h between intervals, past
+    what the motors follow, and the yaw trailed by 0.024 rad, over the 1-degree tolerance."""
+    world = World((-1.0, -1.5), (2.5, 1.0), (Circle((0.75, 0.0), 0.0),), ROBOT.outline, 0.27)
+    path = plan(world, (0.0, 0.0), (1.5, -0.5)).polyline
+    motion = OptimalController("free").motion(path, ROBOT, world, Goal(1.5, -0.5, 1.0))
+    assert motion.stats.heading == "free"
+    run = validate(motion.schedule, world, ROBOT, path)
+    assert run.passed, run.failures
+    assert run.yaw_drift_rad <= 0.5 * math.radians(1.0)
 
 
 def test_final_heading_free_is_refused_with_a_goal_heading_or_a_held_heading(url):

@@ -17,8 +17,10 @@ p_k + h v_k / 2 and p+, so those three points in the region keep the whole arc i
 schedule cuts each interval into ramp pieces run at their midpoint speeds, whose straight moves
 join points of the arc: positions exact, motion inside the region, clearance exact.
 
-With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz); each interval runs
-at its midpoint twist, integrated exactly on SE(2). The held optimum is solved first; the
+With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz); each interval's
+twist ramps through TURN_PIECES constant pieces, each at its midpoint twist, integrated exactly
+on SE(2) (the schedule is those pieces, so the wheels change speed gradually, as the held
+schedule's ramp pieces do). The held optimum is solved first; the
 turning NLP is then the locally fastest motion in (x, y, theta) around the same path (planned
 for the held heading: passages only a turned body fits are not searched). Its rows are the real
 body's: each separating half-plane of a body part at the held heading becomes one row per
@@ -86,6 +88,10 @@ FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at f
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
 HELD_LEG_S = 12.5  # held: INTERVALS_PER_LEG intervals per this much of direct's leg time
+TURN_PIECES = 8  # turning, each interval's twist ramps through this many constant pieces: one
+# constant twist an interval stepped the wheels by alpha h (0.14 s on average), past what the
+# motors' 6 N m follow, so the README world's 1 rad turn trailed its yaw by 0.024 rad in MuJoCo
+# (docs/benchmarks.md, session 36); the held schedule's ramp pieces are RAMP_STEP_S (20 ms)
 H_MIN, H_MAX_HELD, H_MAX_FREE = 1e-3, 5.0, 1.0  # turning, the sagitta bound keeps each
 # interval's turn h |w| within 0.3 rad for the default body, where _sinc is exact to 1e-9
 ROW_QUANTUM = 4  # region row counts are padded to a multiple of this, to share solvers
@@ -367,12 +373,16 @@ def _step(free: bool, x, u):
         p, v, a, h = x[0:2], x[2:4], u[0:2], u[2]
         return ca.vertcat(p + h * v + 0.5 * h * h * a, v + h * a)
     p, theta, twist, accel, h = x[0:2], x[2], x[3:6], u[0:3], u[3]
-    mid = twist + 0.5 * h * accel
-    turn = h * mid[2]
-    angle = theta + 0.5 * turn
-    c, s = ca.cos(angle), ca.sin(angle)
-    move = ca.vertcat(c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]) * h * _sinc(0.5 * turn)
-    return ca.vertcat(p + move, theta + turn, twist + h * accel)
+    piece = h / TURN_PIECES
+    for j in range(TURN_PIECES):  # the twist ramped: each piece at its own midpoint twist
+        mid = twist + (j + 0.5) * piece * accel
+        turn = piece * mid[2]
+        angle = theta + 0.5 * turn
+        c, s = ca.cos(angle), ca.sin(angle)
+        p = p + ca.vertcat(c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]) * piece * _sinc(
+            0.5 * turn)
+        theta = theta + turn
+    return ca.vertcat(p, theta, twist + h * accel)
 
 
 def _sagitta(x, u, reach):
@@ -625,11 +635,14 @@ def _held_schedule(solution: np.ndarray, robot: Robot, heading: float,
 
 def _free_schedule(solution: np.ndarray, robot: Robot, heading: float,
                    start: np.ndarray) -> WheelSchedule:
-    """Each interval at its midpoint twist, which the NLP integrated on SE(2)."""
+    """Each interval in TURN_PIECES pieces at their midpoint twists, as the NLP integrated
+    them on SE(2)."""
     stages = solution[:-6].reshape(-1, 10)
-    h = stages[:, 9]
-    twist = stages[:, 3:6] + 0.5 * h[:, None] * stages[:, 6:9]
-    return WheelSchedule(times=np.concatenate([[0.0], np.cumsum(h)]),
+    piece = np.repeat(stages[:, 9] / TURN_PIECES, TURN_PIECES)
+    ramp = np.tile(np.arange(TURN_PIECES) + 0.5, len(stages))
+    twist = np.repeat(stages[:, 3:6], TURN_PIECES, axis=0) + (ramp * piece)[:, None] * np.repeat(
+        stages[:, 6:9], TURN_PIECES, axis=0)
+    return WheelSchedule(times=np.concatenate([[0.0], np.cumsum(piece)]),
                          speeds=kinematics.inverse(robot, twist), start=start, heading=heading)
 
 
