@@ -275,11 +275,20 @@ class Tracker:
         self.goal_tolerance, self.rest_speed = goal_tolerance, rest_speed
         # Stopped by the clock it is given (the simulator's, which may hold a command for other
         # than dt: 12 steps of 4 ms), the reference's time plus settle_steps periods to settle.
+        self.settle_steps = settle_steps
         self.stop_s = ref.duration + settle_steps * settings.dt
         self.guess = np.zeros(DIMS * settings.horizon)
         self.last_end = None  # (world vx, vy, wz) the last step ended on, as commanded
         self.times, self.iters = [], []
         self.failures = self.speed_active = self.accel_active = self.any_active = 0
+
+    def follow(self, ref: Reference) -> None:
+        """Go on along `ref` (its clock from 0) without restarting the loop: the command
+        last given stays the first step's base for the wheel acceleration and the plan its
+        warm start. A fresh Tracker would count the first step's acceleration from the
+        measured, servo-lagged velocity and re-command what the wheels were already given."""
+        self.ref = ref
+        self.stop_s = ref.duration + self.settle_steps * self.settings.dt
 
     def done(self, t: float, pose: np.ndarray, body_velocity: np.ndarray) -> bool:
         if t >= self.stop_s - 1e-9:

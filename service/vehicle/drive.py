@@ -85,18 +85,29 @@ class Driver:
         self.robot, self.chain = robot, chain
         self.wheel_map = wheel_map(robot)
         self.progress = 0  # the chain step the vehicle is on (it only grows)
+        self.tracker: Tracker | None = None
+        self.steering = False  # whether the tracker gave the wheels their last command
         self.retarget(s0, v0)
 
-    def retarget(self, s0: float, v0: float, end: float | None = None) -> None:
+    def retarget(self, s0: float, v0: float, end: float | None = None,
+                 chain: Chain | None = None) -> None:
         """A new reference from arc length `s0` at speed `v0` to rest at `end` (default: the
-        chain's end)."""
+        chain's end), along `chain` if given (an update's). While the tracker is steering it
+        goes on along the new reference (Tracker.follow): a fresh one would restart the closed
+        loop from the lagged measured velocity."""
+        if chain is not None:
+            self.chain = chain
         self.braking = end is not None  # a reference that stops short of the chain's end
-        chain = self.chain if end is None else _cut(self.chain, end)
-        self.track: Track = chain.timed(s0, v0)
+        route = self.chain if end is None else _cut(self.chain, end)
+        self.track: Track = route.timed(s0, v0)
         self.t = 0.0
         self.done = len(self.track.starts) == 0  # nothing to drive (an edge of no length)
-        self.tracker = None if self.done else Tracker(
-            self.robot, SETTINGS, self.track.reference(), **CLOSED_LOOP)
+        if self.done:
+            return
+        if self.steering:
+            self.tracker.follow(self.track.reference())
+        else:
+            self.tracker = Tracker(self.robot, SETTINGS, self.track.reference(), **CLOSED_LOOP)
 
     def reference(self) -> tuple[float, float]:
         """(arc length, speed) of the reference now."""
@@ -105,10 +116,11 @@ class Driver:
     def wheels(self, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """The wheel speeds for the next period; zeros once the reference is done, and while
         the body, its reference ended, is at the goal (braking onto it, see `_landed`)."""
-        command = None
+        command, self.steering = None, False
         if not self.done and not self._landed(pose):
             command = self.tracker(self.t, pose, velocity)
             self.done = command is None
+            self.steering = not self.done
         elif not self.done:
             spinning = self._wheel_speeds(pose, velocity)
             self.done = bool(np.max(np.abs(spinning)) <= REST)
