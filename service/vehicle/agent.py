@@ -30,7 +30,7 @@ from service.formats.vda5050_schema import validator
 from service.vehicle import orders
 from service.vehicle.drive import PERIOD_S, Body, Driver, braking_distance
 from service.vehicle.orders import Current, Rejected
-from service.vehicle.track import STEP_M, chain, lateral
+from service.vehicle.track import REACH_M, STEP_M, chain, lateral
 from sim.validate import TOLERANCES
 
 log = logging.getLogger("mecaplan.vehicle")
@@ -223,23 +223,30 @@ class Vehicle:
         self._replan(None if fresh else previous)
 
     def _replan(self, previous: Current | None) -> None:
-        """A new chain from the last reached node over the released edges ahead, from where
-        the reference is now (an update) or from rest (a new order)."""
-        s0 = v0 = 0.0
-        if previous is not None and self.driver is not None:
-            s, v = self.driver.reference()
-            offset = self.driver.chain.node_s[self.reached_in_chain - 1] \
-                if self.reached_in_chain else 0.0
-            s0, v0 = max(s - offset, 0.0), v
+        """The chain over the released edges ahead: for a new order from its first node at
+        rest; for an update, the same closed loop on a chain that goes on from the old one
+        (Driver.retarget), from where the reference is now at its speed. The updated chain
+        keeps the passed edges within REACH_M behind the reference, so a corner just reached
+        stays an inner point with its rounding and cap: a chain restarted at the node would
+        straighten the corner into its first point."""
         current = self.current
-        self.reached_in_chain = 0
         if not current.released_edges:
-            self.driver = None
+            self.driver, self.reached_in_chain = None, 0
             return
-        route = chain(np.array(current.last_position), list(current.released_edges),
-                      self.robot, current.heading)
-        self.driver = Driver(self.robot, route, s0, v0)
-        self.driver.progress = int(np.searchsorted(route.s, s0, side="right")) - 1
+        if previous is None or self.driver is None:
+            route = chain(np.array(current.last_position), list(current.released_edges),
+                          self.robot, current.heading)
+            self.driver, self.reached_in_chain = Driver(self.robot, route), 0
+        else:
+            s, v = self.driver.reference()
+            old, reached = self.driver.chain, self.reached_in_chain
+            first = int(np.searchsorted(old.node_s[:reached], s - REACH_M, side="right"))
+            at = int(np.count_nonzero(old.edge_of < first))  # the point edge `first` starts at
+            route = chain(old.points[at], [*old.edges[first:reached], *current.released_edges],
+                          self.robot, float(old.headings[at]))
+            self.driver.retarget(s - float(old.s[at]), v, chain=route)
+            self.driver.progress = max(self.driver.progress - at, 0)
+            self.reached_in_chain = reached - first
         if self.paused or self.failed:  # an update neither resumes a pause nor clears a fault
             self._hold()
 

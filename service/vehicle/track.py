@@ -50,6 +50,7 @@ STEP_M = 0.01  # the reference's resolution along the chain
 CUT_M = 0.005
 GRID_M = 0.005
 WINDOWS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)  # grid steps
+REACH_M = WINDOWS[-1] * GRID_M / 2  # how far a point's bend cap looks along the path each way
 SHARP_RAD = math.radians(100.0)
 SOURCE = "order"
 
@@ -112,7 +113,8 @@ def _reached(v: float, a: float, step: float) -> float:
 
 @dataclass(frozen=True)
 class Chain:
-    """The released edges from the node the vehicle last reached, cut into short steps."""
+    """The released edges from the node the vehicle last reached (after an update, from one
+    a little behind it), cut into short steps."""
 
     points: np.ndarray  # (K, 2)
     s: np.ndarray  # (K,) arc length from the chain's start
@@ -232,7 +234,7 @@ class Track:
 
 
 def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) -> Chain:
-    """The chain of `edges` from `start` (the last reached node, where the body is at
+    """The chain of `edges` from `start` (a node the vehicle reached, where the body was at
     `heading`) for `robot`."""
     parts, owner, ends = [np.asarray(start, dtype=float)[None]], [], []
     turns, theta = [np.array([float(heading)])], float(heading)
