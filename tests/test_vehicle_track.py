@@ -22,7 +22,7 @@ from service.vehicle import orders
 from service.vehicle.agent import ACTION_STATES, Identity, Vehicle
 from service.vehicle.drive import GOAL_M, PERIOD_S, REST, Driver
 from service.vehicle.orders import Rejected
-from service.vehicle.track import Edge, Unusable, chain, curve_points
+from service.vehicle.track import STEP_M, Edge, Unusable, chain, curve_points
 from tests.test_vehicle import straight
 
 ROBOT = Robot()
@@ -132,6 +132,23 @@ def test_an_edge_of_no_length_is_nothing_to_drive():
         driver = Driver(ROBOT, chain(np.array([1.0, 1.0]), edges, ROBOT, 0.0))
     assert driver.done
     assert np.all(driver.wheels(np.array([1.0, 1.0, 0.0]), np.zeros(3)) == 0.0)
+
+
+def test_a_reference_restarted_just_past_a_rounded_corner_accelerates_as_the_whole_one():
+    """An order update restarts the reference where it is (Chain.timed from s0 inside a
+    step): the step leaving a rounded right angle has the acceleration the turn leaves it,
+    whether the profile starts at the chain's start or in that step (it had all of it, and
+    the reference ran away from a body still finishing the corner)."""
+    edges = [Edge("e0", 1, "n1", 2, np.array([[0.0, 0.0], [0.5, 0.0]]), None, None),
+             Edge("e1", 3, "n2", 4, np.array([[0.5, 0.0], [0.5, 0.5]]), None, None)]
+    route = chain(np.zeros(2), edges, ROBOT, 0.0)
+    whole = route.timed(0.0, 0.0)
+    corner = int(np.searchsorted(route.s, 0.5 - 1e-9))
+    assert 0 < route.vertex_cap[corner] < math.inf  # rounded, not stopped at
+    s0 = float(route.s[corner]) + 0.4 * STEP_M
+    v0 = float(np.interp(s0, whole.s, whole.speeds))
+    again = route.timed(s0, v0)
+    assert again.speeds[1] == pytest.approx(whole.speeds[corner + 1], rel=1e-6)
 
 
 def test_an_order_finishes_at_rest_at_the_goal_braking_onto_it():

@@ -142,7 +142,7 @@ class Chain:
         caps = np.r_[min(v0, speed_cap[0]), self.vertex_cap[i + 1:]]
         caps[1:-1] = np.minimum(caps[1:-1], np.minimum(speed_cap[:-1], speed_cap[1:]))
         caps[-1] = 0.0
-        bends = np.r_[math.inf, self.vertex_cap[i + 1:-1], math.inf]
+        bends = np.r_[self.vertex_cap[i:-1], math.inf]  # step i turns as its start point does
         bends = np.where(bends > 0, bends, math.inf)  # a corner is passed at rest: no turning
         left = self._left(i, len(steps), bends)
         v = caps.copy()
@@ -180,9 +180,10 @@ class Chain:
         if self.body is None:
             return lambda k, j, v, _sign: accel_cap[k] * max(0.0, 1.0 - (v / bends[j]) ** 2)
         tangent = self.body[i:i + count]
-        turn = np.diff(tangent, axis=0)
+        first = 0 if i > 0 else 1  # the first point turns from step i - 1 if there is one
+        turn = np.diff(self.body[i - 1 + first:i + count], axis=0)
         normal = np.zeros((count + 1, 2))
-        normal[1:-1] = turn / np.maximum(np.linalg.norm(turn, axis=1), 1e-12)[:, None]
+        normal[first:-1] = turn / np.maximum(np.linalg.norm(turn, axis=1), 1e-12)[:, None]
         bound = accel_cap * np.abs(tangent).sum(axis=1)  # r times the wheels' acceleration
         pairs = np.stack([tangent.sum(axis=1), tangent[:, 0] - tangent[:, 1]], axis=1)
         mixes = np.stack([normal.sum(axis=1), normal[:, 0] - normal[:, 1]], axis=1)
