@@ -28,21 +28,37 @@ from service.vehicle.drive import GOAL_M, PERIOD_S
 
 AHEAD = 3  # master control's default base_ahead
 LIMIT_S = 40.0  # simulated
-# Planned below the circle: ten nodes, corners 2-3 cm apart, margins of 2.0-2.7 cm.
+# Around a circle: ten nodes, the corners of its jogs 2-3 cm apart, margins of 2.0-2.7 cm;
+# the path goes below the circle for a goal at y 0, above it for one at y 0.02.
 AROUND = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 0.0},
           "obstacles": [{"type": "circle", "center": [2.0, 0.0], "radius": 0.3},
                         {"type": "rectangle", "min": [3.5, 1.5], "max": [4.5, 2.5]}],
           "controllers": ["decomposition"], "validate": False}
+GOALS = {"below": 0.0, "above": 0.02}
+LATENCIES = range(12)  # periods; on main, below: 0, 1, 3 and 11 failed; above: 0, 1, 3, 5, 11
+# Still failing (corridorError, 32 mm right of edge e7 where it allows 24): the update that
+# extends the base past n7 arrives as the body, still moving down at 0.14 m/s, finishes the
+# corner where the old base ended; the new reference accelerates along x at the MPC's
+# acceleration share from there and the MPC keeps the lateral speed while it follows.
+RESIDUAL = {("above", 10)}
 
 
 @pytest.fixture(scope="module")
 def planned():
-    request = PlanRequest.model_validate(AROUND)
-    robot = convert.build_robot(request)
-    world = convert.build_world(request, robot)
-    order = order_from_plan(pipeline.run(request), "decomposition", robot=robot, world=world,
-                            order_id="around", nodes_at_waypoints=True)
-    return order, robot
+    found = {}
+
+    def plan(name: str):
+        if name not in found:
+            request = PlanRequest.model_validate(
+                {**AROUND, "goal": {"x": 4.0, "y": GOALS[name]}})
+            robot = convert.build_robot(request)
+            world = convert.build_world(request, robot)
+            found[name] = order_from_plan(pipeline.run(request), "decomposition", robot=robot,
+                                          world=world, order_id="around",
+                                          nodes_at_waypoints=True), robot
+        return found[name]
+
+    return plan
 
 
 def dispatched(order: dict) -> Dispatch:
@@ -75,16 +91,23 @@ def drive(order: dict, robot, latency: int) -> Vehicle:
     return vehicle
 
 
-def test_the_planned_order_has_the_tight_corners_it_is_meant_to_check(planned):
-    order, _ = planned
+@pytest.mark.parametrize("name", GOALS)
+def test_the_planned_order_has_the_tight_corners_it_is_meant_to_check(planned, name):
+    order, _ = planned(name)
     nodes = order["nodes"]
     assert len(nodes) >= 8 > first_base(order, AHEAD)
     assert min(n["nodePosition"]["allowedDeviationXY"] for n in nodes) < 0.03
+    side = max(abs(n["nodePosition"]["y"]) for n in nodes)
+    assert side > 0.6 and np.sign(sum(n["nodePosition"]["y"] for n in nodes)) == (
+        1 if name == "above" else -1)
 
 
-@pytest.mark.parametrize("latency", range(12))  # on main 0, 1, 3 and 11 failed
-def test_a_decomposition_order_sent_in_updates_finishes_at_its_goal(planned, latency):
-    order, robot = planned
+@pytest.mark.parametrize(("name", "latency"), [
+    pytest.param(name, latency, marks=[pytest.mark.xfail(strict=True, reason="RESIDUAL")]
+                 if (name, latency) in RESIDUAL else [])
+    for name in GOALS for latency in LATENCIES])
+def test_a_decomposition_order_sent_in_updates_finishes_at_its_goal(planned, name, latency):
+    order, robot = planned(name)
     vehicle = drive(order, robot, latency)
     assert vehicle.errors == {"order": [], "actions": [], "drive": []}
     goal = order["nodes"][-1]["nodePosition"]
