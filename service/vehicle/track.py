@@ -50,6 +50,7 @@ STEP_M = 0.01  # the reference's resolution along the chain
 CUT_M = 0.005
 GRID_M = 0.005
 WINDOWS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)  # grid steps
+REACH_M = WINDOWS[-1] * GRID_M / 2  # how far a point's bend cap looks along the path each way
 SHARP_RAD = math.radians(100.0)
 SOURCE = "order"
 
@@ -112,7 +113,8 @@ def _reached(v: float, a: float, step: float) -> float:
 
 @dataclass(frozen=True)
 class Chain:
-    """The released edges from the node the vehicle last reached, cut into short steps."""
+    """The released edges from the node the vehicle last reached (after an update, from one
+    a little behind it), cut into short steps."""
 
     points: np.ndarray  # (K, 2)
     s: np.ndarray  # (K,) arc length from the chain's start
@@ -140,7 +142,7 @@ class Chain:
         caps = np.r_[min(v0, speed_cap[0]), self.vertex_cap[i + 1:]]
         caps[1:-1] = np.minimum(caps[1:-1], np.minimum(speed_cap[:-1], speed_cap[1:]))
         caps[-1] = 0.0
-        bends = np.r_[math.inf, self.vertex_cap[i + 1:-1], math.inf]
+        bends = np.r_[self.vertex_cap[i:-1], math.inf]  # step i turns as its start point does
         bends = np.where(bends > 0, bends, math.inf)  # a corner is passed at rest: no turning
         left = self._left(i, len(steps), bends)
         v = caps.copy()
@@ -178,9 +180,10 @@ class Chain:
         if self.body is None:
             return lambda k, j, v, _sign: accel_cap[k] * max(0.0, 1.0 - (v / bends[j]) ** 2)
         tangent = self.body[i:i + count]
-        turn = np.diff(tangent, axis=0)
+        first = 0 if i > 0 else 1  # the first point turns from step i - 1 if there is one
+        turn = np.diff(self.body[i - 1 + first:i + count], axis=0)
         normal = np.zeros((count + 1, 2))
-        normal[1:-1] = turn / np.maximum(np.linalg.norm(turn, axis=1), 1e-12)[:, None]
+        normal[first:-1] = turn / np.maximum(np.linalg.norm(turn, axis=1), 1e-12)[:, None]
         bound = accel_cap * np.abs(tangent).sum(axis=1)  # r times the wheels' acceleration
         pairs = np.stack([tangent.sum(axis=1), tangent[:, 0] - tangent[:, 1]], axis=1)
         mixes = np.stack([normal.sum(axis=1), normal[:, 0] - normal[:, 1]], axis=1)
@@ -232,7 +235,7 @@ class Track:
 
 
 def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) -> Chain:
-    """The chain of `edges` from `start` (the last reached node, where the body is at
+    """The chain of `edges` from `start` (a node the vehicle reached, where the body was at
     `heading`) for `robot`."""
     parts, owner, ends = [np.asarray(start, dtype=float)[None]], [], []
     turns, theta = [np.array([float(heading)])], float(heading)
