@@ -103,7 +103,8 @@ def test_the_planned_order_has_the_tight_corners_it_is_meant_to_check(planned, n
 
 
 @pytest.mark.parametrize(("name", "latency"), [
-    pytest.param(name, latency, marks=[pytest.mark.xfail(strict=True, reason="RESIDUAL")]
+    pytest.param(name, latency, marks=[pytest.mark.xfail(
+        strict=True, reason="leaves edge e7's corridor (RESIDUAL above)")]
                  if (name, latency) in RESIDUAL else [])
     for name in GOALS for latency in LATENCIES])
 def test_a_decomposition_order_sent_in_updates_finishes_at_its_goal(planned, name, latency):
