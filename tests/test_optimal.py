@@ -116,6 +116,16 @@ def test_free_heading_keeps_the_turned_body_clear_and_its_bound_is_one():
     assert stats.min_clearance_m <= least + ARC_ERROR  # a lower bound of the true clearance
 
 
+def test_a_held_heading_asked_to_end_at_another_heading_says_it_keeps_the_start_heading():
+    """goal.theta is for free-heading motion; held, it cannot be reached, and the answer says
+    so rather than leave final_heading "goal" to read as if it were."""
+    sched, stats = OptimalController(goal_heading=1.0).run(CORNER, ROBOT, 0.0, WORLD)
+    assert stats.heading == "held" and abs(stats.final_heading_rad) < 1e-9
+    assert "goal.theta" in stats.heading_reason and "free-heading" in stats.heading_reason
+    assert OptimalController(goal_heading=2 * math.pi).run(CORNER, ROBOT, 0.0, WORLD)[
+        1].heading_reason is None  # the start heading itself, a turn later
+
+
 def test_fallback_is_flagged_and_is_direct_when_the_solver_cannot_finish():
     sched, stats = OptimalController(max_iter=1).run(CORNER, ROBOT, 0.0, WORLD)
     direct = DirectController().schedule(CORNER, ROBOT, 0.0)

@@ -766,6 +766,10 @@ class OptimalController:
                 why = "; ".join(f"{a.guess}: {a.reason}" for a in frees)
                 if turns:
                     why += "; the held optimum keeps the start heading, not the goal heading"
+        if self.heading_mode != "free" and self.goal_heading is not None and not math.isclose(
+                math.remainder(self.goal_heading - heading, 2 * math.pi), 0.0, abs_tol=1e-9):
+            why = (f"goal.theta {self.goal_heading:.4g} rad is for free-heading motion: the "
+                   f"held heading keeps the start's, {heading:.4g} rad")
         motion, clearance, reason = used.motion, used.clearance, used.reason
         fallback = reason is not None
         if fallback or (used is held and motion.duration >= direct.duration):  # or direct's

@@ -68,7 +68,8 @@ class OptimalStats(Body):
                                                 default=None)
     heading_reason: str | None = described(
         "heading free but the held optimum returned: why (the turning solve failed, or was "
-        "not faster); null otherwise", default=None)
+        "not faster); heading held while goal.theta names another heading: that goal.theta "
+        "is for free-heading motion; null otherwise", default=None)
     warm_start: str | None = described(
         "what the returned motion was solved from: direct (held; direct-0.7 when no solver "
         "finished from direct and a slower direct was tried), held or legs (turning: the held "
