@@ -273,10 +273,7 @@ class Tracker:
         self.m = wheel_map(robot)
         self.period_s = settings.dt
         self.goal_tolerance, self.rest_speed = goal_tolerance, rest_speed
-        # Stopped by the clock it is given (the simulator's, which may hold a command for other
-        # than dt: 12 steps of 4 ms), the reference's time plus settle_steps periods to settle.
         self.settle_steps = settle_steps
-        self.stop_s = ref.duration + settle_steps * settings.dt
         self.guess = np.zeros(DIMS * settings.horizon)
         self.last_end = None  # (world vx, vy, wz) the last step ended on, as commanded
         self.times, self.iters = [], []
@@ -288,10 +285,11 @@ class Tracker:
         warm start. A fresh Tracker would count the first step's acceleration from the
         measured, servo-lagged velocity and re-command what the wheels were already given."""
         self.ref = ref
-        self.stop_s = ref.duration + self.settle_steps * self.settings.dt
 
     def done(self, t: float, pose: np.ndarray, body_velocity: np.ndarray) -> bool:
-        if t >= self.stop_s - 1e-9:
+        # Stopped by the clock it is given (the simulator's, which may hold a command for other
+        # than dt: 12 steps of 4 ms), the reference's time plus settle_steps periods to settle.
+        if t >= self.ref.duration + self.settle_steps * self.settings.dt - 1e-9:
             return True
         # The heading within the angle that moves the wheels' corners by the tolerance.
         turned = abs(math.remainder(float(pose[2]) - self.ref.goal_heading, 2 * math.pi))
