@@ -74,7 +74,7 @@ def footprint(outline: Footprint, body: Footprint) -> dict:
     ring = [] if shape.geom_type != "Polygon" else np.asarray(
         shape.exterior.coords[:-1]).round(6).tolist()
     return {"type": outline.kind, "source": outline.source, "reach_m": outline.reach,
-            "covers_body": outline is body or outline.covers(body), "outline": ring,
+            "covers_body": outline == body or outline.covers(body), "outline": ring,
             "parts": [{"core": [list(c) for c in p.core], "radius": p.radius}
                       for p in outline.parts]}
 
