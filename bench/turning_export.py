@@ -8,7 +8,7 @@ the body swept over its headings, more configuration-space pieces than the held 
 nodes, the edges that turn and the largest turn of an edge; then the order handed to a
 Vehicle (bench/vehicle.py `drive`, no broker, no pacing): its simulated time against the
 controller's schedule, the end's distance from the last node and its heading's from the goal
-heading, and the errors it reports.
+heading, the least corridor margin it left, and the errors it reports.
 
     python -m bench.turning_export
 """
@@ -39,7 +39,7 @@ def main() -> None:
     parser(__doc__).parse_args()
     print(f"{'goal theta':>10} {'controller':<10}{'export s':>9}{'nodes':>6}{'turning':>8}"
           f"{'max turn':>9}{'schedule s':>11}{'vehicle s':>10}{'ratio':>7}{'ref':>7}{'end mm':>8}"
-          f"{'theta deg':>10}"
+          f"{'theta deg':>10}{'margin mm':>10}"
           "  errors")
     for theta in GOAL_THETAS:
         body = BODY | {"goal": BODY["goal"] | {"theta": theta}}
@@ -53,7 +53,7 @@ def main() -> None:
             thetas = np.unwrap([n["nodePosition"]["theta"] for n in order["nodes"]])
             turning = sum(e["rotationAllowed"] for e in order["edges"])
             schedule = plan["controllers"][controller]["metrics"]["duration_s"]
-            driven, reference, state = drive(order, request)
+            driven, reference, state, margin = drive(order, request)
             goal = order["nodes"][-1]["nodePosition"]
             end = state["agvPosition"]
             off = math.hypot(end["x"] - goal["x"], end["y"] - goal["y"])
@@ -62,7 +62,7 @@ def main() -> None:
                   f"{turning:>8}{math.degrees(np.max(np.abs(np.diff(thetas)))):>9.2f}"
                   f"{schedule:>11.2f}"
                   f"{driven:>10.2f}{driven / schedule:>7.3f}{reference / schedule:>7.3f}"
-                  f"{1000 * off:>8.2f}{math.degrees(turn):>10.3f}  "
+                  f"{1000 * off:>8.2f}{math.degrees(turn):>10.3f}{1000 * margin:>10.1f}  "
                   f"{[e['errorType'] for e in state['errors']] or 'none'}")
 
 

@@ -7,9 +7,10 @@ connected), which is then stepped period by period (Vehicle.tick, no wall-clock 
 it stands at the end or stops with an error. Printed: the schedule's duration, the vehicle's
 simulated time, their ratio, the vehicle's reference alone (the speed profile of the whole
 released chain, service/vehicle/track.py) against the schedule, the end's distance from the
-last node and its heading's from the held one, the nodes its state still lists (0: finished)
-and the errors it reports (none: it kept every corridor and node margin); then, per seed, the
-range of the ratios.
+last node and its heading's from the held one, the least corridor margin it left (mm; the
+corridors' sides less its largest offset towards them), the nodes its state still lists
+(0: finished) and the errors it reports (none: it kept every corridor and node margin); then,
+per seed, the range of the ratios.
 
     python -m bench.vehicle [--seeds 3 1 2] [--world "case study"]
 """
@@ -39,9 +40,9 @@ LIMIT_S = 120.0  # simulated; a vehicle still going by then has a problem the ta
 NOWHERE = Broker("127.0.0.1", 1, False)  # never connected: tick() publishes nothing
 
 
-def drive(order: dict, request: PlanRequest) -> tuple[float, float, dict]:
+def drive(order: dict, request: PlanRequest) -> tuple[float, float, dict, float]:
     """(simulated seconds until it stood at the end or stopped, its first reference's
-    duration, its last state)."""
+    duration, its last state, the least corridor margin it left)."""
     start = order["nodes"][0]["nodePosition"]
     vehicle = Vehicle(Identity("bench", "0", "uagv", "map", "1"),
                       convert.build_robot(request), NOWHERE,
@@ -55,7 +56,8 @@ def drive(order: dict, request: PlanRequest) -> tuple[float, float, dict]:
             began, reference = periods, vehicle.driver.track.duration
         if began is not None and not vehicle.driving:
             break
-    return (periods - (began or periods)) * PERIOD_S, reference, vehicle.state()
+    return ((periods - (began or periods)) * PERIOD_S, reference, vehicle.state(),
+            vehicle.corridor_left_m)
 
 
 def main() -> None:
@@ -66,7 +68,7 @@ def main() -> None:
                          help="only these worlds (default all)")
     args = options.parse_args()
     print(f"{'seed':<5}{'world':<12}{'controller':<15}{'schedule s':>11}{'vehicle s':>11}"
-          f"{'ratio':>8}{'ref':>7}{'end mm':>8}{'yaw deg':>9}{'left':>6}  errors")
+          f"{'ratio':>8}{'ref':>7}{'end mm':>8}{'yaw deg':>9}{'margin mm':>10}{'left':>6}  errors")
     ratios = {}
     for seed in args.seeds:
         for name in args.world or WORLDS:
@@ -89,7 +91,7 @@ def drive_world(seed: int, name: str) -> list[float]:
                                 order_id="bench",
                                 nodes_at_waypoints=controller == "decomposition")
         schedule = plan["controllers"][controller]["metrics"]["duration_s"]
-        took, reference, state = drive(order, request)
+        took, reference, state, margin = drive(order, request)
         ratios.append(took / schedule)
         goal = order["nodes"][-1]["nodePosition"]
         at = state["agvPosition"]
@@ -98,7 +100,7 @@ def drive_world(seed: int, name: str) -> list[float]:
         errors = ", ".join(e["errorDescription"] for e in state["errors"]) or "-"
         print(f"{seed:<5}{name:<12}{controller:<15}{schedule:>11.2f}{took:>11.2f}"
               f"{took / schedule:>8.3f}{reference / schedule:>7.3f}{1000 * end:>8.1f}"
-              f"{yaw:>9.3f}{len(state['nodeStates']):>6}  {errors}")
+              f"{yaw:>9.3f}{1000 * margin:>10.1f}{len(state['nodeStates']):>6}  {errors}")
     return ratios
 
 

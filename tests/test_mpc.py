@@ -115,3 +115,30 @@ def test_an_unknown_reference_or_fraction_is_refused_naming_the_field():
     with pytest.raises(InvalidParameter) as error:
         MpcController(speed_fraction=1.2)
     assert error.value.field == "mpc.speed_fraction"
+
+
+@pytest.mark.parametrize(("bearing", "heading"), [(0.0, 0.0), (np.pi / 2, 0.0), (0.5, 0.5)])
+def test_a_lateral_weight_keeps_a_body_moving_sideways_nearer_its_path(bearing, heading):
+    """Out of a corner the body still moves sideways while the reference speeds up along the
+    next leg, along a body axis, at the MPC's acceleration share: with equal weights the MPC
+    spends the wheels on catching up along the path; a weight across it brings the body back
+    to the path first. (The leg along the body's x or y axis, the body turned or not.)"""
+    u = np.array([np.cos(bearing), np.sin(bearing)])
+    path = Polyline(np.array([(0.0, 0.0), 3 * u]))
+    widest = {}
+    for weight in (0.0, 60000.0):
+        controller = MpcController(MpcSettings(position_weight=20000.0, lateral_weight=weight))
+        tracker = controller.policy(ROBOT, controller.tracked(path, ROBOT, heading))
+        normal = np.array([-u[1], u[0]])
+        pose = np.r_[0.0, 0.0, heading]
+        twist = np.r_[-0.15 * normal, 0.0]  # leaving a corner sideways
+        dt, offsets = tracker.period_s, []
+        for step in range(30):
+            mid, end = tracker.step(step * dt, pose, twist)
+            rot = kinematics.rotation(pose[2])
+            pose = pose + np.concatenate([rot @ schedule.twist_displacement(mid, dt),
+                                          [dt * mid[2]]])
+            twist = np.concatenate([rot @ end[:2], [end[2]]])
+            offsets.append(abs(float(pose[:2] @ normal)))
+        widest[weight] = max(offsets)
+    assert widest[60000.0] < 0.8 * widest[0.0]

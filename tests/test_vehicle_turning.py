@@ -82,7 +82,7 @@ def test_a_turn_onto_the_goal_heading_is_finished_without_standing_to_correct_it
     robot = convert.build_robot(request)
     order = order_from_plan(pipeline.run(request), "optimal", robot=robot,
                             world=convert.build_world(request, robot), order_id="turn")
-    took, reference, state = drive(order, request)
+    took, reference, state, _ = drive(order, request)
     assert state["errors"] == [] and state["nodeStates"] == []
     goal = order["nodes"][-1]["nodePosition"]
     assert abs(wrapped(state["agvPosition"]["theta"] - goal["theta"])) <= math.radians(1.0)

@@ -36,11 +36,13 @@ AROUND = {"start": {"x": 0.0, "y": 0.0}, "goal": {"x": 4.0, "y": 0.0},
           "controllers": ["decomposition"], "validate": False}
 GOALS = {"below": 0.0, "above": 0.02}
 LATENCIES = range(12)  # periods; on main, below: 0, 1, 3 and 11 failed; above: 0, 1, 3, 5, 11
-# Still failing (corridorError, 32 mm right of edge e7 where it allows 24): the update that
-# extends the base past n7 arrives as the body, still moving down at 0.14 m/s, finishes the
-# corner where the old base ended; the new reference accelerates along x at the MPC's
-# acceleration share from there and the MPC keeps the lateral speed while it follows.
-RESIDUAL = {("above", 10)}
+# The last of them (above, 10: corridorError, 32 mm right of edge e7 where it allows 24): the
+# update that extends the base past n7 arrives as the body, still moving down at 0.14 m/s,
+# finishes the corner where the old base ended; the new reference accelerates along x at the
+# MPC's acceleration share from there, and the MPC, weighing a lag along the path as much as
+# an offset across it, spent every wheel on catching up (service/vehicle/drive.py SETTINGS).
+CORRIDOR_KEPT_M = 0.005  # of every corridor side (before: above, 10 left e7's; below, 10 came
+# 3.6 mm past its side, inside the slack the vehicle allows)
 
 
 @pytest.fixture(scope="module")
@@ -103,14 +105,12 @@ def test_the_planned_order_has_the_tight_corners_it_is_meant_to_check(planned, n
 
 
 @pytest.mark.parametrize(("name", "latency"), [
-    pytest.param(name, latency, marks=[pytest.mark.xfail(
-        strict=True, reason="leaves edge e7's corridor (RESIDUAL above)")]
-                 if (name, latency) in RESIDUAL else [])
-    for name in GOALS for latency in LATENCIES])
+    (name, latency) for name in GOALS for latency in LATENCIES])
 def test_a_decomposition_order_sent_in_updates_finishes_at_its_goal(planned, name, latency):
     order, robot = planned(name)
     vehicle = drive(order, robot, latency)
     assert vehicle.errors == {"order": [], "actions": [], "drive": []}
+    assert vehicle.corridor_left_m >= CORRIDOR_KEPT_M
     goal = order["nodes"][-1]["nodePosition"]
     assert np.hypot(vehicle.pose()[0] - goal["x"], vehicle.pose()[1] - goal["y"]) <= GOAL_M
     assert not vehicle.driving and not vehicle.current.nodes

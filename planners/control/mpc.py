@@ -11,13 +11,17 @@ theta_r(t)), so step i's body velocity is turned into the frame by that angle. P
 velocities are then linear in the accelerations over the horizon, so each step is a small
 dense QP
 
-    min  sum_k q |p_k - r_k|^2 + q_h psi_k^2 + q_v (|v_k - rv_k|^2 + k^2 wz_k^2) + r_a |a_k|^2
+    min  sum_k q |p_k - r_k|^2 + q_l (n_k . (p_k - r_k))^2 + q_h psi_k^2
+               + q_v (|v_k - rv_k|^2 + k^2 wz_k^2) + r_a |a_k|^2
     s.t. |M v_k| <= max_wheel_speed,   |M a_k| <= max_wheel_accel        (wheelwise)
 
-with k the wheels' lever arm (a yaw rate weighs as the wheel speed it takes).
+with k the wheels' lever arm (a yaw rate weighs as the wheel speed it takes) and n_k the normal
+to the reference's direction of travel (q_l, `lateral_weight`, is 0 but for the simulated
+vehicle, which must keep an order's corridors: service/vehicle/drive.py).
 Where the reference holds its heading the QP's matrices are constant: built once per robot and
-settings; where it turns, the position maps and the Hessian are rebuilt per step from the
-reference's turn over the horizon (bench/mpc.py compares the step times). The QP is solved by
+settings; where it turns, or a lateral weight follows its direction, the position maps or
+weights and the Hessian are rebuilt per step from the reference over the horizon (bench/mpc.py
+compares the step times of the turning case). The QP is solved by
 CasADi's conic interface (daqp by default, chosen by measurement in bench/mpc.py), warm-started
 from the shifted last solution. The reference is another controller's motion (`direct`, the
 default, or `optimal`'s, turning when its heading is free), slowed in time by
@@ -78,6 +82,7 @@ class MpcSettings:
     dt: float = 0.05
     position_weight: float = 200.0
     heading_weight: float = 1000.0  # per rad^2, against position_weight's per m^2
+    lateral_weight: float = 0.0  # per m^2 more across the reference's direction of travel
     velocity_weight: float = 2.0
     accel_weight: float = 0.01
     solver: str = "daqp"
@@ -324,14 +329,18 @@ class Tracker:
         body_rv = rv @ to_body.T
         target_v = np.column_stack([c * body_rv[:, 0] + s * body_rv[:, 1],
                                     -s * body_rv[:, 0] + c * body_rv[:, 1], rw])
-        if np.max(np.abs(turns)) <= 1e-12:
+        weights = self._position_weights(body_rv)
+        if np.max(np.abs(turns)) <= 1e-12 and weights is None:
             sp, tp, hessian = qp.Sp, qp.Tp, qp.H_dm
         else:
-            sp, tp = position_maps(turns, dt)
-            hessian = ca.DM(2.0 * (sp.T @ (qp.Qp[:, None] * sp) + qp.H_rest))
+            sp, tp = position_maps(turns, dt) if np.max(np.abs(turns)) > 1e-12 else (qp.Sp,
+                                                                                      qp.Tp)
+            spread = qp.Qp[:, None] * sp if weights is None else weights @ sp
+            hessian = ca.DM(2.0 * (sp.T @ spread + qp.H_rest))
         free_p = tp @ v - target.ravel()
         free_v = qp.Vv @ v - target_v.ravel()
-        g = 2.0 * (sp.T @ (qp.Qp * free_p) + qp.Sv.T @ (qp.Qv * free_v))
+        weighed = qp.Qp * free_p if weights is None else weights @ free_p
+        g = 2.0 * (sp.T @ weighed + qp.Sv.T @ (qp.Qv * free_v))
         alpha, w_max = self.robot.max_wheel_accel, self.robot.max_wheel_speed
         speed_now = np.tile(m @ v, n)
         lba = np.concatenate([-w_max - speed_now, np.full(4 * n, -alpha)])
@@ -362,6 +371,23 @@ class Tracker:
         turn = kinematics.rotation(float(pose[2]))
         self.last_end = np.concatenate([turn @ end[:2], [end[2]]])
         return v + 0.5 * dt * accel, end
+
+    def _position_weights(self, body_rv: np.ndarray) -> np.ndarray | None:
+        """The horizon's position weights with lateral_weight added across the reference's
+        direction of travel at each step (none where it is at rest), or None without one: a
+        lag along the path only delays the body, a lateral error takes it out of a corridor."""
+        extra = self.settings.lateral_weight
+        if extra <= 0.0:
+            return None
+        speed = np.linalg.norm(body_rv, axis=1)
+        normals = np.column_stack([-body_rv[:, 1], body_rv[:, 0]])
+        normals /= np.maximum(speed, 1e-12)[:, None]
+        weights = np.diag(self.qp.Qp)
+        for k, normal in enumerate(normals):
+            if speed[k] > 1e-9:
+                weights[DIMS * k:DIMS * k + 2, DIMS * k:DIMS * k + 2] += extra * np.outer(normal,
+                                                                                      normal)
+        return weights
 
     def __call__(self, t: float, pose: np.ndarray, velocity: np.ndarray) -> np.ndarray | None:
         """The FeedbackPolicy: wheel speeds for the next dt, from the measured state."""

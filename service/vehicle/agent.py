@@ -74,6 +74,7 @@ class Vehicle:
         self.reached_in_chain = 0
         self.swept_from: np.ndarray | None = None  # (x, y) at the last period's start
         self.paused = self.failed = False
+        self.corridor_left_m = math.inf  # the least corridor margin this order has left
         self.last_node = ("", 0)  # without an order, or as initPosition set it
         # The state's errors, by what raised them: the last order message's refusal, the last
         # instant actions' refusals, and the drive's failure (until the order is replaced).
@@ -218,6 +219,7 @@ class Vehicle:
         fresh = self.current is None or updated.order_id != self.current.order_id
         if fresh:
             self.actions, self.failed, self.last_node = [], False, ("", 0)
+            self.corridor_left_m = math.inf
             self.errors.update(actions=[], drive=[])
         previous, self.current = self.current, updated
         self._replan(None if fresh else previous)
@@ -303,6 +305,7 @@ class Vehicle:
         refs = {"orderId": current.order_id, "edgeId": edge.edge_id}
         if edge.corridor is not None:
             left, right = edge.corridor
+            self.corridor_left_m = min(self.corridor_left_m, left - offset, right + offset)
             if offset > left + CORRIDOR_SLACK_M or -offset > right + CORRIDOR_SLACK_M:
                 self._fail("corridorError", f"left the corridor of edge {edge.edge_id}: "
                            f"{offset:+.3f} m beside its trajectory", refs)

@@ -39,8 +39,13 @@ ARENA_M = 1000.0  # the floor around the start and the obstacles; the body has n
 # k theta weighed at a third of a position error), a turning `optimal` order overshot its
 # goal heading by 0.47 degrees, past the tolerance, and stood 0.20 s correcting it; at 10000
 # 0.06 s (bench/turning_export.py), the held orders' times unchanged (bench/vehicle.py, five
-# seeds). The planner's closed-loop validation keeps the defaults.
-SETTINGS = MpcSettings(position_weight=20000.0, heading_weight=10000.0)
+# seeds). Across the path a position error weighs 60000 per m^2 more: out of a sharp corner
+# the reference speeds up at the MPC's share of the wheels' acceleration, and a body still
+# moving sideways from the corner used every wheel on catching up along the path, drifting
+# out at 0.07 m/s (32 mm off a 24 mm corridor: tests/test_vehicle_updates.py); with it the
+# body keeps at least 11 mm of every corridor there (20000: 1.6 mm), bench/vehicle.py's
+# times the same or up to 1 % shorter. The planner's closed-loop validation keeps the defaults.
+SETTINGS = MpcSettings(position_weight=20000.0, heading_weight=10000.0, lateral_weight=60000.0)
 PERIOD_STEPS = max(1, round(SETTINGS.dt / TIMESTEP))
 PERIOD_S = PERIOD_STEPS * TIMESTEP
 GOAL_M = CLOSED_LOOP["goal_tolerance"]  # the closed loop's goal tolerance, at the corners too
