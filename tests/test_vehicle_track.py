@@ -214,3 +214,30 @@ def test_a_node_passed_at_speed_between_two_periods_is_reached_within_a_tight_ma
     assert top * PERIOD_S > 2 * 0.005  # the margin is narrower than a period's move
     assert state["errors"] == [] and state["nodeStates"] == []
     assert state["lastNodeId"] == "o-n2"
+
+
+def test_a_vehicle_put_down_by_init_position_after_a_drive_stays_where_it_was_put():
+    """initPosition after an order: the chassis stands still where it was put (a chassis
+    moved with its joints' velocities zeroed crept on by millimetres)."""
+    vehicle = Vehicle(Identity("acme", "v0", "uagv", "map", "1"), ROBOT,
+                      Broker("127.0.0.1", 1, False), np.zeros(3))  # never connected
+    vehicle.inbox.put(("order", json.dumps(HEADERS.stamp(
+        "order", straight("o1", [(0.0, 0.0), (0.6, 0.0)])))))
+    for _ in range(round(10.0 / PERIOD_S)):
+        vehicle.tick()
+        if vehicle.current is not None and not vehicle.driving and not vehicle.current.nodes:
+            break
+    assert not vehicle.current.nodes and not vehicle.errors["drive"]
+    placed = np.array([3.0, 2.0, 0.5])
+    vehicle.inbox.put(("instantActions", json.dumps(HEADERS.stamp("instantActions", {
+        "actions": [{"actionId": "put", "actionType": "initPosition", "blockingType": "HARD",
+                     "actionParameters": [
+                         {"key": "x", "value": 3.0}, {"key": "y", "value": 2.0},
+                         {"key": "theta", "value": 0.5}, {"key": "mapId", "value": "map"},
+                         {"key": "lastNodeId", "value": "here"}]}]}))))
+    vehicle.tick()
+    assert np.linalg.norm(vehicle.pose()[:2] - placed[:2]) < 1e-4
+    for _ in range(round(4.0 / PERIOD_S)):
+        vehicle.tick()
+    pose = vehicle.pose()
+    assert np.linalg.norm(pose[:2] - placed[:2]) < 1e-4 and abs(pose[2] - placed[2]) < 1e-4

@@ -389,7 +389,8 @@ class Vehicle:
             if values["mapId"] != self.identity.map_id:
                 raise Rejected("actionError", f"map {values['mapId']!r} is not this vehicle's "
                                f"{self.identity.map_id!r}", refs)
-            self.body.place(np.array([values["x"], values["y"], values["theta"]], dtype=float))
+            self.body = Body(self.robot, np.array([values["x"], values["y"], values["theta"]],
+                                                  dtype=float), self.body.obstacles)
             self.swept_from = None
             self.last_node = (str(values["lastNodeId"]), 0)
             if self.current is not None:

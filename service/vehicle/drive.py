@@ -56,6 +56,10 @@ class Body:
     """The simulated chassis, stepped one control period at a time."""
 
     def __init__(self, robot: Robot, pose: np.ndarray, obstacles: tuple = ()):
+        """A chassis put down at `pose` (x, y, theta) and settled at rest: initPosition puts
+        down a new one (a chassis moved, its joints' velocities zeroed, kept its springs and
+        rollers as they were and crept 3 mm in 4 s after a move)."""
+        self.obstacles = obstacles
         lo, hi = bounding_box([np.asarray(pose[:2])], obstacles, ARENA_M)
         world = World(lo, hi, obstacles)
         start = WheelSchedule(times=np.zeros(1), speeds=np.zeros((0, 4)), start=pose[:2],
@@ -72,16 +76,6 @@ class Body:
         run = self.run
         run.data.ctrl[run.actuators] = run.drive.command(np.asarray(wheels, float), self.robot)
         mujoco.mj_step(run.model, run.data, nstep=PERIOD_STEPS)
-
-    def place(self, pose: np.ndarray) -> None:
-        """initPosition: the chassis put down at `pose`, at rest."""
-        data = self.run.data
-        data.qvel[:] = 0.0
-        data.qpos[:2] = pose[:2]
-        half = float(pose[2]) / 2
-        data.qpos[3:7] = [math.cos(half), 0.0, 0.0, math.sin(half)]
-        mujoco.mj_forward(self.run.model, data)
-
 
 class Driver:
     """The MPC on one timed reference along a chain; `retarget` swaps in a new one."""
