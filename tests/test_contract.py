@@ -650,6 +650,12 @@ def test_readme_answers_are_identical(tmp_path):
     file was made again by readme_answers() with them; checked to differ from the old one only
     in those numbers. Session 36 added footprint.covers_body (true for the README example):
     made again by readme_answers(), the only difference that key, in its three answers.
+    Session 37 posed the held optimum on each interval's velocity change (issue 22 item 1: its
+    solves 7-9 ms at the median where they took 150-330): the example's optimum is now
+    fatrop's (70 iterations; IPOPT's 43 before), 3.0333602 s against 3.0333587 (5e-7 relative:
+    both at the solvers' tolerance), another motion of the same time (a minimum-time motion
+    round a corner is not unique); made again by readme_answers(), the differences only in
+    `optimal`'s answer and its order, path and trajectory exports, no key added or removed.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

@@ -13,7 +13,6 @@ from planners.control.direct import DirectController
 from planners.control.metrics import measure
 from planners.control.optimal import (
     EXACT_IPOPT,
-    RETRY_GUESS,
     OptimalController,
     _leg_rows,
     corridor,
@@ -184,14 +183,16 @@ def test_a_leg_that_crosses_between_two_obstacles_is_split_and_still_blended():
 
 
 def test_a_taut_path_keeps_its_optimum_though_ipopt_relaxes_its_bounds():
-    """Bench suite world 109 on its frozen polyline (taut: corners on the rows): IPOPT's
-    answer came back 1e-8 m inside the clearance and the optimum was refused for direct's.
-    Solved once more without bound relaxation it keeps the exact clearance and beats direct."""
+    """Bench suite world 3 on its frozen polyline (taut: corners on the rows), by IPOPT (auto's
+    fatrop keeps the clearance there itself): IPOPT's answer comes back 1e-8 m inside the
+    clearance, and the optimum was refused for direct's (world 109 did so before the
+    velocity-change form). Solved once more without bound relaxation it keeps the exact
+    clearance and beats direct."""
     frozen = json.loads((Path(__file__).parents[1] / "bench" / "frozen"
                          / "optimal_polylines.json").read_text())
-    world = random_world(np.random.default_rng(109), ROBOT.outline)
-    path = Polyline(np.array(frozen["suite:109"]["points"]))
-    sched, stats = OptimalController().run(path, ROBOT, 0.0, world)
+    world = random_world(np.random.default_rng(3), ROBOT.outline)
+    path = Polyline(np.array(frozen["suite:3"]["points"]))
+    sched, stats = OptimalController(solver="ipopt").run(path, ROBOT, 0.0, world)
     assert not stats.fallback, stats.reason
     assert stats.solver == EXACT_IPOPT
     assert stats.duration_s < stats.direct_duration_s
@@ -199,10 +200,12 @@ def test_a_taut_path_keeps_its_optimum_though_ipopt_relaxes_its_bounds():
     assert clearance >= world.clearance - 1e-9
 
 
-def test_a_held_solve_no_solver_finishes_from_direct_is_solved_from_a_slower_direct():
-    """bench/optimal.py's aisle world 8 on the path the planner gave it: IPOPT from direct's
-    motion at 0.8 of the limits stopped at its iteration cap (the optimum fell back to direct,
-    18 % slower); from 0.7 it converges."""
+@pytest.mark.parametrize("solver", ["auto", "ipopt"])
+def test_a_held_solve_that_stalled_on_collapsed_intervals_converges(solver):
+    """bench/optimal.py's aisle world 8 on the path the planner gave it: posed on each
+    interval's acceleration, IPOPT from direct's motion stopped at its iteration cap (the
+    optimum fell back to direct, 18 % slower) and fatrop failed; posed on the velocity change,
+    both converge."""
     world, _, _ = aisle_case(8, ROBOT)
     path = Polyline(np.array([
         [2.7392516732146177, 1.5142904971022595], [3.1878971398388725, 1.225],
@@ -210,10 +213,11 @@ def test_a_held_solve_no_solver_finishes_from_direct_is_solved_from_a_slower_dir
         [5.831966903504399, 3.9951172114924582], [5.856178214446555, 4.024784285522527],
         [7.247271750898637, 4.940837776129947], [7.275710035150748, 4.984455014384323],
         [7.677984264894453, 7.36946311366883]]))
-    sched, stats = OptimalController(solver="ipopt").run(path, ROBOT, 0.0, world)
+    sched, stats = OptimalController(solver=solver).run(path, ROBOT, 0.0, world)
     assert not stats.fallback, stats.reason
-    assert stats.warm_start == RETRY_GUESS
-    assert stats.duration_s < stats.direct_duration_s
+    assert stats.solver.startswith("fatrop" if solver == "auto" else "ipopt")
+    assert stats.iterations <= 100
+    assert stats.duration_s < 0.9 * stats.direct_duration_s
     assert measure(sched, ROBOT, path, world).min_clearance_m >= world.clearance - 1e-9
 
 

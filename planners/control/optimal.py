@@ -8,14 +8,19 @@ piece left out can be reached. A leg whose region has no width (it crosses from 
 another, touching both) is cut in thirds first. A fixed number of shooting intervals is assigned
 to each region; the node shared by two consecutive regions must lie in both, so corners are
 blended through their intersection instead of being stopped at. Every interval has its own free
-duration h_k (the time scaling) and a constant acceleration, so with the heading held
+duration h_k (the time scaling) and a constant acceleration a_k, posed as its velocity change
+dv_k = h_k a_k, so with the heading held
 
-    p+ = p + h v + h^2 a / 2,   v+ = v + h a,   |W v_k| <= w_max,   |W a_k| <= alpha
+    p+ = p + h (v + dv / 2),   v+ = v + dv,   |W v_k| <= w_max,   |W dv_k| <= alpha h_k
 
-with W the wheel map in the world frame. The interval's parabola stays in the hull of p_k,
-p_k + h v_k / 2 and p+, so those three points in the region keep the whole arc in it; the
-schedule cuts each interval into ramp pieces run at their midpoint speeds, whose straight moves
-join points of the arc: positions exact, motion inside the region, clearance exact.
+with W the wheel map in the world frame. (Posed on a_k, an interval the optimum collapses to
+H_MIN keeps an acceleration that moves nothing, free within its bounds: a degenerate KKT system,
+where IPOPT took 100-300 iterations and fatrop failed on most paths of 9 legs or more; on dv_k
+the same interval's velocity change is pinned near zero, and fatrop converges in about 20.)
+The interval's parabola stays in the hull of p_k, p_k + h v_k / 2 and p+, so those three points
+in the region keep the whole arc in it; the schedule cuts each interval into ramp pieces run
+at their midpoint speeds, whose straight moves join points of the arc: positions exact, motion
+inside the region, clearance exact.
 
 With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz); each interval's
 twist ramps through TURN_PIECES constant pieces, each at its midpoint twist, integrated exactly
@@ -36,9 +41,8 @@ faster. A free final heading (final_heading "free") is drawn toward the start's 
 The NLP is built once per shape (regions, intervals, rows, solver) in a bounded cache; the
 world, robot and limits are parameters. It is warm-started from the direct controller's motion
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
-solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; a
-held NLP of LONG_INTERVALS or more, where fatrop rarely converges, by IPOPT first; the turning
-NLP by IPOPT alone, TURNING_CHAIN). A held motion that misses the clearance by no more than
+solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
+turning NLP by IPOPT alone, TURNING_CHAIN). A held motion that misses the clearance by no more than
 IPOPT's bound relaxation is solved once more from itself with none (EXACT_IPOPT). It falls back
 to direct's motion, flagged with the reason, whenever the held solve fails, its result is
 slower, or the returned motion does not keep the clearance (checked exactly on its rollout;
@@ -112,16 +116,8 @@ SAME_TIME_S = 1e-4  # two motions this close in duration are equally fast (the t
 FINAL_HEADINGS = ("goal", "free")
 SOLVER_CHAINS = {"ipopt": ("ipopt",), "fatrop": ("fatrop",), "auto": ("fatrop", "ipopt")}
 FATROP_MAX_ITER = 150  # fatrop converged within ~60 iterations whenever it converged
-LONG_INTERVALS = 40  # held, an NLP of this many intervals is solved by IPOPT first, LONG_CHAIN:
-# on the 72 frozen bench polylines fatrop converged on 1 of the 15 that long (all 6 of 9 legs
-# or more failed, at 150 iterations) and on 21 of the 57 shorter ones, so auto's fatrop try
-# was time lost before the same IPOPT solve (docs/benchmarks.md, held-speed)
-LONG_CHAIN = ("ipopt", "fatrop")
 GUESS_SHARE = 0.8  # of the limits, for the warm start: strictly inside them, which measured
 # far fewer IPOPT iterations (and more solves that converge) than the guess at the limits
-RETRY_SHARE, RETRY_GUESS = 0.7, "direct-0.7"  # a held solve no solver finished is tried once
-# more from direct's motion at this share: bench/optimal.py's aisle worlds 5 and 8 stopped at
-# IPOPT's cap from 0.8 and converge from 0.7 (docs/benchmarks.md, session 35)
 IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 # IPOPT relaxes every bound by 1e-8 by default, so a held motion along a taut path (its corners
 # on rows no margin may raise, _shrunk) can come back up to ~1e-8 m inside the clearance: such a
@@ -370,8 +366,8 @@ def _sinc(x):
 def _step(free: bool, x, u):
     """The state after one interval (see the module docstring)."""
     if not free:
-        p, v, a, h = x[0:2], x[2:4], u[0:2], u[2]
-        return ca.vertcat(p + h * v + 0.5 * h * h * a, v + h * a)
+        p, v, dv, h = x[0:2], x[2:4], u[0:2], u[2]
+        return ca.vertcat(p + h * (v + 0.5 * dv), v + dv)
     p, theta, twist, accel, h = x[0:2], x[2], x[3:6], u[0:3], u[3]
     piece = h / TURN_PIECES
     for j in range(TURN_PIECES):  # the twist ramped: each piece at its own midpoint twist
@@ -464,7 +460,11 @@ def build(shape: Shape) -> Nlp:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
         if shape.free:
             add(_sagitta(x, u, reach), -ca.inf, SAGITTA_M)
-        add(ca.mtimes(accel_map, u[:nv]), -1.0, 1.0)
+        if shape.free:
+            add(ca.mtimes(accel_map, u[:nv]), -1.0, 1.0)
+        else:  # |W dv| <= alpha h
+            add(ca.mtimes(accel_map, u[:nv]) - u[nu - 1], -ca.inf, 0.0)
+            add(ca.mtimes(accel_map, u[:nv]) + u[nu - 1], 0.0, ca.inf)
         cost += u[nu - 1]
     if shape.final_free:
         add(ca.vertcat(xs[n][0:2] - goal[0:2], xs[n][3:] - goal[3:]), 0.0, 0.0)
@@ -544,7 +544,7 @@ def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int,
     """Direct's motion (at `share` of the limits) as the held NLP's variables, in stage
     order."""
     p, v, a, h = _direct_stages(path, robot, heading, counts, share)
-    return _stacked(np.column_stack([p, v]), np.column_stack([a, h]))
+    return _stacked(np.column_stack([p, v]), np.column_stack([a * h[:, None], h]))
 
 
 def _stacked(states: np.ndarray, controls: np.ndarray) -> np.ndarray:
@@ -558,7 +558,7 @@ def _held_stages(solution: np.ndarray):
     stages = solution[:-4].reshape(-1, 7)
     p = np.vstack([stages[:, 0:2], solution[-4:-2]])
     v = np.vstack([stages[:, 2:4], solution[-2:]])
-    return p, v, stages[:, 4:6], stages[:, 6]
+    return p, v, stages[:, 4:6] / stages[:, 6:7], stages[:, 6]
 
 
 def _turning_guesses(base, held_counts: tuple[int, ...], path: Polyline, heading: float,
@@ -727,11 +727,6 @@ class OptimalController:
         held = self._solve(False, lanes, robot, heading, world, heading, guess,
                            DirectController.name, direct.duration)
         attempts = [held]
-        if held.solution is None and held.reason is not None:  # no solver finished
-            held = self._solve(False, lanes, robot, heading, world, heading, _held_guess(
-                Polyline(lanes.points), robot, heading, counts, RETRY_SHARE), RETRY_GUESS,
-                direct.duration)
-            attempts.append(held)
         used, why = held, None
         final_free = self.heading_mode == "free" and self.final_heading == "free"
         if self.heading_mode == "free":
@@ -815,10 +810,8 @@ class OptimalController:
         lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
             heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
-        chain = SOLVER_CHAINS[self.solver]
-        if self.solver == DEFAULT_SOLVER:
-            chain = TURNING_CHAIN if free else LONG_CHAIN if sum(counts) >= LONG_INTERVALS else (
-                chain)
+        chain = TURNING_CHAIN if free and self.solver == DEFAULT_SOLVER else (
+            SOLVER_CHAINS[self.solver])
 
         def run(name: str, x0: np.ndarray) -> tuple[dict, np.ndarray]:
             nonlocal solve_ms, built

@@ -71,9 +71,8 @@ class OptimalStats(Body):
         "not faster); heading held while goal.theta names another heading: that goal.theta "
         "is for free-heading motion; null otherwise", default=None)
     warm_start: str | None = described(
-        "what the returned motion was solved from: direct (held; direct-0.7 when no solver "
-        "finished from direct and a slower direct was tried), held or legs (turning: the held "
-        "optimum with the heading held, or lined up with each leg)", default=None)
+        "what the returned motion was solved from: direct (held), held or legs (turning: the "
+        "held optimum with the heading held, or lined up with each leg)", default=None)
 
 
 class OptimalPlugin(ControllerPlugin):
