@@ -22,7 +22,9 @@ in the region keep the whole arc in it; the schedule cuts each interval into ram
 at their midpoint speeds, whose straight moves join points of the arc: positions exact, motion
 inside the region, clearance exact.
 
-With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz); each interval's
+With `heading="free"` the state adds the yaw and the body twist (vx, vy, wz), each interval's
+control its twist's change (bounded as dv is, |M dtwist| <= alpha h; scaled by
+TWIST_CHANGE_S); each interval's
 twist ramps through TURN_PIECES constant pieces, each at its midpoint twist, integrated exactly
 on SE(2) (the schedule is those pieces, so the wheels change speed gradually, as the held
 schedule's ramp pieces do). The held optimum is solved first; the
@@ -92,6 +94,10 @@ FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at f
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
 HELD_LEG_S = 12.5  # held: INTERVALS_PER_LEG intervals per this much of direct's leg time
+TWIST_CHANGE_S = 0.1  # turning, the control is the twist's change over this: IPOPT is not
+# scale invariant, and on the change itself (1 s) a single 45-degree leg converged to the held
+# motion (4.069 s, tests/test_optimal.py), at 0.25 s one suite path came out 4.9 % slower, at
+# 0.1 s every bench path within -1.4 to +0.05 % of the acceleration form (docs/benchmarks.md)
 TURN_PIECES = 8  # turning, each interval's twist ramps through this many constant pieces: one
 # constant twist an interval stepped the wheels by alpha h (0.14 s on average), past what the
 # motors' 6 N m follow, so the README world's 1 rad turn trailed its yaw by 0.024 rad in MuJoCo
@@ -368,24 +374,24 @@ def _step(free: bool, x, u):
     if not free:
         p, v, dv, h = x[0:2], x[2:4], u[0:2], u[2]
         return ca.vertcat(p + h * (v + 0.5 * dv), v + dv)
-    p, theta, twist, accel, h = x[0:2], x[2], x[3:6], u[0:3], u[3]
+    p, theta, twist, change, h = x[0:2], x[2], x[3:6], TWIST_CHANGE_S * u[0:3], u[3]
     piece = h / TURN_PIECES
     for j in range(TURN_PIECES):  # the twist ramped: each piece at its own midpoint twist
-        mid = twist + (j + 0.5) * piece * accel
+        mid = twist + ((j + 0.5) / TURN_PIECES) * change
         turn = piece * mid[2]
         angle = theta + 0.5 * turn
         c, s = ca.cos(angle), ca.sin(angle)
         p = p + ca.vertcat(c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]) * piece * _sinc(
             0.5 * turn)
         theta = theta + turn
-    return ca.vertcat(p, theta, twist + h * accel)
+    return ca.vertcat(p, theta, twist + change)
 
 
 def _sagitta(x, u, reach):
     """How far the arc of any point of the body in one interval (its midpoint twist held) can
     bulge past the chord of its ends: rho (1 - cos(phi / 2)) <= h^2 |w| (|v| + |w| reach) / 8
     for the arc of radius rho = speed / |w| and angle phi = h |w| (smoothed at zero)."""
-    mid, h = x[3:6] + 0.5 * u[3] * u[0:3], u[3]
+    mid, h = x[3:6] + 0.5 * TWIST_CHANGE_S * u[0:3], u[3]
     turn = ca.sqrt(mid[2] * mid[2] + SMOOTH ** 2)
     speed = ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2)
     return h * h * turn * (speed + turn * reach) / 8
@@ -460,11 +466,10 @@ def build(shape: Shape) -> Nlp:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
         if shape.free:
             add(_sagitta(x, u, reach), -ca.inf, SAGITTA_M)
-        if shape.free:
-            add(ca.mtimes(accel_map, u[:nv]), -1.0, 1.0)
-        else:  # |W dv| <= alpha h
-            add(ca.mtimes(accel_map, u[:nv]) - u[nu - 1], -ca.inf, 0.0)
-            add(ca.mtimes(accel_map, u[:nv]) + u[nu - 1], 0.0, ca.inf)
+        # |W dv| <= alpha h
+        c = TWIST_CHANGE_S if shape.free else 1.0
+        add(c * ca.mtimes(accel_map, u[:nv]) - u[nu - 1], -ca.inf, 0.0)
+        add(c * ca.mtimes(accel_map, u[:nv]) + u[nu - 1], 0.0, ca.inf)
         cost += u[nu - 1]
     if shape.final_free:
         add(ca.vertcat(xs[n][0:2] - goal[0:2], xs[n][3:] - goal[3:]), 0.0, 0.0)
@@ -598,7 +603,7 @@ def _turning_guesses(base, held_counts: tuple[int, ...], path: Polyline, heading
         twist[0] = twist[-1] = 0.0
         step = np.diff(times)
         guesses[name] = _stacked(np.column_stack([pos, theta, twist]),
-                                 np.column_stack([np.diff(twist, axis=0) / step[:, None], step]))
+                                 np.column_stack([np.diff(twist, axis=0) / TWIST_CHANGE_S, step]))
     return guesses
 
 
@@ -640,8 +645,8 @@ def _free_schedule(solution: np.ndarray, robot: Robot, heading: float,
     stages = solution[:-6].reshape(-1, 10)
     piece = np.repeat(stages[:, 9] / TURN_PIECES, TURN_PIECES)
     ramp = np.tile(np.arange(TURN_PIECES) + 0.5, len(stages))
-    twist = np.repeat(stages[:, 3:6], TURN_PIECES, axis=0) + (ramp * piece)[:, None] * np.repeat(
-        stages[:, 6:9], TURN_PIECES, axis=0)
+    twist = np.repeat(stages[:, 3:6], TURN_PIECES, axis=0) + (ramp / TURN_PIECES)[:, None] * (
+        TWIST_CHANGE_S * np.repeat(stages[:, 6:9], TURN_PIECES, axis=0))
     return WheelSchedule(times=np.concatenate([[0.0], np.cumsum(piece)]),
                          speeds=kinematics.inverse(robot, twist), start=start, heading=heading)
 
