@@ -241,3 +241,38 @@ def test_a_vehicle_put_down_by_init_position_after_a_drive_stays_where_it_was_pu
         vehicle.tick()
     pose = vehicle.pose()
     assert np.linalg.norm(pose[:2] - placed[:2]) < 1e-4 and abs(pose[2] - placed[2]) < 1e-4
+
+
+def test_turns_on_the_spot_in_an_order_are_driven_at_rest_to_each_node_heading():
+    """An order whose edges e1 and e3 have no length and turn (the exporter's turn on the spot,
+    as a free-heading optimum ends when it reaches the goal before its heading): the vehicle
+    stops at the node, turns there at rest and goes on, reaching every node at its theta
+    (it used to refuse such an order with orderError)."""
+    spots = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.5, 0.0, 0.6), (1.0, 0.3, 0.6), (1.0, 0.3, -0.4)]
+    order = straight("spin", [(x, y) for x, y, _ in spots])
+    for index, (node, (_, _, theta)) in enumerate(zip(order["nodes"], spots, strict=True)):
+        node["nodePosition"]["theta"] = theta
+        if index:
+            edge = order["edges"][index - 1]
+            edge.update(orientation=theta, rotationAllowed=theta != spots[index - 1][2])
+    vehicle = Vehicle(Identity("acme", "v0", "uagv", "map", "1"), ROBOT,
+                      Broker("127.0.0.1", 1, False), np.zeros(3))  # never connected
+    vehicle.inbox.put(("order", json.dumps(HEADERS.stamp("order", order))))
+    reached, moved = [], []
+    for _ in range(round(20.0 / PERIOD_S)):
+        before = vehicle.pose()
+        vehicle.tick()
+        assert not vehicle.errors["order"] and not vehicle.errors["drive"], vehicle.errors
+        left = len(vehicle.current.nodes)
+        if len(reached) < len(spots) - 1 - left:  # a node reached this period
+            reached.append(vehicle.pose())
+        moved.append((np.linalg.norm(vehicle.pose()[:2] - before[:2]), vehicle.pose()[2]))
+        if not vehicle.driving and not vehicle.current.nodes:
+            break
+    assert len(reached) == len(spots) - 1
+    for pose, (x, y, theta) in zip(reached, spots[1:], strict=True):
+        assert np.hypot(pose[0] - x, pose[1] - y) <= 0.05
+        assert abs(math.remainder(pose[2] - theta, 2 * math.pi)) <= math.radians(2.0)
+    end = vehicle.pose()
+    assert np.hypot(end[0] - 1.0, end[1] - 0.3) <= GOAL_M
+    assert abs(math.remainder(end[2] + 0.4, 2 * math.pi)) <= math.radians(1.0)

@@ -16,6 +16,19 @@ def rest_to_rest_time(length: float, v_max: float, a_max: float) -> float:
     return 2.0 * math.sqrt(length / a_max)
 
 
+def rest_to_rest_times(positions: np.ndarray, v_max: float, a_max: float) -> np.ndarray:
+    """When the fastest rest-to-rest profile over positions[-1] (from 0) passes each of the
+    non-decreasing `positions`."""
+    length = float(positions[-1])
+    v_peak = min(v_max, math.sqrt(length * a_max))
+    ramp = v_peak * v_peak / (2.0 * a_max)
+    total = rest_to_rest_time(length, v_max, a_max)
+    x = np.clip(np.asarray(positions, dtype=float), 0.0, length)
+    return np.where(x <= ramp, np.sqrt(2.0 * x / a_max), np.where(
+        x <= length - ramp, v_peak / a_max + (x - ramp) / max(v_peak, 1e-12),
+        total - np.sqrt(2.0 * np.maximum(length - x, 0.0) / a_max)))
+
+
 def rest_to_rest(length: float, v_max: float, a_max: float, ramp_step: float = RAMP_STEP_S):
     """(durations, speeds) of a trapezoidal (or triangular) profile covering `length` exactly.
 

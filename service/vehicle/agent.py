@@ -30,7 +30,7 @@ from service.formats.vda5050_schema import validator
 from service.vehicle import orders
 from service.vehicle.drive import PERIOD_S, Body, Driver, braking_distance
 from service.vehicle.orders import Current, Rejected
-from service.vehicle.track import REACH_M, STEP_M, chain, lateral
+from service.vehicle.track import REACH_M, SPIN_M, STEP_M, chain, lateral
 from sim.validate import TOLERANCES
 
 log = logging.getLogger("mecaplan.vehicle")
@@ -320,6 +320,9 @@ class Vehicle:
             last = self.reached_in_chain == len(route.edges) - 1
             off = _nearest(at, pose[:2] if last or swept_from is None else swept_from, pose[:2])
             here = route.s[driver.progress] + STEP_M >= node_s
+            if route.edges[self.reached_in_chain].length < SPIN_M and "theta" in position:
+                here &= abs(math.remainder(float(pose[2]) - position["theta"], 2 * math.pi)
+                            ) <= orders.deviation_theta(node)  # a turn on the spot, done
             arrived = driver.done and not driver.braking
             if off <= allowed and (arrived if last else here):
                 current = current.reached()

@@ -160,7 +160,10 @@ def _cut(chain: Chain, end: float) -> Chain:
     s = np.r_[chain.s[:k], min(end, chain.s[k])]
     return Chain(points, s, chain.edge_of[:k], chain.edges, chain.node_s, chain.speed_cap[:k],
                  chain.accel_cap[:k], np.r_[chain.vertex_cap[:k], 0.0],
-                 np.interp(s, chain.s, chain.headings))
+                 np.r_[chain.headings[:k], chain.headings[k - 1] + min(max(share, 0.0), 1.0) * (
+                     chain.headings[k] - chain.headings[k - 1])],
+                 spin_rate=None if chain.spin_rate is None else chain.spin_rate[:k],
+                 spin_accel=chain.spin_accel)
 
 
 def braking_distance(chain: Chain, s: float, v: float) -> float:

@@ -27,7 +27,6 @@ from service.vehicle.track import Edge, Unusable, curve_points
 DEFAULT_DEVIATION_XY_M = 0.05  # what allowedDeviationXY 0 ("the vehicle's default") means
 DEFAULT_DEVIATION_THETA_RAD = math.radians(2.0)
 END_SLACK_M = 1e-3  # a trajectory may end this far off its node even where the margin is 0
-MIN_TURNING_EDGE_M = 1e-6  # an edge that turns on a shorter track turns on the spot
 
 
 class Rejected(Exception):
@@ -136,7 +135,7 @@ def receive(current: Current | None, order: object, pose: np.ndarray,
                        f"the vehicle, beyond its allowedDeviationXY {deviation_xy(first)} m",
                        {**refs, "nodeId": first["nodeId"]})
     turn = abs(math.remainder(heading - float(pose[2]), 2 * math.pi))
-    if turn > _deviation_theta(first):
+    if turn > deviation_theta(first):
         raise Rejected("orderError", f"the first node's theta is {heading:.4f} rad, the vehicle "
                        f"is at {float(pose[2]):.4f} rad and does not turn on a node",
                        {**refs, "nodeId": first["nodeId"]})
@@ -146,7 +145,7 @@ def receive(current: Current | None, order: object, pose: np.ndarray,
                    heading, released_edges=released)
 
 
-def _deviation_theta(node: dict) -> float:
+def deviation_theta(node: dict) -> float:
     return node["nodePosition"].get("allowedDeviationTheta") or DEFAULT_DEVIATION_THETA_RAD
 
 
@@ -192,10 +191,10 @@ def _usable(nodes: list, edges: list, map_id: str, heading: float,
                    "takes GLOBAL orientations only", "edgeId", eid)
         theta = end["nodePosition"].get("theta")
         after = edge.get("orientation", heading if theta is None else theta)
-        if theta is not None and _apart(after, theta) > _deviation_theta(end):
+        if theta is not None and _apart(after, theta) > deviation_theta(end):
             refuse(f"orientation {after} differs from its end node's theta {theta}", "edgeId",
                    eid)
-        if edge.get("rotationAllowed") is False and _apart(after, heading) > _deviation_theta(
+        if edge.get("rotationAllowed") is False and _apart(after, heading) > deviation_theta(
                 end):
             refuse(f"edge {eid} turns from {heading} to {after} rad with rotationAllowed false "
                    "(this vehicle does not turn on a node)", "edgeId", eid)
@@ -210,10 +209,6 @@ def _usable(nodes: list, edges: list, map_id: str, heading: float,
             refuse(f"maxSpeed {edge['maxSpeed']} must be positive", "edgeId", eid)
         if edge["released"]:
             released.append(_edge(edge, start, end, after, refuse))
-            if (_apart(after, heading) > _deviation_theta(end)
-                    and released[-1].length < MIN_TURNING_EDGE_M):
-                refuse(f"edge {eid} turns on the spot; this vehicle turns only while it drives",
-                       "edgeId", eid)
         heading = heading + math.remainder(after - heading, 2 * math.pi)
     return tuple(released)
 

@@ -6,7 +6,11 @@ points per knot span; a degree-1 curve is its control polygon. An edge without a
 is the straight line between its nodes. The chain is cut into steps of at most STEP_M.
 
 Heading: along each edge the body turns from the heading it starts with to the edge's end
-theta (the short way), in proportion to arc length; an edge without one holds its heading.
+theta (the short way), in proportion to arc length; an edge without one holds its heading. An
+edge shorter than SPIN_M that turns (the exporter's turn on the spot, as `optimal` with a free
+heading ends when it reaches the goal before its heading) is a turn on the spot: the body stops
+there and turns at rest, in steps of SPIN_STEP_RAD on the fastest rest-to-rest profile at the
+MPC's share of the wheel limits (a wheel turns k / r times the body's yaw rate).
 Time parameterisation: a body velocity v along a world direction d, turning by dtheta/ds per
 metre, needs wheel speeds of |v| (|d_x| + |d_y| + k |dtheta/ds|) / r with d in the body frame
 (kinematics.inverse: the four wheels take every sign pattern of vy and k wz): each step's
@@ -41,6 +45,7 @@ from scipy.interpolate import BSpline
 
 from planners.control.mpc import DEFAULT_SPEED_FRACTION, Reference
 from planners.robot.body import Robot
+from planners.robot.motion_profile import rest_to_rest_times
 
 SAMPLES_PER_SPAN = 32
 STEP_M = 0.01  # the reference's resolution along the chain
@@ -52,6 +57,8 @@ GRID_M = 0.005
 WINDOWS = (2, 4, 6, 8, 12, 16, 24, 32, 48, 64)  # grid steps
 REACH_M = WINDOWS[-1] * GRID_M / 2  # how far a point's bend cap looks along the path each way
 SHARP_RAD = math.radians(100.0)
+SPIN_M = 1e-6  # an edge shorter than this that turns is a turn on the spot
+SPIN_STEP_RAD = math.radians(1.0)  # a turn on the spot is cut into steps of at most this
 SOURCE = "order"
 
 
@@ -126,6 +133,8 @@ class Chain:
     vertex_cap: np.ndarray  # (K,) per point: corners and bends
     headings: np.ndarray  # (K,) per point, unwrapped from the start heading
     body: np.ndarray | None = None  # (K - 1, 2) each step's direction in the body frame
+    spin_rate: np.ndarray | None = None  # (K - 1,) rad/s cap of a turn on the spot; 0: moves
+    spin_accel: float = 0.0  # rad/s^2 of a turn on the spot
 
     @property
     def length(self) -> float:
@@ -134,9 +143,11 @@ class Chain:
     def timed(self, s0: float, v0: float) -> Track:
         """The fastest profile from arc length `s0` at speed `v0` to rest at the chain's end."""
         i = int(np.clip(np.searchsorted(self.s, s0, side="right") - 1, 0, len(self.s) - 2))
-        share = (s0 - self.s[i]) / max(self.s[i + 1] - self.s[i], 1e-12)
-        first = self.points[i] + np.clip(share, 0.0, 1.0) * (self.points[i + 1] - self.points[i])
+        share = np.clip((s0 - self.s[i]) / max(self.s[i + 1] - self.s[i], 1e-12), 0.0, 1.0)
+        first = self.points[i] + share * (self.points[i + 1] - self.points[i])
         points = np.vstack([first, self.points[i + 1:]])
+        headings = np.r_[self.headings[i] + share * (self.headings[i + 1] - self.headings[i]),
+                         self.headings[i + 1:]]
         steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
         speed_cap, accel_cap = self.speed_cap[i:], self.accel_cap[i:]
         caps = np.r_[min(v0, speed_cap[0]), self.vertex_cap[i + 1:]]
@@ -153,13 +164,32 @@ class Chain:
         mean = (v[:-1] + v[1:]) / 2
         durations = np.where(mean > 0, steps / np.maximum(mean, 1e-12),
                              2 * np.sqrt(steps / accel_cap))
-        keep = steps > 1e-12
+        spins = self._spins(i, steps, headings)
+        durations = np.where(np.isnan(spins), durations, spins)
+        keep = (steps > 1e-12) | ~np.isnan(spins)
         s = s0 + np.r_[0.0, np.cumsum(steps)]
-        headings = np.interp(s, self.s, self.headings)
         return Track(points, np.r_[0.0, np.cumsum(durations[keep])], points[:-1][keep],
                      (np.diff(points, axis=0) / np.maximum(durations, 1e-12)[:, None])[keep],
                      s, v, headings[:-1][keep],
-                     (np.diff(headings) / np.maximum(durations, 1e-12))[keep])
+                     (np.diff(headings) / np.maximum(durations, 1e-12))[keep],
+                     np.flatnonzero(keep))
+
+    def _spins(self, i: int, steps: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """Per step from chain step `i`: its duration where it is part of a turn on the spot
+        (the fastest rest-to-rest turn over the run of such steps, at its rate cap and
+        spin_accel), NaN elsewhere."""
+        out = np.full(len(steps), np.nan)
+        if self.spin_rate is None:
+            return out
+        rate = self.spin_rate[i:i + len(steps)]
+        spinning = (rate > 0) & (steps <= 1e-12)
+        edges = np.flatnonzero(np.diff(np.r_[0, spinning.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            turned = np.r_[0.0, np.cumsum(np.abs(np.diff(headings[a:b + 1])))]
+            if turned[-1] > 1e-12:
+                out[a:b] = np.diff(rest_to_rest_times(turned, float(np.min(rate[a:b])),
+                                                      self.spin_accel))
+        return out
 
 
     def _left(self, i: int, count: int, bends: np.ndarray):
@@ -213,6 +243,7 @@ class Track:
     speeds: np.ndarray  # (K,) speed at each point
     headings: np.ndarray  # (M,) at each step's start
     rates: np.ndarray  # (M,) yaw rate of each step
+    at_point: np.ndarray  # (M,) the point each step starts at (steps that do nothing left out)
 
     @property
     def duration(self) -> float:
@@ -227,8 +258,7 @@ class Track:
         if len(self.starts) == 0 or t >= self.duration:
             return float(self.s[-1]), 0.0
         k = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.starts) - 1))
-        moving = np.flatnonzero(np.linalg.norm(np.diff(self.points, axis=0), axis=1) > 1e-12)
-        j = moving[k]
+        j = self.at_point[k]
         share = (t - self.times[k]) / (self.times[k + 1] - self.times[k])
         return (float(self.s[j] + share * (self.s[j + 1] - self.s[j])),
                 float(self.speeds[j] + share * (self.speeds[j + 1] - self.speeds[j])))
@@ -237,7 +267,7 @@ class Track:
 def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) -> Chain:
     """The chain of `edges` from `start` (a node the vehicle reached, where the body was at
     `heading`) for `robot`."""
-    parts, owner, ends = [np.asarray(start, dtype=float)[None]], [], []
+    parts, owner, ends, spinning = [np.asarray(start, dtype=float)[None]], [], [], []
     turns, theta = [np.array([float(heading)])], float(heading)
     for index, edge in enumerate(edges):
         pts = edge.points
@@ -245,13 +275,21 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         run = np.cumsum(lengths) / max(float(np.sum(lengths)), 1e-12)
         end = theta if edge.theta is None else theta + math.remainder(edge.theta - theta,
                                                                       2 * math.pi)
-        for a, b, length, before, after in zip(pts[:-1], pts[1:], lengths, np.r_[0.0, run[:-1]],
-                                               run, strict=True):
-            count = max(1, math.ceil(length / STEP_M))
-            share = np.arange(1, count + 1) / count
-            parts.append(a + np.outer(share, b - a))
-            turns.append(theta + (end - theta) * (before + share * (after - before)))
+        if edge.length < SPIN_M and abs(end - theta) > 1e-12:  # a turn on the spot
+            count = max(1, math.ceil(abs(end - theta) / SPIN_STEP_RAD))
+            parts.append(np.repeat(parts[-1][-1:], count, axis=0))
+            turns.append(theta + (end - theta) * np.arange(1, count + 1) / count)
             owner += [index] * count
+            spinning += [True] * count
+        else:
+            for a, b, length, before, after in zip(pts[:-1], pts[1:], lengths,
+                                                   np.r_[0.0, run[:-1]], run, strict=True):
+                count = max(1, math.ceil(length / STEP_M))
+                share = np.arange(1, count + 1) / count
+                parts.append(a + np.outer(share, b - a))
+                turns.append(theta + (end - theta) * (before + share * (after - before)))
+                owner += [index] * count
+                spinning += [False] * count
         ends.append(sum(len(p) for p in parts) - 1)
         theta = end
     points, headings = np.vstack(parts), np.concatenate(turns)
@@ -285,8 +323,13 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         cut = np.minimum(CUT_M, corridors[owner])  # per step
         vertex_cap[1:-1] = _bends(points, s, turn, np.minimum(accel_cap[:-1], accel_cap[1:]),
                                   np.minimum(cut[:-1], cut[1:]))
+    lever = robot.k / robot.wheel_radius  # wheel rad/s per rad/s of a turn on the spot
+    spin_rate = np.where(spinning, DEFAULT_SPEED_FRACTION * robot.max_wheel_speed / lever, 0.0)
+    if len(owner):
+        spin_rate = np.where(spinning, np.minimum(spin_rate, turning[owner]), 0.0)
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
-                 accel_cap, vertex_cap, headings, body)
+                 accel_cap, vertex_cap, headings, body, spin_rate,
+                 DEFAULT_SPEED_FRACTION ** 2 * robot.max_wheel_accel / lever)
 
 
 def _bends(points: np.ndarray, s: np.ndarray, turn: np.ndarray, accel: np.ndarray,
