@@ -4,11 +4,12 @@ as a graph built afresh on the union, and a goal the map walls in is refused as 
 without a sampling planner."""
 
 import json
+import time
 
 import numpy as np
 import pytest
 
-from planners.errors import PlanningError
+from planners.errors import MecaplanError, PlanningError
 from planners.geometry.world import PolygonObstacle, Rectangle, World
 from planners.paths import tangent_graph
 from planners.paths.global_path import plan
@@ -187,3 +188,25 @@ def test_the_estimate_counts_the_map_graph_build_on_the_first_plan_only(monkeypa
         replace(work, map_graph=0))
     monkeypatch.setattr(pipeline, "MAP_GRAPH_MAX_CORES", len(world.cores) - 1)
     assert pipeline.map_graph(stored, robot, request) is None
+
+
+def test_a_graph_build_past_planner_time_limit_ends_in_timeout_and_caches_nothing():
+    # 2500 scattered specks and a disc: the exact graph's pairs of exposed circles took over
+    # 10 s to build (a 50 m map with 3000 took minutes and ran into the pool's deadline every
+    # time); the build is planning, so planner.time_limit stops it with TIMEOUT
+    rng = np.random.default_rng(3)
+    specks = rng.uniform(0.5, 25.5, (2500, 2))
+    specks = specks[(np.hypot(*(specks - (0.5, 0.5)).T) > 0.6)
+                    & (np.hypot(*(specks - (10.0, 5.0)).T) > 0.6)]
+    stored = _map("specks", [(x, y, x + 0.05, y + 0.05) for x, y in specks.tolist()]
+                  + [(5.0, 0.0, 5.3, 10.0)])
+    request = PlanRequest.model_validate(
+        _request((10.0, 5.0)).model_dump(exclude_unset=True, by_alias=True)
+        | {"clearance": 0.0, "planner": {"time_limit": 0.5}})
+    began = time.perf_counter()
+    with pytest.raises(MecaplanError) as info:
+        pipeline.run(request, map_data=stored)
+    assert info.value.code == "TIMEOUT" and info.value.field == "planner.time_limit"
+    assert time.perf_counter() - began < 10 * 0.5
+    world = pipeline.graph_world(stored, convert.build_robot(request), request)
+    assert not tangent_graph.prepared(world)

@@ -629,30 +629,36 @@ def _arcs_clear(world: World, centre, radius: float, angle: np.ndarray,
     return ok
 
 
-def static_graph(world: World) -> Static:
+def static_graph(world: World, check=None) -> Static:
     """The world's Static graph, from its memo (per clearance and bounds): a World with
     obstacles added to a base of the same bounds (a stored map's, cached per worker) extends
-    its base's graph (_extended), any other is built afresh."""
+    its base's graph (_extended), any other is built afresh. `check` (a request's deadline,
+    raising past it) is called before each chunk of circle pairs: the build grows with the
+    pairs of exposed circles, minutes for a few thousand scattered obstacles, and a build it
+    stops leaves nothing in the memo."""
     key = ("tangent graph", world.clearance, tuple(world.bounds_min), tuple(world.bounds_max))
     if key not in world.memo:
         base = _extends(world)
         if base is not None:
-            world.memo[key] = _extended(world, static_graph(base))
+            world.memo[key] = _extended(world, static_graph(base, check))
         else:
             circles = _exposed(world, _vertex_circles(world.cores,
                                                       world.radii + world.clearance))
             n = len(circles.radius)
             point, levels = np.zeros(n, dtype=bool), STATIC_LEVELS if n >= STATIC_RASTER else 0
-            world.memo[key] = Static(world, circles, _joined([
-                _pair_tangents(world, circles, i, j, point, levels)
-                for i, j in _all_pairs(len(circles.radius))]))
+            found = []
+            for i, j in _all_pairs(n):
+                if check is not None:
+                    check()
+                found.append(_pair_tangents(world, circles, i, j, point, levels))
+            world.memo[key] = Static(world, circles, _joined(found))
     return world.memo[key]
 
 
-def prepare(world: World) -> None:
-    """Build what a stored map's requests share, once: its Static graph, its raster and its
-    free parts."""
-    static_graph(world)
+def prepare(world: World, check=None) -> None:
+    """Build what a stored map's requests share, once: its Static graph (`check` as
+    static_graph's), its raster and its free parts."""
+    static_graph(world, check)
     _raster(world)
     _free_parts(world)
 
@@ -1023,7 +1029,7 @@ def geodesic(world: World, start, goal, searches: int, check=None) -> Geodesic |
     base = _extends(world)
     if apart(world if base is None else base, start, goal):
         return None
-    static = static_graph(world)
+    static = static_graph(world, check)
     graph = Graph(static, start, goal, math.inf if static.added_from == len(
         static.circles.radius) else FIRST_LIMIT * float(np.hypot(*(goal - start))))
     refine: dict[tuple[int, int], int] = {}

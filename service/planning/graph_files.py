@@ -76,9 +76,9 @@ def stored(world: World) -> bool:
     return path is not None and path.exists()
 
 
-def prepare(world: World) -> None:
-    """tangent_graph.prepare(world), read from its file when there is one, else built and
-    written to it."""
+def prepare(world: World, check=None) -> None:
+    """tangent_graph.prepare(world, check), read from its file when there is one, else built
+    and written to it (`check`, a request's deadline, may stop the build: nothing written)."""
     if tangent_graph.prepared(world):
         return
     path = _path(world)
@@ -91,7 +91,7 @@ def prepare(world: World) -> None:
         except Exception:  # noqa: BLE001 (a truncated or foreign file: built again below)
             with contextlib.suppress(OSError):
                 path.unlink()
-    tangent_graph.prepare(world)
+    tangent_graph.prepare(world, check)
     if path is not None:
         _write(path, tangent_graph.kept(world))
 

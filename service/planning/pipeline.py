@@ -25,7 +25,7 @@ from planners.errors import MecaplanError
 from planners.geometry import rings
 from planners.geometry.world import World
 from planners.paths import grid_route
-from planners.paths.global_path import GRID_ABOVE_PIECES
+from planners.paths.global_path import GRID_ABOVE_PIECES, Deadline
 from planners.paths.margin import plan_keeping_margin
 from planners.paths.roadmap import obstacle_boxes
 from planners.paths.tangent_graph import prepared
@@ -203,8 +203,9 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
     work = planning_work(request, robot, world, map_data)
     defaults = default_work(work)
     budget.check(work, work_budget_s, "before planning", defaults)
-    if work.map_graph is not None:
-        graph_files.prepare(graph_world(map_data, robot, request))
+    if work.map_graph is not None:  # the build is planning too: planner.time_limit stops it
+        graph_files.prepare(graph_world(map_data, robot, request),
+                            Deadline(request.planner.time_limit).check)
     start = (request.start.x, request.start.y)
     goal = Goal(request.goal.x, request.goal.y, request.goal.theta)
     # The path and the staircase keep the execution margin too, except on the stretches that
