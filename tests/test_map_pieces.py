@@ -106,9 +106,25 @@ def test_the_cover_holds_exactly_the_occupied_cells(name):
 def test_a_turned_map_keeps_its_cells(name):
     mask = MASKS[name]()
     grid = grid_of(mask, origin=(2.0, -3.0, 0.7))
-    obstacles = ros_map.obstacles_from_grid(grid)
+    obstacles, beyond = ros_map.obstacles_from_grid(grid), ros_map.beyond_grid(grid)
     assert all(isinstance(o, PolygonObstacle) for o in obstacles)
-    assert np.array_equal(rasterised(obstacles, grid), mask)
+    assert obstacles[len(obstacles) - len(beyond):] == beyond
+    assert np.array_equal(rasterised(obstacles[:len(obstacles) - len(beyond)], grid), mask)
+
+
+@pytest.mark.parametrize("yaw", [0.5, -2.0, math.pi / 2])
+def test_the_box_round_a_turned_map_is_its_grid_and_obstacles_beyond_it(yaw):
+    """A turned grid's default bounds are the box round it; outside the grid is unknown, so
+    the rest of the box is obstacles (a plan across a wall spanning the grid went round its
+    end, 0.25 m outside the grid: outsider probe). Unknown taken as free, it stays open."""
+    grid = grid_of(np.zeros((4, 9), bool), origin=(2.0, -3.0, yaw))
+    beyond = [shapely.Polygon(o.points) for o in ros_map.beyond_grid(grid)]
+    inside = shapely.Polygon(grid.corners)
+    (lo, hi) = grid.bounds
+    box = shapely.box(*lo, *hi)
+    assert shapely.union_all([inside, *beyond]).symmetric_difference(box).area < 1e-9
+    assert all(piece.intersection(inside).area < 1e-12 for piece in beyond)
+    assert ros_map.obstacles_from_grid(grid, unknown_is_occupied=False) == ()
 
 
 def test_the_cover_is_fewer_pieces_where_edges_are_ragged():

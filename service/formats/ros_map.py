@@ -12,7 +12,8 @@ MuJoCo's meshes need; the grid's own outline (polygons with holes along the grid
 split by the World into constrained Delaunay triangles, more pieces than the rectangles, that
 plan slower (bench/warehouse.py --compare-pieces, docs/benchmarks.md). The origin is the map
 frame pose of the lower-left corner of the lower-left pixel; a non-zero yaw turns the grid about
-it (the rectangles become turned PolygonObstacles). Ragged diagonal edges cost about one
+it (the rectangles become turned PolygonObstacles, and the four triangles of the box around
+the grid outside it, unknown space, obstacles too). Ragged diagonal edges cost about one
 rectangle per two steps; MAX_OBSTACLES bounds that, refused before the cover is searched when
 a cheap lower bound on its count (`least_pieces`) is already over.
 """
@@ -459,7 +460,23 @@ def obstacles_from_grid(grid: OccupancyMap, unknown_is_occupied: bool = True
         return tuple(Rectangle((float(x + c[0, 0]), float(y + c[0, 1])),
                                (float(x + c[2, 0]), float(y + c[2, 1]))) for c in corners)
     turned = grid.to_map(corners.reshape(-1, 2)).reshape(-1, 4, 2)
-    return tuple(PolygonObstacle(tuple(map(tuple, c.tolist()))) for c in turned)
+    return tuple(PolygonObstacle(tuple(map(tuple, c.tolist()))) for c in turned) + (
+        beyond_grid(grid) if unknown_is_occupied else ())
+
+
+def beyond_grid(grid: OccupancyMap) -> tuple[Obstacle, ...]:
+    """A turned grid's default bounds are the box around it: the four triangles of that box
+    outside the grid are unknown, so they are obstacles too (else a plan went round a wall
+    across the grid through them)."""
+    corners = grid.corners
+    out = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0), strict=True):
+        for apex in ((b[0], a[1]), (a[0], b[1])):  # the box corner outside the edge a -> b
+            cross = (b[0] - a[0]) * (apex[1] - a[1]) - (b[1] - a[1]) * (apex[0] - a[0])
+            if cross < -1e-12:  # right of a counter-clockwise edge: outside the grid
+                out.append(PolygonObstacle((tuple(a.tolist()), tuple(apex),
+                                            tuple(b.tolist()))))
+    return tuple(out)
 
 
 def obstacles_from_map_server(yaml_text: str, image_bytes: bytes, *,
