@@ -15,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
-from planners.errors import PlanningError
+from planners.errors import MecaplanError, PlanningError
 from planners.geometry.footprint import Footprint
 from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.paths.global_path import plan
@@ -141,3 +141,13 @@ def test_the_answer_carries_the_optimum(url):
     path = reply.json()["path"]
     assert path["planner"] == "auto:tangent"
     assert path["optimum_length_m"] <= path["length"]
+
+
+def test_prm_star_stopped_by_a_deadline_shorter_than_its_timer_is_a_timeout():
+    """time_limit under OMPL's own 0.5 s timer: PRM* stops at the deadline, so a search that
+    finds nothing is a TIMEOUT naming planner.time_limit, as every other planner's (it said
+    NO_VALID_PATH "within 0.5 s of OMPL's own timer", a timer that never ran out)."""
+    world = World(*BOUNDS, WALLED, 0.1, 0.05)
+    with pytest.raises(MecaplanError) as info:
+        plan(world, (1.0, 1.0), (7.0, 5.0), "prmstar", time_limit=0.001)
+    assert info.value.code == "TIMEOUT" and info.value.field == "planner.time_limit"

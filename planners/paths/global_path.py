@@ -174,6 +174,9 @@ def ompl_path(world: World, start, goal, algorithm: str, iterations: int, seed: 
     setup.setPlanner(ALGORITHMS[algorithm](si))
     if algorithm in TIMED_IN_CPP:
         status = setup.solve(min(TIMED_IN_CPP[algorithm], deadline.seconds))
+        if deadline.seconds < TIMED_IN_CPP[algorithm] and (
+                status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION):
+            raise deadline.error()  # stopped by the deadline, not by its own timer
     else:
         condition, late = _termination(iterations, deadline)
         status = setup.solve(condition)
