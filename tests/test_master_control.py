@@ -510,6 +510,26 @@ def test_a_goal_is_planned_from_where_the_vehicle_is(live):
         assert plan["map"] == {"id": "site", "version": 1}
 
 
+def test_a_goal_heading_is_turned_to_by_optimal_and_refused_for_a_controller_that_holds_it(
+        live):
+    """goal.theta was dropped: the plan held the vehicle's heading and the dispatch finished
+    there (outsider probe). optimal now plans it with a free heading; a controller that holds
+    the heading is refused, naming goal.theta."""
+    with vehicle(live, "turner") as fake:
+        fake.state(x=0.2, y=0.1)
+        held = dispatch(live, "turner", {"goal": {"x": 1.8, "y": 0.9, "theta": 0.5},
+                                         "controller": "direct"})
+        assert held.status_code == 422, held.text
+        assert [e["field"] for e in held.json()["errors"]] == ["goal.theta"]
+        answer = dispatch(live, "turner", {"goal": {"x": 1.8, "y": 0.9, "theta": 0.5},
+                                           "controller": "optimal"})
+        assert answer.status_code == 202, answer.text
+        order = until(fake.orders, "the order")[0]
+        assert order["nodes"][-1]["nodePosition"]["theta"] == pytest.approx(0.5, abs=1e-6)
+        plan = httpx.get(f"{live[0]}/v1/plans/{answer.json()['plan_id']}").json()
+        assert plan["controllers"]["optimal"]["metrics"]["optimal"]["heading"] == "free"
+
+
 def test_without_the_broker_sending_is_503_and_a_restart_loses_and_repeats_nothing(
         live, mosquitto):
     with vehicle(live, "survivor") as fake:

@@ -27,7 +27,9 @@ class OrderRequest(BaseModel):
         "a stored plan of this API key (POST /v1/plans)"))] = None
     goal: Position | None = Field(None, description=(
         "planned now from the vehicle's agvPosition, with its factsheet as the robot, on the "
-        "stored map (id, version) of its state.maps"))
+        "stored map (id, version) of its state.maps; a goal.theta other than the vehicle's "
+        "heading is planned with optimal.heading free for controller optimal, and refused "
+        "(422 naming goal.theta) for the others, which hold the heading"))
     controller: Annotated[Controller, Field(description=(
         "whose motion the order carries; the plan must have run it"))]
 

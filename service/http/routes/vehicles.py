@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import json
+import math
 import time
 import uuid
 from typing import Annotated
@@ -252,12 +253,19 @@ async def _plan_from_vehicle(http: Request, body: OrderRequest, state: dict,
     if not enabled:
         return _refused(rules.Refusal("MAP_MISMATCH", "the vehicle's state.maps enables no "
                                       "stored map version to plan on", "goal"))
+    turning = body.goal.theta is not None and abs(math.remainder(
+        body.goal.theta - position["theta"], 2 * math.pi)) > 1e-9
+    if turning and body.controller != "optimal":
+        return problem("INVALID_REQUEST", f"{body.controller} holds the vehicle's heading "
+                       f"({position['theta']:.4g} rad): only optimal turns to goal.theta",
+                       [{"field": "goal.theta", "message": "needs controller optimal"}])
     try:
         request = PlanRequest.model_validate({
             "start": {"x": position["x"], "y": position["y"], "theta": position["theta"]},
             "goal": body.goal.model_dump(exclude_none=True), "robot": {"factsheet": factsheet},
             "map": {"id": enabled[0]["mapId"], "version": int(enabled[0]["mapVersion"])},
-            "controllers": [body.controller], "validate": False})
+            "controllers": [body.controller], "validate": False,
+            **({"optimal": {"heading": "free"}} if turning else {})})
     except ValidationError as error:
         first = error.errors()[0]
         return problem("INVALID_REQUEST", f"the vehicle's report cannot be planned from: "
