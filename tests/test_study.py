@@ -178,3 +178,21 @@ def test_a_study_under_two_disturbances_breaks_results_down_by_disturbance(tmp_p
     assert int(total) == 3 and int(acted) >= 1  # a 60 N s push moves an open-loop robot
     assert (out / "disturbances.png").exists()
     assert "Pass rate against disturbance size" in (out / "index.html").read_text()
+
+
+@pytest.mark.parametrize(("spec", "inside"), [
+    ("slip:0", "slip:0.3"), ("slip:2", "slip:1"), ("payload:-1", "payload:1"),
+    ("payload:100", "payload:20"), ("wheel_noise:9", "wheel_noise:0.5"),
+    ("push:200@0.5", "push:60@0.5"), ("push:60@1.5", "push:60@1")])
+def test_a_disturbance_outside_the_api_s_range_is_refused_at_the_command_line(spec, inside):
+    """Every case under it failed with a pydantic traceback, the command exited 0 and the
+    report showed none of it (outsider probe); a push after the motion never acted."""
+    from service.study import disturbances
+    with pytest.raises(ValueError, match=re.escape(spec)):
+        disturbances.parse(spec)
+    assert disturbances.parse(inside).kind == spec.split(":")[0]
+
+
+def test_the_help_names_the_disturbances_it_documents():
+    from service.study.command import HELP
+    assert "do not exist" not in HELP and "--disturbance" in HELP

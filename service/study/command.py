@@ -13,8 +13,8 @@ from service.controllers.registry import REGISTRY
 
 HELP = ("run every (world, controller) case of a suite through the service pipeline, MuJoCo "
         "included, on Dask; write DIR/results.jsonl (resumable: rerun the same command to "
-        "finish), DIR/summary.md and DIR/index.html. Disturbances do not exist yet: a case is "
-        "one world with one controller.")
+        "finish), DIR/summary.md and DIR/index.html. A case is one world with one controller "
+        "under one disturbance (--disturbance).")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

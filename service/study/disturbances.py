@@ -10,6 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pydantic import TypeAdapter, ValidationError
+
+from service.contract.plan_request import DisturbanceIn
+
 NONE_LABEL = "none"
 
 
@@ -48,10 +52,29 @@ NONE = Disturbance(NONE_LABEL, "none", 0.0)
 
 
 def parse(spec: str) -> Disturbance:
-    """The disturbance a SPEC names; ValueError saying what is wrong otherwise."""
+    """The disturbance a SPEC names; ValueError saying what is wrong otherwise, a size
+    included: outside the API's range (DisturbanceIn) every case would fail, and a push at a
+    fraction outside 0-1 would never act."""
     text = spec.strip()
     if text == NONE_LABEL:
         return NONE
+    found = _spelled(text)
+    if found is None:
+        raise ValueError(f"--disturbance {spec!r}: expected none, push:IMPULSE@FRACTION, "
+                         "slip:FRICTION_SCALE, payload:KG or wheel_noise:STD[:SEED]")
+    if found.at_fraction is not None and not 0.0 <= found.at_fraction <= 1.0:
+        raise ValueError(f"--disturbance {spec!r}: the push's FRACTION of the case's duration "
+                         "must be 0-1")
+    try:
+        TypeAdapter(DisturbanceIn).validate_python(found.request_part(1.0))
+    except ValidationError as error:
+        first = error.errors()[0]
+        raise ValueError(f"--disturbance {spec!r}: {first['loc'][-1]} {first['msg']}") from None
+    return found
+
+
+def _spelled(text: str) -> Disturbance | None:
+    """The disturbance `text` spells, whatever its size; None if it spells none."""
     kind, _, rest = text.partition(":")
     try:
         if kind == "push":
@@ -64,5 +87,4 @@ def parse(spec: str) -> Disturbance:
             return Disturbance(text, kind, float(std), seed=int(seed) if seed else None)
     except ValueError:
         pass
-    raise ValueError(f"--disturbance {spec!r}: expected none, push:IMPULSE@FRACTION, "
-                     "slip:FRICTION_SCALE, payload:KG or wheel_noise:STD[:SEED]")
+    return None
