@@ -581,3 +581,14 @@ def test_trajectory_refuses_rates_and_lengths_out_of_bounds(planned, monkeypatch
     with pytest.raises(MecaplanError) as error:
         trajectory(plan, "path", 10.0, robot=robot, heading=world.heading)
     assert error.value.code == "NO_SCHEDULE"
+
+
+def test_map_server_yaml_as_pyyaml_writes_it_and_with_a_bom_is_read_as_the_flat_form():
+    """Block lists (PyYAML's safe_dump writes origin so) and a UTF-8 BOM were refused as not
+    'key: value' (outsider probe); both are map_server YAML."""
+    flat = ros_map.parse_yaml(map_yaml())
+    block = "".join(f"{k}:\n" + "".join(f"- {v}\n" for v in value) if isinstance(value, list)
+                    else f"{k}: {value}\n" for k, value in flat.items())
+    assert "origin:\n- " in block
+    assert ros_map.parse_yaml(block) == flat
+    assert ros_map.parse_yaml("\ufeff" + map_yaml()) == flat

@@ -96,9 +96,11 @@ class OccupancyMap:
         return (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
 
 
-# --- YAML: map_server's files are flat "key: scalar" or "key: [a, b, c]" lines ---------------
+# --- YAML: map_server's files are flat "key: scalar" or "key: [a, b, c]" lines, or a key ---
+# --- followed by "- item" lines (a block list, as PyYAML writes origin) ----------------------
 
 _LINE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\s*:\s*(.*?)\s*$")
+_ITEM = re.compile(r"^\s*-\s+(.*?)\s*$")
 
 
 def _scalar(text: str):
@@ -133,18 +135,27 @@ def parse_yaml(text: str) -> dict:
     """The map_server subset of YAML; anything richer is refused rather than misread."""
     if len(text.encode()) > MAX_YAML_BYTES:
         raise _too_large(f"the map YAML is over {MAX_YAML_BYTES} bytes", "yaml")
-    values = {}
-    for number, raw in enumerate(text.splitlines(), start=1):
+    values, lines = {}, text.removeprefix("\ufeff").splitlines()  # a BOM is no key's part
+    last, block = None, False  # the key a block list's "- item" lines belong to
+    for number, raw in enumerate(lines, start=1):
         line = _strip_comment(raw).rstrip()
         if not line.strip() or line.strip() in ("---", "..."):
             continue
+        item = _ITEM.match(line)
+        if item is not None and block:
+            values[last].append(_scalar(item.group(1)))
+            continue
+        block = False
         match = _LINE.match(line)
         if match is None:
             raise _invalid(f"YAML line {number} is not 'key: value': {raw.strip()!r}", "yaml")
         key, value = match.groups()
         if key in values:
             raise _invalid(f"YAML key {key!r} is given twice", f"yaml.{key}")
-        if value.startswith("["):
+        last = key
+        if value == "" and number < len(lines) and _ITEM.match(_strip_comment(lines[number])):
+            values[key], block = [], True  # a block list (as PyYAML writes one) follows
+        elif value.startswith("["):
             if not value.endswith("]"):
                 raise _invalid(f"YAML list of {key!r} is not closed", f"yaml.{key}")
             inner = value[1:-1].strip()
