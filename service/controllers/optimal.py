@@ -12,10 +12,12 @@ from planners.control.optimal import OptimalController
 from service.controllers.base import ControllerPlugin, Work, legs_at_rest
 from service.controllers.wire import Body, Strict, described
 
-# The optimal controller's NLP (planners/control/optimal.py, bench/optimal.py): IPOPT took
-# 0.7-1.5 s on 8-leg paths and up to 2.5 s at its 300-iteration cap, so about 0.3 s per leg
-# at worst.
-OPTIMAL_S_PER_LEG = 0.3
+# The optimal controller's held NLP (planners/control/optimal.py, bench/optimal.py): posed on
+# velocity changes, fatrop's solves fit 0.023-0.040 s of CPU per leg at the median and at most
+# 0.072-0.083 (builds included; suite seeds 100-212, bearings 1003-1019, aisles 2000-2011,
+# session 37), so 0.15 s per leg, with room for a slower machine. (Posed on accelerations,
+# IPOPT had taken 0.7-1.5 s on 8-leg paths and 0.3 s per leg was the estimate.)
+OPTIMAL_S_PER_LEG = 0.15
 # Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
 # duration (one per FREE_INTERVAL_S of direct's time per leg): bench/optimal.py's budget fit
 # (CPU time of the held run and of the free run, builds included, a busy shared machine) gave
