@@ -112,3 +112,21 @@ def test_the_generated_client_gets_typed_plans_orders_and_paths(generated, keyed
     refused = api(package, "get_plan_v1_plans_plan_id_get").sync(
         plan.id, client=package.AuthenticatedClient(base_url=url, token="mk_unknown"))
     assert isinstance(refused, models.Problem) and refused.code == "UNAUTHORIZED"
+
+
+def test_the_generated_client_gets_the_order_on_the_plans_own_map_id(generated, keyed):
+    """Session 37's outsider probe: map_id had "default": "map" in the document, so the
+    generated client always sent map_id=map and an order of a plan on map `site` said "map"."""
+    package, _ = generated
+    models = importlib.import_module(f"{package.__name__}.models")
+    url, key = keyed
+    client = package.AuthenticatedClient(base_url=url, token=key, timeout=60)
+    stored = client.get_httpx_client().put("/v1/maps/site", json={
+        "format": "obstacles", "obstacles": PLAN["obstacles"]})
+    assert stored.status_code == 201, stored.text
+    on_site = models.PlanRequest.from_dict(PLAN | {"obstacles": [], "map": {"id": "site"}})
+    plan = api(package, "create_plan_v1_plans_post").sync(client=client, body=on_site)
+    assert isinstance(plan, models.Plan), plan
+    order = api(package, "vda5050_order_v1_plans_plan_id_vda5050_order_get").sync(
+        plan.id, client=client)
+    assert {node.node_position.map_id for node in order.nodes} == {"site"}

@@ -122,10 +122,12 @@ async def vda5050_order(
                                               pattern=r"^[\x21-\x7e]+$", description=(
             "default the plan id; node and edge ids are ORDER_ID-nI and ORDER_ID-eI"))] = None,
         order_update_id: Annotated[int, Query(ge=0, le=2**32 - 1)] = 0,
+        # None, no default in the schema (a generated client would send it), while the type
+        # stays the v1 contract's str
         map_id: Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$",
                                      description=(
             "nodePosition.mapId; default the id of the stored map the plan was made on, else "
-            "\"map\""))] = "map"):
+            "\"map\""))] = None):
     """The plan as a VDA 5050 2.1 order for one controller: nodes where its motion passes the
     path's vertices (the staircase corners for the decomposition; more where the motion turns,
     so no edge turns more than 15 degrees), edges with the heading at their end (GLOBAL;
@@ -133,11 +135,10 @@ async def vda5050_order(
     free space beside the motion for the body at every heading of the edge and its NURBS
     trajectory (see README, Fleet formats)."""
     when = dt.datetime.now(dt.UTC)
-    given = "map_id" in http.query_params  # else the plan's map id, or "map" without one
     return await _export(http, plan_id, {
         "kind": "order", "controller": controller, "manufacturer": manufacturer,
         "serial_number": serial_number, "order_id": order_id or plan_id,
-        "order_update_id": order_update_id, "map_id": map_id if given else None,
+        "order_update_id": order_update_id, "map_id": map_id,
         "timestamp": when.isoformat()}, on_map=True)
 
 
