@@ -103,6 +103,25 @@ def test_a_walled_in_goal_is_refused_as_disconnected_without_sampling(no_samplin
     assert no_sampling == []
 
 
+# A wall across y = 5 with a 0.5 m gap: the body (0.57 m long, 0.35 m wide) passes it only
+# turned a quarter.
+SLOT = (Rectangle((0.0, 4.9), (4.75, 5.1)), Rectangle((5.25, 4.9), (10.0, 5.1)))
+
+
+def test_disconnected_says_it_is_the_free_space_of_the_held_heading(no_sampling):
+    """Session 37's outsider probe: "different components of the free space" read as false
+    when only a turned body fits the passage (with "heading": "free" too, the path is planned
+    for the held heading); the detail now says whose free space it is."""
+    held = World(*BOUNDS, SLOT, Robot().outline, 0.05)
+    with pytest.raises(PlanningError) as info:
+        plan(held, (5.0, 2.0), (5.0, 8.0))
+    assert info.value.reason == "disconnected" and no_sampling == []
+    assert "body held at its heading (0 rad" in info.value.detail
+    assert "only a turned body fits is not searched" in info.value.detail
+    turned = plan(held.at_heading(np.pi / 2), (5.0, 2.0), (5.0, 8.0))
+    assert turned.polyline.length == pytest.approx(6.0)
+
+
 def test_a_search_that_runs_out_says_budget():
     world = World(*BOUNDS, WALLED, 0.1, 0.05)
     with pytest.raises(PlanningError) as info:

@@ -260,9 +260,11 @@ def _auto(world: World, start, goal, searches: int, seed: int, deadline: Deadlin
             return found.points, "auto:tangent", found.length
         proven = True
     if proven:
-        raise PlanningError("start and goal lie in different components of the free space "
-                            "(the exact tangent graph joins them by nothing)", "goal",
-                            "NO_VALID_PATH", reason="disconnected")
+        raise PlanningError(
+            "start and goal lie in different components of the free space of the body held at "
+            f"its heading ({world.heading:g} rad, the start's): the exact tangent graph joins "
+            "them by nothing (the path is planned for the held heading; a passage only a "
+            "turned body fits is not searched)", "goal", "NO_VALID_PATH", reason="disconnected")
     # No proof: the polyline round the geodesic could not be mended. A sampling planner,
     # tightened, then has the last word.
     search = ompl_path(world, start, goal, "rrtconnect", DEFAULT_ITERATIONS["rrtconnect"], seed,

@@ -48,8 +48,9 @@ class Problem(Body):
     errors: list[FieldError] = []
     reason: Literal["disconnected", "budget"] | None = _f(
         "NO_VALID_PATH only: \"disconnected\" when start and goal are proven to lie in "
-        "different components of the free space (more iterations cannot help), \"budget\" "
-        "when a search ran out", default=None)
+        "different components of the free space of the body held at the start's heading "
+        "(more iterations cannot help; a passage only a turned body fits is not searched), "
+        "\"budget\" when a search ran out", default=None)
 
 
 class Health(Body):
