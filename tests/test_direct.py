@@ -9,6 +9,8 @@ from planners.geometry.polyline import Polyline
 from planners.geometry.world import Rectangle, World
 from planners.robot import kinematics
 from planners.robot.body import Robot
+from service.contract.plan_request import PlanRequest
+from service.planning.pipeline import run
 
 ROBOT = Robot()
 PATH = Polyline(np.array([[0, 0], [1.0, 0.5], [1.5, -0.5], [-0.3, -0.2]]))
@@ -78,7 +80,7 @@ def test_time_bound_ratio_on_a_straight_leg_is_the_closed_form(angle_deg):
     path = Polyline(np.array([(0.0, 0.0), (length * math.cos(theta), length * math.sin(theta))]))
     schedule = DirectController().schedule(path, ROBOT)
     bounds = time_bounds(ROBOT, path.points[0], path.points[-1], 0.0)
-    ratio = measure(schedule, ROBOT, path, bounds=bounds).time_bound_ratio
+    ratio = measure(schedule, ROBOT, path, bounded=True).time_bound_ratio
     v, a = ROBOT.wheel_radius * ROBOT.max_wheel_speed, ROBOT.wheel_radius * ROBOT.max_wheel_accel
     l1 = length * (abs(math.cos(theta)) + abs(math.sin(theta)))
     held = l1 / v + v / a if l1 * a >= v * v else 2 * math.sqrt(l1 / a)
@@ -89,3 +91,20 @@ def test_time_bound_ratio_on_a_straight_leg_is_the_closed_form(angle_deg):
     turned = time_bounds(ROBOT, path.points[0], path.points[-1], 0.0, math.pi / 2)
     along = length + ROBOT.k * math.pi / 2  # the turn costs k |dtheta| of travel
     assert turned.free_s == pytest.approx(along / v + v / a)
+
+
+def test_the_free_bound_charges_each_motion_its_own_turn_not_the_goals():
+    """Session 37's outsider probe: with goal.theta 9 and start.theta -9 the free bound charged
+    direct (which holds its heading) the turn to the goal heading, and its ratio read 0.9952,
+    below the bound it claims. Each controller's free bound is over its own net turn now."""
+    request = PlanRequest.model_validate({
+        "start": {"x": 0.0, "y": 0.0, "theta": -9.0}, "goal": {"x": 3.0, "y": 1.0, "theta": 9.0},
+        "controllers": ["direct", "optimal"], "optimal": {"heading": "free"},
+        "validate": False})
+    answer = run(request, math.inf)["controllers"]
+    v, a = ROBOT.wheel_radius * ROBOT.max_wheel_speed, ROBOT.wheel_radius * ROBOT.max_wheel_accel
+    held_free = math.hypot(3.0, 1.0) / v + v / a  # no turn: direct's own
+    direct = answer["direct"]["metrics"]
+    assert direct["time_bound_ratio"]["free"] == pytest.approx(direct["duration_s"] / held_free)
+    for name in ("direct", "optimal"):
+        assert answer[name]["metrics"]["time_bound_ratio"]["free"] >= 1.0, name

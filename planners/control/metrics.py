@@ -54,7 +54,7 @@ class TimeBounds:
     (the diamond), so no motion beats one rest-to-rest profile over the body-frame L1
     displacement |dx| + |dy|. free: turning, |vx| + |vy| + k |wz| <= r w_max, so no motion
     beats one profile over |dp| + k |dtheta| (a relaxation, which may not be reachable;
-    dtheta = 0 when the final heading is the start's)."""
+    dtheta the motion's own net turn, wrapped to [-pi, pi], so the bound holds for it)."""
 
     held_s: float
     free_s: float
@@ -169,8 +169,10 @@ def wheel_reversals(speeds: np.ndarray) -> int:
 def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World | None = None,
             least_time_s: float | None = None,
             stated_clearance: tuple[float, bool] | None = None,
-            bounds: TimeBounds | None = None) -> ScheduleMetrics:
-    """The metrics every controller is compared on, from the schedule alone.
+            bounded: bool = False) -> ScheduleMetrics:
+    """The metrics every controller is compared on, from the schedule alone; `bounded`: with
+    the time_bound_ratio over the path's ends and this motion's own net turn (a heading-holding
+    motion is not charged the turn to a goal heading it never makes).
 
     With the heading held every interval is a straight move of the body, so the clearance along
     the motion is exact: the world's configuration-space distance of each move between
@@ -180,6 +182,8 @@ def measure(schedule: WheelSchedule, robot: Robot, path: Polyline, world: World 
     """
     roll = rollout(schedule, robot)
     steps = np.linalg.norm(np.diff(roll.positions, axis=0), axis=1)
+    bounds = None if not bounded else time_bounds(robot, path.points[0], path.points[-1],
+                                                  roll.headings[0], roll.headings[-1])
     clearance = keeps = None
     if stated_clearance is not None:
         clearance, keeps = stated_clearance

@@ -172,7 +172,7 @@ class TimeBoundRatio(Body):
                             "displacement |dx| + |dy| (heading held: the wheel diamond)")
     free: float | None = _f("over the least rest-to-rest time across |dp| + k |dtheta| (a "
                             "turning relaxation, maybe not reachable; k = half_length + "
-                            "half_width, dtheta = 0 when the goal names no heading)")
+                            "half_width, dtheta the motion's own net turn, 0 at a held heading)")
 
 
 class MetricsBase(Body):

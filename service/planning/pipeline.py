@@ -20,7 +20,7 @@ import shapely
 
 from planners.control.base import Goal
 from planners.control.direct import least_time
-from planners.control.metrics import measure, time_bounds
+from planners.control.metrics import measure
 from planners.errors import MecaplanError
 from planners.geometry import rings
 from planners.geometry.world import World
@@ -222,8 +222,6 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
                    **simulated(world, polyline.points))
     budget.check(work, work_budget_s, "after planning", defaults)
     fastest = least_time(polyline, robot, world.heading)
-    bounds = time_bounds(robot, polyline.points[0], polyline.points[-1], world.heading,
-                         goal.theta)
     durations: dict[str, float] = {}
     legs = [render.path_leg(a, b) for a, b in polyline.legs]
     built = []
@@ -238,7 +236,7 @@ def _run(request: PlanRequest, work_budget_s: float, map_data: MapData | None) -
         own_legs = plugin.legs(motion)
         legs = legs if own_legs is None else own_legs
         measured = measure(sched, robot, polyline, world, fastest, motion.stated_clearance,
-                           bounds)
+                           bounded=True)
         built.append((name, plugin, motion, compute, measured))
     check = request.validation
     # Every schedule is built (and its budget checked) before the first validation starts:
