@@ -55,15 +55,19 @@ class Tolerances:
       never by more than 5 cm. Calibrated (sim/calibration.py), 10 m runs end within 2 mm
       straight ahead and 3 cm on the diagonal, where the rollers bias the direction by 0.17
       degrees (bench/sim.py).
+    final_floor_m: but always by 2 mm, that straight-ahead accuracy and the closed loop's goal
+      tolerance (planners/control/mpc.py CLOSED_LOOP): 2 % alone asked a 1.4 um move to end
+      within 28 nm, far below the model's own accuracy.
     """
 
     clearance_m: float = 0.005
     yaw_drift_rad: float = math.radians(1.0)
     final_share: float = 0.02
     final_cap_m: float = 0.05
+    final_floor_m: float = 0.002
 
     def final_error_m(self, path_length: float) -> float:
-        return min(self.final_share * path_length, self.final_cap_m)
+        return max(min(self.final_share * path_length, self.final_cap_m), self.final_floor_m)
 
 
 TOLERANCES = Tolerances()
@@ -165,7 +169,8 @@ def judge(instability: str | None, collisions: int, clearance: float, requested:
     limit = tolerances.final_error_m(path_length)
     if final_error > limit:
         failures.append(Failure("final_error", final_error, limit, "m",
-                                f"final error {final_error:.3f} m > {limit:.3f} m"))
+                                f"final error {final_error * 1e3:.2f} mm > "
+                                f"{limit * 1e3:.2f} mm"))
     if drift > tolerances.yaw_drift_rad:
         failures.append(Failure("yaw_drift", drift, tolerances.yaw_drift_rad, "rad",
                                 f"yaw drift {drift:.4f} rad > {tolerances.yaw_drift_rad:.4f} rad"))

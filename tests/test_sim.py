@@ -162,6 +162,15 @@ def test_judge_lists_every_failed_criterion_with_value_and_threshold():
     assert judge(None, 0, 0.248, 0.25, 0.01, 10.0, 0.001) == ()
 
 
+def test_a_tiny_move_may_end_within_the_floor_and_the_text_reads_its_figures():
+    """Session 37's outsider probe: a move to (1e-6, 1e-6) had a final-error threshold of 2 %
+    of 1.4 um, 28 nm, and its failure read "final error 0.000 m > 0.000 m"."""
+    assert TOLERANCES.final_error_m(math.hypot(1e-6, 1e-6)) == TOLERANCES.final_floor_m
+    assert judge(None, 0, 0.25, 0.25, 0.0015, math.hypot(1e-6, 1e-6), 0.0) == ()
+    (missed,) = judge(None, 0, 0.25, 0.25, 0.00234, 0.01, 0.0)
+    assert missed.text == "final error 2.34 mm > 2.00 mm"
+
+
 def test_the_drive_calibration_removes_the_travel_shortfall():
     path = Polyline(np.array([(0.0, 0.0), (1.5, 0.0)]))
     schedule = DirectController().schedule(path, ROBOT)

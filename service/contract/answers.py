@@ -235,7 +235,8 @@ class ValidationTolerances(Body):
     clearance_m: float = _f("m below the requested clearance still passing")
     yaw_drift_rad: float = _f("rad")
     final_error_share: float = _f("of the path length")
-    final_error_cap_m: float = _f("m: the end may miss the goal by min(share x length, cap)")
+    final_error_cap_m: float = _f("m: the end may miss the goal by min(share x length, cap), "
+                                  "and always by 2 mm (the model's straight-ahead accuracy)")
 
 
 TrajectoryRow = Annotated[tuple[float, float, float, float],
