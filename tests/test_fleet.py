@@ -123,15 +123,29 @@ def test_a_batch_of_five_goes_queued_running_succeeded_and_its_plans_are_stored(
     poll(url, busy["id"], finished)
 
 
+def fields(answer: httpx.Response) -> list[str]:
+    return [e["field"] for e in answer.json()["errors"]]
+
+
 def test_a_sync_plan_is_stored_and_an_unknown_one_is_404(jobs):
+    """An unknown id's 404 names its path parameter (errors[] was empty before session 37's
+    outsider probe)."""
     url, _ = jobs
     plan = httpx.post(f"{url}/v1/plans", json=FAST).json()
     assert httpx.get(f"{url}/v1/plans/{plan['id']}").json() == plan
     missing = httpx.get(f"{url}/v1/plans/no-such-plan")
     assert missing.status_code == 404
     assert missing.headers["content-type"] == "application/problem+json"
-    assert missing.json()["code"] == "NOT_FOUND"
-    assert httpx.get(f"{url}/v1/jobs/no-such-job").json()["code"] == "NOT_FOUND"
+    assert missing.json()["code"] == "NOT_FOUND" and fields(missing) == ["path.plan_id"]
+    order = httpx.get(f"{url}/v1/plans/no-such-plan/vda5050/order")
+    assert order.status_code == 404 and fields(order) == ["path.plan_id"]
+    job = httpx.get(f"{url}/v1/jobs/no-such-job")
+    assert job.json()["code"] == "NOT_FOUND" and fields(job) == ["path.job_id"]
+    assert fields(httpx.delete(f"{url}/v1/jobs/no-such-job")) == ["path.job_id"]
+    assert fields(httpx.get(f"{url}/v1/maps/no-such-map")) == ["path.map_id"]
+    vehicle = httpx.get(f"{url}/v1/vehicles/acme/1/orders/no-such-order")  # no --mqtt here
+    assert vehicle.status_code == 404
+    assert fields(vehicle) == ["path.manufacturer", "path.serial_number"]
 
 
 def test_a_failing_item_fails_the_job_with_its_problem(jobs):
@@ -173,6 +187,7 @@ def test_cancel_stops_the_running_items_workers(jobs):
     assert job["status"] == "cancelled" and all(i["plan_id"] is None for i in job["items"])
     again = httpx.delete(f"{url}/v1/jobs/{job_id}")
     assert again.status_code == 409 and again.json()["code"] == "JOB_NOT_CANCELLABLE"
+    assert fields(again) == ["path.job_id"]
 
 
 def test_idempotency_key_replays_the_first_answer_and_refuses_another_body(jobs):
@@ -186,6 +201,7 @@ def test_idempotency_key_replays_the_first_answer_and_refuses_another_body(jobs)
     assert again.headers["idempotent-replayed"] == "true"
     other = httpx.post(f"{url}/v1/plans", json=FAST | {"clearance": 0.2}, headers=key, timeout=60)
     assert other.status_code == 409 and other.json()["code"] == "IDEMPOTENCY_KEY_REUSED"
+    assert fields(other) == ["Idempotency-Key"]
     job_key = {"Idempotency-Key": "job-1"}
     job = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key, timeout=60)
     replay = httpx.post(f"{url}/v1/jobs", json={"items": [FAST]}, headers=job_key, timeout=60)
@@ -205,6 +221,7 @@ def test_a_second_request_while_the_first_with_its_key_runs_is_409_in_use(jobs):
     second = httpx.post(f"{url}/v1/plans", json=slow(1.5), headers=key)
     thread.join()
     assert second.status_code == 409 and second.json()["code"] == "IDEMPOTENCY_KEY_IN_USE"
+    assert fields(second) == ["Idempotency-Key"]
     assert first["response"].status_code == 200
     third = httpx.post(f"{url}/v1/plans", json=slow(1.5), headers=key)
     assert third.json()["id"] == first["response"].json()["id"]

@@ -77,10 +77,12 @@ async def once(http: Request, run: Callable[[], Awaitable[Response | tuple[str, 
                                    2 * http.app.state.pool.deadline_s)
     if held.state == "reused":
         return problem("IDEMPOTENCY_KEY_REUSED", "this Idempotency-Key was used with another "
-                                                 "body; use a new key for a new request")
+                                                 "body; use a new key for a new request",
+                       [{"field": "Idempotency-Key", "message": "used with another body"}])
     if held.state == "in_use":
         return problem("IDEMPOTENCY_KEY_IN_USE", "the first request with this Idempotency-Key "
-                                                 "is still being served; retry later")
+                                                 "is still being served; retry later",
+                       [{"field": "Idempotency-Key", "message": "its first request is served"}])
     if held.state == "done":
         answer = await replay(held.resource)
         answer.headers["Idempotent-Replayed"] = "true"

@@ -43,6 +43,13 @@ def problem(code: str, detail: str, errors: list[dict] | None = None,
                         media_type=PROBLEM_JSON, headers=headers)
 
 
+def no_plan(plan_id: str, field: str = "path.plan_id") -> JSONResponse:
+    """404 for a plan this key did not store (or whose retention passed), naming the field
+    that gave its id."""
+    return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
+        "field": field, "message": "not stored (plans are kept for the retention)"}])
+
+
 def methods(app, path: str) -> list[str]:
     """The methods some route of `app` serves at `path` (for a 405's Allow header); HEAD
     wherever GET is (service/http/guard.py HeadAsGet)."""

@@ -28,7 +28,15 @@ from service.formats import nav_path
 from service.formats.motion import PATH
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
-from service.http.problems import AUTH_ERRORS, POOL_ERRORS, RETRY, documented, pool_problem, problem
+from service.http.problems import (
+    AUTH_ERRORS,
+    POOL_ERRORS,
+    RETRY,
+    documented,
+    no_plan,
+    pool_problem,
+    problem,
+)
 from service.planning.pool import DomainFailure
 
 log = logging.getLogger("mecaplan.exports")
@@ -84,8 +92,7 @@ async def render(http: Request, plan_id: str, job: dict, on_map: bool = False
     fleet, pool = http.app.state.fleet, http.app.state.pool
     found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if found is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
-                                    f"the retention)")
+        return no_plan(plan_id)
     request, plan = found
     map_data = None
     if on_map:

@@ -88,8 +88,8 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
 
 
 def _no_job(job_id: str) -> Response:
-    return problem("NOT_FOUND", f"no job {job_id} for this API key (jobs are kept for the "
-                                f"retention)")
+    return problem("NOT_FOUND", f"no job {job_id} for this API key", [{
+        "field": "path.job_id", "message": "not stored (jobs are kept for the retention)"}])
 
 
 @router.get("/v1/jobs/{job_id}", response_model=JobResource,
@@ -111,6 +111,7 @@ async def cancel_job(job_id: str, http: Request):
     if job is None:
         return _no_job(job_id)
     if not cancelled:
-        return problem("JOB_NOT_CANCELLABLE", f"the job has finished: {job.status}")
+        return problem("JOB_NOT_CANCELLABLE", f"the job has finished: {job.status}", [{
+            "field": "path.job_id", "message": f"finished: {job.status}"}])
     fleet.runner.wake()  # its callback, if any, is due
     return _job_response(job)

@@ -81,7 +81,8 @@ async def list_versions(map_id: MapIdPath, http: Request):
     found = await asyncio.to_thread(http.app.state.fleet.store.map_versions, owner(http),
                                     map_id)
     if not found:
-        return problem("NOT_FOUND", f"no map {map_id} for this API key")
+        return problem("NOT_FOUND", f"no map {map_id} for this API key",
+                       [{"field": "path.map_id", "message": "not stored for this API key"}])
     return {"id": map_id, "latest": found[-1].version, "versions": [_version(v) for v in found]}
 
 
@@ -93,7 +94,8 @@ async def get_version(map_id: MapIdPath, version: Annotated[int, Path(ge=1, le=2
     found = await asyncio.to_thread(http.app.state.fleet.store.get_map, owner(http), map_id,
                                     version)
     if found is None:
-        return problem("NOT_FOUND", f"no version {version} of map {map_id} for this API key")
+        return problem("NOT_FOUND", f"no version {version} of map {map_id} for this API key",
+                       [{"field": "path.version", "message": "not stored for this map"}])
     # The stored obstacles are JSON already: spliced in, not parsed and written again.
     head = {k: v for k, v in _version(found).items() if k != "obstacles"}  # not the count
     return Response(json.dumps(head)[:-1] + ', "obstacles": ' + found.obstacles + "}",

@@ -28,6 +28,7 @@ from service.http.problems import (
     RETRY,
     declared,
     documented,
+    no_plan,
     pool_problem,
     problem,
 )
@@ -103,8 +104,7 @@ async def compute(http: Request, request: PlanRequest, map_data=None) -> dict | 
 async def _stored_plan(fleet: Fleet, plan_id: str, who: str, form: AnswerForm) -> Response:
     plan = await asyncio.to_thread(fleet.store.get_plan, plan_id, who)
     if plan is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
-                                    f"the retention)")
+        return no_plan(plan_id)
     return await form.answer(plan)
 
 

@@ -45,7 +45,7 @@ from service.fleet.store import ACTIVE
 from service.fleet.store import Dispatch as Stored
 from service.formats.vda5050_mqtt import LEVEL_PATTERN
 from service.http.deps import StrictJsonRoute, owner
-from service.http.problems import AUTH_ERRORS, RETRY, documented, problem
+from service.http.problems import AUTH_ERRORS, RETRY, documented, no_plan, problem
 from service.http.routes.exports import render
 from service.http.routes.plans import compute
 
@@ -75,6 +75,18 @@ def _broker_away() -> Response:
     return problem("BROKER_UNAVAILABLE", "the MQTT broker cannot be reached; retry later")
 
 
+def _vehicle_fields(message: str) -> list[dict]:
+    """A vehicle's 404 names both path parameters: together they are its id."""
+    return [{"field": f"path.{name}", "message": message}
+            for name in ("manufacturer", "serial_number")]
+
+
+def _no_order(dispatch_id: str, manufacturer: str, serial_number: str) -> Response:
+    return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/{serial_number} for "
+                                "this API key", [{"field": "path.dispatch_id",
+                                                  "message": "not sent to this vehicle"}])
+
+
 def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool = False
            ) -> tuple[MasterControl, Heard | None] | Response:
     """Master control and what the vehicle last sent (None if nothing yet), if this key has
@@ -84,7 +96,8 @@ def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool =
                                                          serial_number):
         return problem("NOT_FOUND", f"no vehicle {manufacturer}/{serial_number} for this API "
                                     "key" + ("" if fleet.master else
-                                             " (the service runs without --mqtt)"))
+                                             " (the service runs without --mqtt)"),
+                       _vehicle_fields("not a vehicle of this API key"))
     if sending and not fleet.master.connected:
         return _broker_away()
     return fleet.master, fleet.master.vehicle(manufacturer, serial_number)
@@ -93,7 +106,8 @@ def _heard(http: Request, manufacturer: str, serial_number: str, sending: bool =
 def _unheard(manufacturer: str, serial_number: str) -> Response:
     """404 for a vehicle of this key that has published nothing this replica heard: it may
     not exist (a misspelt serial number), so nothing is sent to it either."""
-    return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet")
+    return problem("NOT_FOUND", f"nothing heard from {manufacturer}/{serial_number} yet",
+                   _vehicle_fields("nothing heard from this vehicle"))
 
 
 def _vehicle(heard: Heard) -> Vehicle:
@@ -164,7 +178,8 @@ async def send_order(manufacturer: Name, serial_number: Name, body: OrderRequest
     state = None if heard is None else heard.reports.get("state")
     if state is None:
         return problem("NOT_FOUND", f"no state from {manufacturer}/{serial_number} yet: its "
-                                    "position and maps are needed")
+                                    "position and maps are needed",
+                       _vehicle_fields("no state heard from this vehicle"))
     plan_id = body.plan_id
     if plan_id is None:
         planned = await _plan_from_vehicle(http, body, state, heard.reports.get("factsheet"))
@@ -190,8 +205,7 @@ async def _send_plan(http: Request, master: MasterControl, heard: Heard, plan_id
     manufacturer, serial_number = heard.manufacturer, heard.serial_number
     found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if found is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
-            "field": "plan_id", "message": "not stored (plans are kept for the retention)"}])
+        return no_plan(plan_id, "plan_id")
     refusal = await asyncio.to_thread(_plan_refusal, *found, state, factsheet)
     if refusal is not None:
         return _refused(refusal)
@@ -276,8 +290,7 @@ async def get_order(manufacturer: Name, serial_number: Name, dispatch_id: str, h
                                      owner(http))
     if stored is None or (stored.manufacturer, stored.serial_number) != (manufacturer,
                                                                         serial_number):
-        return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
-                                    f"{serial_number} for this API key")
+        return _no_order(dispatch_id, manufacturer, serial_number)
     return _dispatch(stored)
 
 
@@ -311,17 +324,14 @@ async def replan(manufacturer: Name, serial_number: Name, dispatch_id: str,
     stored = await asyncio.to_thread(fleet.store.get_dispatch, dispatch_id, who)
     if stored is None or (stored.manufacturer, stored.serial_number) != (manufacturer,
                                                                         serial_number):
-        return problem("NOT_FOUND", f"no order {dispatch_id} to {manufacturer}/"
-                                    f"{serial_number} for this API key")
+        return _no_order(dispatch_id, manufacturer, serial_number)
     if stored.status not in ACTIVE:
         return problem("VEHICLE_BUSY", f"order {dispatch_id} is {stored.status}: send a new "
                                        "order")
     plan_id = stored.plan_id if body.plan_id is None else body.plan_id
     texts = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if texts is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key", [{
-            "field": "plan_id" if body.plan_id else "goal",
-            "message": "not stored (plans are kept for the retention)"}])
+        return no_plan(plan_id, "plan_id" if body.plan_id else "goal")
     state = None if heard is None else heard.reports.get("state")
     goal = body.goal or PlanRequest.model_validate_json(texts[0]).goal
     reason = rules.base_change(stored, state, goal.model_dump())
