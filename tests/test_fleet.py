@@ -252,6 +252,7 @@ def test_callback_is_signed_and_retried_and_other_hosts_are_refused(jobs, receiv
         answer = httpx.post(f"{url}/v1/jobs", json={"items": [FAST], "callback_url": refused})
         assert answer.status_code == 422, refused
         assert answer.json()["code"] == "CALLBACK_NOT_ALLOWED"
+        assert fields(answer) == ["batch.callback_url"]  # as INVALID_REQUEST names it
 
 
 @pytest.fixture(scope="module")

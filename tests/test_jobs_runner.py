@@ -87,18 +87,23 @@ def test_a_job_item_naming_a_map_runs_on_the_latest_version_at_submission(one_wo
     assert httpx.get(f"{url}/v1/plans/{plan_id}", timeout=30).json()["map"]["version"] == 2
 
 
-@pytest.mark.parametrize(("body", "field"), [
-    (ON_MAP | {"map": {"id": "nowhere"}}, "map.id"),
-    ({"items": [FAST, ON_MAP | {"map": {"id": "nowhere"}}]}, "items.1.map.id"),
-    ({"items": [ON_MAP | {"map": {"id": "yard", "version": 9}}]}, "items.0.map.version"),
+@pytest.mark.parametrize(("body", "code", "field"), [
+    (ON_MAP | {"map": {"id": "nowhere"}}, "MAP_NOT_FOUND", "plan.map.id"),
+    ({"items": [FAST, ON_MAP | {"map": {"id": "nowhere"}}]}, "MAP_NOT_FOUND",
+     "batch.items.1.map.id"),
+    ({"items": [ON_MAP | {"map": {"id": "yard", "version": 9}}]}, "MAP_NOT_FOUND",
+     "batch.items.0.map.version"),
+    ({"items": [FAST, FAST | {"bounds": {"min": [0, 0], "max": [-1, 5]}}]}, "INVALID_REQUEST",
+     "batch.items.1.bounds"),
 ])
-def test_a_job_naming_a_missing_map_is_refused_naming_the_item(one_worker, body, field):
+def test_a_refused_job_names_the_item_as_its_schema_errors_do(one_worker, body, code, field):
+    """Named as the schema's own errors name them (plan.X, batch.items.I.X; they were items.I.X
+    and X before session 37's outsider probe), a limit tying two fields together too."""
     url, _ = one_worker
     httpx.put(f"{url}/v1/maps/yard", json={"format": "obstacles", "obstacles": [FAR]}, timeout=30)
     answer = httpx.post(f"{url}/v1/jobs", json=body, timeout=30)
     assert answer.status_code == 422, answer.text
-    assert (answer.json()["code"], answer.json()["errors"][0]["field"]) == ("MAP_NOT_FOUND",
-                                                                           field)
+    assert (answer.json()["code"], answer.json()["errors"][0]["field"]) == (code, field)
 
 
 def test_sigterm_hands_the_items_back_at_once_while_the_server_drains(tmp_path):

@@ -33,6 +33,12 @@ def _job_response(job: Job, status_code: int = 200) -> JSONResponse:
                         headers={"Location": f"/v1/jobs/{job.id}"})
 
 
+def _item_field(batch: bool, i: int, name: str) -> str:
+    """An item's field as the body's schema errors name it (the body is a tagged union):
+    plan.NAME for one request, batch.items.I.NAME in a batch (docs/integration.md, Errors)."""
+    return f"batch.items.{i}.{name}" if batch else f"plan.{name}"
+
+
 @router.post("/v1/jobs", status_code=202, response_model=JobResource,
              responses=documented((422, "INVALID_REQUEST, CALLBACK_NOT_ALLOWED, MAP_NOT_FOUND "
                                          "(an item's map.id or map.version)"),
@@ -48,7 +54,7 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
     who = owner(http)
     batch = isinstance(body, BatchRequest)
     items = list(body.items) if batch else [body]
-    errors = [{"field": f"items.{i}.{e['field']}" if batch else e["field"],
+    errors = [{"field": _item_field(batch, i, e["field"]),
                "message": e["message"]}
               for i, item in enumerate(items) for e in cross_field_errors(item)]
     if errors:
@@ -60,7 +66,7 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
             items[i] = item.model_copy(update={"map": await maps.pin(fleet.store, who,
                                                                      item.map)})
         except MecaplanError as error:
-            field = f"items.{i}.{error.field}" if batch else error.field
+            field = _item_field(batch, i, error.field)
             return problem(error.code, error.detail, [{"field": field,
                                                        "message": error.detail}])
     callback_url = body.callback_url if batch else None
@@ -73,7 +79,7 @@ async def submit_job(http: Request, body: Annotated[JobRequest, Body(openapi_exa
                 await fleet.webhooks.allowlist.resolve(callback_url)
             except NotAllowed as refused:
                 return problem("CALLBACK_NOT_ALLOWED", str(refused),
-                               [{"field": "callback_url", "message": str(refused)}])
+                               [{"field": "batch.callback_url", "message": str(refused)}])
         job_id = await asyncio.to_thread(
             fleet.store.create_job, who, [i.model_dump_json(by_alias=True) for i in items],
             callback_url)
