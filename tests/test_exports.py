@@ -231,6 +231,18 @@ def test_unknown_plans_and_controllers_are_problems(client, planned):
         problem_of(client.get(f"/v1/plans/no-such-plan/{route}"), 404, "NOT_FOUND")
 
 
+@pytest.mark.parametrize(("name", "value"), [("manufacturer", "a/b"),
+                                             ("serial_number", "agv+7"),
+                                             ("serial_number", "#1")])
+def test_an_order_for_a_name_no_topic_level_holds_is_refused(client, planned, name, value):
+    """Session 37's outsider probe: manufacturer=a/b was written into the order, a name
+    docs/vehicle.md forbids and no vehicle's topic can carry; now 422 naming the parameter."""
+    plan = planned["case study"][0]
+    body = problem_of(client.get(f"/v1/plans/{plan['id']}/vda5050/order",
+                                 params={name: value}), 422, "INVALID_REQUEST")
+    assert [e["field"] for e in body["errors"]] == [f"query.{name}"]
+
+
 def test_exports_are_read_with_the_key_that_made_the_plan(tmp_path):
     keys = tmp_path / "keys.txt"
     mine, theirs = (auth.add_key(keys, name, 4, 600) for name in ("mine", "theirs"))

@@ -26,6 +26,7 @@ from service.controllers.registry import REGISTRY
 from service.fleet import maps
 from service.formats import nav_path
 from service.formats.motion import PATH
+from service.formats.vda5050_mqtt import LEVEL_PATTERN, LEVEL_RULE
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
 from service.http.problems import (
@@ -44,7 +45,10 @@ router = APIRouter()
 
 Controller = Literal[PATH, *REGISTRY.names()]
 DEFAULT_CONTROLLER = REGISTRY.names()[0]
-Name = Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$")]
+# The order's manufacturer and serialNumber are a vehicle's topic levels: the pattern of the
+# vehicle routes' names (docs/vehicle.md), or the order names a vehicle no topic can reach.
+Level = Annotated[str, Query(min_length=1, max_length=100, pattern=LEVEL_PATTERN,
+                             description=f"a topic level: no {LEVEL_RULE}")]
 EXPORT_ERRORS = (
     (404, "NOT_FOUND: no such plan for this API key; UNKNOWN_CONTROLLER: the plan did not "
           "run that controller"),
@@ -124,7 +128,7 @@ async def render(http: Request, plan_id: str, job: dict, on_map: bool = False
 async def vda5050_order(
         plan_id: str, http: Request,
         controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = DEFAULT_CONTROLLER,
-        manufacturer: Name = "mecaplan", serial_number: Name = "0",
+        manufacturer: Level = "mecaplan", serial_number: Level = "0",
         order_id: Annotated[str | None, Query(min_length=1, max_length=100,
                                               pattern=r"^[\x21-\x7e]+$", description=(
             "default the plan id; node and edge ids are ORDER_ID-nI and ORDER_ID-eI"))] = None,
