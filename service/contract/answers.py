@@ -48,8 +48,9 @@ class Problem(Body):
     errors: list[FieldError] = []
     reason: Literal["disconnected", "budget"] | None = _f(
         "NO_VALID_PATH only: \"disconnected\" when start and goal are proven to lie in "
-        "different components of the free space (more iterations cannot help), \"budget\" "
-        "when a search ran out", default=None)
+        "different components of the free space of the body held at the start's heading "
+        "(more iterations cannot help; a passage only a turned body fits is not searched), "
+        "\"budget\" when a search ran out", default=None)
 
 
 class Health(Body):
@@ -171,7 +172,7 @@ class TimeBoundRatio(Body):
                             "displacement |dx| + |dy| (heading held: the wheel diamond)")
     free: float | None = _f("over the least rest-to-rest time across |dp| + k |dtheta| (a "
                             "turning relaxation, maybe not reachable; k = half_length + "
-                            "half_width, dtheta = 0 when the goal names no heading)")
+                            "half_width, dtheta the motion's own net turn, 0 at a held heading)")
 
 
 class MetricsBase(Body):
@@ -234,7 +235,8 @@ class ValidationTolerances(Body):
     clearance_m: float = _f("m below the requested clearance still passing")
     yaw_drift_rad: float = _f("rad")
     final_error_share: float = _f("of the path length")
-    final_error_cap_m: float = _f("m: the end may miss the goal by min(share x length, cap)")
+    final_error_cap_m: float = _f("m: the end may miss the goal by min(share x length, cap), "
+                                  "and always by 2 mm (the model's straight-ahead accuracy)")
 
 
 TrajectoryRow = Annotated[tuple[float, float, float, float],

@@ -26,9 +26,18 @@ from service.controllers.registry import REGISTRY
 from service.fleet import maps
 from service.formats import nav_path
 from service.formats.motion import PATH
+from service.formats.vda5050_mqtt import LEVEL_PATTERN, LEVEL_RULE
 from service.formats.vda5050_schema import openapi_schema
 from service.http.deps import owner
-from service.http.problems import AUTH_ERRORS, POOL_ERRORS, RETRY, documented, pool_problem, problem
+from service.http.problems import (
+    AUTH_ERRORS,
+    POOL_ERRORS,
+    RETRY,
+    documented,
+    no_plan,
+    pool_problem,
+    problem,
+)
 from service.planning.pool import DomainFailure
 
 log = logging.getLogger("mecaplan.exports")
@@ -36,7 +45,10 @@ router = APIRouter()
 
 Controller = Literal[PATH, *REGISTRY.names()]
 DEFAULT_CONTROLLER = REGISTRY.names()[0]
-Name = Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$")]
+# The order's manufacturer and serialNumber are a vehicle's topic levels: the pattern of the
+# vehicle routes' names (docs/vehicle.md), or the order names a vehicle no topic can reach.
+Level = Annotated[str, Query(min_length=1, max_length=100, pattern=LEVEL_PATTERN,
+                             description=f"a topic level: no {LEVEL_RULE}")]
 EXPORT_ERRORS = (
     (404, "NOT_FOUND: no such plan for this API key; UNKNOWN_CONTROLLER: the plan did not "
           "run that controller"),
@@ -84,8 +96,7 @@ async def render(http: Request, plan_id: str, job: dict, on_map: bool = False
     fleet, pool = http.app.state.fleet, http.app.state.pool
     found = await asyncio.to_thread(fleet.store.get_plan_and_request, plan_id, who)
     if found is None:
-        return problem("NOT_FOUND", f"no plan {plan_id} for this API key (plans are kept for "
-                                    f"the retention)")
+        return no_plan(plan_id)
     request, plan = found
     map_data = None
     if on_map:
@@ -117,15 +128,17 @@ async def render(http: Request, plan_id: str, job: dict, on_map: bool = False
 async def vda5050_order(
         plan_id: str, http: Request,
         controller: Annotated[Controller, Query(description=CONTROLLER_HELP)] = DEFAULT_CONTROLLER,
-        manufacturer: Name = "mecaplan", serial_number: Name = "0",
+        manufacturer: Level = "mecaplan", serial_number: Level = "0",
         order_id: Annotated[str | None, Query(min_length=1, max_length=100,
                                               pattern=r"^[\x21-\x7e]+$", description=(
             "default the plan id; node and edge ids are ORDER_ID-nI and ORDER_ID-eI"))] = None,
         order_update_id: Annotated[int, Query(ge=0, le=2**32 - 1)] = 0,
+        # None, no default in the schema (a generated client would send it), while the type
+        # stays the v1 contract's str
         map_id: Annotated[str, Query(min_length=1, max_length=100, pattern=r"^[\x21-\x7e]+$",
                                      description=(
             "nodePosition.mapId; default the id of the stored map the plan was made on, else "
-            "\"map\""))] = "map"):
+            "\"map\""))] = None):
     """The plan as a VDA 5050 2.1 order for one controller: nodes where its motion passes the
     path's vertices (the staircase corners for the decomposition; more where the motion turns,
     so no edge turns more than 15 degrees), edges with the heading at their end (GLOBAL;
@@ -133,11 +146,10 @@ async def vda5050_order(
     free space beside the motion for the body at every heading of the edge and its NURBS
     trajectory (see README, Fleet formats)."""
     when = dt.datetime.now(dt.UTC)
-    given = "map_id" in http.query_params  # else the plan's map id, or "map" without one
     return await _export(http, plan_id, {
         "kind": "order", "controller": controller, "manufacturer": manufacturer,
         "serial_number": serial_number, "order_id": order_id or plan_id,
-        "order_update_id": order_update_id, "map_id": map_id if given else None,
+        "order_update_id": order_update_id, "map_id": map_id,
         "timestamp": when.isoformat()}, on_map=True)
 
 
