@@ -470,6 +470,8 @@ def test_a_plan_on_a_map_keeps_the_exact_clearance_from_its_cells():
     (map_yaml(), b"P7\n4 4\n255\n" + bytes(16), "INVALID_MAP", "image"),
     (map_yaml(), b"P5\nfour 4\n255\n" + bytes(16), "INVALID_MAP", "image"),
     (map_yaml(), b"P5\n4 4\n255\n" + bytes(10), "INVALID_MAP", "image"),
+    (map_yaml(), b"P5\n4 4\n255\n" + bytes(20), "INVALID_MAP", "image"),  # a wrong width
+    (map_yaml(), b"P2\n2 2\n255\n0 1 2 3 4 5\n", "INVALID_MAP", "image"),
     (map_yaml(), b"P2\n2 2\n255\n0 1 x 3\n", "INVALID_MAP", "image"),
     (map_yaml(), b"P2\n2 2\n255\n0 1 2\n", "INVALID_MAP", "image"),
     (map_yaml(), b"P2\n2 2\n255\n0 1 2 256\n", "INVALID_MAP", "image"),
@@ -592,3 +594,11 @@ def test_map_server_yaml_as_pyyaml_writes_it_and_with_a_bom_is_read_as_the_flat_
     assert "origin:\n- " in block
     assert ros_map.parse_yaml(block) == flat
     assert ros_map.parse_yaml("\ufeff" + map_yaml()) == flat
+
+
+def test_a_pgm_ending_in_a_line_break_is_read():
+    """A final line break after the raster is no data; more bytes are refused (a header width
+    smaller than the data's was stored sheared: outsider probe)."""
+    image = pgm(made_grid())
+    cells = ros_map.occupancy_map(map_yaml(), image).cells
+    assert np.array_equal(ros_map.occupancy_map(map_yaml(), image + b"\n").cells, cells)

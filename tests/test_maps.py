@@ -8,6 +8,7 @@ import io
 import json
 import math
 import re
+import textwrap
 import zlib
 
 import httpx
@@ -124,6 +125,23 @@ def test_a_ros_map_is_stored_as_obstacles_matching_the_grid_cell_by_cell(url, ne
                                    for x, y in centres[blocked]])
         assert shapes(obstacles).symmetric_difference(cells).area < 1e-9
         assert len(obstacles) < blocked.sum() / 4  # merged, not one piece per cell
+
+
+def test_base64_wrapped_in_lines_as_gnu_base64_prints_it_is_read(url):
+    """`jq --arg img "$(base64 map.pgm)"` sends base64 wrapped at 76 columns; it was refused
+    as not base64 (outsider probe). Line breaks go; any other stray character is refused."""
+    grid = hall(0, 254, 205)
+    flat = ros_upload(pgm(grid), 0)
+    wrapped = flat | {"image_base64": "\n".join(textwrap.wrap(flat["image_base64"], 76))}
+    assert "\n" in wrapped["image_base64"]
+    put = httpx.put(f"{url}/v1/maps/wrapped", timeout=30, json=wrapped)
+    assert put.status_code == 201, put.text
+    alone = httpx.put(f"{url}/v1/maps/flat", timeout=30, json=flat)
+    assert stored_obstacles(url, "wrapped", 1) == stored_obstacles(url, "flat", 1)
+    assert alone.json()["obstacles"] == put.json()["obstacles"]
+    stray = flat | {"image_base64": flat["image_base64"][:40] + "*" + flat["image_base64"][40:]}
+    refused = httpx.put(f"{url}/v1/maps/stray", timeout=30, json=stray)
+    assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "image_base64"
 
 
 def test_a_plan_on_a_stored_map_keeps_the_exact_clearance_and_names_the_version(url):

@@ -249,6 +249,11 @@ def read_pgm(data: bytes) -> tuple[np.ndarray, int]:
         if len(body) < count * dtype.itemsize:
             raise _invalid(f"PGM data is short: {len(body)} of {count * dtype.itemsize} bytes",
                            "image")
+        extra = data[position + 1 + count * dtype.itemsize:]
+        if extra.strip():  # a final line break is no data; more would be a wrong width
+            raise _invalid(f"PGM data is long: {len(extra)} bytes past the {width} x {height} "
+                           "the header gives (a width or height that is not the image's)",
+                           "image")
         pixels = np.frombuffer(body, dtype=dtype)
     else:
         with warnings.catch_warnings():  # numpy warns, then stops, at a bad token
@@ -257,9 +262,9 @@ def read_pgm(data: bytes) -> tuple[np.ndarray, int]:
                 pixels = np.fromstring(data[position:].decode("ascii"), dtype=np.int64, sep=" ")
             except (ValueError, DeprecationWarning, UnicodeDecodeError):
                 pixels = np.zeros(0, dtype=np.int64)
-        if len(pixels) < count:
-            raise _invalid(f"P2 PGM needs {count} decimal samples", "image")
-        pixels = pixels[:count]
+        if len(pixels) != count:
+            raise _invalid(f"P2 PGM needs {count} decimal samples ({width} x {height}), got "
+                           f"{len(pixels)}", "image")
     if int(pixels.min()) < 0 or int(pixels.max()) > maxval:
         raise _invalid(f"PGM sample above maxval {maxval}", "image")
     return pixels.reshape(height, width), maxval

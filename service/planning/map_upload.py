@@ -69,7 +69,8 @@ def convert(upload: RosMapIn | GeoJsonMapIn | ObstaclesMapIn, work_budget_s: flo
     `size` bytes of body read, exceeds `work_budget_s`)."""
     if isinstance(upload, RosMapIn):
         try:
-            image = base64.b64decode(upload.image_base64, validate=True)
+            # line breaks allowed (GNU base64 wraps at 76 columns), any other stray byte not
+            image = base64.b64decode("".join(upload.image_base64.split()), validate=True)
         except (binascii.Error, ValueError) as error:
             raise MecaplanError(f"image_base64 is not base64: {error}", "image_base64",
                                 code="INVALID_MAP") from error
