@@ -190,6 +190,23 @@ def test_cancel_stops_the_running_items_workers(jobs):
     assert fields(again) == ["path.job_id"]
 
 
+def test_a_job_cancelled_on_its_replica_stops_the_worker_at_once_not_at_the_heartbeat(
+        tmp_path):
+    """With the default 30 s lease the heartbeat that noticed a cancel came up to 10 s later,
+    the worker busy till then (outsider probe: 5-9 s); the replica that cancels stops it."""
+    settings = FleetSettings(data_dir=str(tmp_path), lease_s=30.0)
+    with serve(workers=1, queue_size=4, fleet_settings=settings) as (url, app):
+        before = set(app.state.pool.pids())
+        job_id = httpx.post(f"{url}/v1/jobs", json={"items": [slow(8.0)]}).json()["id"]
+        poll(url, job_id, lambda job: job["progress"]["running"] == 1)
+        time.sleep(0.5)  # the heartbeat's wait under way
+        began = time.monotonic()
+        assert httpx.delete(f"{url}/v1/jobs/{job_id}").json()["status"] == "cancelled"
+        while not before.isdisjoint(app.state.pool.pids()):
+            assert time.monotonic() - began < 5.0, "the worker was not stopped"
+            time.sleep(0.05)
+
+
 def test_idempotency_key_replays_the_first_answer_and_refuses_another_body(jobs):
     url, _ = jobs
     key = {"Idempotency-Key": "plan-1"}

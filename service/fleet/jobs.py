@@ -3,7 +3,8 @@ the worker pool.
 
 An item is held with a lease renewed every `lease_s / 3`; a renewal that fails means the item
 was cancelled (or, after a stall, re-queued for another replica), and the runner cancels its
-pool call, which kills the worker serving it. Expired leases (a replica that died) are
+pool call, which kills the worker serving it. A job cancelled on this replica stops its items'
+workers here at once (`stop_job`). Expired leases (a replica that died) are
 re-queued at start and on every poll. An item whose worker died (WorkerCrashed) is handed back
 to the queue once, to be run again; a second crash fails it. An item naming a map (pinned to a
 version at submission, service/http/routes/jobs.py) is run on that version, resolved for the
@@ -60,6 +61,7 @@ class JobRunner:
         self.deliver = deliver
         self._wake = asyncio.Event()
         self._running: set[asyncio.Task] = set()
+        self._runs: dict[tuple[str, int], asyncio.Future] = {}  # (job, item): its pool call
         self._deliveries: set[asyncio.Task] = set()
         self._loop_task: asyncio.Task | None = None
         self._stop_task: asyncio.Task | None = None
@@ -74,6 +76,13 @@ class JobRunner:
     def wake(self) -> None:
         """A job was just committed or cancelled here: act now rather than at the next poll."""
         self._wake.set()
+
+    def stop_job(self, job_id: str) -> None:
+        """The job was cancelled here: stop the workers of its items this replica runs now
+        (another replica's stop at its next heartbeat, within a third of the lease)."""
+        for (job, _), run in list(self._runs.items()):
+            if job == job_id:
+                run.cancel()
 
     def stop_on_sigterm(self) -> None:
         """Stop (hand back) as soon as SIGTERM arrives, before the server's drain, the
@@ -159,6 +168,7 @@ class JobRunner:
                                     _problem(error.code, error.detail, error.field))
             return
         run = asyncio.ensure_future(self.pool.run(request, map_data=map_data))
+        self._runs[(claim.job_id, claim.index)] = run
         try:
             while not (await asyncio.wait({run}, timeout=lease_s / 3))[0]:
                 if not await asyncio.to_thread(self.store.heartbeat, claim, replica, lease_s):
@@ -171,6 +181,11 @@ class JobRunner:
             run.cancel()
             await asyncio.gather(run, return_exceptions=True)
             raise
+        finally:
+            self._runs.pop((claim.job_id, claim.index), None)
+        if run.cancelled():  # its job was cancelled here (stop_job): the store says so already
+            await asyncio.gather(run, return_exceptions=True)
+            return
         response, problem = None, None
         try:
             result = run.result()

@@ -110,8 +110,8 @@ async def get_job(job_id: str, http: Request):
                responses=documented(*NOT_FOUND, (409, "JOB_NOT_CANCELLABLE: it has finished"),
                                     *AUTH_ERRORS))
 async def cancel_job(job_id: str, http: Request):
-    """Cancels the job's items not yet finished; a running item's worker is stopped (within a
-    third of the lease, by the replica running it)."""
+    """Cancels the job's items not yet finished; a running item's worker is stopped (at once
+    on this replica, within a third of the lease by another one running it)."""
     fleet: Fleet = http.app.state.fleet
     job, cancelled = await asyncio.to_thread(fleet.store.cancel_job, job_id, owner(http))
     if job is None:
@@ -119,5 +119,6 @@ async def cancel_job(job_id: str, http: Request):
     if not cancelled:
         return problem("JOB_NOT_CANCELLABLE", f"the job has finished: {job.status}", [{
             "field": "path.job_id", "message": f"finished: {job.status}"}])
+    fleet.runner.stop_job(job_id)
     fleet.runner.wake()  # its callback, if any, is due
     return _job_response(job)
