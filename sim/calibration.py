@@ -58,6 +58,8 @@ class Calibration:
     loss: float  # m/s of commanded body speed that moves nothing
     turn_gain: float = 1.0  # turned / commanded, in the limit of a fast turn
     turn_loss: float = 0.0  # rad/s of commanded turn rate that turns nothing
+    fitted: bool = True  # False: the runs straight ahead fitted nothing (GAIN_RANGE), raw model
+    turn_fitted: bool = True  # False: the turns in place fitted nothing, turns uncorrected
 
     def command(self, speeds: np.ndarray, robot: Robot) -> np.ndarray:
         """The wheel commands (4,) that make the robot move as `speeds` say: the twist's travel
@@ -120,10 +122,11 @@ def _calibrate(robot: Robot) -> Calibration:
     # moved / commanded = gain - loss / v at each speed: two equations, two unknowns
     travel = _fit(slow, fast, *(_ratio(robot, np.array([v, 0.0, 0.0])) for v in (slow, fast)))
     if travel is None:
-        return Calibration(1.0, 0.0)
+        return Calibration(1.0, 0.0, fitted=False, turn_fitted=False)
     rates = (slow / robot.k, fast / robot.k)  # the same wheel speeds, turning in place
     turn = _fit(*rates, *(_ratio(robot, np.array([0.0, 0.0, w])) for w in rates))
-    return Calibration(*travel) if turn is None else Calibration(*travel, *turn)
+    return Calibration(*travel, turn_fitted=False) if turn is None else Calibration(*travel,
+                                                                                   *turn)
 
 
 def calibration(robot: Robot) -> Calibration:

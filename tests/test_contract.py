@@ -656,6 +656,8 @@ def test_readme_answers_are_identical(tmp_path):
     both at the solvers' tolerance), another motion of the same time (a minimum-time motion
     round a corner is not unique); made again by readme_answers(), the differences only in
     `optimal`'s answer and its order, path and trajectory exports, no key added or removed.
+    Session 37 also added validation.drive_calibration's fitted and turn_fitted (true for the
+    README example's robot): made again, the only difference those keys, in six validations.
     """
     expected = README_ANSWERS.read_text(encoding="utf-8")
     got = asyncio.run(readme_answers(tmp_path))

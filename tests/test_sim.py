@@ -342,3 +342,14 @@ def test_a_turn_with_a_trace_of_travel_turns_as_scheduled():
     assert planned.headings[-1] == pytest.approx(0.85)
     assert result.trajectory[-1, 3] == pytest.approx(planned.headings[-1], abs=0.02)
     assert np.linalg.norm(result.trajectory[-1, 1:3] - planned.positions[-1]) < 0.01
+
+
+def test_a_robot_the_model_cannot_drive_at_cruise_says_its_calibration_fitted_nothing():
+    """A robot of 0.3 m wheels at the default 16 rad/s (4.8 m/s) fits no calibration; its
+    identity gain and loss read as a measurement (outsider probe: validation failing by
+    0.78 m with drive_calibration 1, 0, 1, 0)."""
+    from sim.calibration import calibration
+    fast = calibration(Robot(wheel_radius=0.3, half_length=0.5, half_width=0.4))
+    assert not fast.fitted and (fast.gain, fast.loss) == (1.0, 0.0)
+    default = calibration(Robot())
+    assert default.fitted and default.turn_fitted and default.gain != 1.0

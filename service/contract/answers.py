@@ -229,6 +229,14 @@ class DriveCalibration(Body):
     turn_gain: float | None = _f("turned over commanded turn rate at a fast turn "
                                  "(dimensionless)", default=None)
     turn_loss_rad_s: float | None = _f("rad/s of turn rate lost at any rate", default=None)
+    # Added in session 37 (outsider probe: a fast robot's identity calibration said nothing).
+    fitted: bool | None = _f(
+        "false: the runs straight ahead fitted no calibration (a gain outside 0.9-1.1: a robot "
+        "far from the sizes the model was tuned for, e.g. much faster), so the raw model is "
+        "driven and gain 1, loss 0 are no measurement; its validation may fail by far",
+        default=None)
+    turn_fitted: bool | None = _f("false: the turns in place fitted none, turns uncorrected "
+                                  "(turn_gain 1, turn_loss 0)", default=None)
 
 
 class ValidationTolerances(Body):
