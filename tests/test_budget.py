@@ -50,6 +50,10 @@ def far_apart_circles(count: int) -> list[dict]:
     ({"planner": {"algorithm": "rrtstar", "iterations": 1_000_000}}, "planner.iterations"),
     ({"decomposition": {"segments": 1000, "wheel_speed": 0.1}, "goal": {"x": 3.0, "y": -1.0}},
      "decomposition.wheel_speed"),  # (the README example's 1.6 m at this is 10 s: allowed)
+    # max_step_m, not the "auto" segments it forces, drives it (the field named was
+    # decomposition.segments, which the request left at auto: outsider probe)
+    ({"decomposition": {"max_step_m": 0.01}, "goal": {"x": 40.0, "y": 12.0}, "obstacles": [],
+      "controllers": ["decomposition"]}, "decomposition.max_step_m"),
 ])
 def test_too_much_work_is_refused_at_once_naming_the_field(change, field):
     """At once: before any planning starts, which the refusal states (how long the refusal

@@ -45,8 +45,15 @@ class DecompositionWork:
     """The staircase's options as its work estimate needs them."""
 
     wheel_speed: float  # the one wheel speed, resolved against the robot
-    segments: int  # n when fixed, else the least "auto" can choose over the distance
+    segments: int | None  # n when fixed; None: "auto"
     ramped: bool
+    max_step_m: float | None = None  # what "auto"'s least n follows (None: 1 a leg)
+
+    def steps(self, distance: float) -> int:
+        """n when fixed, else the least "auto" can choose over `distance` (max_step_m, not
+        segments, is then what drives it: the budget names the field that does)."""
+        return self.segments if self.segments is not None else least_steps(distance,
+                                                                            self.max_step_m)
 
 
 def leg_payload(stair: Staircase) -> dict:
@@ -75,7 +82,8 @@ class DecompositionPlugin(ControllerPlugin):
     request_fields = {"n": "decomposition.segments", "max_step_m": "decomposition.max_step_m",
                       "s": "decomposition.wheel_speed"}
     budget_fields = {"wheel_speed": "decomposition.wheel_speed",
-                     "segments": "decomposition.segments"}
+                     "segments": "decomposition.segments",
+                     "max_step_m": "decomposition.max_step_m"}
 
     def options(self, registry):
         return DecompositionIn
@@ -96,22 +104,22 @@ class DecompositionPlugin(ControllerPlugin):
     def work_options(self, options, max_wheel_speed, distance):
         """With segments "auto" the staircase's n is not known before planning: 1 (or what
         max_step_m forces) is its least; the check after the schedule uses the real duration."""
-        segments = options.segments if options.segments != "auto" else least_steps(
-            distance, options.max_step_m)
-        return DecompositionWork(options.wheel_speed or max_wheel_speed, segments,
-                                 options.ramped)
+        return DecompositionWork(options.wheel_speed or max_wheel_speed,
+                                 None if options.segments == "auto" else options.segments,
+                                 options.ramped, options.max_step_m)
 
     def least_duration(self, work: Work, own: DecompositionWork) -> float:
         """2n moves per leg whose lengths sum to >= the leg, each rest to rest when ramped."""
-        step = work.distance / max(work.legs, 1) / own.segments
+        segments = own.steps(work.distance)
+        step = work.distance / max(work.legs, 1) / segments
         speed = work.wheel_radius * own.wheel_speed
         if not own.ramped:
             return work.distance / speed
         accel = work.wheel_radius * work.max_wheel_accel
-        return work.legs * own.segments * rest_to_rest_time(step, speed, accel)
+        return work.legs * segments * rest_to_rest_time(step, speed, accel)
 
     def intervals(self, work: Work, own: DecompositionWork, duration: float) -> float:
-        return duration / RAMP_STEP_S + 3 * (2 * own.segments * work.legs)
+        return duration / RAMP_STEP_S + 3 * (2 * own.steps(work.distance) * work.legs)
 
     def legs(self, motion) -> list[dict]:
         return [leg_payload(stair) for stair in motion.legs]
