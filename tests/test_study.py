@@ -196,3 +196,20 @@ def test_a_disturbance_outside_the_api_s_range_is_refused_at_the_command_line(sp
 def test_the_help_names_the_disturbances_it_documents():
     from service.study.command import HELP
     assert "do not exist" not in HELP and "--disturbance" in HELP
+
+
+def test_a_directory_reused_with_other_disturbances_counts_and_reports_this_command_s_cases(
+        tmp_path):
+    """The second command in one --out, with another disturbance, said "3/2" and "2 already
+    done" for its two cases, and its summary listed the first command's disturbance too
+    (outsider probe): rows of other cases stay in the file but are neither counted nor
+    reported."""
+    from service.study import disturbances, report
+    worlds = suites.load("random:1", 1)
+    first = run.cases(worlds, ["direct"], (disturbances.NONE, disturbances.parse("push:60")))
+    second = run.cases(worlds, ["direct"], (disturbances.NONE, disturbances.parse("slip:0.5")))
+    rows = [run.base_row(case, "refused") for case in first]
+    (tmp_path / run.RESULTS).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert run.finished(tmp_path, second) == {second[0].id} == {first[0].id}
+    assert [r["case"] for r in report.load(tmp_path, {c.id for c in second})] == [second[0].id]
+    assert len(report.load(tmp_path)) == 2

@@ -77,7 +77,7 @@ def main(args: argparse.Namespace) -> None:
     except KeyboardInterrupt:
         sys.exit(f"mecaplan study: interrupted; every finished case is in "
                  f"{args.out / run.RESULTS}: run the same command to do the rest")
-    figures = report.write(args.out)
+    figures = report.write(args.out, {case.id for case in todo})
     print(f"{summary.total} cases: {summary.skipped} already done, {summary.ran} run, "
           f"{summary.failed} failed; report: {args.out / 'index.html'}, "
           f"{args.out / 'summary.md'} ({len(figures)} figures)")

@@ -76,9 +76,12 @@ MEASURES = (
 )
 
 
-def load(out: Path) -> list[dict]:
+def load(out: Path, cases: set[str] | None = None) -> list[dict]:
+    """DIR/results.jsonl's rows, of `cases` only if given (a directory reused by a command
+    with other disturbances holds rows this command did not ask for)."""
     lines = (out / RESULTS).read_text().splitlines()
-    return [json.loads(line) for line in lines if line.strip()]
+    rows = [json.loads(line) for line in lines if line.strip()]
+    return rows if cases is None else [r for r in rows if r["case"] in cases]
 
 
 def controllers_of(rows: list[dict]) -> list[str]:
@@ -345,9 +348,10 @@ def html_table(head: list[str], body: list[list[str]]) -> str:
             + "".join("<tr>" + cells("td", r) + "</tr>" for r in body) + "</table>")
 
 
-def write(out: Path) -> list[Path]:
-    """Write summary.md, index.html and their PNGs into `out`; returns the PNGs."""
-    everything = load(out)
+def write(out: Path, cases: set[str] | None = None) -> list[Path]:
+    """Write summary.md, index.html and their PNGs into `out` for `cases` (default: every
+    row); returns the PNGs."""
+    everything = load(out, cases)
     rows = [r for r in everything if disturbance_of(r) == NONE_LABEL]  # the undisturbed runs
     head, body = table(rows)
     figures = [(out / "distributions.png", "Distributions per controller")]

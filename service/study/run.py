@@ -118,7 +118,9 @@ def failed(case: Case, error: BaseException) -> Outcome:
 
 
 def finished(out: Path, todo: list[Case]) -> set[str]:
-    """The ids of the cases DIR/results.jsonl already holds. A last line cut by a kill is
+    """The ids of `todo`'s cases DIR/results.jsonl already holds (rows of other cases, from a
+    command with other disturbances or controllers, are kept but not counted). A last line
+    cut by a kill is
     dropped from the file (the next row must start on a line of its own); a row whose request
     differs from this study's is refused: DIR belongs to another study."""
     path = out / RESULTS
@@ -136,7 +138,8 @@ def finished(out: Path, todo: list[Case]) -> set[str]:
         if requests.get(row["case"], row["request"]) != row["request"]:
             raise ValueError(f"{path} holds case {row['case']} with another request: another "
                              "study wrote it; use another --out")
-        done.add(row["case"])
+        if row["case"] in requests:
+            done.add(row["case"])
     return done
 
 
