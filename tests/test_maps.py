@@ -235,8 +235,8 @@ def test_unknown_maps_and_versions_are_named(url):
     assert httpx.get(f"{url}/v1/maps/once/versions/7", timeout=10).status_code == 404
     assert httpx.get(f"{url}/v1/maps/nowhere", timeout=10).status_code == 404
     job = httpx.post(f"{url}/v1/jobs", json=body | {"map": {"id": "once", "version": 7}},
-                     timeout=30)  # a job names its maps as a plan does (tests/test_jobs_runner)
-    assert (job.status_code, job.json()["errors"][0]["field"]) == (422, "map.version")
+                     timeout=30)  # a job of one request names it plan.* (docs/integration.md)
+    assert (job.status_code, job.json()["errors"][0]["field"]) == (422, "plan.map.version")
 
 
 GOOD = pgm(hall(255, 0, 128))
