@@ -100,6 +100,11 @@ class ControllerPlugin:
         """The pydantic model of its request section (None: it has none)."""
         return None
 
+    def turning_sections(self) -> dict | None:
+        """The request sections that make its motion end at goal.theta (None: its motion
+        holds the start heading)."""
+        return None
+
     def cross_field_errors(self, request: Any) -> list[dict]:
         """Limits that tie its options to other request fields."""
         return []

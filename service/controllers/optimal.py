@@ -104,6 +104,9 @@ class OptimalPlugin(ControllerPlugin):
 
     budget_fields = {"heading": "optimal.heading"}
 
+    def turning_sections(self) -> dict:
+        return {self.section: {"heading": "free"}}
+
     def work_options(self, options, max_wheel_speed, distance):
         return OptimalWork(options.heading)
 

@@ -37,6 +37,7 @@ from service.contract.vehicles import (
     Vehicle,
     VehicleList,
 )
+from service.controllers.registry import REGISTRY
 from service.fleet import dispatch as rules
 from service.fleet import maps
 from service.fleet.context import Fleet
@@ -269,17 +270,19 @@ async def _plan_from_vehicle(http: Request, body: OrderRequest, state: dict,
                                       "stored map version to plan on", "goal"))
     turning = body.goal.theta is not None and abs(math.remainder(
         body.goal.theta - position["theta"], 2 * math.pi)) > 1e-9
-    if turning and body.controller != "optimal":
+    sections = REGISTRY.get(body.controller).turning_sections() if turning else {}
+    if sections is None:
+        turners = [n for n in REGISTRY.names() if REGISTRY.get(n).turning_sections()]
         return problem("INVALID_REQUEST", f"{body.controller} holds the vehicle's heading "
-                       f"({position['theta']:.4g} rad): only optimal turns to goal.theta",
-                       [{"field": "goal.theta", "message": "needs controller optimal"}])
+                       f"({position['theta']:.4g} rad): only {', '.join(turners)} turn to "
+                       "goal.theta", [{"field": "goal.theta",
+                                       "message": f"needs controller {' or '.join(turners)}"}])
     try:
         request = PlanRequest.model_validate({
             "start": {"x": position["x"], "y": position["y"], "theta": position["theta"]},
             "goal": body.goal.model_dump(exclude_none=True), "robot": {"factsheet": factsheet},
             "map": {"id": enabled[0]["mapId"], "version": int(enabled[0]["mapVersion"])},
-            "controllers": [body.controller], "validate": False,
-            **({"optimal": {"heading": "free"}} if turning else {})})
+            "controllers": [body.controller], "validate": False, **sections})
     except ValidationError as error:
         first = error.errors()[0]
         return problem("INVALID_REQUEST", f"the vehicle's report cannot be planned from: "
