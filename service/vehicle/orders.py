@@ -6,9 +6,10 @@ with a lower orderUpdateId, for a cancelled order, or not stitched at the last b
 same nodeId and sequenceId) an `orderUpdateError`; a repeated orderId + orderUpdateId is
 ignored. A new orderId while the last order still has nodes ahead (released or horizon) is an
 `orderError`: master control cancels first. This vehicle performs no node or edge actions
-and turns only while it drives an edge (never on a node), so it refuses orders that need
-either: a heading change on an edge with rotationAllowed false, or a first node whose theta is
-not the vehicle's heading. Each edge's heading at its end is its `orientation` (GLOBAL), else
+and turns only along an edge (an edge of no length that turns is a turn on the spot, at rest:
+service/vehicle/track.py), never on a node itself, so it refuses orders that need either: a
+heading change on an edge with rotationAllowed false, or a first node whose theta is not the
+vehicle's heading. Each edge's heading at its end is its `orientation` (GLOBAL), else
 its end node's theta, else the heading it starts with; the two, when both are given, agree
 within the node's allowedDeviationTheta.
 """
