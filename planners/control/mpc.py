@@ -329,14 +329,14 @@ class Tracker:
         body_rv = rv @ to_body.T
         target_v = np.column_stack([c * body_rv[:, 0] + s * body_rv[:, 1],
                                     -s * body_rv[:, 0] + c * body_rv[:, 1], rw])
+        turning = np.max(np.abs(turns)) > 1e-12
         weights = self._position_weights(body_rv)
-        if np.max(np.abs(turns)) <= 1e-12 and weights is None:
-            sp, tp, hessian = qp.Sp, qp.Tp, qp.H_dm
-        else:
-            sp, tp = position_maps(turns, dt) if np.max(np.abs(turns)) > 1e-12 else (qp.Sp,
-                                                                                      qp.Tp)
+        sp, tp = position_maps(turns, dt) if turning else (qp.Sp, qp.Tp)
+        if turning or weights is not None:
             spread = qp.Qp[:, None] * sp if weights is None else weights @ sp
             hessian = ca.DM(2.0 * (sp.T @ spread + qp.H_rest))
+        else:
+            hessian = qp.H_dm
         free_p = tp @ v - target.ravel()
         free_v = qp.Vv @ v - target_v.ravel()
         weighed = qp.Qp * free_p if weights is None else weights @ free_p

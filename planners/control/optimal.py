@@ -369,12 +369,18 @@ def _sinc(x):
     return 1.0 - x2 / 6.0 + x2 * x2 / 120.0 - x2 * x2 * x2 / 5040.0
 
 
+def _change(free: bool, u):
+    """An interval's velocity change, its control: held, dv itself; turning, the twist's
+    change, the control scaled by TWIST_CHANGE_S."""
+    return TWIST_CHANGE_S * u[0:3] if free else u[0:2]
+
+
 def _step(free: bool, x, u):
     """The state after one interval (see the module docstring)."""
     if not free:
-        p, v, dv, h = x[0:2], x[2:4], u[0:2], u[2]
+        p, v, dv, h = x[0:2], x[2:4], _change(free, u), u[2]
         return ca.vertcat(p + h * (v + 0.5 * dv), v + dv)
-    p, theta, twist, change, h = x[0:2], x[2], x[3:6], TWIST_CHANGE_S * u[0:3], u[3]
+    p, theta, twist, change, h = x[0:2], x[2], x[3:6], _change(free, u), u[3]
     piece = h / TURN_PIECES
     for j in range(TURN_PIECES):  # the twist ramped: each piece at its own midpoint twist
         mid = twist + ((j + 0.5) / TURN_PIECES) * change
@@ -391,7 +397,7 @@ def _sagitta(x, u, reach):
     """How far the arc of any point of the body in one interval (its midpoint twist held) can
     bulge past the chord of its ends: rho (1 - cos(phi / 2)) <= h^2 |w| (|v| + |w| reach) / 8
     for the arc of radius rho = speed / |w| and angle phi = h |w| (smoothed at zero)."""
-    mid, h = x[3:6] + 0.5 * TWIST_CHANGE_S * u[0:3], u[3]
+    mid, h = x[3:6] + 0.5 * _change(True, u), u[3]
     turn = ca.sqrt(mid[2] * mid[2] + SMOOTH ** 2)
     speed = ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2)
     return h * h * turn * (speed + turn * reach) / 8
@@ -466,10 +472,9 @@ def build(shape: Shape) -> Nlp:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
         if shape.free:
             add(_sagitta(x, u, reach), -ca.inf, SAGITTA_M)
-        # |W dv| <= alpha h
-        c = TWIST_CHANGE_S if shape.free else 1.0
-        add(c * ca.mtimes(accel_map, u[:nv]) - u[nu - 1], -ca.inf, 0.0)
-        add(c * ca.mtimes(accel_map, u[:nv]) + u[nu - 1], 0.0, ca.inf)
+        wheels_change = ca.mtimes(accel_map, _change(shape.free, u))  # |W dv| <= alpha h
+        add(wheels_change - u[nu - 1], -ca.inf, 0.0)
+        add(wheels_change + u[nu - 1], 0.0, ca.inf)
         cost += u[nu - 1]
     if shape.final_free:
         add(ca.vertcat(xs[n][0:2] - goal[0:2], xs[n][3:] - goal[3:]), 0.0, 0.0)
@@ -517,10 +522,9 @@ def _held_count(leg_time: float) -> int:
     return INTERVALS_PER_LEG * max(1, math.ceil(leg_time / HELD_LEG_S - 1e-9))
 
 
-def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
-                   share: float = GUESS_SHARE):
+def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
     """Direct's motion in the NLP's terms: per leg a ramp up, a cruise and a ramp down at
-    `share` of the diamond limits, each cut into equal intervals of constant acceleration, so
+    GUESS_SHARE of the diamond limits, each cut into equal intervals of constant acceleration, so
     the guess meets the dynamics exactly. Returns node positions and velocities, interval
     accelerations and durations (world frame)."""
     back = kinematics.rotation(-heading)
@@ -528,7 +532,7 @@ def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[i
     for (start, end), count in zip(path.legs, counts, strict=True):
         length = float(np.linalg.norm(end - start))
         unit = (end - start) / length
-        v_max, a_max = (share * limit for limit in diamond_limits(robot, back @ unit))
+        v_max, a_max = (GUESS_SHARE * limit for limit in diamond_limits(robot, back @ unit))
         v_peak = min(v_max, math.sqrt(length * a_max))
         ramp, cruise = v_peak / a_max, (length - v_peak * v_peak / a_max) / v_peak
         ramps = count // 4 if cruise > H_MIN * count else count // 2
@@ -544,11 +548,10 @@ def _direct_stages(path: Polyline, robot: Robot, heading: float, counts: tuple[i
     return np.array(p), np.array(v), np.array(a), np.array(h)
 
 
-def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...],
-                share: float = GUESS_SHARE):
-    """Direct's motion (at `share` of the limits) as the held NLP's variables, in stage
-    order."""
-    p, v, a, h = _direct_stages(path, robot, heading, counts, share)
+def _held_guess(path: Polyline, robot: Robot, heading: float, counts: tuple[int, ...]):
+    """Direct's motion (at GUESS_SHARE of the limits) as the held NLP's variables, its
+    controls the velocity changes, in stage order."""
+    p, v, a, h = _direct_stages(path, robot, heading, counts)
     return _stacked(np.column_stack([p, v]), np.column_stack([a * h[:, None], h]))
 
 

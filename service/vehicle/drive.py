@@ -154,13 +154,13 @@ def _cut(chain: Chain, end: float) -> Chain:
     """The chain up to arc length `end` (where a braking vehicle comes to rest)."""
     k = int(np.searchsorted(chain.s, end, side="left"))
     k = min(max(k, 1), len(chain.s) - 1)
-    share = (end - chain.s[k - 1]) / max(chain.s[k] - chain.s[k - 1], 1e-12)
-    last = chain.points[k - 1] + min(max(share, 0.0), 1.0) * (chain.points[k] - chain.points[k - 1])
+    share = min(max((end - chain.s[k - 1]) / max(chain.s[k] - chain.s[k - 1], 1e-12), 0.0), 1.0)
+    last = chain.points[k - 1] + share * (chain.points[k] - chain.points[k - 1])
     points = np.vstack([chain.points[:k], last])
     s = np.r_[chain.s[:k], min(end, chain.s[k])]
     return Chain(points, s, chain.edge_of[:k], chain.edges, chain.node_s, chain.speed_cap[:k],
                  chain.accel_cap[:k], np.r_[chain.vertex_cap[:k], 0.0],
-                 np.r_[chain.headings[:k], chain.headings[k - 1] + min(max(share, 0.0), 1.0) * (
+                 np.r_[chain.headings[:k], chain.headings[k - 1] + share * (
                      chain.headings[k] - chain.headings[k - 1])],
                  spin_rate=None if chain.spin_rate is None else chain.spin_rate[:k],
                  spin_accel=chain.spin_accel)

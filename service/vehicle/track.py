@@ -324,9 +324,8 @@ def chain(start: np.ndarray, edges: list[Edge], robot: Robot, heading: float) ->
         vertex_cap[1:-1] = _bends(points, s, turn, np.minimum(accel_cap[:-1], accel_cap[1:]),
                                   np.minimum(cut[:-1], cut[1:]))
     lever = robot.k / robot.wheel_radius  # wheel rad/s per rad/s of a turn on the spot
-    spin_rate = np.where(spinning, DEFAULT_SPEED_FRACTION * robot.max_wheel_speed / lever, 0.0)
-    if len(owner):
-        spin_rate = np.where(spinning, np.minimum(spin_rate, turning[owner]), 0.0)
+    spin_rate = np.where(spinning, np.minimum(
+        DEFAULT_SPEED_FRACTION * robot.max_wheel_speed / lever, turning[owner]), 0.0)
     return Chain(points, s, owner, tuple(edges), s[np.asarray(ends, dtype=int)], speed_cap,
                  accel_cap, vertex_cap, headings, body, spin_rate,
                  DEFAULT_SPEED_FRACTION ** 2 * robot.max_wheel_accel / lever)
