@@ -105,7 +105,9 @@ def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     (the API's: uvicorn runs in a thread here) stays nearly idle. The order of a motion that
     turns: few nodes and bytes, much geometry (its corridors are measured for the body swept
     over each edge's headings; a long staircase's order, now measured in closed form, costs
-    the worker little more than its bytes cost the API to pass on)."""
+    the worker little more than its bytes cost the API to pass on). Asked again until the
+    workers have spent a second: one order now costs them about 0.1 s, and three of them
+    (CI: 0.30 s in 10 ms clock ticks) were too few to tell the work from the ticks."""
     url, app = running
     turning = TURNING | {"goal": TURNING["goal"] | {"theta": 0.9}, "controllers": ["optimal"]}
     made = plan(url, turning)
@@ -113,21 +115,22 @@ def test_the_export_runs_in_a_worker_not_in_the_api_process(running):
     http = httpx.Client(timeout=120)  # made before: its TLS setup is not the API's work
     worker_before = sum(cpu_seconds(pid) for pid in workers)
     api_before, began = time.process_time(), time.monotonic()
-    bodies = []
-    for _ in range(3):  # the bytes only: parsing them is this test's work, not the API's
+    bodies, worker = [], 0.0
+    while worker < 1.0 and len(bodies) < 40:  # enough work that clock ticks do not decide
+        # the bytes only: parsing them is this test's work, not the API's
         answer = http.get(f"{url}/v1/plans/{made['id']}/vda5050/order",
                           params={"controller": "optimal"},
                           headers={"accept-encoding": "identity"})
         assert answer.status_code == 200, answer.text
         bodies.append(answer.content)
+        worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     http.close()
-    worker = sum(cpu_seconds(pid) for pid in workers) - worker_before
     api = time.process_time() - api_before
     edges = [json.loads(body)["edges"] for body in bodies]
     assert all(any(e["rotationAllowed"] for e in order) for order in edges)  # it turns
     assert app.state.pool.pids() == workers  # the same workers served them
-    assert worker > 0.3, (worker, time.monotonic() - began)
-    assert api < worker / 4, (api, worker)
+    assert worker >= 1.0, (worker, len(bodies), time.monotonic() - began)
+    assert api < worker / 4, (api, worker, len(bodies))
 
 
 def test_a_map_upload_is_converted_in_a_worker_not_in_the_api_process(running):
