@@ -91,6 +91,10 @@ FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at f
 # durations within 0.3 % on 30 of 32 suite paths, 1.6 and 2.4 % slower on 2 (another local
 # optimum; 0.5 found main's there at 3.5-4.5x the iterations), with 2-3x fewer IPOPT iterations;
 # 1.0 cost up to 2 % more)
+FREE_INTERVALS_PER_LEG = 2  # turning, at least this many on a leg: at 4 (and counts rounded
+# up to multiples of 4, to share solvers) the short legs of 8-11-leg paths had most of the NLP,
+# and its p95 solve was 1.1 s on bearings; at 2, unrounded, 0.34 s at durations within
+# -0.13 to +0.40 % (docs/benchmarks.md, session 38)
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
 HELD_LEG_S = 12.5  # held: INTERVALS_PER_LEG intervals per this much of direct's leg time
@@ -306,7 +310,7 @@ def _turning_rows(world: World | None, a: np.ndarray, b: np.ndarray,
         held = part.turned(world.heading)
         for _, n, off in separating_halfplanes(_part_world(world, k), np.array([a, b]), reach):
             offset = off + float(np.min(held @ n))
-            for q in core:
+            for q in core[_least_vertices(core, n, angles)]:
                 alpha, beta = float(n @ q), float(n[1] * q[0] - n[0] * q[1])
                 # min over the range of alpha cos + beta sin, sampled, less what hides between
                 least = float(np.min(alpha * np.cos(angles) + beta * np.sin(angles)))
@@ -315,6 +319,23 @@ def _turning_rows(world: World | None, a: np.ndarray, b: np.ndarray,
                     continue
                 rows.append((n, offset, alpha, beta))
     return rows
+
+
+def _least_vertices(core: np.ndarray, n: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The vertices q of a part whose term n . R(theta) q can be the least of the part's at a
+    heading in the range `angles` samples evenly: the row of any other vertex is implied, at
+    every heading in range, by the rows of these (the same n and offset, a larger term), so
+    it is left out. A vertex is dropped only when its term exceeds the kept ones' least by
+    more than what the terms (Lipschitz in theta by |q|) can close between two samples."""
+    values = (np.outer(core @ n, np.cos(angles))
+              + np.outer(core @ np.array([n[1], -n[0]]), np.sin(angles)))  # (vertices, angles)
+    kept = np.zeros(len(core), dtype=bool)
+    kept[np.argmin(values, axis=0)] = True
+    if len(angles) > 1:
+        gap = 2.0 * float(np.max(np.linalg.norm(core, axis=1))) * (angles[1] - angles[0]) / 2
+        slack = np.min(values - np.min(values[kept], axis=0), axis=1)
+        kept |= slack < gap
+    return np.flatnonzero(kept)
 
 
 @functools.lru_cache(maxsize=16)
@@ -507,12 +528,11 @@ def _leg_times(path: Polyline, robot: Robot, heading: float) -> np.ndarray:
 def _counts(leg_times: np.ndarray, free: bool) -> tuple[int, ...]:
     """Intervals per region: fixed with the heading held (each h_k is free); turning, one per
     FREE_INTERVAL_S of direct's time (shorter on short paths, for FREE_INTERVALS_MIN in all),
-    rounded to share solvers."""
+    at least FREE_INTERVALS_PER_LEG."""
     if not free:
         return tuple(_held_count(t) for t in leg_times)
     step = min(FREE_INTERVAL_S, float(np.sum(leg_times)) / FREE_INTERVALS_MIN)
-    return tuple(int(max(INTERVALS_PER_LEG, ROW_QUANTUM * math.ceil(
-        t / step / ROW_QUANTUM))) for t in leg_times)
+    return tuple(max(FREE_INTERVALS_PER_LEG, math.ceil(t / step)) for t in leg_times)
 
 
 def _held_count(leg_time: float) -> int:
