@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import shapely
 
+from bench.optimal import bearing_case
 from planners.control import base as schedule
 from planners.control.base import Goal
 from planners.control.metrics import TURN_SAMPLE_M, measure
 from planners.control.mpc import MpcController
-from planners.control.optimal import OptimalController
+from planners.control.optimal import RAISED, OptimalController
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, PolygonObstacle, World
 from planners.paths.global_path import plan
@@ -189,3 +190,43 @@ def test_the_service_reports_the_turning_solve(url):
     # the MPC follows the turning optimum, not the held one
     mpc = controllers["mpc"]["metrics"]["mpc"]
     assert mpc["reference_solve"]["duration_s"] == pytest.approx(stats["duration_s"])
+
+
+# bench/optimal.py's bearings world 1122 on the path plan(..., "auto") gave it (19 legs)
+BEARINGS_1122 = np.array([
+    [6.214535455485507, 7.984811193806507],
+    [5.764769738739996, 6.597160908187595],
+    [5.735672873569002, 6.566477302147337],
+    [3.9516667375144072, 5.373995119778064],
+    [3.0650986178281894, 5.1501809850186175],
+    [2.9994023647439345, 5.121414456494798],
+    [2.908893927691927, 5.062353724263951],
+    [2.8201415860002506, 4.948411393356923],
+    [2.773220280606014, 4.811816283530899],
+    [2.773220280606014, 4.403025538758252],
+    [2.7855048522413868, 4.330912246268545],
+    [2.809725079737868, 4.261886032161226],
+    [2.845193041718907, 4.197907431622591],
+    [2.8909013500733445, 4.140793613668033],
+    [2.9455517625609864, 4.092166768521538],
+    [3.0075920564790066, 4.053408032931528],
+    [3.421746378863801, 3.8833240407425205],
+    [4.135707012424675, 3.163612000849862],
+    [4.149798499792857, 3.126949852847041],
+    [4.562291753844274, 0.5665842661379501]])
+
+
+def test_a_turning_motion_just_short_of_the_clearance_is_raised_not_dropped():
+    """Its turning optimum, from either warm start, came 0.8 mm inside the clearance by its
+    certified bound (the arc bound of the NLP is for an interval's twist held; the twist
+    ramps), so the held optimum was returned, flagged. Solved once more from itself with its
+    rows raised by the shortfall, it turns, keeps the clearance by its certified bound and is
+    faster than the held optimum."""
+    world = bearing_case(1122, ROBOT)[0]
+    path = Polyline(BEARINGS_1122)
+    _, held = OptimalController().run(path, ROBOT, 0.0, world)
+    _, free = OptimalController("free").run(path, ROBOT, 0.0, world)
+    assert free.heading == "free", free.heading_reason
+    assert free.solver.endswith(RAISED)
+    assert free.min_clearance_m >= world.clearance
+    assert free.duration_s < held.duration_s

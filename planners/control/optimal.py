@@ -45,7 +45,10 @@ world, robot and limits are parameters. It is warm-started from the direct contr
 (its three-piece profile per leg, exact in these dynamics, at GUESS_SHARE of the limits) and
 solved by fatrop, then by IPOPT if fatrop fails ("auto", from bench/optimal.py's table; the
 turning NLP by IPOPT alone, TURNING_CHAIN). A held motion that misses the clearance by no more than
-IPOPT's bound relaxation is solved once more from itself with none (EXACT_IPOPT). It falls back
+IPOPT's bound relaxation is solved once more from itself with none (EXACT_IPOPT); a turning
+motion whose certified clearance falls short by at most RAISE_LIMIT_M (the arc bound is for a
+held twist, the twist ramps), once more from itself with its rows raised by the shortfall. It
+falls back
 to direct's motion, flagged with the reason, whenever the held solve fails, its result is
 slower, or the returned motion does not keep the clearance (checked exactly on its rollout;
 turning, by its certified bound).
@@ -136,6 +139,14 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 EXACT_IPOPT = "ipopt-exact"
 EXACT_OPTIONS = {"bound_relax_factor": 0.0}
 TAUT_SHORT_M = 1e-6
+# Turning, the arc bound (_sagitta) is for an interval's midpoint twist held, but the twist
+# ramps through TURN_PIECES pieces, which bends a body point's path a little more (bounding
+# that in the NLP cost up to 29 % in duration: docs/benchmarks.md, session 38). A turning
+# motion whose certified clearance falls short by at most RAISE_LIMIT_M is solved once more
+# from itself with every row raised by the shortfall and RAISE_MARGIN_M.
+RAISE_LIMIT_M = 5e-3
+RAISE_MARGIN_M = 5e-4
+RAISED = "-raised"  # the solver's name, so suffixed, says that its answer is the raised one
 FATROP_OPTIONS = {"tol": 1e-6, "mu_init": 1.0}  # mu_init 0.1 (its default) converged on
 # none of four bench worlds, 1.0 on two
 DEFAULT_SOLVER = "auto"  # fatrop, IPOPT where it fails: bench/optimal.py measures why
@@ -830,18 +841,20 @@ class OptimalController:
             start = np.concatenate([path.points[0], np.zeros(2)])
             goal = np.concatenate([path.points[-1], np.zeros(2)])
             turns = []
-        params = np.concatenate([
-            start, goal, lanes.rows(lanes.normals).T.ravel(),
-            lanes.rows(_shrunk(lanes, path, free)), *turns,
-            (wheel / (robot.max_wheel_speed * (1 - LIMIT_MARGIN))).T.ravel(),
-            (wheel / (robot.max_wheel_accel * (1 - LIMIT_MARGIN))).T.ravel()])
+
+        def parameters(raised_m: float) -> np.ndarray:
+            return np.concatenate([
+                start, goal, lanes.rows(lanes.normals).T.ravel(),
+                lanes.rows(_shrunk(lanes, path, free)) + raised_m, *turns,
+                (wheel / (robot.max_wheel_speed * (1 - LIMIT_MARGIN))).T.ravel(),
+                (wheel / (robot.max_wheel_accel * (1 - LIMIT_MARGIN))).T.ravel()])
         lbx, ubx = _variable_bounds(world, counts, free, None if turn is None else (
             heading + turn[0], heading + turn[1]))
         solve_ms = built = 0.0
         chain = TURNING_CHAIN if free and self.solver == DEFAULT_SOLVER else (
             SOLVER_CHAINS[self.solver])
 
-        def run(name: str, x0: np.ndarray) -> tuple[dict, np.ndarray]:
+        def run(name: str, x0: np.ndarray, raised_m: float = 0.0) -> tuple[dict, np.ndarray]:
             nonlocal solve_ms, built
             limit = self.max_iter if name != "fatrop" else min(self.max_iter, FATROP_MAX_ITER)
             limit *= TURNING_ITER_FACTOR if free else 1
@@ -850,8 +863,8 @@ class OptimalController:
             built += nlp.build_time_ms if build.cache_info().misses > misses else 0.0
             began = time.perf_counter()
             try:
-                result = nlp.solver(x0=x0, p=params, lbg=nlp.lbg, ubg=nlp.ubg, lbx=lbx,
-                                    ubx=ubx)
+                result = nlp.solver(x0=x0, p=parameters(raised_m), lbg=nlp.lbg, ubg=nlp.ubg,
+                                    lbx=lbx, ubx=ubx)
                 out = nlp.solver.stats(), np.array(result["x"]).ravel()
             except RuntimeError as error:  # a solver that throws is one that failed
                 out = {"return_status": str(error).splitlines()[-1]}, x0
@@ -872,11 +885,18 @@ class OptimalController:
             build_schedule = _free_schedule if free else _held_schedule
             motion = build_schedule(solution, robot, heading, path.points[0])
             reason, clearance = self._check(motion, robot, path, world, direct_s, free)
+            again = None  # a motion just short of the clearance, solved once more from itself
             if reason and not free and clearance is not None and (
                     clearance >= world.clearance - TAUT_SHORT_M):
-                exact_info, exact = run(EXACT_IPOPT, solution)
-                if solved(exact_info, exact):
-                    name, info, solution = EXACT_IPOPT, exact_info, exact
+                again = EXACT_IPOPT, 0.0
+            elif reason and free and clearance is not None and (
+                    clearance >= world.clearance - RAISE_LIMIT_M):
+                again = name, world.clearance - clearance + RAISE_MARGIN_M
+            if again is not None:
+                again_info, again_solution = run(again[0], solution, again[1])
+                if solved(again_info, again_solution):
+                    name = again[0] if again[1] == 0.0 else f"{again[0]}{RAISED}"
+                    info, solution = again_info, again_solution
                     motion = build_schedule(solution, robot, heading, path.points[0])
                     reason, clearance = self._check(motion, robot, path, world, direct_s, free)
         return Attempt(motion, reason, clearance, solution, name, info.get("iter_count"),
