@@ -19,12 +19,14 @@ from service.controllers.wire import Body, Strict, described
 # IPOPT had taken 0.7-1.5 s on 8-leg paths and 0.3 s per leg was the estimate.)
 OPTIMAL_S_PER_LEG = 0.15
 # Turning, the held solve and then the turning NLP, whose intervals grow with the motion's
-# duration (one per FREE_INTERVAL_S of direct's time per leg): bench/optimal.py's budget fit
-# (CPU time of the held run and of the free run, builds included, a busy shared machine) gave
-# 0.11-0.15 s per second of legs_at_rest for the turning part (max 0.25-0.47) on suite seeds
-# 200-216, random bearings (seeds 1003-1035) and aisle worlds (2000-2011); at 0.6 the free
-# run took at most 0.47, 0.66 and 0.41 of the estimate there, so at 0.4 at most 0.99.
-TURNING_S_PER_S = 0.4
+# duration (one per FREE_INTERVAL_S of direct's time per leg, at least two a leg):
+# bench/optimal.py's budget fit (CPU time of the held run and of the free run, builds
+# included, idle) gave 0.05-0.08 s per second of legs_at_rest for the turning part, at most
+# 0.07-0.18, on suite seeds 100-212 and 300-329, random bearings 1003-1023 and 1100-1139 and
+# aisle worlds 2000-2011 and 2100-2139 (session 38); at 0.4 the free run took at most 0.39 of
+# the estimate, so 0.25, with room for a slower machine. (Session 37, at least four intervals
+# a leg: 0.11-0.15, at most 0.25-0.47, on a busy machine; the estimate was 0.4.)
+TURNING_S_PER_S = 0.25
 
 
 @dataclass(frozen=True)
