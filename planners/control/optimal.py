@@ -97,7 +97,7 @@ FREE_INTERVAL_S = 0.7  # turning: at most about this long per interval (0.3 at f
 FREE_INTERVALS_PER_LEG = 2  # turning, at least this many on a leg: at 4 (and counts rounded
 # up to multiples of 4, to share solvers) the short legs of 8-19-leg paths had most of the NLP
 # (held + turning p95 1.3-1.5 s on random bearings); at 2, unrounded, 0.36-0.75 s, durations
-# -2.2 to +1.6 % (docs/benchmarks.md, session 38)
+# -2.2 to +2.9 % over six sets of 20 (docs/benchmarks.md, session 38)
 FREE_INTERVALS_MIN = 16  # turning, at least this many intervals on the path: a 4 s motion in
 # 8 intervals drifted 2.1 degrees open loop in MuJoCo (tests/test_turning.py), in 16 0.76
 HELD_LEG_S = 12.5  # held: INTERVALS_PER_LEG intervals per this much of direct's leg time
