@@ -22,9 +22,9 @@ OPTIMAL_S_PER_LEG = 0.15
 # duration (one per FREE_INTERVAL_S of direct's time per leg, at least two a leg):
 # bench/optimal.py's budget fit (CPU time of the held run and of the free run, builds
 # included, idle) gave 0.05-0.08 s per second of legs_at_rest for the turning part, at most
-# 0.07-0.18, on suite seeds 100-212 and 300-329, random bearings 1003-1023 and 1100-1139 and
-# aisle worlds 2000-2011 and 2100-2139 (session 38); at 0.4 the free run took at most 0.39 of
-# the estimate, so 0.25, with room for a slower machine. (Session 37, at least four intervals
+# 0.07-0.19, on suite seeds 100-212 and 301-329, random bearings 1003-1041 and 1101-1142 and
+# aisle worlds 2000-2019 and 2100-2119 (session 38); at 0.25 the free run took at most 0.58 of
+# the estimate, with room for a slower machine. (Session 37, at least four intervals
 # a leg: 0.11-0.15, at most 0.25-0.47, on a busy machine; the estimate was 0.4.)
 TURNING_S_PER_S = 0.25
 
