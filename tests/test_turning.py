@@ -14,7 +14,7 @@ from planners.control import base as schedule
 from planners.control.base import Goal
 from planners.control.metrics import TURN_SAMPLE_M, measure
 from planners.control.mpc import MpcController
-from planners.control.optimal import RAISED, OptimalController
+from planners.control.optimal import RAISED, TURN_SAMPLES, OptimalController, _least_vertices
 from planners.geometry.polyline import Polyline
 from planners.geometry.world import Circle, PolygonObstacle, World
 from planners.paths.global_path import plan
@@ -230,3 +230,23 @@ def test_a_turning_motion_just_short_of_the_clearance_is_raised_not_dropped():
     assert free.solver.endswith(RAISED)
     assert free.min_clearance_m >= world.clearance
     assert free.duration_s < held.duration_s
+
+
+def test_the_vertex_rows_left_out_are_implied_at_every_heading_in_range():
+    """A part's row n . (p + R(theta) q) >= offset is kept only for the vertices q that can be
+    the part's least term at a heading in range: densely between the samples too, the least
+    over the kept vertices is the least over all (so the rows left out cannot bind)."""
+    rng, dropped = np.random.default_rng(5), 0
+    for _ in range(200):
+        core = rng.uniform(-0.3, 0.3, (int(rng.integers(2, 7)), 2))
+        angle = rng.uniform(0.0, 2 * math.pi)
+        n = np.array([math.cos(angle), math.sin(angle)])
+        low = rng.uniform(-math.pi, math.pi)
+        angles = low + np.linspace(0.0, rng.uniform(0.1, math.pi / 2), TURN_SAMPLES)
+        kept = _least_vertices(core, n, angles)
+        dense = np.linspace(angles[0], angles[-1], 20 * TURN_SAMPLES)
+        c, s = np.cos(dense)[:, None], np.sin(dense)[:, None]  # (headings, vertices) below
+        turned = (c * core[:, 0] - s * core[:, 1]) * n[0] + (s * core[:, 0] + c * core[:, 1]) * n[1]
+        assert np.allclose(turned[:, kept].min(axis=1), turned.min(axis=1), atol=1e-12)
+        dropped += len(core) - len(kept)
+    assert dropped > 200  # and rows are left out
