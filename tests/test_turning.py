@@ -16,7 +16,7 @@ from planners.control.metrics import TURN_SAMPLE_M, measure
 from planners.control.mpc import MpcController
 from planners.control.optimal import RAISED, TURN_SAMPLES, OptimalController, _least_vertices
 from planners.geometry.polyline import Polyline
-from planners.geometry.world import Circle, PolygonObstacle, World
+from planners.geometry.world import Circle, PolygonObstacle, Rectangle, World
 from planners.paths.global_path import plan
 from planners.robot import kinematics
 from planners.robot.body import Robot
@@ -250,3 +250,45 @@ def test_the_vertex_rows_left_out_are_implied_at_every_heading_in_range():
         assert np.allclose(turned[:, kept].min(axis=1), turned.min(axis=1), atol=1e-12)
         dropped += len(core) - len(kept)
     assert dropped > 200  # and rows are left out
+
+
+# An outsider's world (session 38): its path, planned at the clearance and the default 2 cm
+# execution margin, passes between a circle and a rectangle with about 1 cm to spare.
+SQUEEZE = World((-1.0, -1.0), (7.0, 5.0), (
+    Circle((1.5, 1.0), 0.4), Rectangle((2.6, 1.5), (3.4, 2.5)), Circle((4.5, 3.0), 0.45),
+    Rectangle((0.5, 2.0), (1.5, 3.0)), Rectangle((3.5, 0.0), (4.5, 0.8)),
+    Circle((2.2, -0.3), 0.35), Circle((5.5, 2.0), 0.4), Rectangle((1.8, 3.5), (3.0, 4.2))),
+    ROBOT.outline, 0.12)
+SQUEEZE_PATH = np.array([
+    [0.0, 0.0],
+    [0.7995923403359925, 1.4817902445854934],
+    [0.9181989433955381, 1.597715842350138],
+    [1.0287764083465856, 1.6541599555794577],
+    [1.1070161400993466, 1.6801723393406252],
+    [1.1882785248369394, 1.6941195455283062],
+    [1.7807278331406702, 1.7053642366117456],
+    [1.8151338018928151, 1.7146467039693973],
+    [1.8462687634788462, 1.7319830545962105],
+    [1.8722801043787571, 1.7563417292442298],
+    [1.891620080212279, 1.7862733215970972],
+    [2.2126704106484554, 2.7262889721471657],
+    [2.2551306440303183, 2.7717223107869433],
+    [3.331983516415541, 3.2228790562292753],
+    [3.947689334649336, 3.6735146077929044],
+    [4.083755612446589, 3.7288409528771136],
+    [6.0, 4.0]])
+
+
+def test_a_path_taut_through_a_gap_turns_with_the_least_bulge_there():
+    """The turning NLP's rows were raised by a fixed 4 mm for the arcs' bulge: in a gap the
+    held path passes with less to spare than twice that, it was Infeasible_Problem_Detected
+    from both warm starts and the held optimum was returned. Each node's allowance is now the
+    bulge of its own intervals' arcs, small where the body passes straight: it turns, keeps
+    the clearance by its certified bound and is faster than the held optimum."""
+    path = Polyline(SQUEEZE_PATH)
+    assert np.min(SQUEEZE.segments_clearance(path.points[:-1], path.points[1:])) < 0.1201
+    _, held = OptimalController().run(path, ROBOT, 0.0, SQUEEZE)
+    _, free = OptimalController("free").run(path, ROBOT, 0.0, SQUEEZE)
+    assert free.heading == "free", free.heading_reason
+    assert free.min_clearance_m >= SQUEEZE.clearance
+    assert free.duration_s < held.duration_s

@@ -31,9 +31,11 @@ schedule's ramp pieces do). The held optimum is solved first; the
 turning NLP is then the locally fastest motion in (x, y, theta) around the same path (planned
 for the held heading: passages only a turned body fits are not searched). Its rows are the real
 body's: each separating half-plane of a body part at the held heading becomes one row per
-vertex q of that part, n . (p + R(theta) q) >= offset, at every node but the fixed two; every
-interval's sagitta (how far any body point's arc bulges past the chord of its ends) is at most
-SAGITTA_M, and the rows are raised by that and by the certification's half sample, so the body
+vertex q of that part that can be its nearest at a heading in range, n . (p + R(theta) q) >=
+offset, at every node but the fixed two; each node's rows keep its allowance (a control, at most
+SAGITTA_M), at least the sagitta of the intervals either side (how far any body point's arc
+bulges past the chord of its ends), so that where the path is taut the body passes with the
+least bulge, and all rows are raised by RAMP_M and the certification's half sample: the body
 keeps the clearance at every instant and its certified bound (metrics.certified_clearance) is at
 least the clearance. The heading stays within TURN_RANGE of the start and goal headings. It is
 warm-started from the held optimum with the heading lined up with each leg, then held, and the
@@ -118,7 +120,12 @@ SAGITTA_M = 4e-3  # turning: how far an interval's arc may bulge past the chord 
 TURN_SAMPLES = 33  # headings at which a vertex row is tried against its region
 TURN_RANGE = math.pi / 4  # turning, the heading stays within this of the held one (and of the
 # goal heading): a body axis lines up with any direction within 45 degrees
-TURN_MARGIN_M = SAGITTA_M + 0.5 * TURN_SAMPLE_M + REGION_MARGIN_M
+RAMP_M = 1.5e-3  # turning: what the twist's ramp may add to an arc's bulge, which the arc
+# bound (_sagitta, the midpoint twist held) leaves out: each node's rows keep the bulge of the
+# arcs either side of it (its allowance, at most SAGITTA_M) and this; bounded in the NLP, the
+# ramp's share cost up to 29 % in duration and 4.3 % even as an estimate (docs/benchmarks.md,
+# session 38), and a motion that still falls short is raised (RAISE_LIMIT_M)
+TURN_MARGIN_M = SAGITTA_M + RAMP_M + 0.5 * TURN_SAMPLE_M + REGION_MARGIN_M
 SMOOTH = 1e-2  # |x| as sqrt(x^2 + SMOOTH^2) in the sagitta: above it, and well conditioned
 TIE_WEIGHT = 1e-4  # s per rad^2 of final turn, when the final heading is free
 GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
@@ -366,10 +373,11 @@ def _shrunk(lanes: Corridor, path: Polyline, turning: bool) -> np.ndarray:
     """The offsets raised by REGION_MARGIN_M, but not past the ends of the region's own leg (a
     taut path's start, goal and corners lie on rows, and where two regions meet only at the
     corner, shrinking both would leave no way through); never lowered, which would give up
-    the clearance. Turning, raised by TURN_MARGIN_M in full: what an interval's arc may bulge
-    past its ends' chord, and the certification's half sample."""
+    the clearance. Turning, raised in full by RAMP_M, the certification's half sample and
+    REGION_MARGIN_M; what the arcs either side of a node may bulge past their chords is the
+    node's own allowance in the NLP (at most SAGITTA_M)."""
     if turning:
-        return lanes.offsets + TURN_MARGIN_M
+        return lanes.offsets + TURN_MARGIN_M - SAGITTA_M
     ends = np.minimum(np.einsum("jrd,jd->jr", lanes.normals, path.points[:-1]),
                       np.einsum("jrd,jd->jr", lanes.normals, path.points[1:]))
     return np.maximum(lanes.offsets, np.minimum(lanes.offsets + REGION_MARGIN_M, ends))
@@ -412,7 +420,7 @@ def _step(free: bool, x, u):
     if not free:
         p, v, dv, h = x[0:2], x[2:4], _change(free, u), u[2]
         return ca.vertcat(p + h * (v + 0.5 * dv), v + dv)
-    p, theta, twist, change, h = x[0:2], x[2], x[3:6], _change(free, u), u[3]
+    p, theta, twist, change, h = x[0:2], x[2], x[3:6], _change(free, u), u[4]
     piece = h / TURN_PIECES
     for j in range(TURN_PIECES):  # the twist ramped: each piece at its own midpoint twist
         mid = twist + ((j + 0.5) / TURN_PIECES) * change
@@ -429,15 +437,16 @@ def _sagitta(x, u, reach):
     """How far the arc of any point of the body in one interval (its midpoint twist held) can
     bulge past the chord of its ends: rho (1 - cos(phi / 2)) <= h^2 |w| (|v| + |w| reach) / 8
     for the arc of radius rho = speed / |w| and angle phi = h |w| (smoothed at zero)."""
-    mid, h = x[3:6] + 0.5 * _change(True, u), u[3]
+    mid, h = x[3:6] + 0.5 * _change(True, u), u[4]
     turn = ca.sqrt(mid[2] * mid[2] + SMOOTH ** 2)
     speed = ca.sqrt(mid[0] * mid[0] + mid[1] * mid[1] + SMOOTH ** 2)
     return h * h * turn * (speed + turn * reach) / 8
 
 
 def sizes(free: bool) -> tuple[int, int, int]:
-    """State, control and velocity sizes: (p, v), (a, h) held; (p, yaw, twist), (accel, h) free."""
-    return (6, 4, 3) if free else (4, 3, 2)
+    """State, control and velocity sizes: (p, v), (dv, h) held; (p, yaw, twist), (twist
+    change, the node's arc allowance, h) free."""
+    return (6, 5, 3) if free else (4, 3, 2)
 
 
 @functools.lru_cache(maxsize=CACHE_SIZE)
@@ -448,9 +457,9 @@ def build(shape: Shape) -> Nlp:
     bounds as two inequalities), the regions' rows and the wheel maps divided by the speed and
     the acceleration limit (so the wheel rows are bounded by +-1); turning, the rows' heading
     terms and the body's reach too. Turning, every node but the fixed two keeps each vertex row
-    of the regions of both intervals it ends and starts, and every interval's sagitta is at
-    most SAGITTA_M, so each body point's arc stays within SAGITTA_M of its region: the rows are
-    raised by that (_shrunk). A free final heading is drawn toward the start's by a small cost
+    of the regions of both intervals it ends and starts, less its allowance, which is at least
+    the sagitta of both, so each body point's arc stays in its region (the rows raised by the
+    ramp's share and the certification's half sample, _shrunk). A free final heading is drawn toward the start's by a small cost
     (TIE_WEIGHT), so that of two equally fast ends the one that turns less is taken.
     """
     began = time.perf_counter()
@@ -490,20 +499,25 @@ def build(shape: Shape) -> Nlp:
     for k in range(n):  # per stage the gap first, then its own rows (fatrop's auto detection)
         x, u = xs[k], us[k]
         add(xs[k + 1] - _step(shape.free, x, u), 0.0, 0.0)
+        # turning, a node's rows keep the allowance of the arcs either side of it (u[3])
+        allowance = u[3] if shape.free else 0.0
         if k == 0:
             add(x - start, 0.0, 0.0)
         else:
-            add(inside(phase[k - 1], x), 0.0, ca.inf)
+            add(inside(phase[k - 1], x) - allowance, 0.0, ca.inf)
             add(ca.mtimes(speed_map, x[nx - nv:]), -1.0, 1.0)
             if phase[k] != phase[k - 1]:
-                add(inside(phase[k], x), 0.0, ca.inf)
+                add(inside(phase[k], x) - allowance, 0.0, ca.inf)
         # The arc's middle control point; not for k = 0, where it is the fixed start (as the
         # last node is the fixed goal, with no row either): a row on a fixed point repeats the
         # equality's gradient, and a taut path's start and goal lie on rows.
         if not shape.free and k > 0:
             add(inside(phase[k], x[0:2] + 0.5 * u[2] * x[2:4]), 0.0, ca.inf)
         if shape.free:
-            add(_sagitta(x, u, reach), -ca.inf, SAGITTA_M)
+            arc = _sagitta(x, u, reach)  # at most the allowance, so at most SAGITTA_M
+            add(allowance - arc, 0.0, ca.inf)  # the arc from this node
+            if k > 0:
+                add(allowance - _sagitta(xs[k - 1], us[k - 1], reach), 0.0, ca.inf)  # to it
         wheels_change = ca.mtimes(accel_map, _change(shape.free, u))  # |W dv| <= alpha h
         add(wheels_change - u[nu - 1], -ca.inf, 0.0)
         add(wheels_change + u[nu - 1], 0.0, ca.inf)
@@ -636,8 +650,8 @@ def _turning_guesses(base, held_counts: tuple[int, ...], path: Polyline, heading
                                  np.gradient(theta, times)])
         twist[0] = twist[-1] = 0.0
         step = np.diff(times)
-        guesses[name] = _stacked(np.column_stack([pos, theta, twist]),
-                                 np.column_stack([np.diff(twist, axis=0) / TWIST_CHANGE_S, step]))
+        guesses[name] = _stacked(np.column_stack([pos, theta, twist]), np.column_stack([
+            np.diff(twist, axis=0) / TWIST_CHANGE_S, np.full(len(step), 0.5 * SAGITTA_M), step]))
     return guesses
 
 
@@ -650,6 +664,8 @@ def _variable_bounds(world: World | None, counts, free: bool,
         stage_lo[0:2], stage_hi[0:2] = world.bounds_min, world.bounds_max
     if headings is not None:
         stage_lo[2], stage_hi[2] = headings
+    if free:
+        stage_lo[nx + 3], stage_hi[nx + 3] = 0.0, SAGITTA_M  # the node's arc allowance
     stage_lo[-1], stage_hi[-1] = H_MIN, H_MAX_FREE if free else H_MAX_HELD
     n = sum(counts)
     return (np.concatenate([np.tile(stage_lo, n), stage_lo[:nx]]),
@@ -676,8 +692,8 @@ def _free_schedule(solution: np.ndarray, robot: Robot, heading: float,
                    start: np.ndarray) -> WheelSchedule:
     """Each interval in TURN_PIECES pieces at their midpoint twists, as the NLP integrated
     them on SE(2)."""
-    stages = solution[:-6].reshape(-1, 10)
-    piece = np.repeat(stages[:, 9] / TURN_PIECES, TURN_PIECES)
+    stages = solution[:-6].reshape(-1, 11)
+    piece = np.repeat(stages[:, 10] / TURN_PIECES, TURN_PIECES)
     ramp = np.tile(np.arange(TURN_PIECES) + 0.5, len(stages))
     twist = np.repeat(stages[:, 3:6], TURN_PIECES, axis=0) + (ramp / TURN_PIECES)[:, None] * (
         TWIST_CHANGE_S * np.repeat(stages[:, 6:9], TURN_PIECES, axis=0))
