@@ -459,8 +459,9 @@ def build(shape: Shape) -> Nlp:
     terms and the body's reach too. Turning, every node but the fixed two keeps each vertex row
     of the regions of both intervals it ends and starts, less its allowance, which is at least
     the sagitta of both, so each body point's arc stays in its region (the rows raised by the
-    ramp's share and the certification's half sample, _shrunk). A free final heading is drawn toward the start's by a small cost
-    (TIE_WEIGHT), so that of two equally fast ends the one that turns less is taken.
+    ramp's share and the certification's half sample, _shrunk). A free final heading is drawn
+    toward the start's by a small cost (TIE_WEIGHT), so that of two equally fast ends the one
+    that turns less is taken.
     """
     began = time.perf_counter()
     nx, nu, nv = sizes(shape.free)
