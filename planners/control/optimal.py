@@ -50,10 +50,9 @@ turning NLP by IPOPT alone, TURNING_CHAIN). A held motion that misses the cleara
 IPOPT's bound relaxation is solved once more from itself with none (EXACT_IPOPT); a turning
 motion whose certified clearance falls short by at most RAISE_LIMIT_M (the arc bound is for a
 held twist, the twist ramps), once more from itself with its rows raised by the shortfall. It
-falls back
-to direct's motion, flagged with the reason, whenever the held solve fails, its result is
-slower, or the returned motion does not keep the clearance (checked exactly on its rollout;
-turning, by its certified bound).
+falls back to direct's motion, flagged with the reason, whenever the held solve fails, its
+result is slower, or the returned motion does not keep the clearance (checked exactly on its
+rollout; turning, by its certified bound).
 """
 
 from __future__ import annotations
@@ -125,7 +124,8 @@ RAMP_M = 1.5e-3  # turning: what the twist's ramp may add to an arc's bulge, whi
 # arcs either side of it (its allowance, at most SAGITTA_M) and this; bounded in the NLP, the
 # ramp's share cost up to 29 % in duration and 4.3 % even as an estimate (docs/benchmarks.md,
 # session 38), and a motion that still falls short is raised (RAISE_LIMIT_M)
-TURN_MARGIN_M = SAGITTA_M + RAMP_M + 0.5 * TURN_SAMPLE_M + REGION_MARGIN_M
+TURN_RAISE_M = RAMP_M + 0.5 * TURN_SAMPLE_M + REGION_MARGIN_M  # turning, every row's raise
+TURN_MARGIN_M = SAGITTA_M + TURN_RAISE_M  # and the most a node's allowance adds to it
 SMOOTH = 1e-2  # |x| as sqrt(x^2 + SMOOTH^2) in the sagitta: above it, and well conditioned
 TIE_WEIGHT = 1e-4  # s per rad^2 of final turn, when the final heading is free
 GOAL_TOLERANCE_M = 1e-5  # the free-heading step's sinc series is good to ~1e-7 per interval
@@ -146,11 +146,9 @@ IPOPT_OPTIONS = {"tol": 1e-6, "mu_strategy": "adaptive"}
 EXACT_IPOPT = "ipopt-exact"
 EXACT_OPTIONS = {"bound_relax_factor": 0.0}
 TAUT_SHORT_M = 1e-6
-# Turning, the arc bound (_sagitta) is for an interval's midpoint twist held, but the twist
-# ramps through TURN_PIECES pieces, which bends a body point's path a little more (bounding
-# that in the NLP cost up to 29 % in duration: docs/benchmarks.md, session 38). A turning
-# motion whose certified clearance falls short by at most RAISE_LIMIT_M is solved once more
-# from itself with every row raised by the shortfall and RAISE_MARGIN_M.
+# A turning motion whose certified clearance still falls short (RAMP_M) by at most
+# RAISE_LIMIT_M is solved once more from itself with every row raised by the shortfall and
+# RAISE_MARGIN_M.
 RAISE_LIMIT_M = 5e-3
 RAISE_MARGIN_M = 5e-4
 RAISED = "-raised"  # the solver's name, so suffixed, says that its answer is the raised one
@@ -377,7 +375,7 @@ def _shrunk(lanes: Corridor, path: Polyline, turning: bool) -> np.ndarray:
     REGION_MARGIN_M; what the arcs either side of a node may bulge past their chords is the
     node's own allowance in the NLP (at most SAGITTA_M)."""
     if turning:
-        return lanes.offsets + TURN_MARGIN_M - SAGITTA_M
+        return lanes.offsets + TURN_RAISE_M
     ends = np.minimum(np.einsum("jrd,jd->jr", lanes.normals, path.points[:-1]),
                       np.einsum("jrd,jd->jr", lanes.normals, path.points[1:]))
     return np.maximum(lanes.offsets, np.minimum(lanes.offsets + REGION_MARGIN_M, ends))
@@ -496,7 +494,7 @@ def build(shape: Shape) -> Nlp:
         lbg.extend([lo] * expr.shape[0])
         ubg.extend([hi] * expr.shape[0])
 
-    cost = 0
+    cost, arc_before = 0, None
     for k in range(n):  # per stage the gap first, then its own rows (fatrop's auto detection)
         x, u = xs[k], us[k]
         add(xs[k + 1] - _step(shape.free, x, u), 0.0, 0.0)
@@ -517,8 +515,9 @@ def build(shape: Shape) -> Nlp:
         if shape.free:
             arc = _sagitta(x, u, reach)  # at most the allowance, so at most SAGITTA_M
             add(allowance - arc, 0.0, ca.inf)  # the arc from this node
-            if k > 0:
-                add(allowance - _sagitta(xs[k - 1], us[k - 1], reach), 0.0, ca.inf)  # to it
+            if arc_before is not None:
+                add(allowance - arc_before, 0.0, ca.inf)  # and the arc to it
+            arc_before = arc
         wheels_change = ca.mtimes(accel_map, _change(shape.free, u))  # |W dv| <= alpha h
         add(wheels_change - u[nu - 1], -ca.inf, 0.0)
         add(wheels_change + u[nu - 1], 0.0, ca.inf)
@@ -902,18 +901,19 @@ class OptimalController:
             build_schedule = _free_schedule if free else _held_schedule
             motion = build_schedule(solution, robot, heading, path.points[0])
             reason, clearance = self._check(motion, robot, path, world, direct_s, free)
-            again = None  # a motion just short of the clearance, solved once more from itself
+            # a motion just short of the clearance, solved once more from itself: (solver, rows
+            # raised by, the answer's solver name)
+            again = None
             if reason and not free and clearance is not None and (
                     clearance >= world.clearance - TAUT_SHORT_M):
-                again = EXACT_IPOPT, 0.0
+                again = EXACT_IPOPT, 0.0, EXACT_IPOPT
             elif reason and free and clearance is not None and (
                     clearance >= world.clearance - RAISE_LIMIT_M):
-                again = name, world.clearance - clearance + RAISE_MARGIN_M
+                again = name, world.clearance - clearance + RAISE_MARGIN_M, name + RAISED
             if again is not None:
                 again_info, again_solution = run(again[0], solution, again[1])
                 if solved(again_info, again_solution):
-                    name = again[0] if again[1] == 0.0 else f"{again[0]}{RAISED}"
-                    info, solution = again_info, again_solution
+                    name, info, solution = again[2], again_info, again_solution
                     motion = build_schedule(solution, robot, heading, path.points[0])
                     reason, clearance = self._check(motion, robot, path, world, direct_s, free)
         return Attempt(motion, reason, clearance, solution, name, info.get("iter_count"),
